@@ -1,0 +1,14 @@
+"""Objects shared by the EM and mechanical models: the coupling grid and material constants."""
+
+from .grid import CouplingGrid
+from .materials import SEED_GEOMETRY, SEED_POWER_LAW, SEED_TAPE, PowerLaw, TapeGeometry, TapeMaterial
+
+__all__ = [
+    "CouplingGrid",
+    "TapeGeometry",
+    "TapeMaterial",
+    "PowerLaw",
+    "SEED_GEOMETRY",
+    "SEED_TAPE",
+    "SEED_POWER_LAW",
+]

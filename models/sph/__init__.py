@@ -1,0 +1,1 @@
+"""SPH mechanics of the tape (DESIGN.md §4)."""

@@ -1,0 +1,1 @@
+"""Solvers for the SPH residual: static (Newton), relax (kinetic damping), dynamic (explicit)."""
