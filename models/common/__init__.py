@@ -1,10 +1,14 @@
 """Objects shared by the EM and mechanical models: the coupling grid and material constants."""
 
+from .errors import ConvergenceError, ModelError, ModelInputError
 from .grid import CouplingGrid
 from .materials import SEED_GEOMETRY, SEED_POWER_LAW, SEED_TAPE, PowerLaw, TapeGeometry, TapeMaterial
 
 __all__ = [
     "CouplingGrid",
+    "ModelError",
+    "ModelInputError",
+    "ConvergenceError",
     "TapeGeometry",
     "TapeMaterial",
     "PowerLaw",
