@@ -1,1 +1,20 @@
-"""Electromagnetics: PEEC loop-current model of the REBCO sheet (DESIGN.md §5)."""
+"""Electromagnetics: PEEC loop-current model of the REBCO sheet (DESIGN.md §5).
+
+>>> from rebcosim.models.peec import PeecModel, PeecConfig, FieldHistory, KimCriticalCurrent
+"""
+
+from .critical_current import ConstantCriticalCurrent, KimCriticalCurrent
+from .field import FieldHistory
+from .loops import LoopSystem, loop_system
+from .model import PeecConfig, PeecModel, StepReport
+
+__all__ = [
+    "PeecModel",
+    "PeecConfig",
+    "StepReport",
+    "FieldHistory",
+    "KimCriticalCurrent",
+    "ConstantCriticalCurrent",
+    "LoopSystem",
+    "loop_system",
+]

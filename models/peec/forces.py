@@ -1,0 +1,112 @@
+"""Lorentz forces of the sheet currents, torque about the tape axis and the magnetic stiffness kmag (em_peec.md §7).
+
+Bar b carries I_b along d̂_b (x̂ for x-bars, the rotated width direction ŵ for y-bars). In the bar's rotated frame
+the field is B∥ ŵ + B⊥ n̂ (applied field plus the normal self-field; the in-plane self-field averages out across
+the sheet, em_peec.md §1), so
+
+- x-bar: F = I l (B∥ n̂ − B⊥ ŵ)   (B∥ twists the tape, B⊥ pulls the width in-plane)
+- y-bar: F = I l B⊥ x̂
+
+with ŵ = (0, cos θ, sin θ), n̂ = (0, −sin θ, cos θ). Each bar force is applied at its grid-edge midpoint and spread
+onto the two nearest cells with weights that keep the force and its first moment (so the applied-field torque of
+the cells is exactly m × B for uniform θ, em_peec.md T12). Cell k sits at r_k = (x_k, y_k cos θ_k, y_k sin θ_k).
+
+>>> import numpy as np
+>>> torques(np.array([[0.0, 1e-3, 0.0]]), np.array([[0.0, 0.0, 2.0]]))   # r × F about x: y·Fz − z·Fy
+array([0.002])
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy import sparse
+
+from .loops import LoopSystem
+
+
+def frame(theta):
+    """(ŵ, n̂) as (..., 3) arrays for rotation angles θ [rad]."""
+    c, s = np.cos(theta), np.sin(theta)
+    z = np.zeros_like(c)
+    return np.stack([z, c, s], axis=-1), np.stack([z, -s, c], axis=-1)
+
+
+def cell_positions(system: LoopSystem, theta) -> np.ndarray:
+    """(N, 3) cell centroids in the global frame after rotating each cross-section by θ_k [m]."""
+    xy = system.grid.centroids()
+    w, _ = frame(np.asarray(theta, float))
+    return np.column_stack([xy[:, 0], np.zeros(len(xy)), np.zeros(len(xy))]) + xy[:, 1:2] * w
+
+
+def bar_force_per_current(system: LoopSystem, theta_bar, b_par, b_perp) -> np.ndarray:
+    """(nb, 3) force per ampere on each bar [N/A] for bar angles θ [rad] and field components [T]."""
+    bars = system.bars
+    w, n = frame(theta_bar)
+    is_x = (bars.direction == 0)[:, None]
+    fx = b_par[:, None] * n - b_perp[:, None] * w
+    fy = np.zeros_like(fx)
+    fy[:, 0] = b_perp
+    return bars.length[:, None] * np.where(is_x, fx, fy)
+
+
+def spread_matrix(system: LoopSystem) -> sparse.csr_matrix:
+    """(N, nb) sparse: cell forces = S @ bar forces (weights of :class:`.loops.Bars`)."""
+    bars = system.bars
+    rows = bars.cells.ravel()
+    cols = np.repeat(np.arange(bars.n_bars), 2)
+    return sparse.csr_matrix((bars.cell_weights.ravel(), (rows, cols)), shape=(system.grid.n_cells, bars.n_bars))
+
+
+def torques(positions, forces) -> np.ndarray:
+    """(N,) x-component of r × F [N·m]: y·Fz − z·Fy."""
+    positions, forces = np.asarray(positions), np.asarray(forces)
+    return positions[:, 1] * forces[:, 2] - positions[:, 2] * forces[:, 1]
+
+
+def magnetisation(system: LoopSystem, current, theta) -> np.ndarray:
+    """(3,) magnetic moment m = Σ_k I_k S_k n̂(θ_k) [A·m²]."""
+    _, n = frame(np.asarray(theta, float))
+    return (np.asarray(current) * system.areas) @ n
+
+
+def kmag(system: LoopSystem, current, theta, b, angle, mode: str = "cell") -> np.ndarray:
+    """Magnetic torsional stiffness −∂τ_k/∂θ_k [N·m/rad], flux-conserving (inductive) response.
+
+    A rotation δθ_j changes the flux of loop j by −S_j B cos(α − θ_j) δθ_j; the currents answer inductively,
+    δI = −L⁻¹ δΦ (the unloading, Meissner-like response, em_peec.md §3 — the stiffest one). τ_k = Σ_b A_kb I_b at
+    fixed field, so ∂τ_k/∂θ_j = (A C L⁻¹)_kj S_j B cos(α − θ_j) plus the frozen-current term
+    y_k Σ_b A'_kb I_b l_b B sin(α − θ_k) (B∥ of the x-bars turning with the cell).
+
+    current : (N,) loop currents [A]; theta : (N,) [rad]; b : field magnitude [T]; angle : α [rad]
+    mode : "cell" — the diagonal −∂τ_k/∂θ_k (DESIGN.md §3); "section" — −Σ_j ∂τ_k/∂θ_j over the cells j of k's
+        cross-section (the stiffness against rotating the whole cross-section, ~230 N·m/(rad·m) at 5 T)
+    """
+    if mode not in ("cell", "section"):
+        raise ValueError(f"kmag mode must be 'cell' or 'section', got {mode!r}")
+    theta = np.asarray(theta, float)
+    bars = system.bars
+    theta_bar = system.bar_average @ theta
+    zeros = np.zeros(bars.n_bars)
+    # torque per unit bar current from the parallel field only (B⊥ forces are in-plane, no torque about x)
+    per_amp = bar_force_per_current(system, theta_bar, b * np.cos(angle - theta_bar), zeros)
+    spread = spread_matrix(system)
+    pos = cell_positions(system, theta)
+    rows, cols = spread.nonzero()
+    vals = np.asarray(spread[rows, cols]).ravel()
+    lever = pos[rows, 1] * per_amp[cols, 2] - pos[rows, 2] * per_amp[cols, 1]
+    amat = sparse.csr_matrix((vals * lever, (rows, cols)), shape=spread.shape)
+    ac = (amat @ system.incidence).tocsr()
+    dflux_dtheta = system.areas * b * np.cos(angle - theta)  # −∂Φ_j/∂θ_j [Wb/rad]
+    linv = system.inverse_inductance
+    if mode == "cell":
+        inductive = np.asarray(ac.multiply(linv).sum(axis=1)).ravel() * dflux_dtheta
+    else:
+        full = np.asarray(ac @ linv) * dflux_dtheta[None, :]
+        n_cells, nl, nw = system.grid.n_cells, system.grid.nl, system.grid.nw
+        per_section = full.reshape(n_cells, nl, nw).sum(axis=2)  # (N, nl): Σ over the cells of each section
+        inductive = per_section[np.arange(n_cells), np.arange(n_cells) // nw]
+    ib = system.incidence @ np.asarray(current, float)
+    is_x = bars.direction == 0
+    dfn = np.where(is_x, ib * bars.length * b * np.sin(angle - theta_bar), 0.0)  # ∂F_n/∂θ at fixed I [N/rad]
+    explicit = np.asarray(spread @ dfn).ravel() * system.grid.centroids()[:, 1]
+    return -(inductive + explicit)

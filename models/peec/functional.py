@@ -1,0 +1,250 @@
+"""Power law on the bars and the convex MEMEP functional of one implicit-Euler step (em_peec.md §3).
+
+Bar b (length l_b along its current, width w_b across it) with current I_b and sheet current K_b = I_b/w_b has
+the voltage V_b = l_b Ec (|K_b|/Kc_b)^n sign(I_b) and the dissipation potential
+U_b = l_b w_b Kc_b Ec/(n+1) (|K_b|/Kc_b)^{n+1}, so ∂U_b/∂I_b = V_b and G_b = ∂V_b/∂I_b = n l_b Ec/(w_b Kc_b)
+(|K_b|/Kc_b)^{n−1}.
+
+The step I^k → I from t to t + Δt, with flux change ΔΦ of the loops, minimises (scaled by Δt) [Pardo2015]
+
+.. math::
+
+    \\Pi(I) = \\tfrac12 (I - I^k)^T L (I - I^k) + \\Delta t \\sum_b U_b(C I) + \\Delta\\Phi^T I,
+
+whose gradient L(I − I^k) + Δt Cᵀ V(CI) + ΔΦ is Δt × the implicit-Euler loop equation and whose Hessian
+L + Δt Cᵀ diag(G) C is SPD: Newton with Armijo backtracking converges from any start.
+
+References
+----------
+[Pardo2015] E. Pardo, J. Šouc, L. Frolek, SuST 28, 044003 (2015) (MEMEP).
+
+>>> v, g, u = power_law(np.array([2.0]), np.array([1e-3]), np.array([1e-3]), np.array([2e3]), 1e-4, 25.0)
+>>> # K = Kc: V = l·Ec, G = n l Ec/(w Kc), U = l w Kc Ec/(n+1)
+>>> [round(float(x) / ref, 12) for x, ref in ((v[0], 1e-7), (g[0], 1.25e-6), (u, 2e-7 / 26))]
+[1.0, 1.0, 1.0]
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+from scipy.linalg import LinAlgError, cho_factor, cho_solve
+
+OK, NOT_FINITE = 0, 1
+
+
+@njit(cache=True)
+def _bar_currents(loop_current, loops, signs, out):
+    """out[b] = Σ signs[b]·I[loops[b]] (I_b = C I) [A]."""
+    for b in range(loops.shape[0]):
+        value = 0.0
+        for s in range(2):
+            k = loops[b, s]
+            if k >= 0:
+                value += signs[b, s] * loop_current[k]
+        out[b] = value
+
+
+@njit(cache=True)
+def _power_law(current, width, length, kc, ec, n, volt, cond):
+    """Bar voltages V [V], conductances G = dV/dI [V/A] and Σ U [W]; returns (Σ U, status)."""
+    total = 0.0
+    for b in range(current.shape[0]):
+        ratio = abs(current[b]) / (width[b] * kc[b])
+        p = ratio ** (n - 1.0)
+        volt[b] = length[b] * ec * p * ratio * (1.0 if current[b] >= 0.0 else -1.0)
+        cond[b] = n * length[b] * ec / (width[b] * kc[b]) * p
+        total += length[b] * width[b] * kc[b] * ec / (n + 1.0) * p * ratio * ratio
+    if not np.isfinite(total):
+        return total, NOT_FINITE
+    return total, OK
+
+
+@njit(cache=True)
+def _potential(current, width, length, kc, ec, n):
+    """Σ_b U_b [W] only (line search)."""
+    total = 0.0
+    for b in range(current.shape[0]):
+        ratio = abs(current[b]) / (width[b] * kc[b])
+        total += length[b] * width[b] * kc[b] * ec / (n + 1.0) * ratio ** (n + 1.0)
+    return total
+
+
+@njit(cache=True)
+def _loop_sum(bar_values, loops, signs, out):
+    """out = Cᵀ bar_values (accumulated into zeros)."""
+    out[:] = 0.0
+    for b in range(loops.shape[0]):
+        for s in range(2):
+            k = loops[b, s]
+            if k >= 0:
+                out[k] += signs[b, s] * bar_values[b]
+
+
+@njit(cache=True)
+def _add_bar_hessian(jac, loops, signs, cond, scale):
+    """jac += scale · Cᵀ diag(cond) C (lower and upper triangles)."""
+    for b in range(loops.shape[0]):
+        g = scale * cond[b]
+        for s in range(2):
+            k = loops[b, s]
+            if k < 0:
+                continue
+            for r in range(2):
+                m = loops[b, r]
+                if m >= 0:
+                    jac[k, m] += signs[b, s] * signs[b, r] * g
+
+
+def power_law(current, width, length, kc, ec: float, n: float):
+    """Bar voltages [V], conductances dV/dI [V/A] and the total dissipation potential Σ U [W].
+
+    current : (nb,) float — bar currents [A]
+    width, length : (nb,) float — bar width across / length along the current [m]
+    kc : (nb,) float — sheet critical current [A/m]
+    ec : float — criterion Ec [V/m]; n : float — exponent [-]
+    """
+    current = np.ascontiguousarray(current, float)
+    volt, cond = np.empty_like(current), np.empty_like(current)
+    total, _ = _power_law(
+        current,
+        np.asarray(width, float),
+        np.asarray(length, float),
+        np.asarray(kc, float),
+        float(ec),
+        float(n),
+        volt,
+        cond,
+    )
+    return volt, cond, total
+
+
+@dataclass
+class NewtonResult:
+    """Outcome of :meth:`StepFunctional.minimise`."""
+
+    current: np.ndarray
+    iterations: int
+    converged: bool
+    message: str
+    time_assembly: float
+    time_factor: float
+    time_residual: float
+
+
+class StepFunctional:
+    """Π of one implicit step (module docstring), with value, gradient, Hessian and a Newton minimiser.
+
+    inductance : (N, N) float — L [H]
+    loops, signs : bar incidence arrays (see :class:`.loops.Bars`)
+    width, length : (nb,) float — bar sizes [m]
+    kc : (nb,) float — Kc per bar, frozen over the step [A/m]
+    ec, n : power law (Ec [V/m], n [-])
+    dt : float — step Δt [s]
+    previous : (N,) float — I^k [A]
+    dflux : (N,) float — ΔΦ over the step [Wb]
+    """
+
+    def __init__(self, inductance, loops, signs, width, length, kc, ec, n, dt, previous, dflux, work=None):
+        self.inductance = inductance
+        self.loops, self.signs = loops, signs
+        self.width, self.length, self.kc = width, length, kc
+        self.ec, self.n, self.dt = float(ec), float(n), float(dt)
+        self.previous, self.dflux = previous, dflux
+        self.work = work if work is not None else np.empty_like(inductance, order="F")
+        nb = loops.shape[0]
+        self._ib, self._volt, self._cond = np.empty(nb), np.empty(nb), np.empty(nb)
+
+    def bar_currents(self, current):
+        out = np.empty(self.loops.shape[0])
+        _bar_currents(current, self.loops, self.signs, out)
+        return out
+
+    def value(self, current) -> float:
+        """Π(I) [J] (Δt-scaled functional)."""
+        e = current - self.previous
+        ib = self.bar_currents(current)
+        pot = _potential(ib, self.width, self.length, self.kc, self.ec, self.n)
+        return float(0.5 * e @ (self.inductance @ e) + self.dt * pot + self.dflux @ current)
+
+    def gradient(self, current) -> np.ndarray:
+        """∇Π = L(I − I^k) + Δt Cᵀ V(CI) + ΔΦ [Wb]."""
+        ib = self.bar_currents(current)
+        volt, cond = np.empty_like(ib), np.empty_like(ib)
+        _power_law(ib, self.width, self.length, self.kc, self.ec, self.n, volt, cond)
+        out = np.empty_like(current)
+        _loop_sum(volt, self.loops, self.signs, out)
+        return self.inductance @ (current - self.previous) + self.dt * out + self.dflux
+
+    def hessian(self, current) -> np.ndarray:
+        """∇²Π = L + Δt Cᵀ diag(G) C [H] (dense SPD)."""
+        ib = self.bar_currents(current)
+        volt, cond = np.empty_like(ib), np.empty_like(ib)
+        _power_law(ib, self.width, self.length, self.kc, self.ec, self.n, volt, cond)
+        jac = np.array(self.inductance, order="F")
+        _add_bar_hessian(jac, self.loops, self.signs, cond, self.dt)
+        return jac
+
+    def minimise(self, start, tol: float, max_iter: int = 50, armijo: float = 1e-4) -> NewtonResult:
+        """Newton with Armijo backtracking; converged when max |Newton step| ≤ tol [A]."""
+        t_asm = t_fac = t_res = 0.0
+        current = np.array(start, dtype=float)
+        lmat, dt = self.inductance, self.dt
+        ib, volt, cond = self._ib, self._volt, self._cond
+        cvolt = np.empty_like(current)
+        t0 = time.perf_counter()
+        e = current - self.previous
+        le = lmat @ e
+        t_res += time.perf_counter() - t0
+        for iteration in range(1, max_iter + 1):
+            t0 = time.perf_counter()
+            _bar_currents(current, self.loops, self.signs, ib)
+            pot, status = _power_law(ib, self.width, self.length, self.kc, self.ec, self.n, volt, cond)
+            if status != OK:
+                return NewtonResult(current, iteration, False, "non-finite power-law potential", t_asm, t_fac, t_res)
+            _loop_sum(volt, self.loops, self.signs, cvolt)
+            grad = le + dt * cvolt + self.dflux
+            value = 0.5 * e @ le + dt * pot + self.dflux @ current
+            t1 = time.perf_counter()
+            work = self.work
+            np.copyto(work, lmat)
+            _add_bar_hessian(work, self.loops, self.signs, cond, dt)
+            t2 = time.perf_counter()
+            try:
+                factor = cho_factor(work, lower=True, overwrite_a=True, check_finite=False)
+            except LinAlgError:
+                return NewtonResult(current, iteration, False, "Hessian not positive definite", t_asm, t_fac, t_res)
+            step = -cho_solve(factor, grad, check_finite=False)
+            t3 = time.perf_counter()
+            lstep = lmat @ step
+            slope = grad @ step
+            quad = step @ lstep
+            s = 1.0
+            trial = np.empty_like(current)
+            for _ in range(40):
+                np.add(current, s * step, out=trial)
+                _bar_currents(trial, self.loops, self.signs, ib)
+                pot_t = _potential(ib, self.width, self.length, self.kc, self.ec, self.n)
+                value_t = (0.5 * e @ le + s * (step @ le) + 0.5 * s * s * quad) + dt * pot_t + self.dflux @ trial
+                if np.isfinite(value_t) and value_t <= value + armijo * s * slope:
+                    break
+                s *= 0.5
+            else:
+                return NewtonResult(current, iteration, False, "line search failed", t_asm, t_fac, t_res)
+            current, trial = trial, current
+            e += s * step
+            le += s * lstep
+            t4 = time.perf_counter()
+            t_res += (t1 - t0) + (t4 - t3)
+            t_asm += t2 - t1
+            t_fac += t3 - t2
+            if not np.all(np.isfinite(current)):
+                return NewtonResult(current, iteration, False, "non-finite iterate", t_asm, t_fac, t_res)
+            if s * np.max(np.abs(step)) <= tol:
+                return NewtonResult(current, iteration, True, "converged", t_asm, t_fac, t_res)
+        return NewtonResult(
+            current, max_iter, False, f"no convergence in {max_iter} Newton iterations", t_asm, t_fac, t_res
+        )
