@@ -1,0 +1,133 @@
+"""Physical quantities at the scenario boundary: ``"10 mm"`` → 0.01 (SI), converted once, on load.
+
+Everything inside rebcosim is SI. A scenario file may write a value either as a plain number, which is
+taken to be SI already, or as a string ``"<number> <unit>"`` with one of the units in :data:`UNITS`;
+:func:`to_si` converts it and checks that the unit measures the quantity the key expects (a length key
+rejects ``"5 T"``). Nothing past the scenario loader ever sees a non-SI number.
+
+>>> to_si("45 mm", "m")
+0.045
+>>> round(to_si("18 deg", "rad"), 6)
+0.314159
+>>> round(to_si("1 T/min", "T/s"), 6)
+0.016667
+>>> to_si(2.5, "s")
+2.5
+>>> to_si("5 T", "m")
+Traceback (most recent call last):
+...
+ValueError: '5 T' is in T (a magnetic flux density), expected a length [m]
+"""
+
+from __future__ import annotations
+
+import math
+import re
+
+#: unit spelling → (factor to SI, SI unit). Factors are exact definitions (SI brochure, 9th ed.).
+UNITS: dict[str, tuple[float, str]] = {
+    # length
+    "m": (1.0, "m"),
+    "cm": (1e-2, "m"),
+    "mm": (1e-3, "m"),
+    "um": (1e-6, "m"),
+    "µm": (1e-6, "m"),
+    "km": (1e3, "m"),
+    # time
+    "s": (1.0, "s"),
+    "ms": (1e-3, "s"),
+    "us": (1e-6, "s"),
+    "min": (60.0, "s"),
+    "h": (3600.0, "s"),
+    # angle
+    "rad": (1.0, "rad"),
+    "mrad": (1e-3, "rad"),
+    "deg": (math.pi / 180.0, "rad"),
+    # magnetic flux density and its rate
+    "T": (1.0, "T"),
+    "mT": (1e-3, "T"),
+    "T/s": (1.0, "T/s"),
+    "mT/s": (1e-3, "T/s"),
+    "T/min": (1.0 / 60.0, "T/s"),
+    # current, force, stress, mass, frequency, temperature
+    "A": (1.0, "A"),
+    "mA": (1e-3, "A"),
+    "kA": (1e3, "A"),
+    "N": (1.0, "N"),
+    "mN": (1e-3, "N"),
+    "kN": (1e3, "N"),
+    "Pa": (1.0, "Pa"),
+    "kPa": (1e3, "Pa"),
+    "MPa": (1e6, "Pa"),
+    "GPa": (1e9, "Pa"),
+    "kg": (1.0, "kg"),
+    "g": (1e-3, "kg"),
+    "Hz": (1.0, "Hz"),
+    "kHz": (1e3, "Hz"),
+    "K": (1.0, "K"),
+}
+
+#: SI unit → what it measures, for error messages.
+QUANTITY_NAMES: dict[str, str] = {
+    "m": "a length",
+    "s": "a time",
+    "rad": "an angle",
+    "T": "a magnetic flux density",
+    "T/s": "a field rate",
+    "A": "a current",
+    "N": "a force",
+    "Pa": "a stress",
+    "kg": "a mass",
+    "Hz": "a frequency",
+    "K": "a temperature",
+}
+
+_QUANTITY = re.compile(r"^\s*([-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?)\s*([^\s\d].*?)\s*$")
+
+
+def parse_quantity(text: str) -> tuple[float, str]:
+    """Split ``"<number> <unit>"`` into the SI value and its SI unit.
+
+    Raises ``ValueError`` naming the text when it is not a number followed by a unit of :data:`UNITS`.
+
+    >>> parse_quantity("50 um")
+    (5e-05, 'm')
+    """
+    match = _QUANTITY.match(text)
+    if match is None:
+        raise ValueError(f"{text!r} is not '<number> <unit>' (e.g. '45 mm', '1 T/min', '18 deg')")
+    number, unit = match.groups()
+    if unit not in UNITS:
+        raise ValueError(f"{text!r}: unknown unit {unit!r}; known units: {', '.join(UNITS)}")
+    factor, si_unit = UNITS[unit]
+    return float(number) * factor, si_unit
+
+
+def describe(si_unit: str) -> str:
+    """``"a length [m]"``: the quantity an SI unit measures, for messages."""
+    return f"{QUANTITY_NAMES.get(si_unit, 'a quantity')} [{si_unit}]"
+
+
+def to_si(value: float | int | str, si_unit: str) -> float:
+    """Convert a scenario value to SI: a number passes through, ``"<number> <unit>"`` is converted.
+
+    Parameters
+    ----------
+    value : float | int | str — a plain number (already in ``si_unit``) or ``"<number> <unit>"``
+    si_unit : str — the SI unit the key expects (a value of :data:`UNITS`), e.g. ``"m"``
+
+    Raises ``ValueError`` when the string is malformed or measures another quantity.
+    """
+    if isinstance(value, bool):
+        raise ValueError(f"{value!r} is a boolean, expected {describe(si_unit)}")
+    if isinstance(value, (int, float)):
+        return float(value)
+    if not isinstance(value, str):
+        raise ValueError(f"{value!r} is not a number or '<number> <unit>', expected {describe(si_unit)}")
+    try:
+        number, unit = parse_quantity(value)
+    except ValueError as exc:
+        raise ValueError(f"{exc}; expected {describe(si_unit)}") from None
+    if unit != si_unit:
+        raise ValueError(f"{value!r} is in {unit} ({QUANTITY_NAMES.get(unit, unit)}), expected {describe(si_unit)}")
+    return number

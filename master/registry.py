@@ -1,0 +1,100 @@
+"""Units a scenario names → FMU files: a path on disk, or a unit this project builds (cached by its build inputs).
+
+A scenario's ``[units.<name>]`` gives either ``fmu = "path"`` (relative to the scenario file) or
+``build = "..."``:
+
+- ``oscillator.<name>`` — the test FMUs of :mod:`rebcosim.master.testing` (two-mass oscillator, 1-DOF
+  algebraic), built by ``build_test_fmu(name, out_dir, **build_options)``;
+- ``peec`` / ``sph`` — the tape's units, built per coupling grid by
+  ``rebcosim.fmus.build.build_cached(kind, grid, parameters, cache_dir)``.
+
+The builders are imported only when a scenario needs them, so a missing or unfinished builder is a clear
+:class:`RegistryError` for that unit, not an import failure of the master. Built FMUs land in the cache
+folder :func:`default_cache_dir` (``$REBCOSIM_CACHE``, else ``~/.cache/rebcosim/fmus``).
+"""
+
+from __future__ import annotations
+
+import os
+import zipfile
+from pathlib import Path
+
+from rebcosim.models.common.grid import CouplingGrid
+from rebcosim.models.common.materials import TapeGeometry
+
+#: coupling grid of a built peec/sph unit when the scenario names none (DESIGN.md §3: 10 × 45 for CI)
+DEFAULT_GRID = "10x45"
+
+
+class RegistryError(Exception):
+    """A unit could not be turned into an FMU file; the message says why and what was expected."""
+
+
+def default_cache_dir() -> Path:
+    """Where built FMUs are cached: ``$REBCOSIM_CACHE`` or ``~/.cache/rebcosim/fmus``."""
+    env = os.environ.get("REBCOSIM_CACHE")
+    return Path(env) if env else Path.home() / ".cache" / "rebcosim" / "fmus"
+
+
+def fmu_file(path: str | Path, base_dir: Path) -> Path:
+    """An FMU path from a scenario, resolved against the scenario's folder and checked to be an FMU archive."""
+    path = Path(path).expanduser()
+    if not path.is_absolute():
+        path = base_dir / path
+    path = path.resolve()
+    if not path.is_file():
+        raise RegistryError(f"no FMU file at {path}")
+    if not zipfile.is_zipfile(path):
+        raise RegistryError(f"{path} is not an FMU (an FMU is a zip archive with modelDescription.xml)")
+    return path
+
+
+def _build_oscillator(name: str, options: dict, cache_dir: Path) -> Path:
+    try:
+        from rebcosim.master.testing import build_test_fmu
+    except ImportError as exc:
+        raise RegistryError(f"the test-FMU builder rebcosim.master.testing is not available ({exc})") from None
+    try:
+        return Path(build_test_fmu(name, cache_dir, **options))
+    except (ValueError, TypeError, KeyError) as exc:
+        raise RegistryError(f"oscillator.{name}: {exc}") from None
+
+
+def _build_tape_unit(kind: str, grid_text: str | None, options: dict, cache_dir: Path) -> Path:
+    try:
+        from rebcosim.fmus.build import build_cached
+    except ImportError as exc:
+        raise RegistryError(f"the FMU builder rebcosim.fmus.build is not available yet ({exc})") from None
+    options = dict(options)
+    geometry = TapeGeometry()
+    length = float(options.pop("length", geometry.length))
+    width = float(options.pop("width", geometry.width))
+    try:
+        grid = CouplingGrid.parse(grid_text or DEFAULT_GRID, length=length, width=width)
+    except ValueError as exc:
+        raise RegistryError(str(exc)) from None
+    try:
+        return Path(build_cached(kind, grid, options, cache_dir=cache_dir))
+    except (ValueError, TypeError, KeyError) as exc:
+        raise RegistryError(f"{kind} ({grid.label}): {exc}") from None
+
+
+def resolve_unit(spec, base_dir: Path, cache_dir: Path | None = None) -> Path:
+    """The FMU file of one ``[units.<name>]`` entry (a :class:`rebcosim.master.scenario.UnitSpec`).
+
+    Parameters
+    ----------
+    spec : UnitSpec — validated unit entry (exactly one of ``fmu`` / ``build``)
+    base_dir : Path — the scenario file's folder, anchor of relative ``fmu`` paths
+    cache_dir : Path | None — where built units are cached; default :func:`default_cache_dir`
+
+    Raises :class:`RegistryError` naming what is missing.
+    """
+    if spec.fmu is not None:
+        return fmu_file(spec.fmu, base_dir)
+    cache_dir = Path(cache_dir) if cache_dir is not None else default_cache_dir()
+    cache_dir.mkdir(parents=True, exist_ok=True)
+    kind, _, sub = spec.build.partition(".")
+    if kind == "oscillator":
+        return _build_oscillator(sub, spec.build_options, cache_dir)
+    return _build_tape_unit(kind, spec.grid, spec.build_options, cache_dir)

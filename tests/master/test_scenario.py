@@ -1,0 +1,290 @@
+"""Scenario schema, validation, ``--set`` overrides and vector expansion (master/scenario.py).
+
+Every bad scenario must give exactly one ScenarioError whose problems each name the file and the key; a
+valid one resolves to SI values and expanded connections. The FMUs are the IO test units (conftest.py).
+"""
+
+import copy
+import math
+from pathlib import Path
+
+import pytest
+import tomli_w
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from rebcosim.master.scenario import (
+    ScenarioError,
+    apply_overrides,
+    expand_variable,
+    load_scenario,
+    parse_overrides,
+    resolve,
+    schema_table,
+)
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def base_doc(io_fmus) -> dict:
+    """A valid two-unit scenario over the IO test units (vector coupling both ways)."""
+    return {
+        "name": "io",
+        "experiment": {"start": 0.0, "stop": 1.0, "step": 0.1},
+        "units": {
+            "src": {"fmu": str(io_fmus["source"]), "parameters": {"gain": 0.5, "count": 3, "flag": True}},
+            "snk": {"fmu": str(io_fmus["sink"]), "parameters": {"k": 2.0}},
+        },
+        "connections": ["src.theta[*] -> snk.theta[*]", "snk.F[*] -> src.F[*]"],
+        "scheme": {"kind": "gauss_seidel", "order": ["src", "snk"]},
+    }
+
+
+def write(tmp_path: Path, doc: dict, name: str = "case.toml") -> Path:
+    path = tmp_path / name
+    path.write_text(tomli_w.dumps(doc))
+    return path
+
+
+def problems_of(tmp_path, doc) -> list[str]:
+    path = write(tmp_path, doc)
+    with pytest.raises(ScenarioError) as info:
+        load_scenario(path)
+    for problem in info.value.problems:
+        assert problem.startswith(str(path.resolve())) or problem.startswith(str(path)), problem
+    return info.value.problems
+
+
+def test_valid_scenario_resolves_with_vector_connections(tmp_path, io_fmus):
+    resolved = load_scenario(write(tmp_path, base_doc(io_fmus)))
+    first, second = resolved.connections
+    # the IO units declare theta[1..4] and F[1..4] (tests/master/io_units, N = 4)
+    assert (first.source_unit, first.target_unit) == ("src", "snk")
+    assert first.source_vars == tuple(f"theta[{i}]" for i in range(1, 5))
+    assert first.target_vars == first.source_vars
+    assert second.source_vars == tuple(f"F[{i}]" for i in range(1, 5))
+    # default recording: every Real output, vectors grouped (theta, F) and scalars alone (energy)
+    names = {(r.unit, r.name, r.vector, len(r.vars)) for r in resolved.recorded}
+    assert names == {("src", "theta", True, 4), ("src", "energy", False, 1), ("snk", "F", True, 4)}
+    assert resolved.parameters["src"] == {"gain": 0.5, "count": 3, "flag": True}
+
+
+def test_quantities_are_converted_to_si_once(tmp_path, io_fmus):
+    doc = base_doc(io_fmus)
+    doc["experiment"] = {"start": "0 s", "stop": "2 min", "step": "500 ms"}
+    doc["units"]["src"]["parameters"]["offset"] = "45 mm"  # no unit declared by the FMU: SI value passed
+    resolved = load_scenario(write(tmp_path, doc))
+    exp = resolved.model.experiment
+    assert (exp.start, exp.stop, exp.step) == (0.0, 120.0, 0.5)  # 2 min = 120 s, 500 ms = 0.5 s (exact)
+    assert math.isclose(resolved.parameters["src"]["offset"], 0.045, rel_tol=1e-15)  # 45 mm = 0.045 m
+
+
+def test_expand_variable_orders_by_index(io_fmus):
+    from fmpy import read_model_description
+
+    md = read_model_description(str(io_fmus["sink"]))
+    assert expand_variable(md, "short[*]") == ["short[1]", "short[2]", "short[3]"]
+    assert expand_variable(md, "k") == ["k"]
+    with pytest.raises(ValueError, match=r"no vector variables nope\[1..N\]"):
+        expand_variable(md, "nope[*]")
+
+
+def _set(doc, dotted, value):
+    doc = copy.deepcopy(doc)
+    *parents, last = dotted.split("/")
+    node = doc
+    for part in parents:
+        node = node[part] if not part.isdigit() else node[int(part)]
+    if value is DELETE:
+        del node[last]
+    elif last.isdigit():
+        node[int(last)] = value
+    else:
+        node[last] = value
+    return doc
+
+
+DELETE = object()
+
+# (path in the document, new value, text the single problem must contain)
+BAD_CASES = [
+    ("experiment/stpo", 1.0, "experiment.stpo: unknown key (allowed here: start, stop, step, step_control)"),
+    ("experiment/stop", DELETE, "experiment.stop: required key is missing"),
+    ("experiment/stop", -1.0, "stop = -1.0 must be greater than start = 0.0"),
+    ("experiment/step", "10 T", "expected a time [s]"),
+    ("experiment/step", "fast", "is not '<number> <unit>'"),
+    ("experiment/step", 0.0, "experiment.step = 0.0: input should be greater than 0"),
+    ("units/src/fmu", "missing.fmu", "units.src.fmu: no FMU file at"),
+    ("units/src/build", "peec", "units.src: give exactly one of `fmu"),
+    ("units/src/grid", "10x45", "grid and build_options apply only to built units"),
+    ("units/src/parameters/nope", 1.0, "units.src.parameters.nope: 'IoVecSource' has no variable 'nope'"),
+    ("units/src/parameters/count", 2.5, "units.src.parameters.count = 2.5: 'count' is an FMI Integer"),
+    ("units/src/parameters/flag", 1, "units.src.parameters.flag = 1: 'flag' is an FMI Boolean"),
+    ("units/src/parameters/label", 3, "units.src.parameters.label = 3: 'label' is an FMI String"),
+    ("units/src/parameters/gain", "2 T", None),  # accepted: no unit declared; checked below separately
+    ("units/src/parameters/theta[1]", 1.0, "has causality 'output'"),
+    ("connections/0", "src.theta[*] -> snk.nope[*]", "unit 'snk' has no vector variables nope[1..N]"),
+    ("connections/0", "src.theta[1] -> snk.k", "snk.k has causality 'parameter', expected 'input'"),
+    ("connections/0", "src.theta[*] -> snk.short[*]", "4 source variables but 3 targets"),
+    ("connections/0", "src.steps -> snk.theta[1]", "type mismatch, src.steps is Integer but snk.theta[1] is Real"),
+    ("connections/0", "src.F[1] -> snk.theta[1]", "src.F[1] has causality 'input', expected 'output'"),
+    ("connections/0", "src.theta -> snk.theta", "unit 'src' has no variable 'theta'"),
+    ("connections/0", "theta -> snk.theta", 'expected "<unit>.<variable> -> <unit>.<variable>"'),
+    ("connections/0", "ghost.x -> snk.theta[1]", "no unit 'ghost'"),
+    ("connections/0", "snk.F[*] -> src.F[*]", "input src.F[1] is already driven by connections[0]"),
+    ("scheme/kind", "newton", "scheme.kind = 'newton': input should be 'jacobi' or 'gauss_seidel'"),
+    ("scheme/order", ["src"], "scheme.order = ['src']: must list each unit exactly once"),
+    ("scheme", {"kind": "jacobi", "hold": "interpolate"}, "scheme.hold = 'interpolate' with a non-iterative Jacobi"),
+    ("scheme/max_iterations", 5, "scheme.max_iterations = 5: must be 1 with iteration = 'none'"),
+    ("scheme/bonds", [{"force": "snk.F[1]", "displacement": "src.x"}], "scheme.bonds[0].displacement = 'src.x'"),
+    ("experiment/step_control", {"H_min": 1.0}, "experiment.step_control: step: need H_min ≤ H ≤ H_max"),
+    ("output", {"variables": ["src.nope"]}, "output.variables[0] = 'src.nope': unit 'src' has no Real variable"),
+]
+
+
+@pytest.mark.parametrize("where, value, expected", BAD_CASES, ids=[c[0] + "=" + repr(c[1])[:20] for c in BAD_CASES])
+def test_each_bad_scenario_gives_one_clear_problem(tmp_path, io_fmus, where, value, expected):
+    doc = _set(base_doc(io_fmus), where, value)
+    if expected is None:
+        load_scenario(write(tmp_path, doc))  # must be accepted
+        return
+    problems = problems_of(tmp_path, doc)
+    assert len(problems) == 1, problems
+    assert expected in problems[0], problems[0]
+
+
+def test_several_problems_are_collected_into_one_error(tmp_path, io_fmus):
+    doc = base_doc(io_fmus)
+    doc["connections"] = ["src.theta[*] -> snk.nope[*]", "src.F[1] -> snk.theta[1]"]
+    doc["units"]["snk"]["parameters"]["ghost"] = 1.0
+    problems = problems_of(tmp_path, doc)
+    assert len(problems) == 3, problems
+    assert "3 problem(s)" in str(ScenarioError(problems))
+
+
+def test_missing_and_broken_files(tmp_path):
+    with pytest.raises(ScenarioError, match="no such scenario file"):
+        load_scenario(tmp_path / "absent.toml")
+    (tmp_path / "bad.toml").write_text("[experiment\nstop = 1")
+    with pytest.raises(ScenarioError, match="not valid TOML"):
+        load_scenario(tmp_path / "bad.toml")
+    (tmp_path / "fake.fmu").write_text("not a zip")
+    doc = {"experiment": {"stop": 1.0, "step": 0.1}, "units": {"a": {"fmu": "fake.fmu"}}}
+    problems = problems_of(tmp_path, doc)
+    assert len(problems) == 1 and "is not an FMU" in problems[0]
+
+
+# ---------------------------------------------------------------------------------------------- --set
+
+
+def test_set_parses_typed_values():
+    doc = parse_overrides(
+        [
+            "experiment.stop=2.5",
+            "experiment.step=1e-3",
+            "scheme.max_iterations=7",
+            "output.log=false",
+            'output.variables=["src.theta[*]"]',
+            "scheme.kind=gauss_seidel",  # not a TOML value: taken as the bare string
+            "experiment.stop=10 min",  # later assignment wins, bare string with a unit
+            'units.src.parameters."spring.c"=3',
+        ]
+    )
+    assert doc["experiment"] == {"stop": "10 min", "step": 1e-3}
+    assert doc["scheme"] == {"max_iterations": 7, "kind": "gauss_seidel"}
+    assert doc["output"] == {"log": False, "variables": ["src.theta[*]"]}
+    assert doc["units"]["src"]["parameters"] == {"spring.c": 3}
+
+
+@pytest.mark.parametrize("text", ["experiment.stop", "=3", "a..b=1", "a b=1"])
+def test_set_rejects_malformed_assignments(text):
+    with pytest.raises(ScenarioError, match="--set"):
+        parse_overrides([text])
+
+
+def test_set_overrides_and_its_errors_name_the_key(tmp_path, io_fmus):
+    path = write(tmp_path, base_doc(io_fmus))
+    resolved = load_scenario(path, ["experiment.stop=3", "units.snk.parameters.k=5", "scheme.kind=jacobi"])
+    assert resolved.model.experiment.stop == 3.0
+    assert resolved.parameters["snk"]["k"] == 5.0
+    assert resolved.model.scheme.kind == "jacobi"
+    with pytest.raises(ScenarioError) as info:
+        load_scenario(path, ["experiment.stop=soon"])
+    (problem,) = info.value.problems
+    assert "experiment.stop: 'soon' is not '<number> <unit>'" in problem
+    assert "expected a time [s]" in problem
+    with pytest.raises(ScenarioError, match="scheme.knd: unknown key"):
+        load_scenario(path, ["scheme.knd=jacobi"])
+
+
+def test_apply_overrides_leaves_the_original_alone():
+    doc = {"experiment": {"stop": 1.0}}
+    out = apply_overrides(doc, ["experiment.stop=2"])
+    assert doc == {"experiment": {"stop": 1.0}} and out == {"experiment": {"stop": 2}}
+
+
+# ---------------------------------------------------------------------------------------------- property-based
+
+_values = st.one_of(
+    st.none(),
+    st.booleans(),
+    st.integers(-5, 5),
+    st.floats(allow_nan=True, allow_infinity=True),
+    st.text(max_size=12),
+    st.lists(st.text(max_size=6), max_size=3),
+    st.dictionaries(st.text(max_size=6), st.integers(), max_size=2),
+)
+_paths = st.sampled_from(
+    [
+        "experiment/start",
+        "experiment/stop",
+        "experiment/step",
+        "experiment/step_control",
+        "experiment/bogus",
+        "units",
+        "units/src",
+        "units/src/fmu",
+        "units/src/parameters",
+        "units/src/parameters/gain",
+        "units/snk/build",
+        "connections",
+        "connections/0",
+        "scheme",
+        "scheme/kind",
+        "scheme/order",
+        "scheme/convergence",
+        "scheme/acceleration/relaxation",
+        "output/variables",
+        "output/every",
+        "name",
+        "extra",
+    ]
+)
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(mutations=st.lists(st.tuples(_paths, _values), min_size=1, max_size=3))
+def test_mutated_scenarios_fail_only_with_scenario_error(io_fmus, mutations):
+    doc = base_doc(io_fmus)
+    for where, value in mutations:
+        try:
+            doc = _set(doc, where, DELETE if value is None else value)
+        except (KeyError, IndexError, TypeError):
+            continue  # the path no longer exists in this mutated document
+    try:
+        resolve(doc, Path("/tmp/mutated.toml"))
+    except ScenarioError as exc:
+        assert exc.problems and all(p.startswith("/tmp/mutated.toml: ") for p in exc.problems)
+
+
+# ---------------------------------------------------------------------------------------------- docs
+
+
+def test_committed_key_table_matches_the_schema():
+    committed = (ROOT / "docs" / "scenarios.md").read_text(encoding="utf-8")
+    assert committed == schema_table(), "regenerate: python -m rebcosim.master.scenario --docs > docs/scenarios.md"
+
+
+def test_shipped_scenarios_are_valid():
+    for path in sorted((ROOT / "scenarios").glob("*.toml")):
+        load_scenario(path)
