@@ -1,0 +1,463 @@
+"""The co-simulation driver: the time loop over macro-steps, with iteration, rollback and step control.
+
+Composition (STYLE.md (d) 1: small objects chosen before the loop, one validated config each):
+
+- :class:`~rebcosim.master.schemes.CouplingGraph` — connections checked against the units;
+- a :class:`~rebcosim.master.schemes.Scheme` (Jacobi / Gauss–Seidel with its holds) — one evaluation;
+- an :class:`~rebcosim.master.acceleration.Acceleration` and a convergence measure — the iteration;
+- a :class:`~rebcosim.master.step_control.StepController` — step doubling;
+- :class:`Observer` objects (IO's HDF5 recorder and progress bar) — told after each accepted step.
+
+One macro-step [t, t + H]:
+
+1. if the step may be repeated (iteration, adaptive step, or step cuts allowed), each unit gives a *fresh*
+   FMU state (freed at the end of the attempt — never a reused handle, cosim_master.md §3 pitfall 2);
+2. evaluate; with iteration, restore the states and evaluate again with the accelerated iterate until the
+   convergence measure holds (``tolerance``) or k evaluations are done (``fixed``);
+3. adaptive: the same from the same states with two steps H/2; the Richardson error accepts or rejects;
+4. a retryable failure (fmi2Discard, fmi2Error in doStep, no convergence) restores the states and cuts H;
+   below ``H_min`` the run stops with :class:`~rebcosim.master.errors.StepTooSmall`.
+
+Example (two units of the two-mass oscillator built by :mod:`rebcosim.master.testing`)::
+
+    units = {"s1": Unit("s1", build_test_fmu("mass", out)), "s2": Unit("s2", build_test_fmu("coupled", out))}
+    connections = [Connection("s2", ("F",), "s1", ("F",)),
+                   Connection("s1", ("x", "v"), "s2", ("x1", "v1"))]
+    sim = CoSimulation(units, connections, SchemeConfig(kind="gauss_seidel", order=("s1", "s2")),
+                       StepConfig(H=1e-3))
+    sim.initialize(0.0, 1.0); sim.run(1.0); sim.terminate()
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import numpy as np
+
+from .acceleration import make_acceleration
+from .config import (
+    AccelerationConfig,
+    Connection,
+    ConvergenceConfig,
+    PowerBond,
+    SchemeConfig,
+    StepConfig,
+)
+from .convergence import make_measure
+from .errors import ConfigError, DivergenceError, MasterError, StepTooSmall, is_retryable
+from .schemes import CouplingGraph, CouplingState, PassInfo, energy_residuals, make_scheme
+from .step_control import StepController
+from .units import Unit, group_structured
+
+__all__ = [
+    "AccelerationConfig",
+    "Connection",
+    "ConvergenceConfig",
+    "CoSimulation",
+    "Observer",
+    "PowerBond",
+    "SchemeConfig",
+    "StepConfig",
+    "StepRecord",
+]
+
+CHECKPOINT_VERSION = 1
+
+
+@dataclass
+class StepRecord:
+    """Log of one accepted macro-step (preCICE iterations.log / convergence.log columns, cosim_master.md §2.3).
+
+    - ``t``: time at the *end* of the step [s]; ``H``: its size [s];
+    - ``iterations``: unit evaluations in the accepted attempt (1 without iteration; step doubling counts
+      the coarse and both fine steps);
+    - ``residuals``: convergence-measure norms of the iteration, in order (empty without iteration);
+    - ``relaxation``: last relaxation factor of the acceleration (None for IQN-ILS updates / no iteration);
+    - ``energy_residual``: Σ of the per-port energy residuals [J] (None without power bonds);
+      ``energy_ports``: each port's δE [J], keyed ``"<force>|F"`` and ``"<force>|x"`` by the bond's force name;
+    - ``wall_units``: wall time inside each unit's FMI calls during this step, rejected attempts included [s];
+      ``wall_master``: the rest of the step's wall time [s];
+    - ``rejected``: attempts rejected before this one (discard, divergence, error estimate);
+    - ``error``: step-doubling error estimate (normalised, ≤ 1), None for fixed steps;
+    - ``extra``: acceleration columns (``qn_columns``).
+    """
+
+    t: float
+    H: float
+    iterations: int
+    residuals: list[float]
+    relaxation: float | None
+    energy_residual: float | None
+    wall_units: dict[str, float]
+    wall_master: float
+    rejected: int
+    energy_ports: dict[str, float] = field(default_factory=dict)
+    error: float | None = None
+    extra: dict = field(default_factory=dict)
+
+
+class Observer(Protocol):
+    """Told about the run: IO's recorder and progress bar implement this."""
+
+    def on_start(self, sim: CoSimulation) -> None: ...
+
+    def on_step(self, sim: CoSimulation, record: StepRecord) -> None: ...
+
+    def on_end(self, sim: CoSimulation) -> None: ...
+
+
+class CoSimulation:
+    """A coupled system of FMI 2.0 co-simulation units and the master's time loop.
+
+    Parameters
+    ----------
+    units : dict[str, Unit] — the units by instance name (not yet instantiated).
+    connections : list[Connection] — output → input wiring; every scalar input is fed at most once.
+    scheme : SchemeConfig — Jacobi/Gauss–Seidel, hold, iteration, convergence, acceleration, power bonds.
+    step : StepConfig — fixed or adaptive macro-step [s].
+    observers : list[Observer] — told on start, after every accepted step, and on end.
+    """
+
+    def __init__(
+        self,
+        units: dict[str, Unit],
+        connections: list[Connection],
+        scheme: SchemeConfig,
+        step: StepConfig,
+        observers: list[Observer] | tuple = (),
+    ):
+        if not units:
+            raise ConfigError("units: at least one unit is needed")
+        self.units = dict(units)
+        self.scheme_config = scheme
+        self.step_config = step
+        self.observers = list(observers)
+        self.graph = CouplingGraph(self.units, connections)
+        self.scheme = make_scheme(self.graph, scheme)
+        self.acceleration = make_acceleration(scheme.acceleration)
+        self.acceleration.initialize(len(self.scheme.primary_index))
+        self.measure = make_measure(scheme.convergence)
+        self.controller = StepController(step, order=1 if scheme.hold == "zoh" else 2)
+        needs_rollback = scheme.iterative or step.mode == "adaptive" or step.H_min < step.H
+        if needs_rollback:
+            for name, unit in self.units.items():
+                if not unit.capabilities.canGetAndSetFMUstate:
+                    raise ConfigError(
+                        f"unit {name!r} cannot get/set its FMU state (canGetAndSetFMUstate = false); iteration, "
+                        "adaptive steps and step cuts need rollback"
+                    )
+        self._needs_rollback = needs_rollback
+        self.t = None
+        self.t_stop = None
+        self.H = step.H
+        self.step_index = 0
+        self.records: list[StepRecord] = []
+        self.state: CouplingState | None = None
+        self._output_ports: dict[str, tuple[object, dict[str, list[int]]]] = {}
+        self._initialized = False
+
+    # -- set-up -----------------------------------------------------------------------------------------
+    def initialize(self, t0: float, t_stop: float) -> None:
+        """Instantiate every unit, exchange initial values, leave initialisation mode [s]."""
+        if not t_stop > t0:
+            raise ConfigError(f"experiment: stop time {t_stop!r} must be after start time {t0!r}")
+        modes = self.scheme.unit_modes()
+        for name, unit in self.units.items():
+            if name in modes:
+                unit.parameters["input_hold"] = modes[name]
+            unit.instantiate(t0, t_stop, exit_initialization=False)
+        y = self._exchange_initial()
+        for unit in self.units.values():
+            unit.exit_initialization()
+        y = self._exchange_initial()
+        self.state = CouplingState(current=y, previous=None, H_prev=None, applied=y.copy())
+        for name, unit in self.units.items():
+            outputs = unit.names_by_causality("output")
+            if outputs:
+                port = unit.port(outputs)
+                position = {n: i for i, n in enumerate(outputs)}
+                groups = {b: [position[n] for n in ns] for b, ns in group_structured(outputs).items()}
+                self._output_ports[name] = (port, groups)
+        self.t, self.t_stop, self.H = float(t0), float(t_stop), self.step_config.H
+        self._initialized = True
+        for observer in self.observers:
+            observer.on_start(self)
+
+    def _exchange_initial(self) -> np.ndarray:
+        """Outputs → inputs as they are (no hold), feedthrough units read after their inputs are set."""
+        scheme, graph = self.scheme, self.graph
+        y = np.zeros(graph.size)
+        for name in graph.units:
+            scheme._read_outputs(name, y)
+        for c, port in enumerate(scheme.in_ports):
+            graph.units[graph.connections[c].target_unit].set(port, y[graph.slices[c]])
+        for name in graph.feedthrough_order:
+            scheme._read_outputs(name, y)
+            for c in graph.outputs[name]:
+                graph.units[graph.connections[c].target_unit].set(scheme.in_ports[c], y[graph.slices[c]])
+        return y
+
+    # -- the loop ---------------------------------------------------------------------------------------
+    def run(self, t_stop: float | None = None) -> None:
+        """Advance to ``t_stop`` [s] (default: the stop time given to :meth:`initialize`)."""
+        self._require_initialized()
+        t_stop = self.t_stop if t_stop is None else float(t_stop)
+        if t_stop > self.t_stop * (1 + 1e-12) + 1e-300:
+            raise ConfigError(f"run: t_stop = {t_stop!r} is after the experiment's stop time {self.t_stop!r}")
+        while t_stop - self.t > 1e-9 * max(self.step_config.H_min, abs(self.t) * 1e-3):
+            self.advance(t_stop)
+        for observer in self.observers:
+            observer.on_end(self)
+
+    def advance(self, t_stop: float | None = None) -> StepRecord:
+        """One accepted macro-step, not past ``t_stop`` [s]; returns (and records) its :class:`StepRecord`."""
+        self._require_initialized()
+        t_stop = self.t_stop if t_stop is None else t_stop
+        config = self.step_config
+        t0_wall = time.perf_counter()
+        unit_time0 = {name: unit.elapsed for name, unit in self.units.items()}
+        rejected = 0
+        H = self.H
+        while True:
+            remaining = t_stop - self.t
+            H_try = min(H, remaining)
+            if remaining - H_try < 1e-6 * H_try:  # do not leave a sliver before t_stop
+                H_try = remaining
+            snapshot = self.state.copy()
+            acc_state = self.acceleration.state()
+            fmu_states = self._get_states() if self._needs_rollback else None
+            try:
+                if config.mode == "adaptive":
+                    result = self._doubling_step(H_try, fmu_states, snapshot)
+                    H_next = self.controller.propose(H_try, result["error"])
+                    if result["error"] > 1.0:
+                        raise _ErrorTooLarge(H_next, result["error"])
+                else:
+                    result = self._substep(self.t, H_try, fmu_states)
+                    H_next = config.H if H >= config.H else min(config.H, H * config.factor_max)
+            except Exception as exc:
+                if fmu_states is None or not (is_retryable(exc) or isinstance(exc, _ErrorTooLarge)):
+                    self._free_states(fmu_states)
+                    raise
+                self._set_states(fmu_states)
+                self._free_states(fmu_states)
+                self.state = snapshot
+                self.acceleration.restore(acc_state)
+                rejected += 1
+                H = exc.H_next if isinstance(exc, _ErrorTooLarge) else H_try * config.cut_factor
+                if H < config.H_min * (1 - 1e-12):
+                    cause = exc.cause if isinstance(exc, _ErrorTooLarge) else exc
+                    raise StepTooSmall(self.t, H, config.H_min, cause) from exc
+                continue
+            self._free_states(fmu_states)
+            break
+        self.acceleration.end_step()
+        self.t += H_try
+        if t_stop - self.t < 1e-9 * H_try:
+            self.t = t_stop
+        self.H = max(config.H_min, H_next)
+        self.step_index += 1
+        wall = time.perf_counter() - t0_wall
+        wall_units = {name: unit.elapsed - unit_time0[name] for name, unit in self.units.items()}
+        record = StepRecord(
+            t=self.t,
+            H=H_try,
+            iterations=result["iterations"],
+            residuals=result["residuals"],
+            relaxation=self.acceleration.relaxation if self.scheme_config.iterative else None,
+            energy_residual=sum(result["energy"].values()) if self.scheme.bonds else None,
+            wall_units=wall_units,
+            wall_master=wall - sum(wall_units.values()),
+            rejected=rejected,
+            energy_ports=result["energy"],
+            error=result.get("error"),
+            extra=self.acceleration.log_columns(),
+        )
+        self.records.append(record)
+        for observer in self.observers:
+            observer.on_step(self, record)
+        return record
+
+    def _doubling_step(self, H, fmu_states, snapshot) -> dict:
+        """Step doubling: coarse H, then two H/2 from the same state; returns the fine result + error."""
+        t = self.t
+        coarse = self._substep(t, H, fmu_states)
+        y_coarse = self.state.current.copy()
+        self._set_states(fmu_states)
+        self.state = snapshot.copy()
+        first = self._substep(t, 0.5 * H, fmu_states)
+        mid_states = self._get_states()
+        try:
+            second = self._substep(t + 0.5 * H, 0.5 * H, mid_states)
+        finally:
+            self._free_states(mid_states)
+        error = self.controller.error(y_coarse, self.state.current)
+        energy = {k: first["energy"].get(k, 0.0) + second["energy"].get(k, 0.0) for k in first["energy"]}
+        return {
+            "iterations": coarse["iterations"] + first["iterations"] + second["iterations"],
+            "residuals": first["residuals"] + second["residuals"],
+            "energy": energy,
+            "error": error,
+        }
+
+    def _substep(self, t: float, H: float, fmu_states) -> dict:
+        """Evaluate (and iterate) one step [t, t + H] and commit the coupling state; raises if it fails."""
+        scheme, cfg = self.scheme, self.scheme_config
+        state = self.state
+        residuals: list[float] = []
+        if not cfg.iterative:
+            info = scheme.evaluate(t, H, state, None)
+            evaluations = 1
+        else:
+            index = scheme.primary_index
+            u = state.current[index].copy()
+            self.acceleration.start_step()
+            evaluations = 0
+            while True:
+                if evaluations > 0:
+                    self._set_states(fmu_states)
+                info = scheme.evaluate(t, H, state, u)
+                evaluations += 1
+                g = info.y[index]
+                r = g - u
+                residuals.append(self.measure.norm(r, g))
+                if cfg.iteration == "fixed":
+                    if evaluations >= cfg.max_iterations:
+                        break
+                elif self.measure.converged(r, g):
+                    break
+                elif evaluations >= cfg.max_iterations:
+                    raise DivergenceError(t, H, evaluations, residuals)
+                u = self.acceleration.accelerate(u, g)
+                if not np.all(np.isfinite(u)):
+                    raise DivergenceError(t, H, evaluations, residuals, "the iterate is not finite")
+        energy = self._energy(info, state)
+        self.state = CouplingState(current=info.y, previous=state.current, H_prev=H, applied=info.applied)
+        return {"iterations": evaluations, "residuals": residuals, "energy": energy}
+
+    def _energy(self, info: PassInfo, state: CouplingState) -> dict[str, float]:
+        result = {}
+        for bond_config, (f, d), record in zip(self.scheme_config.bonds, self.scheme.bonds, info.bonds, strict=True):
+            sf, sd = self.graph.slices[f], self.graph.slices[d]
+            dE_F, dE_x = energy_residuals(record, state.current[sf], info.y[sf], state.current[sd], info.y[sd])
+            result[f"{bond_config.force}|F"] = dE_F
+            result[f"{bond_config.force}|x"] = dE_x
+        return result
+
+    # -- FMU states -------------------------------------------------------------------------------------
+    def _get_states(self) -> dict:
+        return {name: unit.get_state() for name, unit in self.units.items()}
+
+    def _set_states(self, states: dict) -> None:
+        for name, unit in self.units.items():
+            unit.set_state(states[name])
+
+    def _free_states(self, states: dict | None) -> None:
+        if states is None:
+            return
+        for name, unit in self.units.items():
+            if states.get(name) is not None:
+                unit.free_state(states[name])
+                states[name] = None
+
+    # -- results, checkpoints ---------------------------------------------------------------------------
+    def outputs(self) -> dict[str, np.ndarray]:
+        """Current value of every output: ``"unit.var"`` → 0-d array for scalars, ``"unit.base"`` → 1-D array
+        (in index order) for structured vectors ``base[1] … base[N]``."""
+        self._require_initialized()
+        result = {}
+        for name, (port, groups) in self._output_ports.items():
+            values = self.units[name].get(port)
+            for base, indices in groups.items():
+                result[f"{name}.{base}"] = values[indices].copy() if len(indices) > 1 else np.array(values[indices[0]])
+        return result
+
+    def coupling_values(self) -> dict[str, np.ndarray]:
+        """Coupling vector at the current time, by connection label."""
+        return {
+            c.label: self.state.current[s].copy()
+            for c, s in zip(self.graph.connections, self.graph.slices, strict=True)
+        }
+
+    def checkpoint(self) -> dict:
+        """Everything needed to continue bit-identically: serialised FMU states and the loop state (picklable)."""
+        self._require_initialized()
+        units = {}
+        for name, unit in self.units.items():
+            handle = unit.get_state()
+            try:
+                units[name] = unit.serialize_state(handle)
+            finally:
+                unit.free_state(handle)
+        s = self.state
+        return {
+            "version": CHECKPOINT_VERSION,
+            "t": self.t,
+            "t_stop": self.t_stop,
+            "H": self.H,
+            "step_index": self.step_index,
+            "units": units,
+            "coupling": {
+                "current": s.current.copy(),
+                "previous": None if s.previous is None else s.previous.copy(),
+                "H_prev": s.H_prev,
+                "applied": s.applied.copy(),
+            },
+            "acceleration": self.acceleration.state(),
+        }
+
+    def restore(self, checkpoint: dict) -> None:
+        """Continue from a :meth:`checkpoint` (after :meth:`initialize` with the same start and stop)."""
+        self._require_initialized()
+        if checkpoint.get("version") != CHECKPOINT_VERSION:
+            raise ConfigError(f"checkpoint version {checkpoint.get('version')!r}: expected {CHECKPOINT_VERSION}")
+        missing = set(self.units) - set(checkpoint["units"])
+        if missing:
+            raise ConfigError(f"checkpoint has no state for unit(s) {sorted(missing)}")
+        coupling = checkpoint["coupling"]
+        if coupling["current"].shape != (self.graph.size,):
+            raise ConfigError(
+                f"checkpoint coupling vector has {coupling['current'].size} values, this system {self.graph.size}"
+            )
+        for name, unit in self.units.items():
+            handle = unit.deserialize_state(checkpoint["units"][name])
+            try:
+                unit.set_state(handle)
+            finally:
+                unit.free_state(handle)
+        self.state = CouplingState(
+            current=coupling["current"].copy(),
+            previous=None if coupling["previous"] is None else coupling["previous"].copy(),
+            H_prev=coupling["H_prev"],
+            applied=coupling["applied"].copy(),
+        )
+        self.acceleration.restore(checkpoint["acceleration"])
+        self.t, self.t_stop, self.H = checkpoint["t"], checkpoint["t_stop"], checkpoint["H"]
+        self.step_index = checkpoint["step_index"]
+
+    def terminate(self) -> None:
+        """Terminate and free every unit."""
+        errors = []
+        for unit in self.units.values():
+            try:
+                unit.terminate()
+            except MasterError as exc:  # terminate the others anyway
+                errors.append(exc)
+        self._initialized = False
+        if errors:
+            raise errors[0]
+
+    def _require_initialized(self) -> None:
+        if not self._initialized:
+            raise ConfigError("CoSimulation.initialize(t0, t_stop) must be called first")
+
+
+class _ErrorTooLarge(Exception):
+    """Step-doubling rejection (internal): the proposed smaller step."""
+
+    def __init__(self, H_next: float, error: float):
+        self.H_next, self.error = H_next, error
+        self.cause = f"step-doubling error estimate {error:.3g} > 1"
+        super().__init__(self.cause)

@@ -1,0 +1,373 @@
+"""The coupling graph and one evaluation of a macro-step: Jacobi or Gauss–Seidel (cosim_master.md §2.1).
+
+:class:`CouplingGraph` checks the connections against the units' model descriptions and lays all connected
+scalars out in one flat vector (connection c owns the slice ``graph.slices[c]``). :class:`CouplingState` is
+the loop's own state: the coupling values at tₙ and tₙ₋₁, the previous step size and the values last set
+into each input (the start of an interpolating unit's ramp).
+
+A scheme's :meth:`~Scheme.evaluate` takes every unit from tₙ to tₙ + H once, with the inputs its hold gives,
+and returns the new coupling vector y:
+
+- :class:`JacobiScheme`: every unit steps from the tₙ values (or the iterate); then outputs are read.
+- :class:`GaussSeidelScheme`: units step in ``order``; each sees the new outputs of the units before it;
+  the data fed back from later units (the "primary" data that an iteration accelerates) is the iterate or
+  the tₙ value.
+
+After the pass, a unit with direct feedthrough whose inputs were stale when it stepped gets the new inputs
+and its outputs are read again (in feedthrough order): a force output F = c_k(x₂ − x₁) must be read *after*
+x₁ⁿ⁺¹ is set, or the master adds a delay (cosim_master.md §2.2 (e), §3 ModelStructure).
+
+For each :class:`~rebcosim.master.config.PowerBond` the pass records what the energy residual needs
+(:func:`energy_residuals`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .config import Connection, PowerBond, SchemeConfig
+from .errors import ConfigError
+from .holds import make_hold
+from .units import Unit
+
+
+class CouplingGraph:
+    """Connections checked against the units, with flat-vector slices, ports and the feedthrough order."""
+
+    def __init__(self, units: dict[str, Unit], connections: list[Connection]):
+        self.units = units
+        self.connections = list(connections)
+        self.slices: list[slice] = []
+        self.inputs: dict[str, list[int]] = {name: [] for name in units}
+        self.outputs: dict[str, list[int]] = {name: [] for name in units}
+        seen_targets: dict[tuple[str, str], str] = {}
+        offset = 0
+        for index, conn in enumerate(self.connections):
+            for unit_name, side in ((conn.source_unit, "source"), (conn.target_unit, "target")):
+                if unit_name not in units:
+                    raise ConfigError(f"connection {conn.label}: no unit named {unit_name!r} ({side})")
+            source, target = units[conn.source_unit], units[conn.target_unit]
+            for unit, names, causality in ((source, conn.source_vars, "output"), (target, conn.target_vars, "input")):
+                for var_name in names:
+                    var = unit.variables.get(var_name)
+                    if var is None:
+                        raise ConfigError(f"connection {conn.label}: unit {unit.name!r} has no variable {var_name!r}")
+                    if var.causality != causality:
+                        raise ConfigError(
+                            f"connection {conn.label}: {unit.name}.{var_name} has causality {var.causality!r}, "
+                            f"expected {causality!r}"
+                        )
+                    if var.type != "Real":
+                        raise ConfigError(f"connection {conn.label}: {unit.name}.{var_name} is {var.type}, not Real")
+            for var_name in conn.target_vars:
+                key = (conn.target_unit, var_name)
+                if key in seen_targets:
+                    raise ConfigError(
+                        f"connection {conn.label}: input {conn.target_unit}.{var_name} is already fed by "
+                        f"{seen_targets[key]}"
+                    )
+                seen_targets[key] = conn.label
+            n = len(conn.source_vars)
+            self.slices.append(slice(offset, offset + n))
+            offset += n
+            self.outputs[conn.source_unit].append(index)
+            self.inputs[conn.target_unit].append(index)
+        self.size = offset
+        self.feedthrough = self._feedthrough()
+        self.feedthrough_order = self._topological_order()
+
+    def _feedthrough(self) -> dict[str, bool]:
+        """Whether any connected output of a unit depends directly on a connected input of it."""
+        result = {}
+        for name, unit in self.units.items():
+            deps = unit.feedthrough()
+            connected_inputs = {v for c in self.inputs[name] for v in self.connections[c].target_vars}
+            outputs = [v for c in self.outputs[name] for v in self.connections[c].source_vars]
+            result[name] = any(deps.get(v, set()) & connected_inputs for v in outputs)
+        return result
+
+    def _topological_order(self) -> list[str]:
+        """Units in an order where a feedthrough unit comes after the feedthrough units feeding it."""
+        remaining = [name for name in self.units if self.feedthrough[name]]
+        order: list[str] = []
+        while remaining:
+            ready = [
+                name
+                for name in remaining
+                if not any(
+                    self.connections[c].source_unit in remaining and self.connections[c].source_unit != name
+                    for c in self.inputs[name]
+                )
+            ]
+            if not ready:
+                raise ConfigError(
+                    f"algebraic loop across units {', '.join(remaining)}: each has direct feedthrough from an input "
+                    "fed by another; this master does not solve algebraic loops between units"
+                )
+            order.extend(ready)
+            remaining = [name for name in remaining if name not in ready]
+        return order
+
+    def connection_by_source(self, source: str) -> int:
+        """Index of the connection whose first source variable is ``"unit.var"``."""
+        matches = [i for i, c in enumerate(self.connections) if c.source == source]
+        if len(matches) != 1:
+            raise ConfigError(
+                f"power bond {source!r}: must name exactly one connection by its first source variable "
+                f"(unit.var), found {len(matches)}"
+            )
+        return matches[0]
+
+
+@dataclass
+class CouplingState:
+    """The time loop's own coupling state; ``copy`` for rollback and checkpoints."""
+
+    current: np.ndarray  # coupling values at tₙ (flat)
+    previous: np.ndarray | None  # at tₙ₋₁; None before the first step
+    H_prev: float | None  # tₙ − tₙ₋₁ [s]
+    applied: np.ndarray  # value last set into each input before a doStep (ramp start of interpolating units)
+
+    def copy(self) -> CouplingState:
+        return CouplingState(
+            self.current.copy(),
+            None if self.previous is None else self.previous.copy(),
+            self.H_prev,
+            self.applied.copy(),
+        )
+
+
+@dataclass
+class BondRecord:
+    """What one pass saw at one power bond (see :func:`energy_residuals`); arrays over the bond's scalars."""
+
+    force_applied: tuple[np.ndarray, np.ndarray]  # force set into A at the ramp start and end
+    disp_applied: tuple[np.ndarray, np.ndarray]  # displacement set into B at the ramp start and end
+    force_seen: list[np.ndarray] = field(default_factory=list)  # B's force right after set, and after step
+
+
+@dataclass
+class PassInfo:
+    """Result of one evaluation: new coupling vector, the inputs applied, the bond records."""
+
+    y: np.ndarray
+    applied: np.ndarray
+    bonds: list[BondRecord]
+
+
+class Scheme:
+    """One evaluation of the macro-step; subclasses fix the order of stepping."""
+
+    def __init__(self, graph: CouplingGraph, config: SchemeConfig):
+        self.graph = graph
+        self.config = config
+        names = list(graph.units)
+        order = config.order or tuple(names)
+        if sorted(order) != sorted(names):
+            raise ConfigError(f"scheme.order = {list(order)!r}: must list each unit once, units are {names!r}")
+        self.order = tuple(order)
+        self.position = {name: i for i, name in enumerate(self.order)}
+        self.interpolating = {name: unit.has_variable("input_hold") for name, unit in graph.units.items()}
+        self.holds = [
+            make_hold(config.hold, self.interpolating[graph.connections[c].target_unit])
+            for c in range(len(graph.connections))
+        ]
+        self.ramps = np.array(
+            [self.holds[c].unit_mode == "interpolate" and self.holds[c].interpolating for c in range(len(self.holds))],
+            dtype=bool,
+        )
+        self.primary = self._primary_connections()
+        self.primary_index = (
+            np.concatenate([np.arange(graph.slices[c].start, graph.slices[c].stop) for c in self.primary])
+            if self.primary
+            else np.zeros(0, dtype=int)
+        )
+        self.in_ports = [graph.units[c.target_unit].port(c.target_vars) for c in graph.connections]
+        self.out_ports = [graph.units[c.source_unit].port(c.source_vars) for c in graph.connections]
+        self.bonds = [self._bond(b) for b in config.bonds]
+        self._bond_force_sources = {self.graph.connections[f].source_unit: i for i, (f, _) in enumerate(self.bonds)}
+
+    def unit_modes(self) -> dict[str, str]:
+        """``input_hold`` value per unit that has the parameter."""
+        modes = {}
+        for name, has in self.interpolating.items():
+            if has:
+                ramps = [self.ramps[c] for c in self.graph.inputs[name]]
+                modes[name] = "interpolate" if any(ramps) else "zoh"
+        return modes
+
+    def _primary_connections(self) -> list[int]:
+        return list(range(len(self.graph.connections)))
+
+    def _bond(self, bond: PowerBond) -> tuple[int, int]:
+        f = self.graph.connection_by_source(bond.force)
+        d = self.graph.connection_by_source(bond.displacement)
+        cf, cd = self.graph.connections[f], self.graph.connections[d]
+        if cf.source_unit != cd.target_unit or cf.target_unit != cd.source_unit:
+            raise ConfigError(
+                f"power bond ({bond.force}, {bond.displacement}): the force must go B → A and the displacement "
+                f"A → B, got {cf.label} and {cd.label}"
+            )
+        if len(cf.source_vars) != len(cd.source_vars):
+            raise ConfigError(f"power bond ({bond.force}, {bond.displacement}): force and displacement sizes differ")
+        return f, d
+
+    # -- pieces of a pass -------------------------------------------------------------------------------
+    def _set_inputs(self, name, t, H, latest, fresh, state: CouplingState, applied, info_bonds):
+        graph = self.graph
+        unit = graph.units[name]
+        for c in graph.inputs[name]:
+            sl = graph.slices[c]
+            port = self.in_ports[c]
+            previous = None if state.previous is None else state.previous[sl]
+            self.holds[c].value(latest[sl], fresh[c], state.current[sl], previous, H, state.H_prev, port.buffer)
+            unit.set(port)
+            applied[sl] = port.buffer
+        bond = self._bond_force_sources.get(name)
+        if bond is not None:
+            f, _ = self.bonds[bond]
+            info_bonds[bond].force_seen.append(unit.get(self.out_ports[f]).copy())
+
+    def _read_outputs(self, name, y):
+        graph = self.graph
+        unit = graph.units[name]
+        for c in graph.outputs[name]:
+            y[graph.slices[c]] = unit.get(self.out_ports[c])
+
+    def _update_feedthrough(self, y, stale_at_step: set[str], info_bonds):
+        """Re-read feedthrough outputs after setting the new inputs (see the module docstring)."""
+        graph = self.graph
+        changed: set[str] = set()
+        for name in graph.feedthrough_order:
+            sources = {graph.connections[c].source_unit for c in graph.inputs[name]}
+            if name not in stale_at_step and not (sources & changed):
+                continue
+            bond = self._bond_force_sources.get(name)
+            if bond is not None:
+                f, _ = self.bonds[bond]
+                info_bonds[bond].force_seen.append(y[graph.slices[f]].copy())  # after its step, before update
+            unit = graph.units[name]
+            for c in graph.inputs[name]:
+                unit.set(self.in_ports[c], y[graph.slices[c]])
+            self._read_outputs(name, y)
+            changed.add(name)
+        for bond, (f, _) in enumerate(self.bonds):
+            if len(info_bonds[bond].force_seen) == 1:  # no update: the value after the step is final
+                info_bonds[bond].force_seen.append(y[graph.slices[f]].copy())
+
+    def _bond_records(self, applied, state: CouplingState) -> list[BondRecord]:
+        records = []
+        for f, d in self.bonds:
+            sf, sd = self.graph.slices[f], self.graph.slices[d]
+            fa = (state.applied[sf] if self.ramps[f] else applied[sf], applied[sf])
+            da = (state.applied[sd] if self.ramps[d] else applied[sd], applied[sd])
+            records.append(BondRecord(fa, da))
+        return records
+
+    def evaluate(self, t: float, H: float, state: CouplingState, iterate: np.ndarray | None) -> PassInfo:
+        """Take every unit from t to t + H once [s]; ``iterate``: values of the primary data at t + H, or None."""
+        raise NotImplementedError
+
+
+class JacobiScheme(Scheme):
+    """All units step from the same values; outputs are read after every unit has stepped."""
+
+    def evaluate(self, t, H, state, iterate):
+        graph = self.graph
+        latest = state.current.copy()
+        fresh = np.zeros(len(graph.connections), dtype=bool)
+        if iterate is not None:
+            latest[self.primary_index] = iterate
+            fresh[self.primary] = True
+        applied = state.applied.copy()
+        info_bonds = [BondRecord((None, None), (None, None)) for _ in self.bonds]
+        for name in self.order:
+            self._set_inputs(name, t, H, latest, fresh, state, applied, info_bonds)
+        for name in self.order:
+            graph.units[name].step(t, H)
+        y = np.empty(graph.size)
+        for name in self.order:
+            self._read_outputs(name, y)
+        stale = {name for name in graph.units if any(not fresh[c] for c in graph.inputs[name])}
+        self._update_feedthrough(y, stale, info_bonds)
+        return PassInfo(y, applied, self._merge(info_bonds, applied, state))
+
+    def _merge(self, info_bonds, applied, state):
+        records = self._bond_records(applied, state)
+        for record, seen in zip(records, info_bonds, strict=True):
+            record.force_seen = seen.force_seen
+        return records
+
+
+class GaussSeidelScheme(JacobiScheme):
+    """Units step in order; each sees the new outputs of those before it (GS₁₂ of cosim_master.md §2.1)."""
+
+    def _primary_connections(self):
+        """The data fed back: connections into a unit from itself or a unit later in the order."""
+        pos = {name: i for i, name in enumerate(self.config.order or tuple(self.graph.units))}
+        return [c for c, conn in enumerate(self.graph.connections) if pos[conn.source_unit] >= pos[conn.target_unit]]
+
+    def evaluate(self, t, H, state, iterate):
+        graph = self.graph
+        y = state.current.copy()
+        fresh = np.zeros(len(graph.connections), dtype=bool)
+        if iterate is not None:
+            y[self.primary_index] = iterate
+            fresh[self.primary] = True
+        applied = state.applied.copy()
+        info_bonds = [BondRecord((None, None), (None, None)) for _ in self.bonds]
+        stale = set()
+        for name in self.order:
+            if any(not fresh[c] for c in graph.inputs[name]):
+                stale.add(name)
+            self._set_inputs(name, t, H, y, fresh, state, applied, info_bonds)
+            graph.units[name].step(t, H)
+            self._read_outputs(name, y)
+            fresh[graph.outputs[name]] = True
+        self._update_feedthrough(y, stale, info_bonds)
+        return PassInfo(y, applied, self._merge(info_bonds, applied, state))
+
+
+def make_scheme(graph: CouplingGraph, config: SchemeConfig) -> Scheme:
+    """The scheme a :class:`SchemeConfig` describes, over this graph."""
+    return (GaussSeidelScheme if config.kind == "gauss_seidel" else JacobiScheme)(graph, config)
+
+
+def energy_residuals(record: BondRecord, F_n, F_new, x_n, x_new) -> tuple[float, float]:
+    """Energy residuals [J] of the force port and the displacement port of one bond over one step.
+
+    F is the force on A conjugate to A's displacement x (power into A: F·ẋ); B sends F and receives x.
+    The exchanged work is taken as the trapezoid W = ½(Fₙ + Fₙ₊₁)·Δx; then (cosim_master.md §2.3, Sadjina
+    et al. 2017):
+
+    - force port: δE_F = ½(F_a⁰ + F_a¹)·Δx − W, with F_a the force A was given (ramp start/end; both equal for
+      a hold) — −½ΔF·Δx for ZOH of the old value;
+    - displacement port: B's energy E_B(s, x) has ∂E_B/∂x = −F, so with a the displacement B was given and F'
+      B's force at the given displacement (read after setting it, and after B's step):
+      δE_x = −½(Fₙ + F'⁰)(a⁰ − xₙ) − ½(F'⁰ + F'¹)(a¹ − a⁰) − ½(F'¹ + Fₙ₊₁)(xₙ₊₁ − a¹) + W.
+
+    δE_F + δE_x is the energy the coupling created in the step; summed over steps it equals the drift of the
+    total (stored + dissipated) energy, exactly when F is linear in x and the holds are constant (the
+    trapezoids are then exact), else to the trapezoids' accuracy.
+
+    >>> import numpy as np
+    >>> a = np.array
+    >>> r = BondRecord((a([1.0]), a([1.0])), (a([0.0]), a([0.0])), [a([1.0]), a([0.0])])  # ZOH of old values
+    >>> energy_residuals(r, a([1.0]), a([-1.0]), a([0.0]), a([0.5]))   # δE_F = −½ΔF·Δx = 0.5
+    (0.5, 0.25)
+    """
+    dx = x_new - x_n
+    W = 0.5 * float((F_n + F_new) @ dx)
+    fa0, fa1 = record.force_applied
+    dE_F = 0.5 * float((fa0 + fa1) @ dx) - W
+    a0, a1 = record.disp_applied
+    fp0, fp1 = record.force_seen[0], record.force_seen[-1]
+    dE_x = (
+        -0.5 * float((F_n + fp0) @ (a0 - x_n))
+        - 0.5 * float((fp0 + fp1) @ (a1 - a0))
+        - 0.5 * float((fp1 + F_new) @ (x_new - a1))
+        + W
+    )
+    return dE_F, dE_x

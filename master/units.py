@@ -1,0 +1,293 @@
+"""One FMI 2.0 co-simulation unit over fmpy's ``FMU2Slave``, with raw ctypes calls on cached buffers.
+
+fmpy's list API (``getReal``/``setReal``) builds a ctypes array and a Python list on every call, about
+0.2–0.3 µs per scalar (cosim_master.md §3, measured costs). A :class:`Port` instead keeps one ctypes
+value-reference array and one numpy buffer, and :meth:`Unit.get`/:meth:`Unit.set` call ``fmi2GetReal`` /
+``fmi2SetReal`` straight on them: the cost is the FMU's own plus ~1 µs per call.
+
+Every status is checked in one place (:meth:`Unit._check`): fmi2Discard from ``fmi2DoStep`` becomes
+:class:`~rebcosim.master.errors.StepRejected`, any other failure a :class:`~rebcosim.master.errors.UnitError`
+naming the unit and the function.
+
+FMU states: :meth:`Unit.get_state` always asks the FMU for a *fresh* state (``fmi2GetFMUstate`` with a null
+handle) and :meth:`Unit.free_state` frees it. A reused handle leaks in pythonfmu (+466 MB over 20 000 reuses,
+cosim_master.md §3 pitfall 2), so the master never passes an existing handle back to ``fmi2GetFMUstate``.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import re
+import shutil
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from fmpy import extract, read_model_description
+from fmpy.fmi2 import FMU2Slave, fmi2FMUstate
+
+from .errors import FMI2_DISCARD, FMI2_WARNING, ConfigError, StepRejected, UnitError
+
+_C_DOUBLE_P = ctypes.POINTER(ctypes.c_double)
+_STRUCTURED = re.compile(r"^(?P<base>.+)\[(?P<index>\d+)\]$")
+
+
+@dataclass
+class Port:
+    """A vector of real variables of one unit, moved with one FMI call.
+
+    ``names`` are the variable names, ``vrs`` the ctypes value-reference array, ``buffer`` the numpy array
+    (float64, C-contiguous) that :meth:`Unit.get` fills and :meth:`Unit.set` sends.
+    """
+
+    names: tuple[str, ...]
+    vrs: ctypes.Array
+    buffer: np.ndarray
+    pointer: object = field(repr=False)
+
+    @property
+    def size(self) -> int:
+        return len(self.names)
+
+
+def group_structured(names: list[str]) -> dict[str, list[str]]:
+    """Group structured names ``F[1] … F[N]`` under their base name, in index order; scalars stay alone.
+
+    >>> group_structured(["x", "F[2]", "F[1]", "E"])
+    {'x': ['x'], 'F': ['F[1]', 'F[2]'], 'E': ['E']}
+    """
+    groups: dict[str, list[tuple[int, str]]] = {}
+    for name in names:
+        match = _STRUCTURED.match(name)
+        key, index = (match["base"], int(match["index"])) if match else (name, 0)
+        groups.setdefault(key, []).append((index, name))
+    return {key: [n for _, n in sorted(items)] for key, items in groups.items()}
+
+
+class Unit:
+    """One FMU instance.
+
+    Parameters
+    ----------
+    name : str — instance name, used in every error message.
+    fmu_path : str | Path — the .fmu file (FMI 2.0, co-simulation).
+    parameters : dict — start values to set before initialisation, by variable name (float, int, bool, str).
+    """
+
+    def __init__(self, name: str, fmu_path: str | Path, parameters: dict | None = None):
+        self.name = name
+        self.fmu_path = Path(fmu_path)
+        if not self.fmu_path.is_file():
+            raise ConfigError(f"unit {name!r}: FMU file {str(self.fmu_path)!r} does not exist")
+        self.model_description = read_model_description(str(self.fmu_path))
+        if self.model_description.fmiVersion != "2.0" or self.model_description.coSimulation is None:
+            raise ConfigError(f"unit {name!r}: {self.fmu_path.name} is not an FMI 2.0 co-simulation FMU")
+        self.variables = {v.name: v for v in self.model_description.modelVariables}
+        self.parameters = dict(parameters or {})
+        for key in self.parameters:
+            if key not in self.variables:
+                raise ConfigError(f"unit {name!r}: parameter {key!r} is not a variable of {self.fmu_path.name}")
+        self.elapsed = 0.0  # wall time spent inside this unit's FMI calls [s]
+        self._unzip_dir: str | None = None
+        self._fmu: FMU2Slave | None = None
+        self._c = None
+
+    # -- description ------------------------------------------------------------------------------------
+    @property
+    def capabilities(self):
+        """fmpy's CoSimulation element (``canGetAndSetFMUstate``, ``canSerializeFMUstate`` …)."""
+        return self.model_description.coSimulation
+
+    def has_variable(self, name: str) -> bool:
+        return name in self.variables
+
+    def names_by_causality(self, causality: str) -> list[str]:
+        """Names of the real variables with this causality ("input", "output", "parameter" …)."""
+        return [v.name for v in self.model_description.modelVariables if v.causality == causality and v.type == "Real"]
+
+    def feedthrough(self) -> dict[str, set[str]]:
+        """For each output: the names of the inputs it depends on directly (FMI 2.0 ModelStructure).
+
+        An output without a ``dependencies`` attribute depends on every input (FMI 2.0 spec §2.2.8).
+        """
+        inputs = {v.name for v in self.model_description.modelVariables if v.causality == "input"}
+        result = {}
+        for unknown in self.model_description.outputs:
+            deps = unknown.dependencies
+            if deps is None:  # absent attribute (fmpy reads "" as an empty list)
+                result[unknown.variable.name] = set(inputs)
+            else:
+                result[unknown.variable.name] = {d.name for d in deps if d.name in inputs}
+        return result
+
+    def port(self, names: list[str] | tuple[str, ...]) -> Port:
+        """A :class:`Port` over these real variables (in this order)."""
+        names = tuple(names)
+        refs = []
+        for var_name in names:
+            var = self.variables.get(var_name)
+            if var is None:
+                raise ConfigError(f"unit {self.name!r} has no variable {var_name!r}")
+            if var.type != "Real":
+                raise ConfigError(f"unit {self.name!r}: variable {var_name!r} is {var.type}, a port needs Real")
+            refs.append(var.valueReference)
+        buffer = np.zeros(len(names))
+        vrs = (ctypes.c_uint * len(names))(*refs)
+        return Port(names, vrs, buffer, buffer.ctypes.data_as(_C_DOUBLE_P))
+
+    # -- life cycle -------------------------------------------------------------------------------------
+    def instantiate(self, t0: float, t_stop: float | None = None, exit_initialization: bool = True) -> None:
+        """Instantiate, set the parameters, ``fmi2SetupExperiment(t0, t_stop)`` and enter initialisation.
+
+        With ``exit_initialization=False`` the unit stays in initialisation mode, so the master can set
+        initial inputs first; call :meth:`exit_initialization` then.
+        """
+        md = self.model_description
+        self._unzip_dir = extract(str(self.fmu_path))
+        self._fmu = FMU2Slave(
+            guid=md.guid,
+            unzipDirectory=self._unzip_dir,
+            modelIdentifier=md.coSimulation.modelIdentifier,
+            instanceName=self.name,
+        )
+        self._wrap(self._fmu.instantiate, "fmi2Instantiate")
+        self._c = self._fmu.component
+        fn = self._fmu._functions
+        self._get_real = fn["fmi2GetReal"]
+        self._set_real = fn["fmi2SetReal"]
+        self._do_step = fn["fmi2DoStep"]
+        for key, value in self.parameters.items():
+            self.set_value(key, value)
+        self._wrap(lambda: self._fmu.setupExperiment(startTime=t0, stopTime=t_stop), "fmi2SetupExperiment")
+        self._wrap(self._fmu.enterInitializationMode, "fmi2EnterInitializationMode")
+        if exit_initialization:
+            self.exit_initialization()
+
+    def exit_initialization(self) -> None:
+        self._wrap(self._fmu.exitInitializationMode, "fmi2ExitInitializationMode")
+
+    def set_value(self, name: str, value) -> None:
+        """Set one variable of any type by name (parameters, start values); not for the time loop."""
+        var = self.variables.get(name)
+        if var is None:
+            raise ConfigError(f"unit {self.name!r} has no variable {name!r}")
+        setter = {
+            "Real": self._fmu.setReal,
+            "Integer": self._fmu.setInteger,
+            "Enumeration": self._fmu.setInteger,
+            "Boolean": self._fmu.setBoolean,
+            "String": self._fmu.setString,
+        }[var.type]
+        cast = {"Real": float, "Integer": int, "Enumeration": int, "Boolean": bool, "String": str}[var.type]
+        try:
+            value = cast(value)
+        except (TypeError, ValueError) as exc:
+            raise ConfigError(f"unit {self.name!r}: {name} = {value!r} is not a {var.type}") from exc
+        self._wrap(lambda: setter([var.valueReference], [value]), f"fmi2Set{var.type}({name})")
+
+    def get_value(self, name: str):
+        """Read one variable of any type by name (slow path, for tests and set-up)."""
+        var = self.variables[name]
+        getter = {
+            "Real": self._fmu.getReal,
+            "Integer": self._fmu.getInteger,
+            "Enumeration": self._fmu.getInteger,
+            "Boolean": self._fmu.getBoolean,
+            "String": self._fmu.getString,
+        }[var.type]
+        return self._wrap(lambda: getter([var.valueReference])[0], f"fmi2Get{var.type}({name})")
+
+    def terminate(self) -> None:
+        """``fmi2Terminate`` and ``fmi2FreeInstance``; removes the extracted FMU."""
+        if self._fmu is not None:
+            try:
+                self._wrap(self._fmu.terminate, "fmi2Terminate")
+            finally:
+                self._fmu.freeInstance()
+                self._fmu = None
+                self._c = None
+        if self._unzip_dir is not None:
+            shutil.rmtree(self._unzip_dir, ignore_errors=True)
+            self._unzip_dir = None
+
+    # -- the time loop ----------------------------------------------------------------------------------
+    def get(self, port: Port) -> np.ndarray:
+        """Read the port into ``port.buffer`` and return that buffer (overwritten by the next call)."""
+        t = time.perf_counter()
+        status = self._get_real(self._c, port.vrs, port.size, port.pointer)
+        self.elapsed += time.perf_counter() - t
+        if status > FMI2_WARNING:
+            raise UnitError(self.name, "fmi2GetReal", status, f"port {port.names[0]}…")
+        return port.buffer
+
+    def set(self, port: Port, values: np.ndarray | None = None) -> None:
+        """Send ``values`` (or the port's buffer as it is, when None) to the port's variables."""
+        if values is not None and values is not port.buffer:
+            port.buffer[...] = values
+        t = time.perf_counter()
+        status = self._set_real(self._c, port.vrs, port.size, port.pointer)
+        self.elapsed += time.perf_counter() - t
+        if status > FMI2_WARNING:
+            raise UnitError(self.name, "fmi2SetReal", status, f"port {port.names[0]}…")
+
+    def step(self, t: float, H: float) -> None:
+        """``fmi2DoStep(t, H)``; fmi2Discard raises StepRejected, other failures UnitError."""
+        start = time.perf_counter()
+        status = self._do_step(self._c, ctypes.c_double(t), ctypes.c_double(H), 0)
+        self.elapsed += time.perf_counter() - start
+        if status > FMI2_WARNING:
+            if status == FMI2_DISCARD:
+                raise StepRejected(self.name, t, H)
+            raise UnitError(self.name, "fmi2DoStep", status, f"at t = {t!r} s, H = {H!r} s")
+
+    # -- FMU states -------------------------------------------------------------------------------------
+    def _require(self, flag: str) -> None:
+        if not getattr(self.capabilities, flag):
+            raise ConfigError(f"unit {self.name!r}: the FMU does not declare {flag}; rollback/checkpoints need it")
+
+    def get_state(self) -> fmi2FMUstate:
+        """A fresh FMU state (never an existing handle: pythonfmu leaks on reuse, cosim_master.md §3)."""
+        start = time.perf_counter()
+        state = fmi2FMUstate()
+        status = self._fmu._functions["fmi2GetFMUstate"](self._c, ctypes.byref(state))
+        self.elapsed += time.perf_counter() - start
+        if status > FMI2_WARNING:
+            self._require("canGetAndSetFMUstate")
+            raise UnitError(self.name, "fmi2GetFMUstate", status)
+        return state
+
+    def set_state(self, state: fmi2FMUstate) -> None:
+        start = time.perf_counter()
+        status = self._fmu._functions["fmi2SetFMUstate"](self._c, state)
+        self.elapsed += time.perf_counter() - start
+        if status > FMI2_WARNING:
+            raise UnitError(self.name, "fmi2SetFMUstate", status)
+
+    def free_state(self, state: fmi2FMUstate) -> None:
+        start = time.perf_counter()
+        status = self._fmu._functions["fmi2FreeFMUstate"](self._c, ctypes.byref(state))
+        self.elapsed += time.perf_counter() - start
+        if status > FMI2_WARNING:
+            raise UnitError(self.name, "fmi2FreeFMUstate", status)
+
+    def serialize_state(self, state: fmi2FMUstate) -> bytes:
+        self._require("canSerializeFMUstate")
+        return self._wrap(lambda: self._fmu.serializeFMUstate(state), "fmi2SerializeFMUstate")
+
+    def deserialize_state(self, data: bytes) -> fmi2FMUstate:
+        self._require("canSerializeFMUstate")
+        return self._wrap(lambda: self._fmu.deSerializeFMUstate(data), "fmi2DeSerializeFMUstate")
+
+    # -- helpers ----------------------------------------------------------------------------------------
+    def _wrap(self, call, function: str):
+        """Run an fmpy call and turn its FMICallException into a UnitError naming this unit."""
+        from fmpy.fmi1 import FMICallException
+
+        try:
+            return call()
+        except FMICallException as exc:
+            raise UnitError(self.name, function, exc.status) from exc
+
+    def __repr__(self) -> str:
+        return f"Unit({self.name!r}, {self.fmu_path.name!r})"
