@@ -1,0 +1,396 @@
+"""Vector ports and the FMI plumbing shared by the two pythonfmu slaves (DESIGN.md §6).
+
+This module is bundled into each FMU under the FMU's own package name, so it imports nothing from
+``rebcosim`` (relative imports and third-party packages only).
+
+What it fixes in pythonfmu 0.7 (research/cosim_master.md §3):
+
+- **Vectors.** A port of N reals is registered as N scalars with structured names ``F[1]`` … ``F[N]``
+  (1-based), contiguous value references and explicit getters/setters (pythonfmu's default getter does
+  ``getattr(self, "F[1]")``, which fails).
+- **Speed.** Every Real variable lives in one float64 array indexed by its value reference; ``get_real``
+  and ``set_real`` are one fancy-indexing operation (the C++ side needs a ``list`` back).
+- **Feedthrough.** Outputs that depend on inputs are computed lazily: setting any real marks the slave
+  dirty and the next ``get_real`` calls :meth:`VectorSlave.refresh_outputs` first, so a master that sets θ
+  and then reads F sees F(θ) of this instant, not of the last step.
+- **State.** :meth:`VectorSlave._get_fmu_state` returns copies of the whole internal state (the store and
+  the model's arrays); serialisation is npz (no pickle, no JSON: JSON cannot hold arrays).
+- **Errors.** pythonfmu turns any Python exception into fmi2Fatal and then drops its references to the
+  instance twice (once in the error path, once in ``fmi2FreeInstance``). :meth:`VectorSlave.fail` logs the
+  message with status error first and keeps the instance, its class and its log queue referenced, so that a
+  host which frees the instance afterwards does not crash.
+"""
+
+from __future__ import annotations
+
+import io
+from dataclasses import dataclass
+
+import numpy as np
+from pythonfmu import Boolean, Fmi2Causality, Fmi2Initial, Fmi2Slave, Fmi2Variability, Integer, Real, String
+from pythonfmu.enums import Fmi2Status
+
+#: Objects pythonfmu will release once too often after an exception (see module docstring); held forever.
+_KEEP_ALIVE: list = []
+
+STATE_FORMAT = 1  # version of the serialised-state layout written by :func:`state_to_bytes`
+
+
+@dataclass(frozen=True)
+class Parameter:
+    """One FMU parameter: its FMI type, default, SI unit and meaning.
+
+    name : str — FMI variable name
+    kind : str — "real", "integer", "boolean" or "string"
+    default : float | int | bool | str — start value written to modelDescription.xml
+    unit : str — SI unit, repeated in the description ("-" when dimensionless)
+    description : str — what it sets
+    choices : tuple[str, ...] — allowed values of a string parameter (empty: any)
+    domain : str — "any", "positive" or "nonnegative": range of a real or integer parameter (reals must be finite)
+    """
+
+    name: str
+    kind: str
+    default: float | int | bool | str
+    unit: str
+    description: str
+    choices: tuple[str, ...] = ()
+    domain: str = "any"
+
+    def coerce(self, value):
+        """Convert ``value`` to this parameter's Python type; ``ValueError`` naming the parameter if it can't."""
+        try:
+            if self.kind == "real":
+                out = float(value)
+            elif self.kind == "integer":
+                out = int(value)
+                if out != float(value):
+                    raise ValueError
+            elif self.kind == "boolean":
+                if isinstance(value, str):
+                    if value.lower() not in ("true", "false", "1", "0"):
+                        raise ValueError
+                    out = value.lower() in ("true", "1")
+                else:
+                    out = bool(value)
+            else:
+                out = str(value)
+        except (TypeError, ValueError):
+            raise ValueError(f"parameter {self.name} = {value!r}: expected a {self.kind} value [{self.unit}]") from None
+        if self.choices and out not in self.choices:
+            raise ValueError(f"parameter {self.name} = {out!r}: must be one of {', '.join(self.choices)}")
+        if self.kind in ("real", "integer"):
+            if not np.isfinite(out):
+                raise ValueError(f"parameter {self.name} = {out!r}: must be finite [{self.unit}]")
+            if self.domain == "positive" and not out > 0:
+                raise ValueError(f"parameter {self.name} = {out!r}: must be > 0 [{self.unit}]")
+            if self.domain == "nonnegative" and not out >= 0:
+                raise ValueError(f"parameter {self.name} = {out!r}: must be ≥ 0 [{self.unit}]")
+        return out
+
+
+@dataclass(frozen=True)
+class Port:
+    """A block of contiguous value references in the real store: ``vr0 … vr0 + size − 1``."""
+
+    name: str
+    vr0: int
+    size: int
+
+    @property
+    def vrs(self) -> range:
+        """Value references of the port's elements, in element order."""
+        return range(self.vr0, self.vr0 + self.size)
+
+    def variable_names(self) -> list[str]:
+        """FMI names of the elements: ``name[1]`` … ``name[size]`` (or ``name`` for a scalar port)."""
+        if self.size == 1 and "[" not in self.name:
+            return [self.name]
+        return [f"{self.name}[{k}]" for k in range(1, self.size + 1)]
+
+
+class VectorSlave(Fmi2Slave):
+    """pythonfmu slave whose reals live in one array indexed by value reference.
+
+    Subclasses register their variables in ``__init__`` with :meth:`add_vector`, :meth:`add_scalar` and
+    :meth:`add_parameter`, then implement ``do_step`` and :meth:`refresh_outputs`. ``self.real`` is the
+    store; ``self.view(name)`` is the ndarray view of one port.
+    """
+
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        self.real = np.zeros(0)
+        self.ports: dict[str, Port] = {}
+        self.causality: dict[str, Fmi2Causality] = {}
+        self.parameters: dict[str, Parameter] = {}
+        self.other: dict[str, int | bool | str] = {}  # integer, boolean and string parameters by name
+        self.dirty = False  # an input changed since the lazy outputs were computed
+        self.failed = False
+
+    # ---------------------------------------------------------------- registration
+    def _grow(self, size: int) -> int:
+        vr0 = len(self.vars)
+        need = vr0 + size
+        if self.real.size < need:
+            grown = np.zeros(max(need, 2 * self.real.size))
+            grown[: self.real.size] = self.real
+            self.real = grown
+        return vr0
+
+    def add_vector(
+        self,
+        name: str,
+        size: int,
+        causality: Fmi2Causality,
+        description: str,
+        start: float = 0.0,
+        initial: Fmi2Initial | None = None,
+        variability: Fmi2Variability | None = None,
+    ) -> Port:
+        """Register ``name[1]`` … ``name[size]`` as Real variables with contiguous value references."""
+        return self._add_block(name, size, causality, description, start, initial, variability, structured=True)
+
+    def add_scalar(
+        self,
+        name: str,
+        causality: Fmi2Causality,
+        description: str,
+        start: float = 0.0,
+        initial: Fmi2Initial | None = None,
+        variability: Fmi2Variability | None = None,
+    ) -> Port:
+        """Register one Real variable ``name``."""
+        return self._add_block(name, 1, causality, description, start, initial, variability, structured=False)
+
+    def _add_block(self, name, size, causality, description, start, initial, variability, structured):
+        vr0 = self._grow(size)
+        port = Port(name, vr0, size)
+        names = [f"{name}[{k}]" for k in range(1, size + 1)] if structured else [name]
+        for offset, var_name in enumerate(names):
+            vr = vr0 + offset
+            self.real[vr] = start
+            var = Real(
+                var_name,
+                causality=causality,
+                description=description,
+                initial=initial,
+                variability=variability,
+                getter=(lambda vr=vr: float(self.real[vr])),
+                setter=(lambda value, vr=vr: self._set_one(vr, value)),
+            )
+            self.register_variable(var, nested=False)
+            assert var.value_reference == vr, "value references must follow the store"
+        self.ports[name] = port
+        self.causality[name] = causality
+        return port
+
+    def _set_one(self, vr, value):
+        self.real[vr] = value
+        self.dirty = True
+
+    def add_parameter(self, spec: Parameter) -> None:
+        """Register a parameter (fixed variability) whose start value is ``spec.default``."""
+        self.parameters[spec.name] = spec
+        description = f"{spec.description} [{spec.unit}]"
+        if spec.choices:
+            description += f" (one of: {', '.join(spec.choices)})"
+        common = dict(causality=Fmi2Causality.parameter, variability=Fmi2Variability.fixed, description=description)
+        if spec.kind == "real":
+            self._add_block(spec.name, 1, start=float(spec.default), initial=None, structured=False, **common)
+            return
+        cls = {"integer": Integer, "boolean": Boolean, "string": String}[spec.kind]
+        self._grow(1)
+        self.real[len(self.vars)] = np.nan  # a non-real slot of the store
+        self.other[spec.name] = spec.default
+        var = cls(
+            spec.name,
+            getter=(lambda name=spec.name: self.other[name]),
+            setter=(lambda value, name=spec.name: self.other.__setitem__(name, value)),
+            **common,
+        )
+        self.register_variable(var, nested=False)
+
+    # ---------------------------------------------------------------- access
+    def view(self, name: str) -> np.ndarray:
+        """The ndarray view of port ``name`` (writes go to the store)."""
+        port = self.ports[name]
+        return self.real[port.vr0 : port.vr0 + port.size]
+
+    def parameter_values(self) -> dict:
+        """Current values of all parameters, coerced to their Python types (``ValueError`` names a bad one)."""
+        values = {}
+        for name, spec in self.parameters.items():
+            raw = self.real[self.ports[name].vr0] if spec.kind == "real" else self.other[name]
+            values[name] = spec.coerce(raw)
+        return values
+
+    def port_names(self, causality: Fmi2Causality) -> list[str]:
+        """Names of the ports of one causality, in registration order."""
+        return [name for name, c in self.causality.items() if c == causality]
+
+    def refresh_outputs(self) -> None:
+        """Recompute the outputs that depend on the current inputs (feedthrough). Override."""
+
+    def get_real(self, vrs):
+        try:
+            if self.dirty:
+                self.refresh_outputs()
+                self.dirty = False
+            return self.real[vrs].tolist()
+        except Exception as exc:
+            self.fail(exc, "fmi2GetReal")
+            raise
+
+    def set_real(self, vrs, values):
+        try:
+            self.real[vrs] = values
+            self.dirty = True
+        except Exception as exc:
+            self.fail(exc, "fmi2SetReal")
+            raise
+
+    def get_integer(self, vrs):
+        return [int(self.vars[vr].getter()) for vr in vrs]
+
+    def get_boolean(self, vrs):
+        return [bool(self.vars[vr].getter()) for vr in vrs]
+
+    def get_string(self, vrs):
+        return [str(self.vars[vr].getter()) for vr in vrs]
+
+    def set_integer(self, vrs, values):
+        for vr, value in zip(vrs, values, strict=False):
+            self.vars[vr].setter(int(value))
+
+    def set_boolean(self, vrs, values):
+        for vr, value in zip(vrs, values, strict=False):
+            self.vars[vr].setter(bool(value))
+
+    def set_string(self, vrs, values):
+        for vr, value in zip(vrs, values, strict=False):
+            self.vars[vr].setter(str(value))
+
+    # ---------------------------------------------------------------- errors
+    def fail(self, exc: BaseException, where: str) -> None:
+        """Log ``exc`` with status error and keep this instance alive through pythonfmu's error path.
+
+        The caller re-raises; pythonfmu then returns fmi2Fatal from the FMI function ``where``.
+        """
+        self.failed = True
+        self.log(f"{where}: {exc}", Fmi2Status.error)
+        _KEEP_ALIVE.extend([self, self, self.log_queue, self.log_queue, type(self), type(self)])
+
+    def discard(self, message: str) -> bool:
+        """Log ``message`` with status discard; ``do_step`` returns the result (False → fmi2Discard)."""
+        self.log(message, Fmi2Status.discard)
+        return False
+
+    # ---------------------------------------------------------------- state
+    def capture_state(self) -> dict:
+        """Copies of the slave's own state beyond the store. Override (``dict[str, ndarray | scalar]``)."""
+        return {}
+
+    def restore_state(self, state: dict) -> None:
+        """Inverse of :meth:`capture_state` (receives copies). Override."""
+
+    def _get_fmu_state(self):
+        try:
+            return {
+                "format": STATE_FORMAT,
+                "real": self.real.copy(),
+                "other": dict(self.other),
+                "slave": self.capture_state(),
+            }
+        except Exception as exc:
+            self.fail(exc, "fmi2GetFMUstate")
+            raise
+
+    def _set_fmu_state(self, state):
+        try:
+            if int(state.get("format", -1)) != STATE_FORMAT:
+                raise ValueError(f"FMU state format {state.get('format')!r}, this FMU reads {STATE_FORMAT}")
+            if state["real"].shape != self.real.shape:
+                raise ValueError(
+                    f"FMU state holds {state['real'].size} reals, this FMU has {self.real.size}: another build"
+                )
+            self.real[:] = state["real"]
+            self.other.update(state["other"])
+            self.restore_state(_deep_copy(state["slave"]))
+            self.dirty = True
+        except Exception as exc:
+            self.fail(exc, "fmi2SetFMUstate")
+            raise
+
+    @staticmethod
+    def _fmu_state_to_bytes(state) -> bytes:
+        return state_to_bytes(state)
+
+    @staticmethod
+    def _fmu_state_from_bytes(data) -> dict:
+        return state_from_bytes(data)
+
+
+def _deep_copy(tree):
+    if isinstance(tree, dict):
+        return {key: _deep_copy(value) for key, value in tree.items()}
+    if isinstance(tree, np.ndarray):
+        return tree.copy()
+    return tree
+
+
+def _flatten(tree, prefix: str, out: dict) -> None:
+    for key, value in tree.items():
+        if "/" in str(key):
+            raise ValueError(f"state key {key!r} must not contain '/'")
+        path = f"{prefix}/{key}" if prefix else str(key)
+        if isinstance(value, dict):
+            out[path + "/"] = np.zeros(0)  # marks a (possibly empty) sub-dict
+            _flatten(value, path, out)
+        elif value is None:
+            out[path + "!none"] = np.zeros(0)
+        else:
+            array = np.asarray(value)
+            if array.dtype == object:
+                raise TypeError(f"state entry {path!r} of type {type(value).__name__} is not an array or scalar")
+            out[path + ("" if isinstance(value, np.ndarray) else "!scalar")] = array
+
+
+def state_to_bytes(state: dict) -> bytes:
+    """Serialise a state tree (dicts of ndarrays, numbers, strings, booleans, None) as npz bytes.
+
+    >>> s = {"t": 1.5, "x": np.arange(3.0), "sub": {"name": "zoh", "none": None}}
+    >>> r = state_from_bytes(state_to_bytes(s))
+    >>> r["t"], r["x"].tolist(), r["sub"]
+    (1.5, [0.0, 1.0, 2.0], {'name': 'zoh', 'none': None})
+    """
+    flat: dict[str, np.ndarray] = {}
+    _flatten(state, "", flat)
+    buffer = io.BytesIO()
+    np.savez(buffer, **flat)
+    return buffer.getvalue()
+
+
+def state_from_bytes(data: bytes) -> dict:
+    """Inverse of :func:`state_to_bytes` (``allow_pickle=False``: the bytes cannot run code)."""
+    tree: dict = {}
+    with np.load(io.BytesIO(bytes(data)), allow_pickle=False) as archive:
+        for path in archive.files:
+            value = archive[path]
+            if path.endswith("/"):
+                parts, leaf = path[:-1].split("/"), None
+            else:
+                parts = path.split("/")
+                leaf = parts[-1]
+                parts = parts[:-1]
+            node = tree
+            for part in parts:
+                node = node.setdefault(part, {})
+            if leaf is None:
+                continue
+            if leaf.endswith("!none"):
+                node[leaf[: -len("!none")]] = None
+            elif leaf.endswith("!scalar"):
+                node[leaf[: -len("!scalar")]] = value.item()
+            else:
+                node[leaf] = value
+    return tree
