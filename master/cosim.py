@@ -339,9 +339,10 @@ class CoSimulation:
 
     def _energy(self, info: PassInfo, state: CouplingState) -> dict[str, float]:
         result = {}
-        for bond_config, (f, d), record in zip(self.scheme_config.bonds, self.scheme.bonds, info.bonds, strict=True):
-            sf, sd = self.graph.slices[f], self.graph.slices[d]
-            dE_F, dE_x = energy_residuals(record, state.current[sf], info.y[sf], state.current[sd], info.y[sd])
+        for bond_config, (_, fi, _, di), record in zip(
+            self.scheme_config.bonds, self.scheme.bonds, info.bonds, strict=True
+        ):
+            dE_F, dE_x = energy_residuals(record, state.current[fi], info.y[fi], state.current[di], info.y[di])
             result[f"{bond_config.force}|F"] = dE_F
             result[f"{bond_config.force}|x"] = dE_x
         return result

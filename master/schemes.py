@@ -30,7 +30,7 @@ import numpy as np
 from .config import Connection, PowerBond, SchemeConfig
 from .errors import ConfigError
 from .holds import make_hold
-from .units import Unit
+from .units import _STRUCTURED, Unit
 
 
 class CouplingGraph:
@@ -110,15 +110,26 @@ class CouplingGraph:
             remaining = [name for name in remaining if name not in ready]
         return order
 
-    def connection_by_source(self, source: str) -> int:
-        """Index of the connection whose first source variable is ``"unit.var"``."""
-        matches = [i for i, c in enumerate(self.connections) if c.source == source]
-        if len(matches) != 1:
+    def source_indices(self, source: str) -> tuple[int, np.ndarray]:
+        """(connection, flat indices) of the source variable ``"unit.var"`` — or of all of ``unit.base[k]``.
+
+        All the scalars must lie in one connection (a power bond's port)."""
+        unit, _, var = source.partition(".")
+        hits = []
+        for c, conn in enumerate(self.connections):
+            if conn.source_unit != unit:
+                continue
+            for j, name in enumerate(conn.source_vars):
+                match = _STRUCTURED.match(name)
+                if name == var or (match and match["base"] == var):
+                    hits.append((c, self.slices[c].start + j))
+        connections = {c for c, _ in hits}
+        if len(connections) != 1:
             raise ConfigError(
-                f"power bond {source!r}: must name exactly one connection by its first source variable "
-                f"(unit.var), found {len(matches)}"
+                f"power bond port {source!r}: must name output(s) of exactly one connection (unit.var or unit.base "
+                f"of a vector), found {len(connections)} connection(s)"
             )
-        return matches[0]
+        return hits[0][0], np.array([i for _, i in hits])
 
 
 @dataclass
@@ -187,7 +198,7 @@ class Scheme:
         self.in_ports = [graph.units[c.target_unit].port(c.target_vars) for c in graph.connections]
         self.out_ports = [graph.units[c.source_unit].port(c.source_vars) for c in graph.connections]
         self.bonds = [self._bond(b) for b in config.bonds]
-        self._bond_force_sources = {self.graph.connections[f].source_unit: i for i, (f, _) in enumerate(self.bonds)}
+        self._bond_force_sources = {self.graph.connections[b[0]].source_unit: i for i, b in enumerate(self.bonds)}
 
     def unit_modes(self) -> dict[str, str]:
         """``input_hold`` value per unit that has the parameter."""
@@ -201,18 +212,20 @@ class Scheme:
     def _primary_connections(self) -> list[int]:
         return list(range(len(self.graph.connections)))
 
-    def _bond(self, bond: PowerBond) -> tuple[int, int]:
-        f = self.graph.connection_by_source(bond.force)
-        d = self.graph.connection_by_source(bond.displacement)
+    def _bond(self, bond: PowerBond) -> tuple[int, np.ndarray, int, np.ndarray]:
+        f, fi = self.graph.source_indices(bond.force)
+        d, di = self.graph.source_indices(bond.displacement)
         cf, cd = self.graph.connections[f], self.graph.connections[d]
         if cf.source_unit != cd.target_unit or cf.target_unit != cd.source_unit:
             raise ConfigError(
                 f"power bond ({bond.force}, {bond.displacement}): the force must go B → A and the displacement "
                 f"A → B, got {cf.label} and {cd.label}"
             )
-        if len(cf.source_vars) != len(cd.source_vars):
-            raise ConfigError(f"power bond ({bond.force}, {bond.displacement}): force and displacement sizes differ")
-        return f, d
+        if fi.size != di.size:
+            raise ConfigError(
+                f"power bond ({bond.force}, {bond.displacement}): {fi.size} force but {di.size} displacement scalars"
+            )
+        return f, fi, d, di
 
     # -- pieces of a pass -------------------------------------------------------------------------------
     def _set_inputs(self, name, t, H, latest, fresh, state: CouplingState, applied, info_bonds):
@@ -227,8 +240,9 @@ class Scheme:
             applied[sl] = port.buffer
         bond = self._bond_force_sources.get(name)
         if bond is not None:
-            f, _ = self.bonds[bond]
-            info_bonds[bond].force_seen.append(unit.get(self.out_ports[f]).copy())
+            f, fi = self.bonds[bond][:2]
+            local = fi - graph.slices[f].start
+            info_bonds[bond].force_seen.append(unit.get(self.out_ports[f])[local].copy())
 
     def _read_outputs(self, name, y):
         graph = self.graph
@@ -246,23 +260,21 @@ class Scheme:
                 continue
             bond = self._bond_force_sources.get(name)
             if bond is not None:
-                f, _ = self.bonds[bond]
-                info_bonds[bond].force_seen.append(y[graph.slices[f]].copy())  # after its step, before update
+                info_bonds[bond].force_seen.append(y[self.bonds[bond][1]])  # after its step, before the update
             unit = graph.units[name]
             for c in graph.inputs[name]:
                 unit.set(self.in_ports[c], y[graph.slices[c]])
             self._read_outputs(name, y)
             changed.add(name)
-        for bond, (f, _) in enumerate(self.bonds):
+        for bond, (_, fi, _, _) in enumerate(self.bonds):
             if len(info_bonds[bond].force_seen) == 1:  # no update: the value after the step is final
-                info_bonds[bond].force_seen.append(y[graph.slices[f]].copy())
+                info_bonds[bond].force_seen.append(y[fi])
 
     def _bond_records(self, applied, state: CouplingState) -> list[BondRecord]:
         records = []
-        for f, d in self.bonds:
-            sf, sd = self.graph.slices[f], self.graph.slices[d]
-            fa = (state.applied[sf] if self.ramps[f] else applied[sf], applied[sf])
-            da = (state.applied[sd] if self.ramps[d] else applied[sd], applied[sd])
+        for f, fi, d, di in self.bonds:
+            fa = (state.applied[fi] if self.ramps[f] else applied[fi], applied[fi])
+            da = (state.applied[di] if self.ramps[d] else applied[di], applied[di])
             records.append(BondRecord(fa, da))
         return records
 

@@ -1,0 +1,103 @@
+"""Test units of the master: linear pythonfmu FMUs with exact stepping, and the analytic references.
+
+- :func:`build_test_fmu` — builds (or takes from the on-disk cache) one of the kinds of
+  :mod:`~rebcosim.master.testing.linear_slave`: ``"mass"``, ``"coupled"`` (the two units of the two-mass
+  oscillator, cosim_master.md §2.1) and ``"algebraic"`` (the 1-DOF algebraic force, §2.2 (c)).
+- :mod:`~rebcosim.master.testing.analytic` — amplification matrices and the formulas of §2.2.
+
+The build runs pythonfmu's ``FmuBuilder`` (the equivalent of ``pythonfmu build -f script.py --handle-state
+--serialize-state``) on a copy of the template with the kind, the default parameters and a class name filled
+in, then writes the ModelStructure pythonfmu leaves out (cosim_master.md §3): ``dependencies=""`` on state
+outputs, the real dependencies of feedthrough outputs, and ``<InitialUnknowns>``. The FMU is cached under a
+hash of the template, the kind, the parameters and the pythonfmu version.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import re
+import shutil
+import tempfile
+import zipfile
+from pathlib import Path
+from xml.etree import ElementTree
+
+from ..errors import ConfigError
+
+TEMPLATE = Path(__file__).resolve().parent / "linear_slave.py"
+KINDS = ("mass", "coupled", "algebraic")
+_BUILD_VERSION = "1"  # bump when the post-processing changes
+
+
+def _spec(kind: str) -> dict:
+    from . import linear_slave
+
+    return {**linear_slave.SPECS[kind], "params": {**linear_slave.SPECS[kind]["params"], **linear_slave.COMMON}}
+
+
+def build_test_fmu(name: str, out_dir: str | Path, **params: float) -> Path:
+    """Build the test FMU ``name`` ∈ {"mass", "coupled", "algebraic"} into ``out_dir`` (cached) and return it.
+
+    ``params`` override the default start values of the FMU's parameters (e.g. ``m=1.0, c=1.0, d=0.02``;
+    SI units); the master can still set them per instance.
+    """
+    if name not in KINDS:
+        raise ConfigError(f"test FMU {name!r}: must be one of {', '.join(KINDS)}")
+    spec = _spec(name)
+    unknown = set(params) - set(spec["params"])
+    if unknown:
+        raise ConfigError(f"test FMU {name!r}: unknown parameter(s) {sorted(unknown)}; has {sorted(spec['params'])}")
+    defaults = {key: float(value) for key, value in sorted(params.items())}
+    import pythonfmu
+
+    source = TEMPLATE.read_text()
+    key = json.dumps([source, name, defaults, pythonfmu.__version__, _BUILD_VERSION], sort_keys=True)
+    digest = hashlib.sha256(key.encode()).hexdigest()[:12]
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    target = out_dir / f"rebcosim_{name}_{digest}.fmu"
+    if target.is_file():
+        return target
+    module = f"rebcosim_test_{name}_{digest}"
+    class_name = f"Rebcosim{name.capitalize()}"
+    text = re.sub(r'^KIND = "mass".*$', f"KIND = {name!r}", source, count=1, flags=re.M)
+    text = re.sub(r"^DEFAULTS = \{\}.*$", f"DEFAULTS = {defaults!r}", text, count=1, flags=re.M)
+    text = text.replace("class LinearTestUnit(Fmi2Slave):", f"class {class_name}(Fmi2Slave):")
+    from pythonfmu.builder import FmuBuilder
+
+    with tempfile.TemporaryDirectory(prefix="rebcosim_testfmu_") as tmp:
+        script = Path(tmp) / f"{module}.py"
+        script.write_text(text)
+        built = Path(tmp) / "out" / target.name
+        FmuBuilder.build_FMU(script, dest=built, canGetAndSetFMUstate=True, canSerializeFMUstate=True)
+        _write_model_structure(built, spec)
+        partial = target.with_suffix(f".{os.getpid()}.part")
+        shutil.copyfile(built, partial)
+        os.replace(partial, target)  # atomic: a concurrent build never sees half a file
+    return target
+
+
+def _write_model_structure(fmu: Path, spec: dict) -> None:
+    """Rewrite modelDescription.xml's ModelStructure: Outputs with dependencies, InitialUnknowns."""
+    with zipfile.ZipFile(fmu) as z:
+        members = {info.filename: z.read(info.filename) for info in z.infolist()}
+    root = ElementTree.fromstring(members["modelDescription.xml"])
+    variables = root.find("ModelVariables").findall("ScalarVariable")
+    index = {v.get("name"): i + 1 for i, v in enumerate(variables)}  # 1-based (FMI 2.0 §2.2.8)
+    inputs = " ".join(str(index[n]) for n in spec["inputs"])
+    structure = root.find("ModelStructure")
+    for child in list(structure):
+        structure.remove(child)
+    outputs = ElementTree.SubElement(structure, "Outputs")
+    initial = ElementTree.SubElement(structure, "InitialUnknowns")
+    for name in spec["outputs"]:
+        deps = inputs if name in spec["feedthrough"] else ""
+        ElementTree.SubElement(outputs, "Unknown", index=str(index[name]), dependencies=deps)
+    for name in spec["outputs"]:  # calculated at initialisation; depends on every known (attribute absent)
+        ElementTree.SubElement(initial, "Unknown", index=str(index[name]))
+    members["modelDescription.xml"] = ElementTree.tostring(root, encoding="UTF-8", xml_declaration=True)
+    with zipfile.ZipFile(fmu, "w", zipfile.ZIP_DEFLATED) as z:
+        for filename, data in members.items():
+            z.writestr(filename, data)
