@@ -181,6 +181,7 @@ class CoSimulation:
                 groups = {b: [position[n] for n in ns] for b, ns in group_structured(outputs).items()}
                 self._output_ports[name] = (port, groups)
         self.t, self.t_stop, self.H = float(t0), float(t_stop), self.step_config.H
+        self._grid = (self.t, 0)  # fixed steps: t = anchor + k·H
         self._initialized = True
         for observer in self.observers:
             observer.on_start(self)
@@ -206,7 +207,7 @@ class CoSimulation:
         t_stop = self.t_stop if t_stop is None else float(t_stop)
         if t_stop > self.t_stop * (1 + 1e-12) + 1e-300:
             raise ConfigError(f"run: t_stop = {t_stop!r} is after the experiment's stop time {self.t_stop!r}")
-        while t_stop - self.t > 1e-9 * max(self.step_config.H_min, abs(self.t) * 1e-3):
+        while self.t < t_stop:
             self.advance(t_stop)
         for observer in self.observers:
             observer.on_end(self)
@@ -221,10 +222,8 @@ class CoSimulation:
         rejected = 0
         H = self.H
         while True:
-            remaining = t_stop - self.t
-            H_try = min(H, remaining)
-            if remaining - H_try < 1e-6 * H_try:  # do not leave a sliver before t_stop
-                H_try = remaining
+            t_end = self._step_end(H, t_stop)
+            H_try = t_end - self.t
             snapshot = self.state.copy()
             acc_state = self.acceleration.state()
             fmu_states = self._get_states() if self._needs_rollback else None
@@ -254,9 +253,12 @@ class CoSimulation:
             self._free_states(fmu_states)
             break
         self.acceleration.end_step()
-        self.t += H_try
-        if t_stop - self.t < 1e-9 * H_try:
-            self.t = t_stop
+        on_grid = config.mode == "fixed" and H == config.H and t_end != t_stop
+        self.t = t_end
+        if on_grid:
+            self._grid = (self._grid[0], self._grid[1] + 1)
+        elif config.mode == "fixed":
+            self._grid = (self.t, 0)  # re-anchor the grid after a cut or at t_stop
         self.H = max(config.H_min, H_next)
         self.step_index += 1
         wall = time.perf_counter() - t0_wall
@@ -279,6 +281,18 @@ class CoSimulation:
         for observer in self.observers:
             observer.on_step(self, record)
         return record
+
+    def _step_end(self, H: float, t_stop: float) -> float:
+        """End of the next step of nominal size H [s], not past t_stop. Full fixed steps land on the grid
+        t₀ + k·H (as fmpy's simulate_fmu does), so the step sizes match fmpy's bit for bit."""
+        anchor, k = self._grid
+        if self.step_config.mode == "fixed" and H == self.step_config.H:
+            t_end = anchor + (k + 1) * H
+        else:
+            t_end = self.t + H
+        if t_end > t_stop or t_stop - t_end < 1e-6 * H:  # never step past t_stop, never leave a sliver
+            t_end = t_stop
+        return t_end
 
     def _doubling_step(self, H, fmu_states, snapshot) -> dict:
         """Step doubling: coarse H, then two H/2 from the same state; returns the fine result + error."""
@@ -399,6 +413,7 @@ class CoSimulation:
             "t_stop": self.t_stop,
             "H": self.H,
             "step_index": self.step_index,
+            "grid": self._grid,
             "units": units,
             "coupling": {
                 "current": s.current.copy(),
@@ -437,6 +452,7 @@ class CoSimulation:
         self.acceleration.restore(checkpoint["acceleration"])
         self.t, self.t_stop, self.H = checkpoint["t"], checkpoint["t_stop"], checkpoint["H"]
         self.step_index = checkpoint["step_index"]
+        self._grid = tuple(checkpoint["grid"])
 
     def terminate(self) -> None:
         """Terminate and free every unit."""

@@ -180,16 +180,23 @@ class Scheme:
             raise ConfigError(f"scheme.order = {list(order)!r}: must list each unit once, units are {names!r}")
         self.order = tuple(order)
         self.position = {name: i for i, name in enumerate(self.order)}
-        self.interpolating = {name: unit.has_variable("input_hold") for name, unit in graph.units.items()}
-        self.holds = [
-            make_hold(config.hold, self.interpolating[graph.connections[c].target_unit])
-            for c in range(len(graph.connections))
-        ]
-        self.ramps = np.array(
-            [self.holds[c].unit_mode == "interpolate" and self.holds[c].interpolating for c in range(len(self.holds))],
-            dtype=bool,
-        )
         self.primary = self._primary_connections()
+        self.interpolating = {name: unit.has_variable("input_hold") for name, unit in graph.units.items()}
+        primary = set(self.primary)
+        want = [
+            self.interpolating[conn.target_unit]
+            and (
+                config.hold == "extrapolate"
+                or (config.hold == "interpolate" and (config.iterative or c not in primary))
+            )
+            for c, conn in enumerate(graph.connections)
+        ]
+        # input_hold is one parameter per unit: it ramps only if every connected input of it wants a ramp
+        self.unit_ramps = {
+            name: bool(graph.inputs[name]) and all(want[c] for c in graph.inputs[name]) for name in graph.units
+        }
+        self.ramps = np.array([self.unit_ramps[conn.target_unit] for conn in graph.connections], dtype=bool)
+        self.holds = [make_hold(config.hold, bool(self.ramps[c])) for c in range(len(graph.connections))]
         self.primary_index = (
             np.concatenate([np.arange(graph.slices[c].start, graph.slices[c].stop) for c in self.primary])
             if self.primary
@@ -201,13 +208,10 @@ class Scheme:
         self._bond_force_sources = {self.graph.connections[b[0]].source_unit: i for i, b in enumerate(self.bonds)}
 
     def unit_modes(self) -> dict[str, str]:
-        """``input_hold`` value per unit that has the parameter."""
-        modes = {}
-        for name, has in self.interpolating.items():
-            if has:
-                ramps = [self.ramps[c] for c in self.graph.inputs[name]]
-                modes[name] = "interpolate" if any(ramps) else "zoh"
-        return modes
+        """``input_hold`` value for each unit that has the parameter."""
+        return {
+            name: ("interpolate" if self.unit_ramps[name] else "zoh") for name, has in self.interpolating.items() if has
+        }
 
     def _primary_connections(self) -> list[int]:
         return list(range(len(self.graph.connections)))

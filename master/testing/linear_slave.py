@@ -237,6 +237,8 @@ class LinearTestUnit(Fmi2Slave):
         E = expm(big * H)
         F12, F22 = E[:size, size:], E[size:, size:]
         result = (F22, F22.T @ F12)
+        if len(self._cache) > 64:  # grid steps t₀ + k·H differ in the last bits: bound the cache
+            self._cache = {k: v for k, v in self._cache.items() if k[0] != "prop"}
         self._cache[key] = result
         return result
 

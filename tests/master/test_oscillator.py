@@ -1,0 +1,141 @@
+"""Two-mass oscillator through the master vs the analytic amplification matrices (cosim_master.md §2, §5).
+
+Units step exactly (matrix exponentials), so every scheme is the linear map zₙ₊₁ = M zₙ of
+rebcosim.master.testing.analytic; M̂ fitted to the master's trajectory must match it to round-off.
+"""
+
+import numpy as np
+import pytest
+from scipy.linalg import expm
+
+from rebcosim.master.testing import analytic
+from rebcosim.master.testing.oscillator import BOND, identified_matrix, oscillator, total_energy, trajectory
+
+PARAMS = {"ck": 10.0, "d1": 0.02, "d2": 0.02}  # c_k/c = 10, d = 0.02: the §2.2 (b) case
+
+
+@pytest.mark.parametrize(
+    "scheme, config",
+    [
+        ("jacobi_zoh", {"kind": "jacobi"}),
+        ("gs_zoh", {"kind": "gauss_seidel"}),
+        ("gs_interp", {"kind": "gauss_seidel", "hold": "interpolate"}),
+        (
+            "iter_zoh",
+            {"kind": "gauss_seidel", "iteration": "tolerance", "max_iterations": 30, "acceleration": "iqn_ils"},
+        ),
+        (
+            "iter_foh",
+            {
+                "kind": "gauss_seidel",
+                "hold": "interpolate",
+                "iteration": "tolerance",
+                "max_iterations": 30,
+                "acceleration": "iqn_ils",
+            },
+        ),
+    ],
+)
+def test_identified_amplification_matches_analytic(test_fmus, scheme, config):
+    H = 0.01
+    zs = trajectory(oscillator(test_fmus, H=H, params=PARAMS, **config), t_stop=60 * H)
+    M_hat = identified_matrix(zs)
+    M = analytic.amplification(H, scheme, **PARAMS)
+    # cosim_master.md §5 item 1: 1e-6 (the research note saw 1e-8); exact stepping leaves only round-off and the
+    # iteration tolerance (1e-13) in M̂
+    assert abs(analytic.spectral_radius(M_hat) - analytic.spectral_radius(M)) < 1e-6
+    assert np.max(np.abs(M_hat - M)) < 1e-6
+
+
+def test_algebraic_force_determinant(test_fmus):
+    """1-DOF mass with the algebraic force F = −kθ(tₙ): det M = 1 + (k/c)(1 − cos ωH) (§2.2 (c), §5 item 7)."""
+    from rebcosim.master.config import Connection, SchemeConfig, StepConfig
+    from rebcosim.master.cosim import CoSimulation
+    from rebcosim.master.units import Unit
+
+    m, c, k, H = 1.0, 1.0, 10.0, 0.05
+    units = {
+        "mech": Unit("mech", test_fmus["mass"], {"m": m, "c": c, "d": 0.0, "x0": 0.01, "v0": 0.02}),
+        "em": Unit("em", test_fmus["algebraic"], {"k": k}),
+    }
+    conns = [Connection("em", ("F",), "mech", ("F",)), Connection("mech", ("x",), "em", ("theta",))]
+    sim = CoSimulation(units, conns, SchemeConfig(kind="jacobi"), StepConfig(H=H))
+    sim.initialize(0.0, 1.0)
+    zs = [[sim.outputs()["mech.x"], sim.outputs()["mech.v"]]]
+    for _ in range(20):
+        sim.advance()
+        zs.append([sim.outputs()["mech.x"], sim.outputs()["mech.v"]])
+    sim.terminate()
+    M_hat = identified_matrix(np.array(zs, dtype=float))
+    expected = 1 + (k / c) * (1 - np.cos(np.sqrt(c / m) * H))  # closed form, §2.2 (c)
+    assert abs(analytic.algebraic_det(H, m, c, 0.0, k) - expected) < 1e-10  # the analytic module itself
+    assert abs(np.linalg.det(M_hat) - expected) < 1e-8  # fit of 20 exact steps: round-off only
+
+
+@pytest.mark.parametrize("kind", ["jacobi", "gauss_seidel"])
+@pytest.mark.parametrize("H", [0.005, 0.01, 0.02])
+def test_port_energy_residuals_sum_to_energy_drift(test_fmus, kind, H):
+    """Undamped: Σ (δE_F + δE_x) over the run equals the total energy drift (§2.3, §5 item 5)."""
+    sim = oscillator(test_fmus, kind=kind, H=H, params={"ck": 10.0, "d1": 0.0, "d2": 0.0}, bonds=(BOND,))
+    sim.initialize(0.0, 1.0)
+    E0 = total_energy(sim)
+    sim.run()
+    drift = total_energy(sim) - E0
+    ports = sum(r.energy_residual for r in sim.records)
+    sim.terminate()
+    assert abs(drift) > 1e-4  # the drift is real (ZOH schemes create energy, κ > 0 in §2.2 (a))
+    assert abs(ports - drift) <= 1e-3 * abs(drift)  # §5 item 5: within 1e-3 relative
+
+
+def _error_at(test_fmus, H, T, params, z0, **config):
+    sim = oscillator(test_fmus, H=H, params=params, z0=z0, **config)
+    zs = trajectory(sim, t_stop=T)
+    sim.terminate()
+    p = {"m1": 1.0, "m2": 1.0, "c1": 1.0, "c2": 1.0, **params}
+    A = np.array(  # the monolithic system: the reference solution
+        [
+            [0, 1, 0, 0],
+            [-(p["c1"] + p["ck"]) / p["m1"], -p["d1"] / p["m1"], p["ck"] / p["m1"], 0],
+            [0, 0, 0, 1],
+            [p["ck"] / p["m2"], 0, -(p["c2"] + p["ck"]) / p["m2"], -p["d2"] / p["m2"]],
+        ]
+    )
+    return float(np.linalg.norm(zs[-1] - expm(A * T) @ np.array(z0)))
+
+
+@pytest.mark.parametrize(
+    "config, order",
+    [
+        ({"kind": "jacobi"}, 1),
+        ({"kind": "gauss_seidel"}, 1),
+        ({"kind": "jacobi", "hold": "extrapolate"}, 2),
+        (
+            {
+                "kind": "gauss_seidel",
+                "hold": "interpolate",
+                "iteration": "tolerance",
+                "max_iterations": 30,
+                "acceleration": "iqn_ils",
+            },
+            2,
+        ),
+        (
+            {
+                "kind": "jacobi",
+                "hold": "interpolate",
+                "iteration": "tolerance",
+                "max_iterations": 30,
+                "acceleration": "iqn_ils",
+            },
+            2,
+        ),
+    ],
+)
+def test_convergence_order(test_fmus, config, order):
+    """Global error O(H^{p+1}) for hold degree p (Arnold, Clauß & Schierz 2013; §2.2 (f)): slope 1 ± 0.1 or 2 ± 0.1."""
+    params = {"ck": 1.0, "d1": 0.1, "d2": 0.1}  # stable for every scheme at these H (H*_J-ZOH = 0.134, §2.2 table)
+    z0 = (1.0, 0.0, -0.5, 0.2)
+    Hs = np.array([0.02, 0.01, 0.005])
+    errors = [_error_at(test_fmus, H, 2.0, params, z0, **config) for H in Hs]
+    rate = np.polyfit(np.log(Hs), np.log(errors), 1)[0]
+    assert abs(rate - order) < 0.1, f"observed order {rate:.3f}, errors {errors}"
