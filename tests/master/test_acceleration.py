@@ -1,0 +1,140 @@
+"""Coupling acceleration (cosim_master.md §2.2 (d), §5 item 6): on linear maps and on the oscillator interface."""
+
+import numpy as np
+import pytest
+
+from rebcosim.master.acceleration import IQNILS, Aitken, ConstantRelaxation, make_acceleration
+from rebcosim.master.config import AccelerationConfig
+from rebcosim.master.errors import ConfigError, DivergenceError, StepTooSmall
+from rebcosim.master.testing import analytic
+from rebcosim.master.testing.oscillator import oscillator
+
+
+def _iterate(acc, G, u0, tol=1e-12, max_it=50):
+    """Evaluations until |G(u) − u| ≤ tol·(1 + |G(u)|)."""
+    acc.initialize(u0.size)
+    acc.start_step()
+    u = u0
+    for k in range(1, max_it + 1):
+        g = G(u)
+        if np.linalg.norm(g - u) <= tol * (1 + np.linalg.norm(g)):
+            return k, g
+        u = acc.accelerate(u, g)
+    raise AssertionError("no convergence")
+
+
+def test_constant_relaxation_is_a_convex_combination():
+    acc = ConstantRelaxation(0.4)
+    # 0.6·1 + 0.4·3.5 = 2.0 (the preCICE unit-test style: a value you can check by hand)
+    assert acc.accelerate(np.array([1.0]), np.array([3.5]))[0] == pytest.approx(2.0, abs=1e-15)
+
+
+@pytest.mark.parametrize("a", [-4.2, -0.9, 0.5, 3.0])
+def test_aitken_scalar_linear_in_three_evaluations(a):
+    """G(u) = a u + b: after two residuals Aitken's ω = 1/(1 − a) is exact (Küttler & Wall 2008), even at
+    |a| = 4.2 where plain iteration diverges (§2.2 (d)): 3 evaluations, the third confirming."""
+    b = 2.0
+    k, g = _iterate(Aitken(initial_relaxation=0.1), lambda u: a * u + b, np.array([0.0]))
+    assert k <= 3
+    assert g[0] == pytest.approx(b / (1 - a), rel=1e-12)
+
+
+@pytest.mark.parametrize("m", [1, 3, 8])
+def test_iqn_ils_linear_in_m_plus_2_evaluations(m):
+    """Linear G with a divergent Jacobian (spectral radius 3): IQN-ILS ≡ GMRES (Walker & Ni 2011), so the
+    fixed point is reached after ≤ m + 1 updates, i.e. ≤ m + 2 evaluations."""
+    rng = np.random.default_rng(1)
+    J = rng.normal(size=(m, m))
+    J *= 3 / max(abs(np.linalg.eigvals(J)))
+    b = rng.normal(size=m)
+    k, g = _iterate(IQNILS(initial_relaxation=0.1), lambda u: J @ u + b, np.zeros(m), tol=1e-10)
+    assert k <= m + 2
+    assert np.allclose(g, np.linalg.solve(np.eye(m) - J, b), rtol=1e-8, atol=1e-10)
+
+
+def test_iqn_ils_reuse_needs_fewer_evaluations():
+    """With columns of past steps, a time-invariant linear interface converges from the first update."""
+    rng = np.random.default_rng(2)
+    m = 4
+    J = rng.normal(size=(m, m)) * 0.5
+    counts = {}
+    for reuse in (0, 3):
+        acc = IQNILS(initial_relaxation=0.1, reuse=reuse)
+        steps = []
+        for _ in range(5):
+            b = rng.normal(size=m)
+            k, _ = _iterate(acc, lambda u, b=b: J @ u + b, np.zeros(m), tol=1e-10)
+            acc.end_step()
+            steps.append(k)
+        counts[reuse] = steps
+    assert max(counts[3][2:]) <= 3 < min(counts[0][2:])  # m + 1 columns known: one update hits the fixed point
+
+
+def test_qr_filter_drops_dependent_columns():
+    """Repeated residual differences are linearly dependent; the QR2 filter keeps a solvable system."""
+    acc = IQNILS(initial_relaxation=0.5, filter_tol=1e-8)
+    acc.initialize(2)
+    acc.start_step()
+    u = np.zeros(2)
+    for _ in range(4):  # G(u) = (u₀/2 + 1, 0): the second component never changes → rank-1 differences
+        u = acc.accelerate(u, np.array([0.5 * u[0] + 1.0, 0.0]))
+    assert acc.columns == 1
+    assert u[0] == pytest.approx(2.0, rel=1e-12)
+
+
+def test_config_errors_name_the_key():
+    with pytest.raises(ConfigError, match=r"acceleration.relaxation = 0: must be in \(0, 1\]"):
+        AccelerationConfig(kind="constant", relaxation=0)
+    with pytest.raises(ConfigError, match="acceleration.kind"):
+        make_acceleration(AccelerationConfig(kind="broyden"))
+
+
+# -- on the FMU interface: GS iteration on F with end-value ZOH, c_k = 100, H = 0.3 → a(H) = 4.3 -----------------
+DIVERGENT = {"H": 0.3, "params": {"ck": 100.0, "d1": 0.0, "d2": 0.0}}
+
+
+def test_plain_iteration_diverges_on_the_interface(test_fmus):
+    assert abs(analytic.gs_slope(0.3, ck=100.0)) > 1  # §2.2 (d): plain iteration diverges iff |a| > 1
+    sim = oscillator(test_fmus, kind="gauss_seidel", iteration="tolerance", max_iterations=12, tol=1e-8, **DIVERGENT)
+    sim.initialize(0.0, 1.0)
+    with pytest.raises(StepTooSmall, match="did not converge") as info:  # fixed H: H_min = H, no cut possible
+        sim.advance()
+    sim.terminate()
+    assert isinstance(info.value.cause, DivergenceError)
+    r = info.value.cause.residuals
+    assert r[-1] > 10 * r[0]
+
+
+@pytest.mark.parametrize("acceleration, limit", [("aitken", 3), ("iqn_ils", 3)])
+def test_gs_interface_aitken_and_iqn(test_fmus, acceleration, limit):
+    """One scalar unknown (F): Aitken ≤ 3 evaluations, IQN-ILS ≤ m + 2 = 3 (§5 item 6)."""
+    sim = oscillator(
+        test_fmus,
+        kind="gauss_seidel",
+        iteration="tolerance",
+        max_iterations=12,
+        tol=1e-9,
+        acceleration=acceleration,
+        **DIVERGENT,
+    )
+    sim.initialize(0.0, 1.0)
+    counts = [sim.advance().iterations for _ in range(5)]
+    sim.terminate()
+    assert max(counts) <= limit
+
+
+def test_jacobi_interface_iqn_m_plus_2(test_fmus):
+    """Jacobi iteration accelerates all of F, x₁, v₁ (m = 3): ≤ 5 evaluations (the research note saw 5)."""
+    sim = oscillator(
+        test_fmus,
+        kind="jacobi",
+        iteration="tolerance",
+        max_iterations=20,
+        tol=1e-9,
+        acceleration="iqn_ils",
+        **DIVERGENT,
+    )
+    sim.initialize(0.0, 1.0)
+    counts = [sim.advance().iterations for _ in range(5)]
+    sim.terminate()
+    assert max(counts) <= 3 + 2
