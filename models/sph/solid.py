@@ -1,0 +1,437 @@
+"""Total-Lagrangian SPH (TLSPH) continuum solid in 1, 2 or 3 dimensions (sph_solid.md §1.4).
+
+Reference positions X, volumes V (areas in 2-D, times ``depth`` for mass and force), neighbours found once.
+With ∇W_ab = ∇_a W(X_a − X_b) and the Bonet–Lok matrices L_a (:mod:`.gradients`):
+
+    F_a = I + [Σ_b V_b (u_b − u_a) ⊗ ∇W_ab] L_aᵀ                                   (deformation gradient)
+    f_a = V_a Σ_b V_b (P_a L_a + P_b L_b) ∇W_ab  + f_a^hg                          (internal force)
+
+The internal force is −∂Π/∂u_a of the discrete energy Π = Σ_a V_a ψ(F_a) [Vidal2007; Ganzenmueller2015],
+plus the hourglass penalty f^hg of :mod:`.hourglass`. Stress (``stress=``):
+
+- ``"linear"``: small strain, ε = sym(F) − I, P = σ = C:(ε − ε_p). Exact patch test; not rotation-invariant.
+- ``"svk"``: St-Venant–Kirchhoff, E = ½(FᵀF − I), S = C:(E − E_p), P = F S. A rigid rotation gives zero
+  stress; with plasticity it is the small-strain, large-rotation J2 model (return map on S).
+
+C is isotropic Hooke with 2G (DESIGN.md §1); J2 perfect plasticity by radial return (:mod:`.plasticity`).
+In 2-D, ``plane="strain"`` (ε33 = 0, 3-D return) or ``plane="stress"`` (σ33 = 0, plane-stress return).
+Every vector and tensor is stored with 3 components (unused ones zero / identity).
+
+The model offers the generic interface the solvers use (:mod:`.solvers`): ``q`` (displacement DOFs,
+flat), ``v`` (velocities), ``dof_mass()``, ``internal_forces(q)`` (trial plastic state), ``commit()``,
+``critical_dt(cfl)``, ``energy()``, ``block_pattern()``, ``get_state()/set_state()``.
+
+References
+----------
+[Vidal2007] Y. Vidal, J. Bonet, A. Huerta, IJNME 69 (2007) 2687–2710.
+[Ganzenmueller2015] G. C. Ganzenmüller, CMAME 286 (2015) 87–106.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import scipy.sparse as sp
+from numba import njit, prange
+
+from ..common.errors import ModelInputError
+from ..common.materials import TapeMaterial
+from .gradients import as3, correction_matrices, pair_kernel
+from .hourglass import hourglass_pair
+from .kernels import get_kernel
+from .neighbours import Neighbours, find_neighbours
+from .plasticity import return_map_3d, return_map_plane_stress
+
+LINEAR = 0
+SVK = 1
+_STRESS = {"linear": LINEAR, "svk": SVK}
+
+OK = 0
+INVERTED = 1  # det F ≤ 0 at a particle
+NONFINITE = 2  # NaN or inf in the deformation gradient
+RETURN_FAILED = 3  # plane-stress return mapping did not converge
+
+
+@njit(cache=True)
+def _matmul3(a, b, out):
+    """out = a b for 3×3 arrays (no BLAS call for tiny matrices)."""
+    for i in range(3):
+        for j in range(3):
+            out[i, j] = a[i, 0] * b[0, j] + a[i, 1] * b[1, j] + a[i, 2] * b[2, j]
+
+
+@njit(cache=True)
+def _pk1(hg, eps_p_old, mode, plane_stress, lam, mu, young, nu, sigma_y, p_out, sig_out, eps_p_out):
+    """PK1 stress P, Cauchy σ and updated ε_p at one point from the displacement gradient H = F − I.
+
+    Returns (Δε̄_p, ψ elastic energy density [J/m³], status). Strains are formed from H, not F, so a
+    strain of 1e-9 keeps its digits: ε = sym H (linear), E = ½(H + Hᵀ + HᵀH) (SVK).
+    """
+    e = np.empty((3, 3))
+    for i in range(3):
+        for j in range(3):
+            e[i, j] = 0.5 * (hg[i, j] + hg[j, i])
+            if mode == SVK:
+                e[i, j] += 0.5 * (hg[0, i] * hg[0, j] + hg[1, i] * hg[1, j] + hg[2, i] * hg[2, j])
+    s = np.zeros((3, 3))
+    status = OK
+    if not plane_stress:
+        dep = return_map_3d(e, eps_p_old, lam, mu, sigma_y, s, eps_p_out)
+    else:
+        ev = np.array([e[0, 0], e[1, 1], 2.0 * e[0, 1]])
+        pv = np.array([eps_p_old[0, 0], eps_p_old[1, 1], 2.0 * eps_p_old[0, 1]])
+        sv = np.empty(3)
+        pn = np.empty(3)
+        dep, _dg, st = return_map_plane_stress(ev, pv, young, nu, sigma_y, sv, pn)
+        if st != 0:
+            status = RETURN_FAILED
+        s[0, 0] = sv[0]
+        s[1, 1] = sv[1]
+        s[0, 1] = sv[2]
+        s[1, 0] = sv[2]
+        eps_p_out[:, :] = 0.0
+        eps_p_out[0, 0] = pn[0]
+        eps_p_out[1, 1] = pn[1]
+        eps_p_out[0, 1] = 0.5 * pn[2]
+        eps_p_out[1, 0] = 0.5 * pn[2]
+        eps_p_out[2, 2] = -(pn[0] + pn[1])  # isochoric plastic flow (record only; σ33 = 0)
+    psi = 0.0
+    for i in range(3):
+        for j in range(3):
+            if plane_stress and (i == 2 or j == 2):
+                continue
+            psi += 0.5 * s[i, j] * (e[i, j] - eps_p_out[i, j])
+    if mode == LINEAR:
+        p_out[:, :] = s
+        sig_out[:, :] = s
+    else:
+        f = np.empty((3, 3))
+        for i in range(3):
+            for j in range(3):
+                f[i, j] = hg[i, j] + (1.0 if i == j else 0.0)
+        _matmul3(f, s, p_out)
+        det = (
+            f[0, 0] * (f[1, 1] * f[2, 2] - f[1, 2] * f[2, 1])
+            - f[0, 1] * (f[1, 0] * f[2, 2] - f[1, 2] * f[2, 0])
+            + f[0, 2] * (f[1, 0] * f[2, 1] - f[1, 1] * f[2, 0])
+        )
+        for i in range(3):
+            for j in range(3):
+                sig_out[i, j] = (p_out[i, 0] * f[j, 0] + p_out[i, 1] * f[j, 1] + p_out[i, 2] * f[j, 2]) / det
+    return dep, psi, status
+
+
+@njit(cache=True, parallel=True)
+def _stress_pass(u3, vol, nbr_ptr, nbr_idx, gradw, lmat, mode, plane_stress, lam, mu, young, nu, sigma_y, eps_p_old,
+                 hgrad, pl, sig, eps_p_new, dep, psi, status):  # fmt: skip
+    """Pass 1: H_a = F_a − I, stress and P_a L_a at every particle (gather over neighbours; race-free)."""
+    n = u3.shape[0]
+    for a in prange(n):
+        acc = np.zeros((3, 3))
+        for p in range(nbr_ptr[a], nbr_ptr[a + 1]):
+            b = nbr_idx[p]
+            vb = vol[b]
+            for i in range(3):
+                du = vb * (u3[b, i] - u3[a, i])
+                for j in range(3):
+                    acc[i, j] += du * gradw[p, j]
+        la = lmat[a]
+        ha = hgrad[a]
+        for i in range(3):
+            for j in range(3):
+                ha[i, j] = acc[i, 0] * la[j, 0] + acc[i, 1] * la[j, 1] + acc[i, 2] * la[j, 2]
+        det = (
+            (1.0 + ha[0, 0]) * ((1.0 + ha[1, 1]) * (1.0 + ha[2, 2]) - ha[1, 2] * ha[2, 1])
+            - ha[0, 1] * (ha[1, 0] * (1.0 + ha[2, 2]) - ha[1, 2] * ha[2, 0])
+            + ha[0, 2] * (ha[1, 0] * ha[2, 1] - (1.0 + ha[1, 1]) * ha[2, 0])
+        )
+        if not np.isfinite(det):
+            status[a] = NONFINITE
+            continue
+        if det <= 0.0:
+            status[a] = INVERTED
+            continue
+        pk = np.empty((3, 3))
+        dep[a], psi[a], status[a] = _pk1(
+            ha, eps_p_old[a], mode, plane_stress, lam, mu, young, nu, sigma_y, pk, sig[a], eps_p_new[a]
+        )
+        _matmul3(pk, la, pl[a])
+
+
+@njit(cache=True, parallel=True)
+def _force_pass(x3, u3, vol, nbr_ptr, nbr_idx, gradw, wval, hgrad, pl, hg, depth, f_out, e_hg):
+    """Pass 2: f_a = depth V_a Σ_b V_b (P_aL_a + P_bL_b) ∇W_ab + hourglass (gather; race-free)."""
+    n = x3.shape[0]
+    for a in prange(n):
+        f0 = 0.0
+        f1 = 0.0
+        f2 = 0.0
+        eh = 0.0
+        pa = pl[a]
+        for p in range(nbr_ptr[a], nbr_ptr[a + 1]):
+            b = nbr_idx[p]
+            pb = pl[b]
+            vb = vol[b]
+            g0 = gradw[p, 0]
+            g1 = gradw[p, 1]
+            g2 = gradw[p, 2]
+            f0 += vb * ((pa[0, 0] + pb[0, 0]) * g0 + (pa[0, 1] + pb[0, 1]) * g1 + (pa[0, 2] + pb[0, 2]) * g2)
+            f1 += vb * ((pa[1, 0] + pb[1, 0]) * g0 + (pa[1, 1] + pb[1, 1]) * g1 + (pa[1, 2] + pb[1, 2]) * g2)
+            f2 += vb * ((pa[2, 0] + pb[2, 0]) * g0 + (pa[2, 1] + pb[2, 1]) * g1 + (pa[2, 2] + pb[2, 2]) * g2)
+        scale = depth * vol[a]
+        f0 *= scale
+        f1 *= scale
+        f2 *= scale
+        if hg > 0.0:
+            ha = hgrad[a]
+            for p in range(nbr_ptr[a], nbr_ptr[a + 1]):
+                b = nbr_idx[p]
+                h0, h1, h2, e = hourglass_pair(
+                    ha,
+                    hgrad[b],
+                    x3[b, 0] - x3[a, 0],
+                    x3[b, 1] - x3[a, 1],
+                    x3[b, 2] - x3[a, 2],
+                    u3[b, 0] - u3[a, 0],
+                    u3[b, 1] - u3[a, 1],
+                    u3[b, 2] - u3[a, 2],
+                    hg * scale * vol[b] * wval[p],
+                )
+                f0 += h0
+                f1 += h1
+                f2 += h2
+                eh += e
+        f_out[a, 0] = f0
+        f_out[a, 1] = f1
+        f_out[a, 2] = f2
+        e_hg[a] = eh
+
+
+class TLSPHSolid:
+    """TLSPH continuum body (module docstring).
+
+    Parameters
+    ----------
+    x_ref : (N, dim) float — reference particle positions [m], dim = 1, 2 or 3
+    spacing : float — particle spacing dx [m]; volumes V = dx^dim unless ``volume`` is given
+    material : TapeMaterial — density [kg/m³], E [Pa], G [Pa], σ_y [Pa] (``inf`` for elastic)
+    h : float — smoothing length [m] (default 1.3 dx, sph_solid.md §2.4)
+    kernel : "wendland_c2" (default) or "quintic"
+    stress : "linear" (small strain) or "svk" (St-Venant–Kirchhoff, rotation-invariant)
+    plane : "strain" or "stress" — the 2-D assumption (ignored in 3-D)
+    hourglass : float — α_hg [-] (0.1 default; 0 disables)
+    depth : float — out-of-plane thickness in 2-D [m] (cross-section area in 1-D [m²]); 1 in 3-D
+    volume : (N,) float, optional — particle volumes [m^dim]
+    """
+
+    def __init__(
+        self,
+        x_ref,
+        spacing: float,
+        material: TapeMaterial,
+        *,
+        h: float | None = None,
+        kernel="wendland_c2",
+        stress: str = "linear",
+        plane: str = "strain",
+        hourglass: float = 0.1,
+        depth: float = 1.0,
+        volume=None,
+    ):
+        x_ref = np.ascontiguousarray(np.asarray(x_ref, dtype=float))
+        if x_ref.ndim != 2 or x_ref.shape[1] not in (1, 2, 3):
+            raise ModelInputError(f"x_ref must have shape (N, dim), dim in 1..3, got {x_ref.shape}")
+        if not (spacing > 0 and np.isfinite(spacing)):
+            raise ModelInputError(f"spacing must be a positive length in metres, got {spacing!r}")
+        if stress not in _STRESS:
+            raise ModelInputError(f"stress = {stress!r}: expected one of {sorted(_STRESS)}")
+        if plane not in ("strain", "stress"):
+            raise ModelInputError(f"plane = {plane!r}: expected 'strain' or 'stress'")
+        if not (hourglass >= 0 and np.isfinite(hourglass)):
+            raise ModelInputError(f"hourglass must be a non-negative number, got {hourglass!r}")
+        if not (depth > 0 and np.isfinite(depth)):
+            raise ModelInputError(f"depth must be positive [m], got {depth!r}")
+        self.dim = x_ref.shape[1]
+        self.n = x_ref.shape[0]
+        self.x_ref = x_ref
+        self.spacing = float(spacing)
+        self.h = 1.3 * spacing if h is None else float(h)
+        if not (self.h > 0 and np.isfinite(self.h)):
+            raise ModelInputError(f"h must be a positive length in metres, got {h!r}")
+        self.kernel = get_kernel(kernel)
+        self.material = material
+        self.stress_model = stress
+        self.plane = plane if self.dim == 2 else ("stress" if self.dim == 1 else "strain")
+        self.alpha_hg = float(hourglass)
+        self.depth = float(depth) if self.dim < 3 else 1.0
+        vol = np.full(self.n, spacing**self.dim) if volume is None else np.asarray(volume, dtype=float)
+        if vol.shape != (self.n,) or np.any(~(vol > 0)):
+            raise ModelInputError(f"volume must be {self.n} positive values [m^{self.dim}]")
+        self.vol = np.ascontiguousarray(vol)
+        self.mass = material.density * self.vol * self.depth
+        young, nu = material.youngs_modulus, material.poisson_ratio
+        self._lam = young * nu / ((1 + nu) * (1 - 2 * nu))
+        self._mu = material.shear_modulus
+        self.nbrs: Neighbours = find_neighbours(x_ref, self.kernel.support(self.h))
+        self.w, self.gradw = pair_kernel(x_ref, self.nbrs, self.h, self.kernel, self.dim)
+        self.lmat = correction_matrices(x_ref, self.vol, self.nbrs, self.gradw, self.dim)
+        self._x3 = as3(x_ref)
+        self.u = np.zeros((self.n, self.dim))
+        self.v = np.zeros((self.n, self.dim))
+        self.t = 0.0
+        self.eps_p = np.zeros((self.n, 3, 3))
+        self.eps_bar = np.zeros(self.n)
+        self.dissipation = 0.0
+        self._u3 = np.zeros((self.n, 3))
+        self._f3 = np.zeros((self.n, 3))
+        self.grad_u = np.zeros((self.n, 3, 3))  # H = F − I of the last evaluation
+        self._pl = np.zeros((self.n, 3, 3))
+        self.cauchy = np.zeros((self.n, 3, 3))
+        self._eps_p_trial = np.zeros((self.n, 3, 3))
+        self._dep_trial = np.zeros(self.n)
+        self._psi = np.zeros(self.n)
+        self._e_hg = np.zeros(self.n)
+        self._status = np.zeros(self.n, dtype=np.int64)
+        self.evaluate(self.u)
+
+    # --- solver interface -------------------------------------------------------------------------------
+    @property
+    def n_dof(self) -> int:
+        """Number of displacement DOFs, N·dim."""
+        return self.n * self.dim
+
+    @property
+    def dofs_per_node(self) -> int:
+        return self.dim
+
+    @property
+    def q(self) -> np.ndarray:
+        """Flat view of the displacement u (N·dim,) [m]."""
+        return self.u.reshape(-1)
+
+    @q.setter
+    def q(self, value):
+        self.u[...] = np.asarray(value, dtype=float).reshape(self.n, self.dim)
+
+    @property
+    def qdot(self) -> np.ndarray:
+        """Flat view of the velocity (N·dim,) [m/s]."""
+        return self.v.reshape(-1)
+
+    @qdot.setter
+    def qdot(self, value):
+        self.v[...] = np.asarray(value, dtype=float).reshape(self.n, self.dim)
+
+    def dof_mass(self) -> np.ndarray:
+        """(N·dim,) lumped mass of each DOF [kg]."""
+        return np.repeat(self.mass, self.dim)
+
+    def wave_speed(self) -> float:
+        """P-wave speed c_P = √((λ + 2G)/ρ) [m/s] (plane stress: √(E/(ρ(1−ν²)))) (sph_solid.md §1.2)."""
+        m = self.material
+        if self.plane == "stress":
+            return math.sqrt(m.youngs_modulus / (m.density * (1 - m.poisson_ratio**2)))
+        return math.sqrt((self._lam + 2 * self._mu) / m.density)
+
+    def critical_dt(self, cfl: float = 0.3) -> float:
+        """Explicit time step cfl·h/c_P [s] (sph_solid.md §1.4: 0.3–0.6)."""
+        return cfl * self.h / self.wave_speed()
+
+    def evaluate(self, u) -> np.ndarray:
+        """Internal forces (N, dim) [N] at displacement u (N, dim) [m] from the committed plastic state.
+
+        The trial plastic state, stress and energies are kept until the next call; :meth:`commit` accepts them.
+        Raises ``ModelInputError`` if a particle's deformation gradient is inverted or not finite.
+        """
+        u = np.asarray(u, dtype=float).reshape(self.n, self.dim)
+        self._u3[:, : self.dim] = u
+        m = self.material
+        self._status[:] = OK
+        _stress_pass(
+            self._u3, self.vol, self.nbrs.nbr_ptr, self.nbrs.nbr_idx, self.gradw, self.lmat,
+            _STRESS[self.stress_model], self.plane == "stress", self._lam, self._mu, m.youngs_modulus,
+            m.poisson_ratio, m.yield_stress, self.eps_p, self.grad_u, self._pl, self.cauchy,
+            self._eps_p_trial, self._dep_trial, self._psi, self._status,
+        )  # fmt: skip
+        if np.any(self._status != OK):
+            bad = int(np.flatnonzero(self._status != OK)[0])
+            what = {INVERTED: "inverted (det F ≤ 0)", NONFINITE: "not finite", RETURN_FAILED: "not returnable"}
+            raise ModelInputError(
+                f"deformation at particle {bad} (X = {self.x_ref[bad].tolist()} m) is "
+                f"{what.get(int(self._status[bad]), 'invalid')}; the load or time step is too large"
+            )
+        _force_pass(
+            self._x3, self._u3, self.vol, self.nbrs.nbr_ptr, self.nbrs.nbr_idx, self.gradw, self.w,
+            self.grad_u, self._pl, self.alpha_hg * m.youngs_modulus, self.depth, self._f3, self._e_hg,
+        )  # fmt: skip
+        return self._f3[:, : self.dim].copy()
+
+    def internal_forces(self, q) -> np.ndarray:
+        """Flat internal forces (N·dim,) [N] at flat displacements q [m] (see :meth:`evaluate`)."""
+        return self.evaluate(q).reshape(-1)
+
+    def commit(self):
+        """Accept the trial plastic state of the last evaluation (an accepted step)."""
+        self.eps_p[...] = self._eps_p_trial
+        self.eps_bar += self._dep_trial
+        self.dissipation += float(np.sum(self.depth * self.vol * self.material.yield_stress * self._dep_trial))
+
+    def energy(self) -> dict:
+        """Energies of the last evaluation [J]: elastic, hourglass, kinetic, plastic dissipation (committed)."""
+        return {
+            "elastic": float(np.sum(self.depth * self.vol * self._psi)),
+            "hourglass": float(np.sum(self._e_hg)),
+            "kinetic": float(0.5 * np.sum(self.mass[:, None] * self.v**2)),
+            "dissipation": self.dissipation,
+        }
+
+    def strain_energy(self) -> float:
+        """Elastic + hourglass energy of the last evaluation [J]."""
+        e = self.energy()
+        return e["elastic"] + e["hourglass"]
+
+    def block_pattern(self) -> sp.csr_matrix:
+        """(N, N) sparsity of ∂f_a/∂u_b between particles: the 2-ring of the neighbour graph (with self)."""
+        nb = self.nbrs
+        a = sp.csr_matrix((np.ones(nb.n_pairs), nb.nbr_idx, nb.nbr_ptr), shape=(self.n, self.n)) + sp.eye(self.n)
+        a2 = (a @ a).tocsr()
+        a2.data[:] = 1.0
+        return a2
+
+    # --- state and output ---------------------------------------------------------------------------------
+    def get_state(self) -> dict:
+        """Copies of everything that defines the future (u, v, t, plastic state, dissipation), for rollback."""
+        return {
+            "u": self.u.copy(),
+            "v": self.v.copy(),
+            "t": self.t,
+            "eps_p": self.eps_p.copy(),
+            "eps_bar": self.eps_bar.copy(),
+            "dissipation": self.dissipation,
+        }
+
+    def set_state(self, state: dict):
+        """Restore a state from :meth:`get_state` (bit-identical)."""
+        self.u[...] = state["u"]
+        self.v[...] = state["v"]
+        self.t = float(state["t"])
+        self.eps_p[...] = state["eps_p"]
+        self.eps_bar[...] = state["eps_bar"]
+        self.dissipation = float(state["dissipation"])
+        self.evaluate(self.u)
+
+    @property
+    def deformation_gradient(self) -> np.ndarray:
+        """(N, 3, 3) F = I + H of the last evaluation [-]."""
+        return self.grad_u + np.eye(3)
+
+    def positions(self) -> np.ndarray:
+        """(N, dim) current positions X + u [m]."""
+        return self.x_ref + self.u
+
+    def von_mises(self) -> np.ndarray:
+        """(N,) von Mises stress of the last evaluation [Pa]."""
+        from .plasticity import von_mises
+
+        return von_mises(self.cauchy)

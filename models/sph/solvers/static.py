@@ -1,0 +1,216 @@
+"""Static equilibrium by Newton's method with a sparse finite-difference tangent and a reused LU.
+
+Solves R(q) = f_int(q) + λ f_ext = 0 on the free DOFs, the constrained ones set to λ·value
+(:class:`..boundary.Boundary`). The tangent J = ∂f_int/∂q is built by finite differences with graph
+colouring [CurtisPowellReid1974]: particles whose 2-rings of the neighbour graph do not overlap share a
+colour, so one residual evaluation per colour and DOF component gives every column of that colour
+(J is exact for a linear residual up to round-off; the plastic return map and SVK are handled the same
+way). J_ff is factorised with SuperLU and reused for later iterations and later load steps as long as the
+residual falls fast enough (modified Newton); a slow or failed iteration refactorises at the current state.
+
+The plastic state is evaluated as a trial from the committed one at every residual and committed only
+when the step converges; on failure the model is restored and ``ConvergenceError`` raised.
+
+Stopping: ‖R_free‖₂ ≤ rtol · max(‖λ f_ext‖₂, ‖reactions‖₂) + atol (sph_solid.md §2.4: 1e-6 default there;
+1e-8 here for tests of second-order convergence).
+
+References
+----------
+[CurtisPowellReid1974] A. R. Curtis, M. J. D. Powell, J. K. Reid, IMA J. Appl. Math. 13 (1974) 117–119.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+from numba import njit
+
+from ...common.errors import ConvergenceError, ModelInputError
+from ..boundary import Boundary
+
+
+@njit(cache=True)
+def _greedy_colouring(ptr, idx):
+    """Greedy distance-1 colouring of the graph in CSR (ptr, idx); returns (N,) colours 0..."""
+    n = ptr.shape[0] - 1
+    colour = np.full(n, -1, dtype=np.int64)
+    mark = np.full(n + 1, -1, dtype=np.int64)
+    for a in range(n):
+        for p in range(ptr[a], ptr[a + 1]):
+            c = colour[idx[p]]
+            if c >= 0:
+                mark[c] = a
+        c = 0
+        while mark[c] == a:
+            c += 1
+        colour[a] = c
+    return colour
+
+
+def colour_blocks(pattern: sp.csr_matrix) -> np.ndarray:
+    """Colours of the particles (columns of the block pattern) such that no row sees two of one colour."""
+    pattern = sp.csr_matrix(pattern)
+    conflict = (pattern.T @ pattern).tocsr()
+    conflict.sort_indices()
+    return _greedy_colouring(conflict.indptr.astype(np.int64), conflict.indices.astype(np.int64))
+
+
+class FDJacobian:
+    """Coloured finite-difference Jacobian of ``model.internal_forces`` on its block pattern."""
+
+    def __init__(self, model, rel_step: float = 1e-7):
+        self.model = model
+        self.k = model.dofs_per_node
+        pat = sp.csr_matrix(model.block_pattern())
+        pat.sort_indices()
+        self.rows = np.repeat(np.arange(pat.shape[0]), np.diff(pat.indptr))
+        self.cols = pat.indices.astype(np.int64)
+        self.colour = colour_blocks(pat)
+        self.n_colours = int(self.colour.max()) + 1
+        ecol = self.colour[self.cols]
+        self._order = np.argsort(ecol, kind="stable")
+        self._start = np.searchsorted(ecol[self._order], np.arange(self.n_colours + 1))
+        scale = getattr(model, "dof_scale", None)
+        self.step = rel_step * (np.ones(self.k) if scale is None else np.asarray(scale(), dtype=float))
+        k = self.k
+        ii, jj = np.meshgrid(np.arange(k), np.arange(k), indexing="ij")
+        self._coo_r = (self.rows[:, None, None] * k + ii[None]).ravel()
+        self._coo_c = (self.cols[:, None, None] * k + jj[None]).ravel()
+
+    @property
+    def n_evaluations(self) -> int:
+        return self.n_colours * self.k
+
+    def __call__(self, q) -> sp.csc_matrix:
+        """J = ∂f_int/∂q (n_dof × n_dof, CSC) at q; leaves the model's trial state at q."""
+        k = self.k
+        n = self.model.n_dof
+        f0 = self.model.internal_forces(q)
+        vals = np.zeros((self.rows.shape[0], k, k))
+        qp = q.copy()
+        for c in range(self.n_colours):
+            ent = self._order[self._start[c] : self._start[c + 1]]
+            blocks = np.flatnonzero(self.colour == c)
+            for j in range(k):
+                qp[blocks * k + j] += self.step[j]
+                df = (self.model.internal_forces(qp) - f0) / self.step[j]
+                qp[blocks * k + j] = q[blocks * k + j]
+                vals[ent, :, j] = df.reshape(-1, k)[self.rows[ent]]
+        self.model.internal_forces(q)
+        return sp.csc_matrix((vals.ravel(), (self._coo_r, self._coo_c)), shape=(n, n))
+
+
+@dataclass
+class StaticResult:
+    """Outcome of one static solve."""
+
+    converged: bool
+    iterations: int
+    residual: float  # ‖R_free‖₂ [N]
+    reference: float  # the force norm the tolerance is relative to [N]
+    factorisations: int
+    reactions: np.ndarray  # (n_dof,) internal force on constrained DOFs, sign of the support's action [N]
+
+
+class StaticSolver:
+    """Newton solver for static equilibrium of ``model`` under ``boundary`` (module docstring).
+
+    Parameters
+    ----------
+    model : a model with the solver interface of :class:`..solid.TLSPHSolid`
+    boundary : Boundary — constraints and external forces
+    rtol, atol : relative tolerance [-], absolute tolerance [N]
+    max_iter : Newton iterations per solve
+    slow_rate : refactorise when ‖R_new‖/‖R_old‖ exceeds this with an old factorisation
+    """
+
+    def __init__(self, model, boundary: Boundary, *, rtol: float = 1e-8, atol: float = 0.0, max_iter: int = 40,
+                 slow_rate: float = 0.25):  # fmt: skip
+        if boundary.n * boundary.k != model.n_dof:
+            raise ModelInputError(f"boundary has {boundary.n}×{boundary.k} DOFs, model {model.n_dof}")
+        if not rtol > 0:
+            raise ModelInputError(f"rtol must be positive, got {rtol!r}")
+        self.model = model
+        self.boundary = boundary
+        self.rtol, self.atol, self.max_iter, self.slow_rate = float(rtol), float(atol), int(max_iter), slow_rate
+        self.jacobian = FDJacobian(model)
+        self._lu = None
+        self.total_factorisations = 0
+
+    def _factorise(self, q, free):
+        jac = self.jacobian(q)
+        jff = jac[free][:, free].tocsc()
+        try:
+            self._lu = spla.splu(jff)
+        except RuntimeError as exc:  # exactly singular: a mechanism (unconstrained rigid mode)
+            raise ConvergenceError(f"singular tangent ({exc}): is the body constrained against rigid motion?") from exc
+        self.total_factorisations += 1
+
+    def solve(self, load_factor: float = 1.0) -> StaticResult:
+        """Equilibrium under λ = ``load_factor`` times the boundary's loads and prescribed values."""
+        model, bc = self.model, self.boundary
+        saved = model.get_state()
+        free, fixed = bc.free_dofs(), bc.fixed_dofs()
+        f_ext = load_factor * bc.force.ravel()
+        q = model.q.copy()
+        q[fixed] = load_factor * bc.value.ravel()[fixed]
+        fact0 = self.total_factorisations
+        try:
+            f_int = model.internal_forces(q)
+        except ModelInputError as exc:
+            model.set_state(saved)
+            raise ConvergenceError(f"static solve: initial state invalid: {exc}") from exc
+        r = f_int[free] + f_ext[free]
+        fresh = False
+        it = 0
+        while True:
+            ref = max(np.linalg.norm(f_ext[free]), np.linalg.norm(f_int[fixed]), 1e-300)
+            res = np.linalg.norm(r)
+            if res <= self.rtol * ref + self.atol:
+                break
+            if it >= self.max_iter:
+                model.set_state(saved)
+                raise ConvergenceError(
+                    f"static solve did not converge in {self.max_iter} iterations: ‖R‖ = {res:.3e} N "
+                    f"> {self.rtol:g} × {ref:.3e} N"
+                )
+            if self._lu is None or self._lu.shape[0] != free.size:
+                self._factorise(q, free)
+                fresh = True
+            dq = self._lu.solve(-r)
+            step, accepted = 1.0, False
+            for _ in range(8):  # backtracking: keep the residual from growing
+                qt = q.copy()
+                qt[free] += step * dq
+                try:
+                    ft = model.internal_forces(qt)
+                except ModelInputError:
+                    step *= 0.5
+                    continue
+                rt = ft[free] + f_ext[free]
+                if np.linalg.norm(rt) < res or (fresh and step < 0.2):
+                    accepted = True
+                    break
+                step *= 0.5
+            it += 1
+            if not accepted:
+                if fresh:
+                    model.set_state(saved)
+                    raise ConvergenceError(f"static solve: no descent along the Newton step at ‖R‖ = {res:.3e} N")
+                self._factorise(q, free)  # stale tangent: rebuild at the current state and retry
+                fresh = True
+                continue
+            rate = np.linalg.norm(rt) / res
+            q, f_int, r = qt, ft, rt
+            if rate > self.slow_rate and not fresh:
+                self._lu = None  # converging too slowly on an old factorisation: refresh next iteration
+            fresh = False
+        model.q = q
+        model.internal_forces(q)
+        model.commit()
+        reactions = np.zeros(model.n_dof)
+        reactions[fixed] = -(f_int[fixed] + f_ext[fixed])
+        return StaticResult(True, it, float(res), float(ref), self.total_factorisations - fact0, reactions)
