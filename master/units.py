@@ -27,7 +27,7 @@ import numpy as np
 from fmpy import extract, read_model_description
 from fmpy.fmi2 import FMU2Slave, fmi2FMUstate
 
-from .errors import FMI2_DISCARD, FMI2_WARNING, ConfigError, StepRejected, UnitError
+from .errors import FMI2_DISCARD, FMI2_FATAL, FMI2_WARNING, ConfigError, StepRejected, UnitError
 
 _C_DOUBLE_P = ctypes.POINTER(ctypes.c_double)
 _STRUCTURED = re.compile(r"^(?P<base>.+)\[(?P<index>\d+)\]$")
@@ -90,6 +90,7 @@ class Unit:
                 raise ConfigError(f"unit {name!r}: parameter {key!r} is not a variable of {self.fmu_path.name}")
         self.elapsed = 0.0  # wall time spent inside this unit's FMI calls [s]
         self._unzip_dir: str | None = None
+        self._fatal = False  # after fmi2Fatal the instance may not be called again (FMI 2.0 §2.1.3)
         self._fmu: FMU2Slave | None = None
         self._c = None
 
@@ -200,13 +201,13 @@ class Unit:
 
     def terminate(self) -> None:
         """``fmi2Terminate`` and ``fmi2FreeInstance``; removes the extracted FMU."""
-        if self._fmu is not None:
+        if self._fmu is not None and not self._fatal:
             try:
                 self._wrap(self._fmu.terminate, "fmi2Terminate")
             finally:
                 self._fmu.freeInstance()
-                self._fmu = None
-                self._c = None
+        self._fmu = None
+        self._c = None
         if self._unzip_dir is not None:
             shutil.rmtree(self._unzip_dir, ignore_errors=True)
             self._unzip_dir = None
@@ -237,6 +238,7 @@ class Unit:
         status = self._do_step(self._c, ctypes.c_double(t), ctypes.c_double(H), 0)
         self.elapsed += time.perf_counter() - start
         if status > FMI2_WARNING:
+            self._fatal = status == FMI2_FATAL
             if status == FMI2_DISCARD:
                 raise StepRejected(self.name, t, H)
             raise UnitError(self.name, "fmi2DoStep", status, f"at t = {t!r} s, H = {H!r} s")
@@ -287,6 +289,7 @@ class Unit:
         try:
             return call()
         except FMICallException as exc:
+            self._fatal = self._fatal or exc.status == FMI2_FATAL
             raise UnitError(self.name, function, exc.status) from exc
 
     def __repr__(self) -> str:
