@@ -10,7 +10,8 @@ A scenario's ``[units.<name>]`` gives either ``fmu = "path"`` (relative to the s
 
 The builders are imported only when a scenario needs them, so a missing or unfinished builder is a clear
 :class:`RegistryError` for that unit, not an import failure of the master. Built FMUs land in the cache
-folder :func:`default_cache_dir` (``$REBCOSIM_CACHE``, else ``~/.cache/rebcosim/fmus``).
+folder :func:`default_cache_dir` (``$REBCOSIM_FMU_CACHE``, else ``~/.cache/rebcosim/fmus``; the same folder
+``rebcosim.fmus.build`` uses by default).
 """
 
 from __future__ import annotations
@@ -31,8 +32,8 @@ class RegistryError(Exception):
 
 
 def default_cache_dir() -> Path:
-    """Where built FMUs are cached: ``$REBCOSIM_CACHE`` or ``~/.cache/rebcosim/fmus``."""
-    env = os.environ.get("REBCOSIM_CACHE")
+    """Where built FMUs are cached: ``$REBCOSIM_FMU_CACHE`` or ``~/.cache/rebcosim/fmus``."""
+    env = os.environ.get("REBCOSIM_FMU_CACHE")
     return Path(env) if env else Path.home() / ".cache" / "rebcosim" / "fmus"
 
 
@@ -75,7 +76,7 @@ def _build_tape_unit(kind: str, grid_text: str | None, options: dict, cache_dir:
         raise RegistryError(str(exc)) from None
     try:
         return Path(build_cached(kind, grid, options, cache_dir=cache_dir))
-    except (ValueError, TypeError, KeyError) as exc:
+    except Exception as exc:  # the builder's own errors (bad option, failed build) are this unit's problem
         raise RegistryError(f"{kind} ({grid.label}): {exc}") from None
 
 

@@ -251,6 +251,12 @@ class Output(Section):
     )
     every: int = Field(1, ge=1, description="record every n-th accepted macro-step (the last one always)")
     log: bool = Field(True, description="write the text iteration log iterations.log beside results.h5")
+    flush_interval: Time = Field(
+        1.0,
+        ge=0,
+        description="wall time [s] between writes of buffered rows to disk (0: every step); a killed run loses "
+        "at most this much computing, and steps slower than it are flushed one by one",
+    )
     checkpoint_every: int = Field(
         0, ge=0, description="write a checkpoint every n accepted macro-steps (0: never); the CLI's --checkpoint-every"
     )
@@ -617,14 +623,6 @@ def _driver_configs(model: ScenarioModel, connections: list, problems: list[str]
     from .config import AccelerationConfig, ConfigError, ConvergenceConfig, PowerBond, SchemeConfig, StepConfig
 
     sch = model.scheme
-    sources = {c.source for c in connections}
-    for index, bond in enumerate(sch.bonds):
-        for key in ("force", "displacement"):
-            if getattr(bond, key) not in sources:
-                problems.append(
-                    f"scheme.bonds[{index}].{key} = {getattr(bond, key)!r}: not the first source "
-                    f"variable of any connection ({', '.join(sorted(sources)) or 'none'})"
-                )
     scheme = step = None
     try:
         max_iterations = sch.max_iterations or (1 if sch.iteration == "none" else 10)
@@ -647,6 +645,19 @@ def _driver_configs(model: ScenarioModel, connections: list, problems: list[str]
         text = str(exc).replace("step.H ", "experiment.step ").replace("step.", "experiment.step_control.")
         problems.append(text if text.startswith("experiment") else f"experiment.step_control: {text}")
     return scheme, step
+
+
+def _check_coupling(fmu_paths, parameters, connections, scheme, problems) -> None:
+    """Let the driver check what needs the units together: algebraic loops, power bonds, Real-only ports."""
+    from .errors import ConfigError
+    from .schemes import CouplingGraph, make_scheme
+    from .units import Unit
+
+    try:
+        units = {name: Unit(name, path, parameters.get(name, {})) for name, path in fmu_paths.items()}
+        make_scheme(CouplingGraph(units, connections), scheme)
+    except ConfigError as exc:
+        problems.append(f"connections / scheme: {exc}")
 
 
 def _group_outputs(unit: str, names: list[str]) -> list[Recorded]:
@@ -722,6 +733,8 @@ def resolve(doc: dict, path: Path | None = None, cache_dir: Path | None = None) 
     connections = _resolve_connections(model, descriptions, problems)
     recorded = _resolve_recorded(model, descriptions, problems)
     scheme, step = _driver_configs(model, connections, problems)
+    if not problems:
+        _check_coupling(fmu_paths, parameters, connections, scheme, problems)
     if problems:
         raise ScenarioError([f"{where}: {p}" for p in problems])
     name = model.name or (path.stem if path is not None else "scenario")

@@ -65,7 +65,12 @@ def test_valid_scenario_resolves_with_vector_connections(tmp_path, io_fmus):
     assert second.source_vars == tuple(f"F[{i}]" for i in range(1, 5))
     # default recording: every Real output, vectors grouped (theta, F) and scalars alone (energy)
     names = {(r.unit, r.name, r.vector, len(r.vars)) for r in resolved.recorded}
-    assert names == {("src", "theta", True, 4), ("src", "energy", False, 1), ("snk", "F", True, 4)}
+    assert names == {
+        ("src", "theta", True, 4),
+        ("src", "energy", False, 1),
+        ("snk", "F", True, 4),
+        ("snk", "x", True, 4),
+    }
     assert resolved.parameters["src"] == {"gain": 0.5, "count": 3, "flag": True}
 
 
@@ -136,7 +141,7 @@ BAD_CASES = [
     ("scheme/order", ["src"], "scheme.order = ['src']: must list each unit exactly once"),
     ("scheme", {"kind": "jacobi", "hold": "interpolate"}, "scheme.hold = 'interpolate' with a non-iterative Jacobi"),
     ("scheme/max_iterations", 5, "scheme.max_iterations = 5: must be 1 with iteration = 'none'"),
-    ("scheme/bonds", [{"force": "snk.F[1]", "displacement": "src.x"}], "scheme.bonds[0].displacement = 'src.x'"),
+    ("scheme/bonds", [{"force": "snk.F", "displacement": "src.x"}], "connections / scheme: "),
     ("experiment/step_control", {"H_min": 1.0}, "experiment.step_control: step: need H_min ≤ H ≤ H_max"),
     ("output", {"variables": ["src.nope"]}, "output.variables[0] = 'src.nope': unit 'src' has no Real variable"),
 ]

@@ -1,7 +1,8 @@
 """IO test unit (pythonfmu slave): F[1..N] = k * (theta - x), x relaxing towards theta with time constant tau.
 
 x_i(t + H) = x_i(t) + H / tau * (theta_i - x_i): a second deterministic state for the resume tests. The
-output F is computed in its getter from the current input (direct feedthrough).
+output F is computed in its getter from the current input (direct feedthrough); the outputs x[1..N] are the
+state itself (no feedthrough), for comparisons with other masters whose feedthrough timing differs.
 """
 
 import pickle
@@ -31,6 +32,8 @@ class IoVecSink(Fmi2Slave):
             )
         for i in range(N):
             self.register_variable(Real(f"F[{i + 1}]", causality=Fmi2Causality.output, getter=self._force(i)))
+        for i in range(N):  # the state itself, an output without feedthrough
+            self.register_variable(Real(f"x[{i + 1}]", causality=Fmi2Causality.output, getter=self._get(self.x, i)))
         for i in range(N - 1):  # one short on purpose: connecting theta[*] -> short[*] is a length mismatch
             self.register_variable(
                 Real(f"short[{i + 1}]", causality=Fmi2Causality.input, getter=lambda: 0.0, setter=lambda value: None)

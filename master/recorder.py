@@ -1,0 +1,353 @@
+"""Results written as the run goes: an HDF5 file (SWMR, flushed every step) and a preCICE-like iteration log.
+
+:class:`Recorder` is an observer of the driver (:class:`rebcosim.master.cosim.CoSimulation`). ``results.h5``:
+
+``/time``                      (n,)     time of each recorded row [s]; row 0 is the initial state at t0
+``/outputs/<unit>/<name>``     (n,) or (n, N)  a scalar output, or a vector port ``name[1..N]`` as a 2-D dataset
+                                        (attribute ``variables``: the FMI names of the columns)
+``/steps/<column>``            (m,)     one row per accepted macro-step: ``t`` (its end), ``H``, ``iterations``,
+                                        ``rejected``, ``residual`` (last norm), ``relaxation``, ``energy_residual``,
+                                        ``wall_master``; ``/steps/wall/<unit>`` wall time in each unit [s];
+                                        ``/steps/residuals`` (m, max_iterations) the residual history (NaN-padded)
+
+The root attributes hold the resolved scenario (``scenario``: JSON, ``scenario_toml``: TOML) and the
+rebcosim version. The file is opened in HDF5's single-writer/multiple-reader mode (``libver="latest"``,
+``swmr_mode``) and flushed after every row, so a run killed at any point leaves a file that opens and holds
+every row written before the kill (HDF5 SWMR guarantees the file is always in a consistent state).
+
+``iterations.log`` has one line per accepted step with the columns of preCICE's iterations/convergence
+logs (TimeWindow, Time, H, Iterations, ResNorm, Relaxation, EnergyResidual, Rejected, wall times), flushed
+per line. Unknown record fields are written as NaN, so the recorder runs with any scheme.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import json
+import math
+import os
+import time
+from pathlib import Path
+
+import h5py
+import numpy as np
+
+RESULTS = "results.h5"
+LOG = "iterations.log"
+STEP_COLUMNS = ("t", "H", "iterations", "rejected", "residual", "relaxation", "energy_residual", "error", "wall_master")
+_INT_COLUMNS = ("iterations", "rejected")
+
+
+def _nan_if_none(value) -> float:
+    return math.nan if value is None else float(value)
+
+
+def _energy_value(value) -> float:
+    """A record's energy residual: a number, or a list/dict of per-bond values (summed)."""
+    if value is None:
+        return math.nan
+    if isinstance(value, dict):
+        value = list(value.values())
+    if isinstance(value, (list, tuple, np.ndarray)):
+        flat = np.asarray(value, dtype=float).ravel()
+        return float(flat.sum()) if flat.size else math.nan
+    return float(value)
+
+
+class Recorder:
+    """Writes ``results.h5`` and ``iterations.log`` in ``out_dir`` as the driver runs.
+
+    Parameters
+    ----------
+    out_dir : Path — the run folder (created)
+    resolved : ResolvedScenario — what to record (``resolved.recorded``) and the scenario to store
+    every : int — record the outputs every n-th accepted step (the last step always)
+    log : bool — write ``iterations.log``
+    resume : dict | None — a :meth:`mark` from a checkpoint: keep that many rows of an existing run, drop the rest
+    flush_interval : float — write buffered rows to disk and flush when this much wall time [s] has passed since
+        the last flush (0: after every step). A killed run loses at most that much computed time.
+    """
+
+    def __init__(
+        self,
+        out_dir,
+        resolved,
+        every: int = 1,
+        log: bool = True,
+        resume: dict | None = None,
+        flush_interval: float = 1.0,
+    ):
+        self.out_dir = Path(out_dir)
+        self.flush_interval = float(flush_interval)
+        self._buffers: dict[str, tuple[h5py.Dataset, list]] = {}
+        self._last_flush = time.perf_counter()
+        self.resolved = resolved
+        self.every = int(every)
+        self.log_enabled = log
+        self.resume = resume
+        self.file: h5py.File | None = None
+        self.rows = 0  # rows of /time
+        self.steps = 0  # rows of /steps
+        self._pending = False  # the last accepted step's outputs are not written yet (every > 1)
+        self._ports = []
+        self._log = None
+
+    # -- bookkeeping for checkpoints -------------------------------------------------------------------------
+    def mark(self) -> dict:
+        """How far the results go: ``{"rows": …, "steps": …}`` (stored in a checkpoint to resume from).
+
+        Flushes first, so every row it counts is on disk."""
+        self.flush()
+        return {"rows": self.rows, "steps": self.steps, "pending": self._pending}
+
+    @property
+    def path(self) -> Path:
+        return self.out_dir / RESULTS
+
+    # -- observer interface -----------------------------------------------------------------------------------
+    def on_start(self, sim) -> None:
+        self.out_dir.mkdir(parents=True, exist_ok=True)
+        old = None
+        if self.resume is not None and self.path.exists():
+            old = self.path.with_suffix(".h5.interrupted")
+            os.replace(self.path, old)
+        self._create(sim)
+        self._open_log(resuming=self.resume is not None)
+        if old is not None:
+            self._copy_from(old, self.resume)
+            old.unlink()
+        elif self.resume is None:
+            self._write_outputs(sim, sim_time(sim))
+        self.flush()
+
+    def on_step(self, sim, record) -> None:
+        self._write_step(record)
+        if self.steps % self.every == 0:
+            self._write_outputs(sim, float(record.t))
+            self._pending = False
+        else:
+            self._pending, self._pending_t = True, float(record.t)
+        if time.perf_counter() - self._last_flush >= self.flush_interval:
+            self.flush()
+
+    def on_end(self, sim) -> None:
+        if self.file is None:
+            return
+        if self._pending:
+            self._write_outputs(sim, self._pending_t)
+            self._pending = False
+        self.close()
+
+    def flush(self) -> None:
+        """Write every buffered row (one resize and one slab write per dataset) and flush file and log."""
+        if self.file is None:
+            return
+        for ds, rows in self._buffers.values():
+            if rows:
+                n = ds.shape[0]
+                ds.resize(n + len(rows), axis=0)
+                ds[n:] = np.asarray(rows, dtype=ds.dtype).reshape((len(rows),) + ds.shape[1:])
+                rows.clear()
+        self.file.flush()
+        if self._log is not None:
+            self._log.flush()
+        self._last_flush = time.perf_counter()
+
+    def close(self) -> None:
+        if self.file is not None:
+            self.flush()
+            self.file.close()
+            self.file = None
+        if self._log is not None:
+            self._log.close()
+            self._log = None
+
+    # -- the HDF5 file -----------------------------------------------------------------------------------------
+    def _column(self, parent, name: str, width: int | None = None, dtype: str = "f8") -> list:
+        """Create a growable dataset and return the Python list its rows are buffered in until :meth:`flush`."""
+        shape = (0,) if width is None else (0, width)
+        chunks = (1024,) if width is None else (max(1, 65536 // (8 * width)), width)
+        ds = parent.create_dataset(name, shape=shape, maxshape=(None,) + shape[1:], dtype=dtype, chunks=chunks)
+        rows: list = []
+        self._buffers[ds.name] = (ds, rows)
+        return rows
+
+    def _create(self, sim) -> None:
+        resolved = self.resolved
+        f = h5py.File(self.path, "w", libver="latest")
+        f.attrs["scenario"] = json.dumps(resolved.document())
+        f.attrs["scenario_toml"] = resolved.to_toml()
+        f.attrs["name"] = resolved.name
+        f.attrs["created"] = _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
+        f.attrs["rebcosim_version"] = _version()
+        self._buffers = {}
+        self._time = self._column(f, "time")
+        outputs = f.create_group("outputs")
+        # one port per unit over all its recorded variables: one fmi2GetReal per unit and row
+        by_unit: dict[str, list] = {}
+        for rec in resolved.recorded:
+            by_unit.setdefault(rec.unit, []).append(rec)
+        self._ports = []
+        for unit_name, recs in by_unit.items():
+            group = outputs.create_group(unit_name)
+            names, targets = [], []
+            for rec in recs:
+                start = len(names)
+                names.extend(rec.vars)
+                rows = self._column(group, rec.name, len(rec.vars) if rec.vector else None)
+                group[rec.name].attrs["variables"] = list(rec.vars)
+                targets.append((rows, slice(start, len(names)) if rec.vector else start))
+            unit = sim.units[unit_name]
+            self._ports.append((unit, unit.port(names), targets))
+        steps = f.create_group("steps")
+        self._step_rows = {
+            column: self._column(steps, column, dtype="i8" if column in _INT_COLUMNS else "f8")
+            for column in STEP_COLUMNS
+        }
+        self._max_iter = resolved.scheme.max_iterations if resolved.scheme is not None else 1
+        self._residual_rows = self._column(steps, "residuals", self._max_iter)
+        bonds = resolved.scheme.bonds if resolved.scheme is not None else ()
+        ports_energy = [f"{b.force}|{side}" for b in bonds for side in "Fx"]
+        columns = getattr(getattr(sim, "acceleration", None), "log_columns", dict)()
+        extra = sorted(k for k, v in columns.items() if isinstance(v, (int, float, np.number)))
+        self._groups = {}
+        for group, names in (("wall", list(resolved.model.units)), ("energy", ports_energy), ("extra", extra)):
+            sub = steps.create_group(group)
+            self._groups[group] = [(name, self._column(sub, name)) for name in names]
+        f.swmr_mode = True
+        self.file = f
+        self.rows = self.steps = 0
+
+    def _write_outputs(self, sim, t: float) -> None:
+        self._time.append(t)
+        for unit, port, targets in self._ports:
+            values = unit.get(port)
+            for rows, where in targets:
+                rows.append(values[where].copy() if isinstance(where, slice) else float(values[where]))
+        self.rows += 1
+
+    def _write_step(self, record) -> None:
+        residuals = list(getattr(record, "residuals", None) or [])
+        row = {
+            "t": record.t,
+            "H": record.H,
+            "iterations": getattr(record, "iterations", 1),
+            "rejected": getattr(record, "rejected", 0) or 0,
+            "residual": residuals[-1] if residuals else None,
+            "relaxation": getattr(record, "relaxation", None),
+            "energy_residual": _energy_value(getattr(record, "energy_residual", None)),
+            "error": getattr(record, "error", None),
+            "wall_master": getattr(record, "wall_master", None),
+        }
+        for column, rows in self._step_rows.items():
+            value = row[column]
+            rows.append(int(value) if column in _INT_COLUMNS else _nan_if_none(value))
+        history = np.full(self._max_iter, np.nan)
+        history[: min(len(residuals), self._max_iter)] = residuals[: self._max_iter]
+        self._residual_rows.append(history)
+        wall_units = getattr(record, "wall_units", None) or {}
+        sources = {"wall": wall_units, "energy": getattr(record, "energy_ports", None) or {}}
+        sources["extra"] = getattr(record, "extra", None) or {}
+        for group, columns in self._groups.items():
+            for name, rows in columns:
+                rows.append(_nan_if_none(sources[group].get(name)))
+        self.steps += 1
+        self._log_step(row, wall_units)
+
+    def _copy_from(self, old: Path, mark: dict) -> None:
+        """Copy the first ``mark["rows"]`` output rows and ``mark["steps"]`` step rows of an earlier run."""
+        rows, steps = int(mark["rows"]), int(mark["steps"])
+        with h5py.File(old, "r", libver="latest", swmr=True) as src:
+            if src["time"].shape[0] < rows or src["steps/t"].shape[0] < steps:
+                raise ValueError(f"{old}: holds fewer rows than the checkpoint needs ({rows} rows, {steps} steps)")
+
+            def copy(name, obj):
+                if isinstance(obj, h5py.Dataset):
+                    n = rows if name == "time" or name.startswith("outputs/") else steps
+                    target = self.file[name]
+                    target.resize(n, axis=0)
+                    target[...] = obj[:n]
+
+            src.visititems(copy)
+        self.rows, self.steps = rows, steps
+        self._pending = bool(mark.get("pending", False))
+        if self._pending:
+            self._pending_t = float(self.file["steps/t"][steps - 1])
+
+    # -- the text log ------------------------------------------------------------------------------------------
+    def _columns(self) -> list[str]:
+        units = [f"Wall({name})" for name in self.resolved.model.units]
+        return ["TimeWindow", "Time", "H", "Iterations", "ResNorm", "Relaxation", "EnergyResidual", "Rejected",
+                "WallMaster"] + units  # fmt: skip
+
+    def _open_log(self, resuming: bool) -> None:
+        if not self.log_enabled:
+            return
+        path = self.out_dir / LOG
+        kept: list[str] = []
+        if resuming and path.exists():
+            lines = path.read_text(encoding="utf-8").splitlines(keepends=True)
+            header = [line for line in lines if line.startswith("#") or line.lstrip().startswith("TimeWindow")]
+            data = [line for line in lines if line not in header]
+            kept = header + data[: int(self.resume["steps"])]
+        self._log = path.open("w", encoding="utf-8")
+        if kept:
+            self._log.writelines(kept)
+        else:
+            scheme = self.resolved.scheme
+            label = f"{scheme.kind}/{scheme.hold}/{scheme.iteration}" if scheme is not None else "?"
+            self._log.write(f"# rebcosim iteration log: scenario {self.resolved.name}, scheme {label}\n")
+            self._log.write("  ".join(f"{c:>14}" for c in self._columns()) + "\n")
+        self._log.flush()
+
+    def _log_step(self, row: dict, wall_units: dict) -> None:
+        if self._log is None:
+            return
+        values = [
+            f"{self.steps:>14d}",
+            f"{row['t']:>14.6e}",
+            f"{row['H']:>14.6e}",
+            f"{int(row['iterations']):>14d}",
+            f"{_nan_if_none(row['residual']):>14.6e}",
+            f"{_nan_if_none(row['relaxation']):>14.6e}",
+            f"{row['energy_residual']:>14.6e}",
+            f"{int(row['rejected']):>14d}",
+            f"{_nan_if_none(row['wall_master']):>14.6e}",
+        ] + [f"{_nan_if_none(wall_units.get(name)):>14.6e}" for name in self.resolved.model.units]
+        self._log.write("  ".join(values) + "\n")
+
+
+def sim_time(sim) -> float:
+    """The driver's current time [s] (``sim.t``)."""
+    return float(sim.t)
+
+
+def _version() -> str:
+    try:
+        from importlib.metadata import version
+
+        return version("rebcosim")
+    except Exception:  # not installed (a source checkout on sys.path)
+        return "unknown"
+
+
+def read_results(path: str | Path) -> dict:
+    """Load a results file into plain numpy arrays (works on a file whose run was killed).
+
+    Returns ``{"time": (n,), "outputs": {"unit.name": array}, "steps": {"t": …, "wall.<unit>": …},
+    "scenario": dict}``.
+    """
+    out = {"outputs": {}, "steps": {}}
+    with h5py.File(path, "r", libver="latest", swmr=True) as f:
+        out["time"] = f["time"][:]
+        for unit, group in f["outputs"].items():
+            for name, ds in group.items():
+                out["outputs"][f"{unit}.{name}"] = ds[:]
+
+        def steps(name, obj):
+            if isinstance(obj, h5py.Dataset):
+                out["steps"][name.replace("/", ".")] = obj[:]
+
+        f["steps"].visititems(steps)
+        out["scenario"] = json.loads(f.attrs["scenario"])
+    return out

@@ -1,0 +1,138 @@
+"""Run a resolved scenario through the driver, with results, progress and checkpoints; resume a run.
+
+This is what ``rebcosim run`` and ``rebcosim resume`` do, as functions scripts and studies can call::
+
+    from rebcosim.master.scenario import load_scenario
+    result = run_scenario(load_scenario("scenarios/oscillator.toml", ["experiment.stop=2"]), out_dir="out/osc")
+    result.results          # Path("out/osc/results.h5")
+    resume_run("out/osc")   # after a kill: continue from the newest checkpoint
+
+A run folder holds ``scenario.toml`` (the resolved scenario: SI values, defaults filled in, FMU paths made
+absolute), ``results.h5``, ``iterations.log`` and, with checkpoints on, ``checkpoints/step_<n>.pkl``.
+:func:`resume_run` reads that folder back, restores the newest checkpoint and continues; for deterministic
+units the finished results equal those of an uninterrupted run bit for bit.
+"""
+
+from __future__ import annotations
+
+import shutil
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from .checkpoint import CHECKPOINT_DIR, Checkpointer, latest_checkpoint
+from .cosim import CoSimulation
+from .progress import ProgressBar
+from .recorder import Recorder
+from .scenario import ResolvedScenario, load_scenario
+from .units import Unit
+
+SCENARIO_COPY = "scenario.toml"
+
+
+@dataclass
+class RunResult:
+    """What a finished run left: its folder and results file, the accepted steps and the final time [s]."""
+
+    out_dir: Path
+    results: Path
+    steps: int
+    t: float
+    wall: float  # wall time of the run [s]
+    checkpoints: int
+
+
+def default_out_dir(resolved: ResolvedScenario) -> Path:
+    """``output.dir`` of the scenario, else ``results/<scenario name>`` in the working directory."""
+    return Path(resolved.model.output.dir) if resolved.model.output.dir else Path("results") / resolved.name
+
+
+def build_simulation(resolved: ResolvedScenario, observers=()) -> CoSimulation:
+    """The driver for a resolved scenario: one :class:`Unit` per ``[units.<name>]``, its connections and configs."""
+    units = {
+        name: Unit(name, resolved.fmu_paths[name], dict(resolved.parameters.get(name, {})))
+        for name in resolved.model.units
+    }
+    return CoSimulation(units, resolved.connections, resolved.scheme, resolved.step, observers)
+
+
+def _execute(resolved, out_dir: Path, quiet: bool, checkpoint_every: int, resume: tuple | None) -> RunResult:
+    output = resolved.model.output
+    recorder = Recorder(
+        out_dir,
+        resolved,
+        every=output.every,
+        log=output.log,
+        resume=resume[1] if resume else None,
+        flush_interval=output.flush_interval,
+    )
+    exp = resolved.model.experiment
+    progress = ProgressBar(exp.start, exp.stop, enabled=output.progress and not quiet, label=resolved.name)
+    observers = [recorder, progress]
+    checkpointer = None
+    if checkpoint_every:
+        checkpointer = Checkpointer(out_dir, checkpoint_every, recorder)
+        observers.append(checkpointer)
+    sim = build_simulation(resolved, observers)
+    start = time.perf_counter()
+    try:
+        sim.initialize(exp.start, exp.stop)
+        if resume is not None:
+            sim.restore(resume[0])
+        sim.run(exp.stop)
+    finally:
+        recorder.close()
+        progress.close()
+        sim.terminate()
+    return RunResult(
+        out_dir=out_dir,
+        results=recorder.path,
+        steps=sim.step_index,
+        t=float(sim.t),
+        wall=time.perf_counter() - start,
+        checkpoints=checkpointer.count if checkpointer else 0,
+    )
+
+
+def run_scenario(
+    resolved: ResolvedScenario, out_dir=None, quiet: bool = False, checkpoint_every: int | None = None
+) -> RunResult:
+    """Run a scenario to its stop time, writing its run folder.
+
+    Parameters
+    ----------
+    resolved : ResolvedScenario — from :func:`~rebcosim.master.scenario.load_scenario`
+    out_dir : path | None — the run folder (default :func:`default_out_dir`); old results there are replaced
+    quiet : bool — no progress bar
+    checkpoint_every : int | None — checkpoint every n accepted steps (default ``output.checkpoint_every``; 0: off)
+    """
+    out_dir = Path(out_dir) if out_dir is not None else default_out_dir(resolved)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    shutil.rmtree(out_dir / CHECKPOINT_DIR, ignore_errors=True)
+    (out_dir / SCENARIO_COPY).write_text(resolved.to_toml(), encoding="utf-8")
+    every = resolved.model.output.checkpoint_every if checkpoint_every is None else int(checkpoint_every)
+    return _execute(resolved, out_dir, quiet, every, resume=None)
+
+
+def resume_run(run_dir, quiet: bool = False) -> RunResult:
+    """Continue a run from the newest checkpoint in its folder (same scenario, same FMUs) to its stop time.
+
+    Raises :class:`~rebcosim.master.checkpoint.CheckpointError` when the folder holds no usable checkpoint,
+    :class:`~rebcosim.master.scenario.ScenarioError` when its scenario copy no longer resolves.
+    """
+    run_dir = Path(run_dir)
+    resolved = load_scenario(run_dir / SCENARIO_COPY)
+    _, data = latest_checkpoint(run_dir)
+    every = resolved.model.output.checkpoint_every
+    every = every or _interval_from_files(run_dir)
+    return _execute(resolved, run_dir, quiet, every, resume=(data["driver"], data["recorder"]))
+
+
+def _interval_from_files(run_dir: Path) -> int:
+    """The checkpoint interval of a run started with ``--checkpoint-every`` (from the step numbers on disk)."""
+    from .checkpoint import checkpoints
+
+    steps = [int(p.stem.split("_")[1]) for p in checkpoints(run_dir)]
+    if len(steps) >= 2:
+        return steps[-1] - steps[-2]
+    return steps[0] if steps else 0
