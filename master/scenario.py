@@ -767,7 +767,20 @@ def load_scenario(path: str | Path | None = None, overrides: list[str] = (), cac
         doc = apply_overrides(doc, list(overrides))
     except ScenarioError as exc:
         raise ScenarioError([f"{path}: {p}" for p in exc.problems]) from None
-    return resolve(doc, path.resolve(), cache_dir=cache_dir)
+    try:
+        return resolve(doc, path.resolve(), cache_dir=cache_dir)
+    except ScenarioError as exc:
+        raise ScenarioError([_blame_override(p, overrides) for p in exc.problems]) from None
+
+
+def _blame_override(problem: str, overrides) -> str:
+    """Append ``(from --set key=value)`` to a problem whose key an override set."""
+    _, _, rest = problem.partition(": ")
+    for text in overrides:
+        key = text.partition("=")[0].strip().replace('"', "")
+        if rest.startswith(key) and rest[len(key) : len(key) + 1] in (" ", ":", ".", "["):
+            return f"{problem} (from --set {text})"
+    return problem
 
 
 # ------------------------------------------------------------------------------------------------ docs

@@ -1,0 +1,147 @@
+"""The ``rebcosim`` command line.
+
+    rebcosim run [SCENARIO] [--set section.key=value ...] [--out DIR] [--quiet] [--checkpoint-every N]
+    rebcosim resume DIR [--quiet]
+    rebcosim export-ssp SCENARIO -o FILE.ssp [--set ...]
+    rebcosim fmu ...                       (build / inspect the tape's FMUs: rebcosim.fmus.cli)
+
+Without a scenario, ``run`` runs :data:`~rebcosim.master.scenario.DEFAULT_SCENARIO`. A bad scenario, a
+failed run or a missing checkpoint prints one message to stderr (no traceback) and exits non-zero:
+2 for a usage or scenario error, 1 for a run that failed, 130 when interrupted. ``REBCOSIM_DEBUG=1``
+shows the traceback of an unexpected error.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import traceback
+
+EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="rebcosim",
+        description="Co-simulation of a REBCO tape (PEEC ↔ SPH FMUs) and any FMI 2.0 co-simulation units.",
+    )
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    sub.required = True
+
+    run = sub.add_parser("run", help="run a scenario (default: scenarios/oscillator.toml)")
+    run.add_argument("scenario", nargs="?", help="scenario TOML file")
+    run.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override a scenario value, e.g. --set experiment.stop=2 --set scheme.kind=gauss_seidel",
+    )
+    run.add_argument("--out", metavar="DIR", help="run folder (default: output.dir or results/<name>)")
+    run.add_argument("--quiet", action="store_true", help="no progress bar, no summary")
+    run.add_argument("--checkpoint-every", type=int, metavar="N", help="checkpoint every N accepted macro-steps")
+
+    resume = sub.add_parser("resume", help="continue a run from its newest checkpoint")
+    resume.add_argument("run_dir", metavar="DIR", help="the run folder of `rebcosim run`")
+    resume.add_argument("--quiet", action="store_true", help="no progress bar, no summary")
+
+    export = sub.add_parser("export-ssp", help="export a scenario as an SSP 1.0 archive")
+    export.add_argument("scenario", help="scenario TOML file")
+    export.add_argument("-o", "--output", required=True, metavar="FILE.ssp", help="archive to write")
+    export.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
+
+    sub.add_parser("fmu", help="build or inspect the tape's FMUs (see `rebcosim fmu --help`)", add_help=False)
+    return parser
+
+
+def _summary(result, quiet: bool) -> None:
+    if not quiet:
+        print(
+            f"finished: {result.steps} macro-steps to t = {result.t:.6g} s in {result.wall:.3g} s wall; "
+            f"results in {result.results}"
+        )
+
+
+def _run(args) -> int:
+    from .runner import run_scenario
+    from .scenario import load_scenario
+
+    overrides = list(args.overrides)
+    if args.checkpoint_every is not None:
+        overrides.append(f"output.checkpoint_every={args.checkpoint_every}")
+    if args.quiet:
+        overrides.append("output.progress=false")
+    resolved = load_scenario(args.scenario, overrides)
+    _summary(run_scenario(resolved, out_dir=args.out, quiet=args.quiet), args.quiet)
+    return EXIT_OK
+
+
+def _resume(args) -> int:
+    from .runner import resume_run
+
+    _summary(resume_run(args.run_dir, quiet=args.quiet), args.quiet)
+    return EXIT_OK
+
+
+def _export(args) -> int:
+    from .scenario import load_scenario
+    from .ssp import export_ssp
+
+    path = export_ssp(load_scenario(args.scenario, args.overrides), args.output)
+    print(f"wrote {path}")
+    return EXIT_OK
+
+
+def _fmu(argv: list[str]) -> int:
+    try:
+        from rebcosim.fmus.cli import main as fmu_main
+    except ImportError as exc:
+        print(f"rebcosim fmu: the FMU tools (rebcosim.fmus.cli) are not available: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    return int(fmu_main(argv) or 0)
+
+
+def _error(message: str) -> None:
+    print(f"rebcosim: error: {message}", file=sys.stderr)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of the ``rebcosim`` console script; returns the exit status."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv[:1] == ["fmu"]:
+        return _fmu(argv[1:])
+    args = _parser().parse_args(argv)  # exits 2 with argparse's message on a usage error
+
+    from .checkpoint import CheckpointError
+    from .errors import MasterError
+    from .scenario import ScenarioError
+
+    handlers = {"run": _run, "resume": _resume, "export-ssp": _export}
+    try:
+        return handlers[args.command](args)
+    except ScenarioError as exc:
+        _error(str(exc))
+        return EXIT_USAGE
+    except CheckpointError as exc:
+        _error(str(exc))
+        return EXIT_USAGE
+    except MasterError as exc:  # StepTooSmall, DivergenceError, UnitError, ConfigError: the run failed
+        _error(f"the run failed: {exc}")
+        return EXIT_FAILED
+    except KeyboardInterrupt:
+        _error("interrupted; results written so far are kept (continue with `rebcosim resume DIR` if checkpointed)")
+        return EXIT_INTERRUPTED
+    except OSError as exc:
+        _error(f"{exc.strerror or exc}: {exc.filename}" if getattr(exc, "filename", None) else str(exc))
+        return EXIT_FAILED
+    except Exception as exc:  # an internal error: one line, the traceback on request
+        if os.environ.get("REBCOSIM_DEBUG"):
+            traceback.print_exc()
+        _error(f"internal error: {type(exc).__name__}: {exc} (set REBCOSIM_DEBUG=1 for the traceback)")
+        return EXIT_FAILED
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,137 @@
+"""Checkpoints and resume (master/checkpoint.py, master/runner.py).
+
+A resumed run must give the same results as an uninterrupted one, bit for bit: the IO test units are
+deterministic (explicit arithmetic on Python floats) and a checkpoint holds their serialised FMU states
+plus the driver's loop state (coupling vectors, acceleration memory, t, H). Wall-time columns are the only
+ones allowed to differ.
+"""
+
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import h5py
+import numpy as np
+import pytest
+import tomli_w
+
+from rebcosim.master.checkpoint import CheckpointError, checkpoints, latest_checkpoint
+from rebcosim.master.progress import ProgressBar
+from rebcosim.master.runner import resume_run, run_scenario
+from rebcosim.master.scenario import load_scenario
+
+TIMING = ("wall", "wall_master")
+
+
+def scenario(tmp_path, io_fmus, stop, every):
+    doc = {
+        "name": "io",
+        "experiment": {"start": 0.0, "stop": stop, "step": 0.1},
+        "units": {"src": {"fmu": str(io_fmus["source"])}, "snk": {"fmu": str(io_fmus["sink"])}},
+        "connections": ["src.theta[*] -> snk.theta[*]", "snk.F[*] -> src.F[*]"],
+        # iterated Gauss–Seidel with Aitken: the checkpoint must carry the acceleration memory too
+        "scheme": {
+            "kind": "gauss_seidel",
+            "iteration": "tolerance",
+            "max_iterations": 20,
+            "convergence": {"measure": "absolute", "abs_tol": 1e-12},
+            "acceleration": {"kind": "aitken"},
+        },
+        "output": {"checkpoint_every": every, "flush_interval": 0.0},
+    }
+    path = tmp_path / f"io_{stop}.toml"
+    path.write_text(tomli_w.dumps(doc))
+    return path
+
+
+def datasets(path) -> dict:
+    out = {}
+    with h5py.File(path, "r", libver="latest", swmr=True) as f:
+        f.visititems(lambda name, obj: out.__setitem__(name, obj[()]) if isinstance(obj, h5py.Dataset) else None)
+    return out
+
+
+def assert_same_results(a, b):
+    da, db = datasets(a), datasets(b)
+    assert sorted(da) == sorted(db)
+    compared = 0
+    for name in da:
+        if name.split("/")[-1] in TIMING or name.startswith("steps/wall/"):
+            continue
+        np.testing.assert_array_equal(da[name], db[name], err_msg=name)  # bit-identical
+        compared += 1
+    assert compared > 10
+
+
+def test_resume_after_an_interruption_equals_the_uninterrupted_run(tmp_path, io_fmus, monkeypatch):
+    path = scenario(tmp_path, io_fmus, stop=3.0, every=5)
+    reference = run_scenario(load_scenario(path), out_dir=tmp_path / "ref", quiet=True)
+    assert reference.steps == 30 and reference.checkpoints == 6
+
+    original = ProgressBar.on_step
+
+    def interrupt(self, sim, record):  # Ctrl-C after step 17: the newest checkpoint is the one of step 15
+        original(self, sim, record)
+        if sim.step_index == 17:
+            raise KeyboardInterrupt
+
+    monkeypatch.setattr(ProgressBar, "on_step", interrupt)
+    with pytest.raises(KeyboardInterrupt):
+        run_scenario(load_scenario(path), out_dir=tmp_path / "cut", quiet=True)
+    monkeypatch.setattr(ProgressBar, "on_step", original)
+    assert [p.name for p in checkpoints(tmp_path / "cut")] == ["step_000000010.pkl", "step_000000015.pkl"]
+    with h5py.File(tmp_path / "cut" / "results.h5", "r") as f:
+        assert f["steps/t"].shape == (17,)  # the interrupted file holds steps 16, 17 beyond the checkpoint
+
+    resumed = resume_run(tmp_path / "cut", quiet=True)
+    assert resumed.steps == 30 and resumed.t == reference.t
+    assert_same_results(reference.results, resumed.results)
+    log_ref = (tmp_path / "ref" / "iterations.log").read_text().splitlines()
+    log_cut = (tmp_path / "cut" / "iterations.log").read_text().splitlines()
+    assert [line.split()[:8] for line in log_ref] == [line.split()[:8] for line in log_cut]
+
+
+RUN = """
+import sys
+from rebcosim.master.runner import run_scenario
+from rebcosim.master.scenario import load_scenario
+run_scenario(load_scenario(sys.argv[1]), out_dir=sys.argv[2], quiet=True)
+"""
+
+
+@pytest.mark.slow
+@pytest.mark.ci
+def test_resume_after_sigkill_equals_the_uninterrupted_run(tmp_path, io_fmus):
+    path = scenario(tmp_path, io_fmus, stop=30.0, every=25)  # 300 steps, checkpoints every 25
+    run_dir = tmp_path / "killed"
+    proc = subprocess.Popen([sys.executable, "-c", RUN, str(path), str(run_dir)])
+    deadline = time.monotonic() + 120
+    while not checkpoints(run_dir) and proc.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.02)
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    assert checkpoints(run_dir), "no checkpoint was written before the kill"
+    resumed = resume_run(run_dir, quiet=True)
+    reference = run_scenario(load_scenario(path), out_dir=tmp_path / "ref", quiet=True)
+    assert resumed.steps == reference.steps == 300
+    assert_same_results(reference.results, resumed.results)
+
+
+def test_resume_without_checkpoints_says_so(tmp_path, io_fmus):
+    path = scenario(tmp_path, io_fmus, stop=0.3, every=0)
+    run_scenario(load_scenario(path), out_dir=tmp_path / "run", quiet=True)
+    with pytest.raises(CheckpointError, match="no checkpoints"):
+        resume_run(tmp_path / "run")
+    with pytest.raises(CheckpointError, match="no checkpoints"):
+        latest_checkpoint(tmp_path / "nowhere")
+
+
+def test_a_damaged_newest_checkpoint_falls_back_to_the_previous(tmp_path, io_fmus):
+    path = scenario(tmp_path, io_fmus, stop=1.0, every=4)
+    run_scenario(load_scenario(path), out_dir=tmp_path / "run", quiet=True)
+    older, newest = checkpoints(tmp_path / "run")
+    newest.write_bytes(b"truncated")
+    found, data = latest_checkpoint(tmp_path / "run")
+    assert found == older and data["driver"]["step_index"] == 4

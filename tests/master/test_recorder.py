@@ -1,0 +1,194 @@
+"""HDF5 results and the iteration log (master/recorder.py).
+
+The synthetic tests drive the Recorder with a fake driver whose outputs are known functions of the step
+number, so every value read back can be checked exactly (HDF5 stores float64 bit for bit). The kill test
+runs a real scenario in a subprocess, SIGKILLs it mid-run and reads the file it left.
+"""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import h5py
+import numpy as np
+import pytest
+import tomli_w
+
+from rebcosim.master.recorder import LOG, Recorder, read_results
+from rebcosim.master.scenario import load_scenario
+
+
+class FakeUnit:
+    """Output ``name[i]`` = base + step·i (a scalar: base + step/2): known exactly at every step."""
+
+    def __init__(self, sim, base):
+        self.sim, self.base = sim, base
+
+    def port(self, names):
+        return [int(n.split("[")[1][:-1]) if "[" in n else 0.5 for n in names]
+
+    def get(self, port):
+        return np.array([self.base + self.sim.step_index * i for i in port], dtype=float)
+
+
+@dataclass
+class FakeRecord:
+    t: float
+    H: float
+    iterations: int
+    residuals: list
+    relaxation: float | None
+    energy_residual: float | None
+    wall_units: dict
+    wall_master: float
+    rejected: int
+    energy_ports: dict = field(default_factory=dict)
+    error: float | None = None
+    extra: dict = field(default_factory=dict)
+
+
+class FakeSim:
+    def __init__(self):
+        self.t, self.step_index = 0.0, 0
+        self.units = {"src": FakeUnit(self, 100.0), "snk": FakeUnit(self, -5.0)}
+
+    def step(self, H):
+        self.t += H
+        self.step_index += 1
+        k = self.step_index
+        return FakeRecord(
+            t=self.t,
+            H=H,
+            iterations=k % 3 + 1,
+            residuals=[10.0**-j for j in range(k % 3 + 1)],
+            relaxation=0.5,
+            energy_residual=1e-3 * k,
+            wall_units={"src": 1e-4, "snk": 2e-4},
+            wall_master=3e-5,
+            rejected=k % 2,
+        )
+
+
+def io_doc(io_fmus, **output):
+    return {
+        "name": "io",
+        "experiment": {"start": 0.0, "stop": 1.0, "step": 0.1},
+        "units": {"src": {"fmu": str(io_fmus["source"])}, "snk": {"fmu": str(io_fmus["sink"])}},
+        "connections": ["src.theta[*] -> snk.theta[*]", "snk.F[*] -> src.F[*]"],
+        "scheme": {"kind": "gauss_seidel", "iteration": "fixed", "max_iterations": 3},
+        "output": output,
+    }
+
+
+def resolved_io(tmp_path, io_fmus, **output):
+    path = tmp_path / "io.toml"
+    path.write_text(tomli_w.dumps(io_doc(io_fmus, **output)))
+    return load_scenario(path)
+
+
+@pytest.mark.parametrize("every", [1, 3])
+def test_recorder_writes_what_it_was_given(tmp_path, io_fmus, every):
+    resolved = resolved_io(tmp_path, io_fmus)
+    sim = FakeSim()
+    recorder = Recorder(tmp_path / "run", resolved, every=every, flush_interval=0.0)
+    recorder.on_start(sim)
+    for _ in range(7):
+        recorder.on_step(sim, sim.step(0.25))
+    recorder.on_end(sim)
+    data = read_results(recorder.path)
+    # rows: the initial state, every `every`-th step, and always the last step (7)
+    steps_recorded = [0] + [k for k in range(1, 8) if k % every == 0 or k == 7]
+    np.testing.assert_array_equal(data["time"], 0.25 * np.array(steps_recorded))
+    theta = data["outputs"]["src.theta"]
+    assert theta.shape == (len(steps_recorded), 4)  # the IO source's theta[1..4] as one 2-D dataset
+    expected = 100.0 + np.outer(steps_recorded, np.arange(1, 5))  # FakeUnit: base + step·i
+    np.testing.assert_array_equal(theta, expected)
+    assert data["outputs"]["src.energy"].shape == (len(steps_recorded),)
+    np.testing.assert_array_equal(data["steps"]["iterations"], [k % 3 + 1 for k in range(1, 8)])
+    np.testing.assert_array_equal(data["steps"]["rejected"], [k % 2 for k in range(1, 8)])
+    np.testing.assert_array_equal(data["steps"]["residual"], [10.0 ** -(k % 3) for k in range(1, 8)])
+    residuals = data["steps"]["residuals"]
+    assert residuals.shape == (7, 3)  # max_iterations = 3 columns, NaN-padded
+    assert np.isnan(residuals[2, 1]) and residuals[1, 2] == 1e-2  # step 3: one residual; step 2: three
+    np.testing.assert_array_equal(data["steps"]["wall.snk"], np.full(7, 2e-4))
+    assert data["scenario"]["experiment"]["step"] == 0.1
+    with h5py.File(recorder.path) as f:
+        assert list(f["outputs/snk/F"].attrs["variables"]) == [f"F[{i}]" for i in range(1, 5)]
+        assert "[experiment]" in f.attrs["scenario_toml"]
+    log = (tmp_path / "run" / LOG).read_text().splitlines()
+    assert log[1].split()[:4] == ["TimeWindow", "Time", "H", "Iterations"]
+    assert len(log) == 2 + 7 and log[-1].split()[0] == "7"
+
+
+def test_buffered_rows_reach_the_file_on_flush(tmp_path, io_fmus):
+    resolved = resolved_io(tmp_path, io_fmus)
+    sim = FakeSim()
+    recorder = Recorder(tmp_path / "run", resolved, flush_interval=3600.0)
+    recorder.on_start(sim)
+    for _ in range(5):
+        recorder.on_step(sim, sim.step(0.1))
+    assert read_results(recorder.path)["time"].shape == (1,)  # only the initial row is on disk yet
+    assert recorder.mark()["rows"] == 6  # mark() flushes: what a checkpoint counts is on disk
+    assert read_results(recorder.path)["time"].shape == (6,)
+    recorder.close()
+
+
+KILL_SCRIPT = """
+import sys
+from rebcosim.master.runner import run_scenario
+from rebcosim.master.scenario import load_scenario
+run_scenario(load_scenario(sys.argv[1]), out_dir=sys.argv[2], quiet=True)
+"""
+
+
+def _wait_for_rows(path: Path, rows: int, proc, timeout: float = 120.0) -> None:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if proc.poll() is not None:
+            pytest.fail(f"the run ended (rc {proc.returncode}) before it could be killed")
+        if path.exists():
+            try:
+                with h5py.File(path, "r", libver="latest", swmr=True) as f:
+                    if f["time"].shape[0] >= rows:
+                        return
+            except OSError:
+                pass  # not yet created far enough to open
+        time.sleep(0.05)
+    pytest.fail("no results appeared")
+
+
+def test_results_are_readable_after_the_run_is_killed(tmp_path, io_fmus):
+    # 20 000 steps: minutes of work, killed after 50 rows are on disk
+    doc = io_doc(io_fmus, flush_interval=0.0)
+    doc["experiment"].update(stop=2000.0)
+    scenario = tmp_path / "long.toml"
+    scenario.write_text(tomli_w.dumps(doc))
+    run_dir = tmp_path / "run"
+    proc = subprocess.Popen([sys.executable, "-c", KILL_SCRIPT, str(scenario), str(run_dir)])
+    try:
+        _wait_for_rows(run_dir / "results.h5", 50, proc)
+    finally:
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait()
+    assert proc.returncode == -signal.SIGKILL
+    data = read_results(run_dir / "results.h5")
+    n = data["time"].shape[0]
+    assert n >= 50
+    # consistent lengths; time is 0, 0.1, 0.2, … (H = 0.1, accumulated as the driver does: t += H)
+    assert data["outputs"]["src.theta"].shape[0] == n and data["outputs"]["snk.F"].shape[0] == n
+    assert n - 1 <= data["steps"]["t"].shape[0] <= n
+    np.testing.assert_allclose(data["time"], 0.1 * np.arange(n), rtol=0, atol=1e-9 * n)
+    # the rows before the kill equal those of an uninterrupted run of the same scenario (deterministic units);
+    # the reference stops at row n - 1, whose last step may be clipped by an ulp at its stop time: compare before
+    short = dict(doc, experiment=dict(doc["experiment"], stop=0.1 * (n - 1)))
+    scenario.write_text(tomli_w.dumps(short))
+    subprocess.run([sys.executable, "-c", KILL_SCRIPT, str(scenario), str(tmp_path / "ref")], check=True)
+    reference = read_results(tmp_path / "ref" / "results.h5")
+    for key in ("src.theta", "snk.F", "snk.x"):
+        np.testing.assert_array_equal(data["outputs"][key][: n - 1], reference["outputs"][key][: n - 1])
+    assert json.loads(json.dumps(data["scenario"]))["name"] == "io"
