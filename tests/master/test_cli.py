@@ -1,0 +1,121 @@
+"""The ``rebcosim`` command line (master/cli.py): runs, exit codes, and one clear message instead of a traceback."""
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import h5py
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from rebcosim.master.cli import EXIT_FAILED, EXIT_OK, EXIT_USAGE, main
+
+ROOT = Path(__file__).resolve().parents[2]
+SHORT = ["--set", "experiment.stop=0.02", "--quiet"]  # 20 macro-steps of the default oscillator
+
+
+def test_run_without_a_scenario_runs_the_default(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    assert main(["run", *SHORT]) == EXIT_OK
+    with h5py.File(tmp_path / "results" / "oscillator" / "results.h5", "r") as f:
+        assert f["time"].shape == (21,)  # t0 and 20 steps of H = 1 ms (scenarios/oscillator.toml)
+        assert f["outputs/s1/x"][0] == 1.0  # x0 = 1 in the scenario
+
+
+def test_run_options_reach_the_run(tmp_path):
+    out = tmp_path / "run"
+    code = main(
+        ["run", str(ROOT / "scenarios" / "oscillator.toml"), *SHORT, "--out", str(out), "--checkpoint-every", "5"]
+    )
+    assert code == EXIT_OK
+    assert sorted(p.name for p in (out / "checkpoints").iterdir()) == ["step_000000015.pkl", "step_000000020.pkl"]
+    assert main(["resume", str(out), "--quiet"]) == EXIT_OK
+    assert "checkpoint_every = 5" in (out / "scenario.toml").read_text()
+
+
+def test_the_console_script_prints_one_message_and_no_traceback(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text('[experiment]\nstop = "later"\nstep = 0.1\n[units.a]\nfmu = "none.fmu"\nparams = {}\n')
+    env = dict(os.environ, REBCOSIM_DEBUG="")
+    proc = subprocess.run(
+        [sys.executable, "-m", "rebcosim.master.cli", "run", str(bad)], capture_output=True, text=True, env=env
+    )
+    assert proc.returncode == EXIT_USAGE
+    assert "Traceback" not in proc.stderr
+    assert proc.stderr.startswith("rebcosim: error: 2 problem(s) in the scenario:")
+    assert "experiment.stop: 'later' is not '<number> <unit>'" in proc.stderr
+    assert "units.a.params: unknown key (allowed here: fmu, build, grid, build_options, parameters)" in proc.stderr
+
+
+@pytest.mark.parametrize(
+    "argv, code, text",
+    [
+        (["run", "missing.toml"], EXIT_USAGE, "no such scenario file"),
+        (["run", *SHORT, "--set", "scheme.kind"], EXIT_USAGE, "expected section.key=value"),
+        (["run", *SHORT, "--set", "experiment.step=0.5"], EXIT_OK, None),  # bigger than stop: one clipped step
+        (["run", *SHORT, "--set", "experiment.step_control.H_min=1e-5", "--set", "units.s1.parameters.discard_start=0",
+          "--set", "units.s1.parameters.discard_stop=1", "--set", "units.s1.parameters.discard_max_step=1e-6"],
+         EXIT_FAILED, "the run failed: macro-step fell below its minimum"),
+        (["resume", "nowhere"], EXIT_USAGE, "no such scenario file"),
+    ],
+)  # fmt: skip
+def test_exit_codes_and_messages(tmp_path, monkeypatch, capsys, argv, code, text):
+    monkeypatch.chdir(tmp_path)
+    assert main(argv) == code
+    err = capsys.readouterr().err
+    if text:
+        assert err.startswith("rebcosim: error:") and text in err, err
+        assert "Traceback" not in err
+
+
+def test_fmu_subcommand_delegates(monkeypatch):
+    import rebcosim.fmus.cli as fmu_cli
+
+    seen = []
+    monkeypatch.setattr(fmu_cli, "main", lambda argv: seen.append(argv) or 0)
+    assert main(["fmu", "build", "peec", "--grid", "2x3"]) == 0
+    assert seen == [["build", "peec", "--grid", "2x3"]]
+
+
+_keys = st.sampled_from(
+    [
+        "experiment.stop",
+        "experiment.step",
+        "experiment.step_control.H_min",
+        "experiment.step_control.mode",
+        "units.s1.parameters.m",
+        "units.s2.fmu",
+        "units.s9.build",
+        "scheme.kind",
+        "scheme.hold",
+        "scheme.iteration",
+        "scheme.max_iterations",
+        "scheme.acceleration.kind",
+        "output.variables",
+        "output.every",
+        "connections",
+        "bogus.key",
+    ]
+)
+_values = st.one_of(
+    st.sampled_from(["0", "-1", "1e-3", "nan", "inf", "true", "[]", '["s1.x"]', "jacobi", "aitken", "5 T", "2 ms"]),
+    st.text(alphabet="abc.[]=-0123 ", max_size=8),
+)
+
+
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(sets=st.lists(st.tuples(_keys, _values), min_size=1, max_size=3))
+def test_random_overrides_never_escape_as_exceptions(tmp_path_factory, capsys, sets):
+    out = tmp_path_factory.mktemp("hyp")
+    argv = ["run", "--quiet", "--out", str(out)]
+    for key, value in sets:
+        argv += ["--set", f"{key}={value}"]
+    argv += ["--set", "experiment.stop=0.005"]  # keep every accepted run to a few steps
+    code = main(argv)
+    err = capsys.readouterr().err
+    assert code in (EXIT_OK, EXIT_FAILED, EXIT_USAGE)
+    assert "Traceback" not in err and "internal error" not in err, err
+    if code != EXIT_OK:
+        assert err.startswith("rebcosim: error:")
