@@ -253,12 +253,9 @@ class CoSimulation:
             self._free_states(fmu_states)
             break
         self.acceleration.end_step()
-        on_grid = config.mode == "fixed" and H == config.H and t_end != t_stop
         self.t = t_end
-        if on_grid:
+        if config.mode == "fixed" and t_end == self._grid[0] + (self._grid[1] + 1) * config.H:
             self._grid = (self._grid[0], self._grid[1] + 1)
-        elif config.mode == "fixed":
-            self._grid = (self.t, 0)  # re-anchor the grid after a cut or at t_stop
         self.H = max(config.H_min, H_next)
         self.step_index += 1
         wall = time.perf_counter() - t0_wall
@@ -283,11 +280,15 @@ class CoSimulation:
         return record
 
     def _step_end(self, H: float, t_stop: float) -> float:
-        """End of the next step of nominal size H [s], not past t_stop. Full fixed steps land on the grid
-        t₀ + k·H (as fmpy's simulate_fmu does), so the step sizes match fmpy's bit for bit."""
-        anchor, k = self._grid
-        if self.step_config.mode == "fixed" and H == self.step_config.H:
-            t_end = anchor + (k + 1) * H
+        """End of the next step of nominal size H [s], not past t_stop. Fixed steps land on the grid t₀ + k·H
+        (as fmpy's simulate_fmu does, so step sizes match fmpy's bit for bit); after a cut, the steps grow back
+        without crossing the next grid point."""
+        if self.step_config.mode == "fixed":
+            anchor, k = self._grid
+            next_grid = anchor + (k + 1) * self.step_config.H
+            t_end = self.t + H
+            if H >= self.step_config.H or t_end > next_grid or next_grid - t_end < 1e-6 * H:
+                t_end = next_grid
         else:
             t_end = self.t + H
         if t_end > t_stop or t_stop - t_end < 1e-6 * H:  # never step past t_stop, never leave a sliver

@@ -15,7 +15,8 @@ Kinds (cosim_master.md §2.1 and §2.2 (c); SI units, forces in N, displacements
 
 Stepping: with w = (z, u, r), u(s) = u₀ + r s over the step, ẇ = Â w is linear, so z(t+H) = (e^{ÂH} w)_z is
 exact for constant (r = 0) and ramp inputs; the dissipated energy ∫ wᵀQw ds = w₀ᵀ (F₂₂ᵀF₁₂) w₀ with
-[[F₁₁, F₁₂], [0, F₂₂]] = exp([[−Âᵀ, Q], [0, Â]] H) (Van Loan 1978, Theorem 1).
+[[F₁₁, F₁₂], [0, F₂₂]] = exp([[−Âᵀ, Q], [0, Â]] H) (Van Loan 1978, Theorem 1). The exponential is this
+module's own Taylor :func:`expm`, independent of scipy's Padé expm used by the analytic references.
 
 ``input_hold`` ("zoh" | "interpolate"): with "interpolate" the input set before doStep(t, H) is the value at
 t + H and the unit ramps linearly from the input of its previous step (DESIGN.md §3).
@@ -28,7 +29,6 @@ import pickle
 
 import numpy as np
 from pythonfmu.fmi2slave import Fmi2Causality, Fmi2Initial, Fmi2Slave, Fmi2Variability, Real, String
-from scipy.linalg import expm
 
 KIND = "mass"  # replaced by the builder
 DEFAULTS = {}  # replaced by the builder
@@ -54,6 +54,22 @@ SPECS = {
         "feedthrough": ["F", "energy"],
     },
 }
+
+
+def expm(M):
+    """e^M by scaling and squaring with a degree-16 Taylor polynomial (truncation ≤ 0.25¹⁷/17! ≈ 5e-25 after
+    scaling ‖M‖₁ ≤ 1/4; Moler & Van Loan 2003, method 3). Plain matmuls: scipy's expm stalls for ~20 ms per
+    call in threaded LAPACK on a loaded 2-core machine, ~200× this."""
+    norm = float(np.abs(M).sum(axis=0).max()) if M.size else 0.0
+    squarings = max(0, int(np.ceil(np.log2(norm / 0.25)))) if norm > 0.25 else 0
+    A = M / 2.0**squarings
+    eye = np.eye(M.shape[0])
+    E = eye.copy()
+    for k in range(16, 0, -1):
+        E = eye + (A @ E) / k
+    for _ in range(squarings):
+        E = E @ E
+    return E
 
 
 def system(kind, p):

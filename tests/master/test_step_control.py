@@ -1,0 +1,86 @@
+"""Macro-step control: step doubling, step cuts on fmi2Discard, recovery, and the abort below H_min."""
+
+import numpy as np
+import pytest
+
+from rebcosim.master.config import StepConfig
+from rebcosim.master.errors import ConfigError, StepTooSmall
+from rebcosim.master.step_control import StepController
+from rebcosim.master.testing.oscillator import oscillator
+
+WINDOW = {"discard_start": 0.3, "discard_stop": 0.35, "discard_max_step": 0.004}  # s1 discards H > 4 ms there
+
+
+def test_controller_formula():
+    """H_new = H·clip(s·e^{−1/(p+1)}, f_min, f_max) (Hairer–Wanner I §II.4) and e = WRMS/(2^p − 1)."""
+    c = StepController(StepConfig(mode="adaptive", H=0.1, abs_tol=1e-3, rel_tol=0.0, H_max=1.0), order=2)
+    assert c.error(np.array([0.0]), np.array([3e-3])) == pytest.approx(1.0)  # 3e-3 / 1e-3 / (2² − 1)
+    assert c.propose(0.1, 1 / 8) == pytest.approx(0.1 * 0.9 * 2)  # 8^{1/3} = 2
+    assert c.propose(0.1, 1e6) == pytest.approx(0.1 * 0.2)  # factor_min bounds the cut
+    assert c.propose(0.1, 1e-12) == pytest.approx(0.1 * 2.0)  # factor_max bounds the growth
+
+
+def test_adaptive_error_estimate_tracks_tolerance(test_fmus):
+    """Step doubling keeps each accepted step's estimate ≤ 1, and a 100× tighter tolerance gives smaller steps
+    by about 100^{1/(p+1)} = 10 for ZOH (p = 1): the step size scales as tol^{1/2}."""
+    mean_H = {}
+    for tol in (1e-2, 1e-4):
+        sim = oscillator(
+            test_fmus, kind="gauss_seidel", H=1e-3, step_mode="adaptive", step_kw={"abs_tol": tol, "rel_tol": 0.0}
+        )
+        sim.initialize(0.0, 1.0)
+        sim.run()
+        sim.terminate()
+        assert all(r.error <= 1.0 for r in sim.records)
+        mean_H[tol] = np.mean([r.H for r in sim.records[5:]])
+    ratio = mean_H[1e-2] / mean_H[1e-4]
+    assert 5 < ratio < 20  # 10 within the controller's quantisation (safety, growth limit)
+
+
+def test_adaptive_cuts_on_discard_and_recovers(test_fmus):
+    sim = oscillator(
+        test_fmus, kind="gauss_seidel", H=0.02, step_mode="adaptive", s1_extra=WINDOW, step_kw={"abs_tol": 1e-3}
+    )
+    sim.initialize(0.0, 1.0)
+    sim.run()
+    sim.terminate()
+    assert sim.t == 1.0
+    assert sum(r.rejected for r in sim.records) >= 1
+    for r in sim.records:
+        t0 = r.t - r.H
+        if t0 < WINDOW["discard_stop"] and r.t > WINDOW["discard_start"]:
+            assert r.H <= 2 * WINDOW["discard_max_step"] + 1e-15  # the fine half-steps are ≤ 4 ms
+    assert max(r.H for r in sim.records if r.t > 0.5) > 4 * WINDOW["discard_max_step"]  # recovered
+
+
+def test_fixed_step_cuts_and_returns_to_H(test_fmus):
+    sim = oscillator(test_fmus, kind="jacobi", H=0.01, s1_extra=WINDOW, step_kw={"H_min": 1e-4})
+    sim.initialize(0.0, 0.5)
+    sim.run()
+    sim.terminate()
+    Hs = np.array([r.H for r in sim.records])
+    ts = np.array([r.t for r in sim.records])
+    assert Hs[ts <= 0.3].max() == pytest.approx(0.01) and Hs[(ts > 0.3) & (ts <= 0.35)].max() <= 0.004
+    assert Hs[-1] == pytest.approx(0.01)  # back to H after the window
+    assert sim.t == 0.5
+
+
+def test_abort_below_H_min_names_the_cause(test_fmus):
+    window = {**WINDOW, "discard_max_step": 1e-5}
+    sim = oscillator(test_fmus, kind="jacobi", H=0.01, s1_extra=window, step_kw={"H_min": 1e-4})
+    sim.initialize(0.0, 1.0)
+    with pytest.raises(
+        StepTooSmall, match=r"H_min = 0\.0001 s; last failure: unit 's1': fmi2DoStep returned fmi2Discard"
+    ):
+        sim.run()
+    sim.terminate()
+    assert 0.29 < sim.t <= 0.3  # stopped at the window, with every step before it accepted
+
+
+def test_step_config_errors():
+    with pytest.raises(ConfigError, match=r"step: need H_min ≤ H ≤ H_max"):
+        StepConfig(H=1e-3, H_min=1e-2)
+    with pytest.raises(ConfigError, match="step.mode = 'variable'"):
+        StepConfig(mode="variable")
+    with pytest.raises(ConfigError, match="step.H = -1"):
+        StepConfig(H=-1)
