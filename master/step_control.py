@@ -15,7 +15,7 @@ measured here as a WRMS norm with the step's abs_tol/rel_tol (e ≤ 1: accept), 
 >>> from rebcosim.master.config import StepConfig
 >>> import numpy as np
 >>> c = StepController(StepConfig(mode="adaptive", H=0.1, abs_tol=1e-3, rel_tol=0.0), order=1)
->>> c.error(np.array([1.0]), np.array([1.001]))      # 1e-3 / (2¹ − 1) / 1e-3
+>>> round(c.error(np.array([1.0]), np.array([1.001])), 9)      # 1e-3 / (2¹ − 1) / 1e-3
 1.0
 >>> round(c.propose(0.1, 0.25), 6)                    # 0.1 · 0.9 · 0.25^(−1/2)
 0.18

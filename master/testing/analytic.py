@@ -14,7 +14,7 @@ Schemes (the names the tests and the stability study use):
 
 >>> round(stability_limit("jacobi_zoh", ck=10.0, d1=0.02, d2=0.02), 5)     # 4d/(3c_k) = 0.002667 (§2.2 (b))
 0.00267
->>> abs(algebraic_det(0.3, m=1.0, c=1.0, d=0.0, k=10.0) - (1 + 10 * (1 - np.cos(0.3)))) < 1e-12
+>>> bool(abs(algebraic_det(0.3, m=1.0, c=1.0, d=0.0, k=10.0) - (1 + 10 * (1 - np.cos(0.3)))) < 1e-12)
 True
 """
 
