@@ -1,4 +1,4 @@
-"""Results written as the run goes: an HDF5 file (SWMR, flushed every step) and a preCICE-like iteration log.
+"""Results written as the run goes: an HDF5 file (SWMR, flushed as it goes) and a preCICE-like iteration log.
 
 :class:`Recorder` is an observer of the driver (:class:`rebcosim.master.cosim.CoSimulation`). ``results.h5``:
 
@@ -7,17 +7,25 @@
                                         (attribute ``variables``: the FMI names of the columns)
 ``/steps/<column>``            (m,)     one row per accepted macro-step: ``t`` (its end), ``H``, ``iterations``,
                                         ``rejected``, ``residual`` (last norm), ``relaxation``, ``energy_residual``,
-                                        ``wall_master``; ``/steps/wall/<unit>`` wall time in each unit [s];
-                                        ``/steps/residuals`` (m, max_iterations) the residual history (NaN-padded)
+                                        ``error`` (step doubling), ``wall_master``; ``/steps/wall/<unit>`` wall
+                                        time in each unit [s]; ``/steps/energy/<port>`` each power-bond port's
+                                        energy residual [J]; ``/steps/extra/<column>`` acceleration columns;
+                                        ``/steps/residuals`` (m, max_iterations) residual history (NaN-padded)
 
 The root attributes hold the resolved scenario (``scenario``: JSON, ``scenario_toml``: TOML) and the
 rebcosim version. The file is opened in HDF5's single-writer/multiple-reader mode (``libver="latest"``,
-``swmr_mode``) and flushed after every row, so a run killed at any point leaves a file that opens and holds
-every row written before the kill (HDF5 SWMR guarantees the file is always in a consistent state).
+``swmr_mode``): HDF5 keeps a SWMR file consistent on disk at every moment, so a run killed at any point
+leaves a file that opens and holds every row flushed before the kill. Rows are buffered in Python lists and
+written one slab per dataset at each flush: after every step when steps take longer than ``flush_interval``
+(default 1 s of wall time), else once per interval, so a kill loses at most that much computing (h5py costs
+~50-300 µs per dataset write on this machine; per-row writes of ~20 datasets would dominate a fast loop).
+
+A recorded output that turns NaN/inf stops the run (:class:`NonFiniteOutput`) instead of recording wrong
+numbers; the rows before it are kept.
 
 ``iterations.log`` has one line per accepted step with the columns of preCICE's iterations/convergence
 logs (TimeWindow, Time, H, Iterations, ResNorm, Relaxation, EnergyResidual, Rejected, wall times), flushed
-per line. Unknown record fields are written as NaN, so the recorder runs with any scheme.
+with the HDF5 file. Fields a record does not carry are written as NaN, so the recorder runs with any scheme.
 """
 
 from __future__ import annotations
@@ -31,6 +39,8 @@ from pathlib import Path
 
 import h5py
 import numpy as np
+
+from .errors import MasterError
 
 RESULTS = "results.h5"
 LOG = "iterations.log"
@@ -198,7 +208,7 @@ class Recorder:
                 group[rec.name].attrs["variables"] = list(rec.vars)
                 targets.append((rows, slice(start, len(names)) if rec.vector else start))
             unit = sim.units[unit_name]
-            self._ports.append((unit, unit.port(names), targets))
+            self._ports.append((unit, unit.port(names), targets, unit_name, names))
         steps = f.create_group("steps")
         self._step_rows = {
             column: self._column(steps, column, dtype="i8" if column in _INT_COLUMNS else "f8")
@@ -219,11 +229,15 @@ class Recorder:
         self.rows = self.steps = 0
 
     def _write_outputs(self, sim, t: float) -> None:
+        values = [unit.get(port).copy() for unit, port, *_ in self._ports]
+        for (*_, unit_name, names), row in zip(self._ports, values, strict=True):
+            if not np.all(np.isfinite(row)):
+                self.flush()  # keep every row up to the last finite one
+                raise NonFiniteOutput(unit_name, names[int(np.flatnonzero(~np.isfinite(row))[0])], t)
         self._time.append(t)
-        for unit, port, targets in self._ports:
-            values = unit.get(port)
+        for (_, _, targets, *_), row in zip(self._ports, values, strict=True):
             for rows, where in targets:
-                rows.append(values[where].copy() if isinstance(where, slice) else float(values[where]))
+                rows.append(row[where] if isinstance(where, slice) else float(row[where]))
         self.rows += 1
 
     def _write_step(self, record) -> None:
@@ -315,6 +329,18 @@ class Recorder:
             f"{_nan_if_none(row['wall_master']):>14.6e}",
         ] + [f"{_nan_if_none(wall_units.get(name)):>14.6e}" for name in self.resolved.model.units]
         self._log.write("  ".join(values) + "\n")
+
+
+class NonFiniteOutput(MasterError):
+    """A recorded output became NaN or ±inf: the run stops rather than record wrong numbers."""
+
+    def __init__(self, unit: str, variable: str, t: float):
+        self.unit, self.variable, self.t = unit, variable, t
+        super().__init__(
+            f"output {unit}.{variable} is not finite at t = {t!r} s: the coupling is unstable at this macro-step "
+            "or the unit diverged (try a smaller experiment.step, Gauss–Seidel, or iteration); the results up to "
+            "the last finite row are kept"
+        )
 
 
 def sim_time(sim) -> float:

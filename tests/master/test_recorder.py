@@ -192,3 +192,19 @@ def test_results_are_readable_after_the_run_is_killed(tmp_path, io_fmus):
     for key in ("src.theta", "snk.F", "snk.x"):
         np.testing.assert_array_equal(data["outputs"][key][: n - 1], reference["outputs"][key][: n - 1])
     assert json.loads(json.dumps(data["scenario"]))["name"] == "io"
+
+
+def test_a_non_finite_output_stops_the_run_and_keeps_the_finite_rows(tmp_path, io_fmus):
+    from rebcosim.master.recorder import NonFiniteOutput
+
+    resolved = resolved_io(tmp_path, io_fmus)
+    sim = FakeSim()
+    recorder = Recorder(tmp_path / "run", resolved, flush_interval=3600.0)
+    recorder.on_start(sim)
+    recorder.on_step(sim, sim.step(0.1))
+    sim.units["snk"].base = float("inf")
+    with pytest.raises(NonFiniteOutput, match=r"output snk\.\S+ is not finite at t = 0\.2 s"):
+        recorder.on_step(sim, sim.step(0.1))
+    recorder.close()
+    data = read_results(recorder.path)
+    assert data["time"].shape == (2,) and data["outputs"]["snk.F"].shape == (2, 4)  # rows at t = 0 and 0.1

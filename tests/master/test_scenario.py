@@ -293,3 +293,34 @@ def test_committed_key_table_matches_the_schema():
 def test_shipped_scenarios_are_valid():
     for path in sorted((ROOT / "scenarios").glob("*.toml")):
         load_scenario(path)
+
+
+def test_schema_defaults_are_the_drivers_defaults():
+    # the scenario documents each default where it is declared; the driver's configs declare them too
+    from dataclasses import fields
+
+    from rebcosim.master.config import AccelerationConfig, ConvergenceConfig, StepConfig
+    from rebcosim.master.scenario import Acceleration, Convergence, StepControl
+
+    for schema, config in (
+        (Convergence, ConvergenceConfig),
+        (Acceleration, AccelerationConfig),
+        (StepControl, StepConfig),
+    ):
+        defaults = {f.name: f.default for f in fields(config)}
+        for name, info in schema.model_fields.items():
+            if info.default is not None:  # None: "the driver's mode-dependent default" (H_min, H_max)
+                assert info.default == defaults[name], f"{schema.__name__}.{name}"
+
+
+def test_output_patterns_select_units_and_vectors(tmp_path, io_fmus):
+    doc = base_doc(io_fmus)
+    doc["output"] = {"variables": ["src.*", "snk.F[*]", "snk.x[2]"]}
+    resolved = load_scenario(write(tmp_path, doc))
+    got = {(r.unit, r.name, r.vars) for r in resolved.recorded}
+    assert got == {
+        ("src", "theta", tuple(f"theta[{i}]" for i in range(1, 5))),
+        ("src", "energy", ("energy",)),
+        ("snk", "F", tuple(f"F[{i}]" for i in range(1, 5))),
+        ("snk", "x[2]", ("x[2]",)),
+    }
