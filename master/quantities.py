@@ -24,48 +24,73 @@ from __future__ import annotations
 import math
 import re
 
-#: unit spelling → (factor to SI, SI unit). Factors are exact definitions (SI brochure, 9th ed.).
-UNITS: dict[str, tuple[float, str]] = {
+#: unit spelling → (multiplier, divisor, SI unit): value_SI = number · multiplier / divisor. Exact definitions
+#: (SI brochure, 9th ed.); sub-unit prefixes are divisors so that "50 um" gives the double nearest 5e-5.
+_DEFINITIONS: dict[str, tuple[float, float, str]] = {
     # length
-    "m": (1.0, "m"),
-    "cm": (1e-2, "m"),
-    "mm": (1e-3, "m"),
-    "um": (1e-6, "m"),
-    "µm": (1e-6, "m"),
-    "km": (1e3, "m"),
+    "m": (1.0, 1.0, "m"),
+    "cm": (1.0, 1e2, "m"),
+    "mm": (1.0, 1e3, "m"),
+    "um": (1.0, 1e6, "m"),
+    "µm": (1.0, 1e6, "m"),
+    "km": (1e3, 1.0, "m"),
     # time
-    "s": (1.0, "s"),
-    "ms": (1e-3, "s"),
-    "us": (1e-6, "s"),
-    "min": (60.0, "s"),
-    "h": (3600.0, "s"),
+    "s": (1.0, 1.0, "s"),
+    "ms": (1.0, 1e3, "s"),
+    "us": (1.0, 1e6, "s"),
+    "min": (60.0, 1.0, "s"),
+    "h": (3600.0, 1.0, "s"),
     # angle
-    "rad": (1.0, "rad"),
-    "mrad": (1e-3, "rad"),
-    "deg": (math.pi / 180.0, "rad"),
+    "rad": (1.0, 1.0, "rad"),
+    "mrad": (1.0, 1e3, "rad"),
+    "deg": (math.pi, 180.0, "rad"),
     # magnetic flux density and its rate
-    "T": (1.0, "T"),
-    "mT": (1e-3, "T"),
-    "T/s": (1.0, "T/s"),
-    "mT/s": (1e-3, "T/s"),
-    "T/min": (1.0 / 60.0, "T/s"),
+    "T": (1.0, 1.0, "T"),
+    "mT": (1.0, 1e3, "T"),
+    "T/s": (1.0, 1.0, "T/s"),
+    "mT/s": (1.0, 1e3, "T/s"),
+    "T/min": (1.0, 60.0, "T/s"),
     # current, force, stress, mass, frequency, temperature
-    "A": (1.0, "A"),
-    "mA": (1e-3, "A"),
-    "kA": (1e3, "A"),
-    "N": (1.0, "N"),
-    "mN": (1e-3, "N"),
-    "kN": (1e3, "N"),
-    "Pa": (1.0, "Pa"),
-    "kPa": (1e3, "Pa"),
-    "MPa": (1e6, "Pa"),
-    "GPa": (1e9, "Pa"),
-    "kg": (1.0, "kg"),
-    "g": (1e-3, "kg"),
-    "Hz": (1.0, "Hz"),
-    "kHz": (1e3, "Hz"),
-    "K": (1.0, "K"),
+    "A": (1.0, 1.0, "A"),
+    "mA": (1.0, 1e3, "A"),
+    "kA": (1e3, 1.0, "A"),
+    "N": (1.0, 1.0, "N"),
+    "mN": (1.0, 1e3, "N"),
+    "kN": (1e3, 1.0, "N"),
+    "Pa": (1.0, 1.0, "Pa"),
+    "kPa": (1e3, 1.0, "Pa"),
+    "MPa": (1e6, 1.0, "Pa"),
+    "GPa": (1e9, 1.0, "Pa"),
+    "kg": (1.0, 1.0, "kg"),
+    "g": (1.0, 1e3, "kg"),
+    "Hz": (1.0, 1.0, "Hz"),
+    "kHz": (1e3, 1.0, "Hz"),
+    "K": (1.0, 1.0, "K"),
 }
+
+#: unit spelling → (factor to SI, SI unit)
+UNITS: dict[str, tuple[float, str]] = {name: (m / d, si) for name, (m, d, si) in _DEFINITIONS.items()}
+
+
+def convert(number: float, unit: str) -> float:
+    """``number`` in ``unit`` → SI (multiply by the multiplier, then divide by the divisor: exact prefixes).
+
+    >>> convert(45.0, "mm"), convert(50.0, "um")
+    (0.045, 5e-05)
+    """
+    multiplier, divisor, _ = _DEFINITIONS[unit]
+    return number * multiplier / divisor
+
+
+def from_si(value: float, unit: str) -> float:
+    """An SI value expressed in ``unit`` (the inverse of :func:`convert`), for FMUs that declare a non-SI unit.
+
+    >>> from_si(0.045, "mm")
+    45.0
+    """
+    multiplier, divisor, _ = _DEFINITIONS[unit]
+    return value * divisor / multiplier
+
 
 #: SI unit → what it measures, for error messages.
 QUANTITY_NAMES: dict[str, str] = {
@@ -99,8 +124,7 @@ def parse_quantity(text: str) -> tuple[float, str]:
     number, unit = match.groups()
     if unit not in UNITS:
         raise ValueError(f"{text!r}: unknown unit {unit!r}; known units: {', '.join(UNITS)}")
-    factor, si_unit = UNITS[unit]
-    return float(number) * factor, si_unit
+    return convert(float(number), unit), UNITS[unit][1]
 
 
 def describe(si_unit: str) -> str:

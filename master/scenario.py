@@ -37,7 +37,7 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, ValidationError, model_validator
 
-from .quantities import UNITS, describe, parse_quantity, to_si
+from .quantities import UNITS, describe, from_si, parse_quantity, to_si
 
 try:  # Python ≥ 3.11
     import tomllib
@@ -472,14 +472,14 @@ def _check_parameter(variable, value, key: str) -> tuple[Any, str | None]:
             return value, f"{key}: {exc}"
         declared = getattr(variable, "unit", None) or (variable.declaredType.unit if variable.declaredType else None)
         if declared in UNITS:
-            factor, declared_si = UNITS[declared]
+            declared_si = UNITS[declared][1]
             if declared_si != si_unit:
                 return (
                     value,
                     f"{key} = {value!r}: the FMU declares {variable.name!r} in {declared}, "
                     f"expected {describe(declared_si)}",
                 )
-            return si_value / factor, None
+            return from_si(si_value, declared), None
         return si_value, None
     expected = _FMI_TYPES.get(variable.type, ())
     ok = isinstance(value, expected) and not (isinstance(value, bool) and bool not in expected)

@@ -324,3 +324,38 @@ def test_output_patterns_select_units_and_vectors(tmp_path, io_fmus):
         ("snk", "F", tuple(f"F[{i}]" for i in range(1, 5))),
         ("snk", "x[2]", ("x[2]",)),
     }
+
+
+def _with_units(src: Path, dst: Path, units: dict[str, str]) -> Path:
+    """A copy of an FMU whose Real variables ``units`` declare an FMI unit (UnitDefinitions added)."""
+    import zipfile
+    from xml.etree import ElementTree as ET
+
+    with zipfile.ZipFile(src) as z:
+        members = {i.filename: z.read(i.filename) for i in z.infolist()}
+    root = ET.fromstring(members["modelDescription.xml"])
+    definitions = ET.Element("UnitDefinitions")
+    for name in sorted(set(units.values())):
+        ET.SubElement(definitions, "Unit", {"name": name})
+    root.insert(list(root).index(root.find("LogCategories")), definitions)
+    for variable in root.find("ModelVariables"):
+        if variable.get("name") in units:
+            variable.find("Real").set("unit", units[variable.get("name")])
+    members["modelDescription.xml"] = ET.tostring(root, encoding="UTF-8", xml_declaration=True)
+    with zipfile.ZipFile(dst, "w") as z:
+        for name, data in members.items():
+            z.writestr(name, data)
+    return dst
+
+
+def test_parameters_are_converted_to_the_unit_the_fmu_declares(tmp_path, io_fmus):
+    fmu = _with_units(io_fmus["source"], tmp_path / "units.fmu", {"offset": "mm", "gain": "rad"})
+    doc = base_doc(io_fmus)
+    doc["units"]["src"] = {"fmu": str(fmu), "parameters": {"offset": "4.5 cm", "gain": "18 deg", "omega": 2.0}}
+    params = load_scenario(write(tmp_path, doc)).parameters["src"]
+    assert params["offset"] == 45.0  # 4.5 cm in the FMU's declared mm (4.5 · 1e-2 m · 1e3 mm/m, exact here)
+    assert math.isclose(params["gain"], math.pi / 10, rel_tol=1e-15)  # 18° = π/10 rad
+    assert params["omega"] == 2.0  # a plain number goes to the FMU as written
+    doc["units"]["src"]["parameters"] = {"gain": "5 T"}
+    (problem,) = problems_of(tmp_path, doc)
+    assert "units.src.parameters.gain = '5 T': the FMU declares 'gain' in rad, expected an angle [rad]" in problem
