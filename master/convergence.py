@@ -55,8 +55,8 @@ class WRMSMeasure:
     def norm(self, residual: np.ndarray, values: np.ndarray) -> float:
         if residual.size == 0:
             return 0.0
-        weights = self.abs_tol + self.rel_tol * np.abs(values)
-        return float(np.sqrt(np.mean((residual / weights) ** 2)))
+        scaled = residual / (self.abs_tol + self.rel_tol * np.abs(values))
+        return float(np.sqrt(scaled @ scaled / scaled.size))
 
     def converged(self, residual: np.ndarray, values: np.ndarray) -> bool:
         return self.norm(residual, values) <= 1.0

@@ -224,9 +224,10 @@ class CoSimulation:
         while True:
             t_end = self._step_end(H, t_stop)
             H_try = t_end - self.t
-            snapshot = self.state.copy()
-            acc_state = self.acceleration.state()
-            fmu_states = self._get_states() if self._needs_rollback else None
+            if self._needs_rollback:
+                snapshot, acc_state, fmu_states = self.state.copy(), self.acceleration.state(), self._get_states()
+            else:
+                snapshot = acc_state = fmu_states = None
             try:
                 if config.mode == "adaptive":
                     result = self._doubling_step(H_try, fmu_states, snapshot)

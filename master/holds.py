@@ -34,6 +34,7 @@ class ZeroOrderHold:
     """Hold the latest value constant over the step."""
 
     unit_mode = "zoh"
+    uses_history = False  # value() needs uₙ, uₙ₋₁ (the scheme skips the call when not)
 
     def __init__(self, interpolating: bool = False):
         self.interpolating = interpolating
@@ -53,6 +54,7 @@ class Extrapolation(ZeroOrderHold):
     """First-order extrapolation of stale values (see the module docstring)."""
 
     unit_mode = "interpolate"
+    uses_history = True
 
     def value(self, latest, fresh, current, previous, H, H_prev, out) -> None:
         if fresh or previous is None or H_prev is None:

@@ -206,6 +206,17 @@ class Scheme:
         self.out_ports = [graph.units[c.source_unit].port(c.source_vars) for c in graph.connections]
         self.bonds = [self._bond(b) for b in config.bonds]
         self._bond_force_sources = {self.graph.connections[b[0]].source_unit: i for i, b in enumerate(self.bonds)}
+        # per-unit tables, so a pass does no lookups: (connection, slice, port, hold) and (slice, port)
+        self._unit_inputs = {
+            name: [(c, graph.slices[c], self.in_ports[c], self.holds[c]) for c in graph.inputs[name]]
+            for name in graph.units
+        }
+        self._unit_outputs = {
+            name: [(graph.slices[c], self.out_ports[c]) for c in graph.outputs[name]] for name in graph.units
+        }
+        n = len(graph.connections)
+        self._fresh_all, self._fresh_none = [True] * n, [False] * n
+        self._units_with_inputs = {name for name in graph.units if graph.inputs[name]}
 
     def unit_modes(self) -> dict[str, str]:
         """``input_hold`` value for each unit that has the parameter."""
@@ -235,28 +246,30 @@ class Scheme:
     def _set_inputs(self, name, t, H, latest, fresh, state: CouplingState, applied, info_bonds):
         graph = self.graph
         unit = graph.units[name]
-        for c in graph.inputs[name]:
-            sl = graph.slices[c]
-            port = self.in_ports[c]
-            previous = None if state.previous is None else state.previous[sl]
-            self.holds[c].value(latest[sl], fresh[c], state.current[sl], previous, H, state.H_prev, port.buffer)
+        for c, sl, port, hold in self._unit_inputs[name]:
+            if hold.uses_history:
+                previous = None if state.previous is None else state.previous[sl]
+                hold.value(latest[sl], fresh[c], state.current[sl], previous, H, state.H_prev, port.buffer)
+            else:  # ZOH / interpolation: the latest value as it is
+                port.buffer[...] = latest[sl]
             unit.set(port)
             applied[sl] = port.buffer
-        bond = self._bond_force_sources.get(name)
+        bond = self._bond_force_sources.get(name) if self.bonds else None
         if bond is not None:
             f, fi = self.bonds[bond][:2]
             local = fi - graph.slices[f].start
             info_bonds[bond].force_seen.append(unit.get(self.out_ports[f])[local].copy())
 
     def _read_outputs(self, name, y):
-        graph = self.graph
-        unit = graph.units[name]
-        for c in graph.outputs[name]:
-            y[graph.slices[c]] = unit.get(self.out_ports[c])
+        unit = self.graph.units[name]
+        for sl, port in self._unit_outputs[name]:
+            y[sl] = unit.get(port)
 
     def _update_feedthrough(self, y, stale_at_step: set[str], info_bonds):
         """Re-read feedthrough outputs after setting the new inputs (see the module docstring)."""
         graph = self.graph
+        if not graph.feedthrough_order and not self.bonds:
+            return
         changed: set[str] = set()
         for name in graph.feedthrough_order:
             sources = {graph.connections[c].source_unit for c in graph.inputs[name]}
@@ -292,11 +305,10 @@ class JacobiScheme(Scheme):
 
     def evaluate(self, t, H, state, iterate):
         graph = self.graph
-        latest = state.current.copy()
-        fresh = np.zeros(len(graph.connections), dtype=bool)
-        if iterate is not None:
-            latest[self.primary_index] = iterate
-            fresh[self.primary] = True
+        if iterate is None:
+            latest, fresh, stale = state.current, self._fresh_none, self._units_with_inputs
+        else:  # Jacobi iterates on every connection: all inputs are the iterate
+            latest, fresh, stale = iterate, self._fresh_all, set()
         applied = state.applied.copy()
         info_bonds = [BondRecord((None, None), (None, None)) for _ in self.bonds]
         for name in self.order:
@@ -306,11 +318,12 @@ class JacobiScheme(Scheme):
         y = np.empty(graph.size)
         for name in self.order:
             self._read_outputs(name, y)
-        stale = {name for name in graph.units if any(not fresh[c] for c in graph.inputs[name])}
         self._update_feedthrough(y, stale, info_bonds)
         return PassInfo(y, applied, self._merge(info_bonds, applied, state))
 
     def _merge(self, info_bonds, applied, state):
+        if not self.bonds:
+            return []
         records = self._bond_records(applied, state)
         for record, seen in zip(records, info_bonds, strict=True):
             record.force_seen = seen.force_seen
@@ -328,20 +341,22 @@ class GaussSeidelScheme(JacobiScheme):
     def evaluate(self, t, H, state, iterate):
         graph = self.graph
         y = state.current.copy()
-        fresh = np.zeros(len(graph.connections), dtype=bool)
+        fresh = list(self._fresh_none)
         if iterate is not None:
             y[self.primary_index] = iterate
-            fresh[self.primary] = True
+            for c in self.primary:
+                fresh[c] = True
         applied = state.applied.copy()
         info_bonds = [BondRecord((None, None), (None, None)) for _ in self.bonds]
         stale = set()
         for name in self.order:
-            if any(not fresh[c] for c in graph.inputs[name]):
+            if not all(fresh[c] for c in graph.inputs[name]):
                 stale.add(name)
             self._set_inputs(name, t, H, y, fresh, state, applied, info_bonds)
             graph.units[name].step(t, H)
             self._read_outputs(name, y)
-            fresh[graph.outputs[name]] = True
+            for c in graph.outputs[name]:
+                fresh[c] = True
         self._update_feedthrough(y, stale, info_bonds)
         return PassInfo(y, applied, self._merge(info_bonds, applied, state))
 
