@@ -40,6 +40,7 @@ from pathlib import Path
 import h5py
 import numpy as np
 
+from .checkpoint import CheckpointError
 from .errors import MasterError
 
 RESULTS = "results.h5"
@@ -273,7 +274,7 @@ class Recorder:
         rows, steps = int(mark["rows"]), int(mark["steps"])
         with h5py.File(old, "r", libver="latest", swmr=True) as src:
             if src["time"].shape[0] < rows or src["steps/t"].shape[0] < steps:
-                raise ValueError(f"{old}: holds fewer rows than the checkpoint needs ({rows} rows, {steps} steps)")
+                raise CheckpointError(f"{old}: holds fewer rows than the checkpoint needs ({rows} rows, {steps} steps)")
 
             def copy(name, obj):
                 if isinstance(obj, h5py.Dataset):

@@ -20,10 +20,10 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from .checkpoint import CHECKPOINT_DIR, Checkpointer, latest_checkpoint
+from .checkpoint import CHECKPOINT_DIR, Checkpointer, CheckpointError, latest_checkpoint
 from .cosim import CoSimulation
 from .progress import ProgressBar
-from .recorder import Recorder
+from .recorder import RESULTS, Recorder
 from .scenario import ResolvedScenario, load_scenario
 from .units import Unit
 
@@ -123,6 +123,8 @@ def resume_run(run_dir, quiet: bool = False) -> RunResult:
     run_dir = Path(run_dir)
     resolved = load_scenario(run_dir / SCENARIO_COPY)
     _, data = latest_checkpoint(run_dir)
+    if not (run_dir / RESULTS).is_file():
+        raise CheckpointError(f"{run_dir}: {RESULTS} is missing; the rows before the checkpoint cannot be restored")
     every = resolved.model.output.checkpoint_every
     every = every or _interval_from_files(run_dir)
     return _execute(resolved, run_dir, quiet, every, resume=(data["driver"], data["recorder"]))

@@ -135,3 +135,11 @@ def test_a_damaged_newest_checkpoint_falls_back_to_the_previous(tmp_path, io_fmu
     newest.write_bytes(b"truncated")
     found, data = latest_checkpoint(tmp_path / "run")
     assert found == older and data["driver"]["step_index"] == 4
+
+
+def test_resume_needs_the_results_file(tmp_path, io_fmus):
+    path = scenario(tmp_path, io_fmus, stop=0.5, every=2)
+    run_scenario(load_scenario(path), out_dir=tmp_path / "run", quiet=True)
+    (tmp_path / "run" / "results.h5").unlink()
+    with pytest.raises(CheckpointError, match="results.h5 is missing"):
+        resume_run(tmp_path / "run")
