@@ -1,0 +1,654 @@
+"""Reduced-dimension SPH shell of a flat strip: mid-surface particles with directors (DESIGN.md §4, sph_solid.md §1.5).
+
+Kinematics (Uflyand–Mindlin, total Lagrangian, finite rotations). Particle a sits on the reference mid-plane at
+X_a = (X, Y) with area A_a; its state is the current mid-surface position x_a (3) and the director d_a (3; the
+reference director is ẑ). Corrected SPH gradients in the reference plane [BonetLok1999]
+
+    c_ab = A_b M_a⁻ᵀ ∇_a W_ab,   M_a = Σ_b A_b (X_b − X_a) ⊗ ∇_a W_ab,   c_aa = −Σ_b c_ab,
+    G_a = Σ_b x_b ⊗ c_ab (3×2, ∂x/∂X),   H_a = Σ_b d_b ⊗ c_ab (3×2, ∂d/∂X),
+
+are exact for linear fields. At the through-thickness point ζ the deformation gradient is F(ζ) = [G + ζH | d]
+(columns f₁, f₂, f₃) and the Green–Lagrange strains are
+
+    E11 = ½(f₁·f₁ − 1), E22 = ½(f₂·f₂ − 1), γ12 = f₁·f₂   (membrane + bending, plane stress, J2 plastic),
+    γ13 = f₁·f₃, γ23 = f₂·f₃                            (transverse shear, elastic, κ_s G with κ_s = 5/6),
+    E33 = ½(f₃·f₃ − 1)                                   (director stretch, elastic penalty with modulus E).
+
+Stored energy Π = Σ_a A_a ∫ W dζ (Gauss–Lobatto rule in ζ, so the top and bottom surfaces are integration
+points), W = ½ (e_m − e_p)ᵀ C_ps (e_m − e_p) + ½ κ_s G (γ13² + γ23²) + ½ E E33², with plane-stress Hooke C_ps
+and the plane-stress J2 return mapping of :mod:`.plasticity` (small strain, large rotation: a rigid motion gives
+zero stress). The second Piola–Kirchhoff stress S and its tangent give the exact gradient and Hessian of Π with
+respect to (x, d) — the residual and the Newton tangent are consistent.
+
+Hourglass control (the collocated SPH gradient does not see saw-tooth modes) by two penalties that vanish for
+smooth fields and keep the tangent on the 2-ring stencil:
+
+- in-plane, after Ganzenmüller2015 projected on the bond: δ_ab = (u_ab − G_a X_ba)·(G_a X_ba)/|X_ba|²,
+  u_ab = x_b − x_a; energy ½ α_m (E t/(1 − ν²)) A_a Σ_b A_b W_ab δ_ab²;
+- out-of-plane: κ_ab = u_ab·(d_a + d_b)/|X_ba|² (zero for any quadratic, or circular, surface with normal
+  directors — the trapezoidal rule); energy ½ α_b D A_a Σ_b A_b W_ab κ_ab², D = E t³/(12(1 − ν²)).
+
+References
+----------
+[BonetLok1999] J. Bonet, T.-S. L. Lok, CMAME 180 (1999) 97–115.
+[Ganzenmuller2015] G. C. Ganzenmüller, CMAME 286 (2015) 87–106 (arXiv:1410.7221).
+[Wu2023] D. Wu, C. Zhang, X. Tang, X. Hu, "An essentially non-hourglass formulation for total Lagrangian
+    smoothed particle hydrodynamics" (CMAME 2023) and C. Zhang et al., "A reduced-dimensional SPH formulation
+    for quasi-static and dynamic analyses of plate and shell structures" (SPHinXsys thin_structure_dynamics).
+[SimoTaylor1986] J. C. Simo, R. L. Taylor, IJNME 22 (1986) 649–670 (plane-stress return, :mod:`.plasticity`).
+
+>>> xi, w = lobatto_rule(5)
+>>> [round(float(v), 6) for v in xi], round(float(w.sum()), 12)
+([-1.0, -0.654654, 0.0, 0.654654, 1.0], 2.0)
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+from .plasticity import OK, return_map_plane_stress, tangent_plane_stress
+
+PLASTIC_FAILED = 2  # the plane-stress return mapping did not converge at some point
+
+# layout of the material vector passed to the kernels
+M_E, M_NU, M_G, M_KSG, M_E33, M_SY, M_T, M_KM, M_KB, M_PLASTIC = range(10)
+N_MAT = 10
+
+
+def lobatto_rule(n: int):
+    """Gauss–Lobatto points ξ ∈ [−1, 1] (ends included) and weights for n ≥ 3 points.
+
+    Exact for polynomials of degree 2n − 3; the ends make the surfaces (ζ = ±t/2) integration points.
+    """
+    if int(n) != n or n < 3:
+        raise ValueError(f"n_thickness_points must be an integer ≥ 3, got {n!r}")
+    n = int(n)
+    c = np.zeros(n)
+    c[-1] = 1.0
+    inner = np.sort(np.polynomial.legendre.legroots(np.polynomial.legendre.legder(c)))
+    xi = np.concatenate([[-1.0], inner, [1.0]])
+    pn = np.polynomial.legendre.legval(xi, c)
+    w = 2.0 / (n * (n - 1) * pn**2)
+    return xi, w
+
+
+@njit(cache=True)
+def _gather_q(a, ptr, idx, coef, u, w, q):
+    """q = (G[:,0] − e₁, G[:,1] − e₂, H[:,0], H[:,1], d_a − e₃) of particle a (15,) [-].
+
+    From the displacements u = x − X and director changes w = d − ẑ, so that small strains keep their
+    precision (Σ_b X_b ⊗ c_ab = I holds analytically, not to round-off).
+    """
+    q[:] = 0.0
+    for p in range(ptr[a], ptr[a + 1]):
+        b = idx[p]
+        c0 = coef[p, 0]
+        c1 = coef[p, 1]
+        for i in range(3):
+            q[i] += u[b, i] * c0
+            q[3 + i] += u[b, i] * c1
+            q[6 + i] += w[b, i] * c0
+            q[9 + i] += w[b, i] * c1
+    for i in range(3):
+        q[12 + i] = w[a, i]
+
+
+@njit(cache=True)
+def _point(q, zeta, ep_old, mat, f, e, s, ep_new):
+    """Strains e (6), stress s (6) and new plastic strain at one through-thickness point.
+
+    f : (3, 3) written, columns f₁, f₂, f₃ as rows f[0], f[1], f[2].
+    Returns (Δε̄_p [-], Δγ [1/Pa], status).
+    """
+    v = np.empty((3, 3))  # f_i − e_i, the displacement-gradient part
+    for i in range(3):
+        v[0, i] = q[i] + zeta * q[6 + i]
+        v[1, i] = q[3 + i] + zeta * q[9 + i]
+        v[2, i] = q[12 + i]
+    for j in range(3):
+        for i in range(3):
+            f[j, i] = v[j, i]
+        f[j, j] += 1.0
+    # E_ij = ½(f_i·f_j − δ_ij) = ½(v_ij + v_ji + v_i·v_j), written without the cancellation of f·f − 1
+    e[0] = v[0, 0] + 0.5 * (v[0, 0] ** 2 + v[0, 1] ** 2 + v[0, 2] ** 2)
+    e[1] = v[1, 1] + 0.5 * (v[1, 0] ** 2 + v[1, 1] ** 2 + v[1, 2] ** 2)
+    e[2] = v[0, 1] + v[1, 0] + v[0, 0] * v[1, 0] + v[0, 1] * v[1, 1] + v[0, 2] * v[1, 2]
+    e[3] = v[0, 2] + v[2, 0] + v[0, 0] * v[2, 0] + v[0, 1] * v[2, 1] + v[0, 2] * v[2, 2]
+    e[4] = v[1, 2] + v[2, 1] + v[1, 0] * v[2, 0] + v[1, 1] * v[2, 1] + v[1, 2] * v[2, 2]
+    e[5] = v[2, 2] + 0.5 * (v[2, 0] ** 2 + v[2, 1] ** 2 + v[2, 2] ** 2)
+    young, nu, sy = mat[M_E], mat[M_NU], mat[M_SY]
+    dep, dgam, status = 0.0, 0.0, OK
+    if mat[M_PLASTIC] > 0.0:
+        dep, dgam, status = return_map_plane_stress(e[:3], ep_old, young, nu, sy, s[:3], ep_new)
+    else:
+        c = young / (1.0 - nu * nu)
+        e11, e22, g12 = e[0] - ep_old[0], e[1] - ep_old[1], e[2] - ep_old[2]
+        s[0] = c * (e11 + nu * e22)
+        s[1] = c * (e22 + nu * e11)
+        s[2] = mat[M_G] * g12
+        ep_new[:] = ep_old
+    s[3] = mat[M_KSG] * e[3]
+    s[4] = mat[M_KSG] * e[4]
+    s[5] = mat[M_E33] * e[5]
+    return dep, dgam, status
+
+
+@njit(cache=True)
+def _elastic_energy_density(e, ep, mat):
+    """W of the elastic part at one point [J/m³] (the stored energy, plastic strain ep)."""
+    young, nu = mat[M_E], mat[M_NU]
+    c = young / (1.0 - nu * nu)
+    e11, e22, g12 = e[0] - ep[0], e[1] - ep[1], e[2] - ep[2]
+    w = 0.5 * c * (e11 * e11 + 2.0 * nu * e11 * e22 + e22 * e22) + 0.5 * mat[M_G] * g12 * g12
+    return w + 0.5 * mat[M_KSG] * (e[3] ** 2 + e[4] ** 2) + 0.5 * mat[M_E33] * e[5] ** 2
+
+
+@njit(cache=True)
+def _df_from_stress(f, s, df):
+    """∂W/∂f_i = Σ_j S_ij f_j with S = [[s0, s2, s3], [s2, s1, s4], [s3, s4, s5]] (2nd Piola–Kirchhoff)."""
+    for i in range(3):
+        df[0, i] = s[0] * f[0, i] + s[2] * f[1, i] + s[3] * f[2, i]
+        df[1, i] = s[2] * f[0, i] + s[1] * f[1, i] + s[4] * f[2, i]
+        df[2, i] = s[3] * f[0, i] + s[4] * f[1, i] + s[5] * f[2, i]
+
+
+@njit(cache=True)
+def _hess_f(f, s, c6, hf):
+    """∂²W/∂f² (9×9): Bᵀ C B + S_ij I (geometric stiffness); B = ∂e/∂f (6×9)."""
+    bf = np.zeros((6, 9))
+    for i in range(3):
+        bf[0, i] = f[0, i]
+        bf[1, 3 + i] = f[1, i]
+        bf[2, i] = f[1, i]
+        bf[2, 3 + i] = f[0, i]
+        bf[3, i] = f[2, i]
+        bf[3, 6 + i] = f[0, i]
+        bf[4, 3 + i] = f[2, i]
+        bf[4, 6 + i] = f[1, i]
+        bf[5, 6 + i] = f[2, i]
+    hf[:, :] = bf.T @ (c6 @ bf)
+    sm = np.empty((3, 3))
+    sm[0, 0], sm[1, 1], sm[2, 2] = s[0], s[1], s[5]
+    sm[0, 1] = sm[1, 0] = s[2]
+    sm[0, 2] = sm[2, 0] = s[3]
+    sm[1, 2] = sm[2, 1] = s[4]
+    for i in range(3):
+        for j in range(3):
+            for k in range(3):
+                hf[3 * i + k, 3 * j + k] += sm[i, j]
+
+
+@njit(cache=True)
+def _particle_main(a, q, xi, wq, ep_old, mat, area, want_hess, gq, hq, sig_out, ep_out, dep_out, dgam_out):
+    """Through-thickness integral at particle a: energy [J], ∂Π_a/∂q (15) and optionally ∂²Π_a/∂q² (15×15).
+
+    Returns (energy, status); writes the point stresses, plastic strains and increments.
+    """
+    f = np.empty((3, 3))
+    e = np.empty(6)
+    s = np.empty(6)
+    df = np.empty((3, 3))
+    c6 = np.zeros((6, 6))
+    hf = np.empty((9, 9))
+    amap = np.zeros((9, 15))
+    half_t = 0.5 * mat[M_T]
+    energy = 0.0
+    status = OK
+    for g in range(xi.shape[0]):
+        zeta = half_t * xi[g]
+        wgt = area * half_t * wq[g]
+        dep, dgam, st = _point(q, zeta, ep_old[g], mat, f, e, s, ep_out[g])
+        if st != OK:
+            status = PLASTIC_FAILED
+        dep_out[g] = dep
+        dgam_out[g] = dgam
+        for k in range(6):
+            sig_out[g, k] = s[k]
+        # incremental potential of backward-Euler perfect plasticity: stored energy + σ_y Δε̄_p
+        energy += wgt * (_elastic_energy_density(e, ep_out[g], mat) + mat[M_SY] * dep)
+        _df_from_stress(f, s, df)
+        for i in range(3):
+            gq[i] += wgt * df[0, i]
+            gq[3 + i] += wgt * df[1, i]
+            gq[6 + i] += wgt * zeta * df[0, i]
+            gq[9 + i] += wgt * zeta * df[1, i]
+            gq[12 + i] += wgt * df[2, i]
+        if want_hess:
+            cm = np.empty((3, 3))
+            if mat[M_PLASTIC] > 0.0:
+                tangent_plane_stress(s[:3], dgam, mat[M_E], mat[M_NU], cm)
+            else:
+                tangent_plane_stress(s[:3], 0.0, mat[M_E], mat[M_NU], cm)
+            c6[:3, :3] = cm
+            c6[3, 3] = mat[M_KSG]
+            c6[4, 4] = mat[M_KSG]
+            c6[5, 5] = mat[M_E33]
+            _hess_f(f, s, c6, hf)
+            for i in range(3):
+                amap[i, i] = 1.0
+                amap[i, 6 + i] = zeta
+                amap[3 + i, 3 + i] = 1.0
+                amap[3 + i, 9 + i] = zeta
+                amap[6 + i, 12 + i] = 1.0
+            hq += wgt * (amap.T @ (hf @ amap))
+    return energy, status
+
+
+@njit(cache=True)
+def _hg_inplane(a, m, ptr, idx, coef, xba, wab, x, q, k_m, want_hess, gq, hq, r, hug, huu):
+    """In-plane hourglass term of pair (a, b = idx[ptr[a]+m]); adds to gq (via G) and r (direct).
+
+    x here is the displacement u (n, 3) [m].
+
+    Returns the pair energy [J]; with want_hess writes Hug (∂²e/∂u∂g, 3×3) and Huu (3×3) and adds Hgg to hq.
+    """
+    p = ptr[a] + m
+    b = idx[p]
+    X0, X1 = xba[p, 0], xba[p, 1]
+    r2 = X0 * X0 + X1 * X1
+    k = k_m * wab[p]
+    g = np.empty(3)  # G_a X_ba
+    e = np.empty(3)  # u_ab − G_a X_ba, from displacements (no cancellation)
+    for i in range(3):
+        dg = q[i] * X0 + q[3 + i] * X1
+        g[i] = dg
+        e[i] = x[b, i] - x[a, i] - dg
+    g[0] += X0
+    g[1] += X1
+    delta = (e[0] * g[0] + e[1] * g[1] + e[2] * g[2]) / r2
+    v = e - g  # r2 · ∂δ/∂g = u − 2g
+    for i in range(3):
+        du = k * delta * g[i] / r2
+        dg = k * delta * v[i] / r2
+        r[b, i] += du
+        r[a, i] -= du
+        gq[i] += dg * X0
+        gq[3 + i] += dg * X1
+    if want_hess:
+        inv = 1.0 / (r2 * r2)
+        for i in range(3):
+            for j in range(3):
+                huu[i, j] = k * g[i] * g[j] * inv
+                hug[i, j] = k * g[i] * v[j] * inv
+                hgg = k * (v[i] * v[j] * inv)
+                if i == j:
+                    hug[i, j] += k * delta / r2
+                    hgg -= 2.0 * k * delta / r2
+                hq[i, j] += hgg * X0 * X0
+                hq[i, 3 + j] += hgg * X0 * X1
+                hq[3 + i, j] += hgg * X1 * X0
+                hq[3 + i, 3 + j] += hgg * X1 * X1
+    return 0.5 * k * delta * delta
+
+
+@njit(cache=True)
+def _hg_normal(a, b, xba_p, wab_p, x, d, k_b, r, hpair, want_hess):
+    """Out-of-plane hourglass term of pair (a, b): κ = u·(d_a + d_b)/|X|², energy ½ k κ² [J].
+
+    x, d here are the displacements u and director changes d − ẑ.
+
+    Adds the gradient to r (x rows 0:3, d rows 3:6); with want_hess writes the 12×12 Hessian over
+    (x_a, d_a, x_b, d_b) into hpair.
+    """
+    r2 = xba_p[0] ** 2 + xba_p[1] ** 2
+    k = k_b * wab_p
+    u = np.empty(3)
+    sv = np.empty(3)
+    for i in range(3):
+        u[i] = x[b, i] - x[a, i]
+        sv[i] = d[a, i] + d[b, i]
+    u[0] += xba_p[0]
+    u[1] += xba_p[1]
+    sv[2] += 2.0
+    kap = (u[0] * sv[0] + u[1] * sv[1] + u[2] * sv[2]) / r2
+    for i in range(3):
+        du = k * kap * sv[i] / r2
+        ds = k * kap * u[i] / r2
+        r[b, i] += du
+        r[a, i] -= du
+        r[a, 3 + i] += ds
+        r[b, 3 + i] += ds
+    if want_hess:
+        inv = 1.0 / (r2 * r2)
+        # variables v = (u, s); ∂²e/∂v² = k (∇κ∇κᵀ + κ ∇²κ), ∇κ = (s, u)/r², ∇²κ = [[0, I], [I, 0]]/r²
+        hv = np.empty((6, 6))
+        for i in range(3):
+            for j in range(3):
+                hv[i, j] = k * sv[i] * sv[j] * inv
+                hv[i, 3 + j] = k * sv[i] * u[j] * inv
+                hv[3 + i, j] = k * u[i] * sv[j] * inv
+                hv[3 + i, 3 + j] = k * u[i] * u[j] * inv
+            hv[i, 3 + i] += k * kap / r2
+            hv[3 + i, i] += k * kap / r2
+        # (x_a, d_a, x_b, d_b) → (u, s): u = x_b − x_a, s = d_a + d_b
+        t = np.zeros((6, 12))
+        for i in range(3):
+            t[i, i] = -1.0
+            t[i, 6 + i] = 1.0
+            t[3 + i, 3 + i] = 1.0
+            t[3 + i, 9 + i] = 1.0
+        hpair[:, :] = t.T @ (hv @ t)
+    return 0.5 * k * kap * kap
+
+
+@njit(cache=True)
+def _scatter_gq(a, ptr, idx, coef, gq, r):
+    """r_x[b] += ∂Π/∂G · c_ab, r_d[b] += ∂Π/∂H · c_ab, r_d[a] += ∂Π/∂d_a."""
+    for p in range(ptr[a], ptr[a + 1]):
+        b = idx[p]
+        c0 = coef[p, 0]
+        c1 = coef[p, 1]
+        for i in range(3):
+            r[b, i] += gq[i] * c0 + gq[3 + i] * c1
+            r[b, 3 + i] += gq[6 + i] * c0 + gq[9 + i] * c1
+    for i in range(3):
+        r[a, 3 + i] += gq[12 + i]
+
+
+@njit(cache=True)
+def shell_forces(active, ptr, idx, coef, xba, wab, x, d, xi, wq, ep_old, mat, area, r, sig, ep_new, dep, dgam):
+    """Internal forces r = ∂Π/∂(x, d) (n, 6) [N, N·m] and the incremental potential Π [J].
+
+    Π = stored elastic energy (with hourglass terms) + σ_y Σ Δε̄_p V, whose gradient is the internal force of the
+    backward-Euler return mapping; for an elastic step it is the stored energy.
+
+    active : particles whose stencil holds a free particle (the others are rigid and stress-free)
+    ptr, idx : CSR stencil, each row starting with the particle itself
+    coef : (nnz, 2) corrected gradient weights c_ab [1/m]; xba : (nnz, 2) X_b − X_a [m]; wab : (nnz,) A_b W_ab [-]
+    x, d : (n, 3) displacements x − X [m] and director changes d − ẑ [-]
+    xi, wq : through-thickness rule on [−1, 1]
+    ep_old : (n, ng, 3) committed plastic strain; mat : material vector (M_*); area : (n,) A_a [m²]
+    r : (n, 6) written; sig : (n, ng, 6) 2nd PK stress per point [Pa]; ep_new, dep, dgam : trial plastic state
+
+    Returns (Π, status).
+    """
+    r[:, :] = 0.0
+    q = np.empty(15)
+    gq = np.empty(15)
+    hq = np.zeros((1, 1))
+    dummy = np.zeros((3, 3))
+    energy = 0.0
+    status = OK
+    for a in active:
+        _gather_q(a, ptr, idx, coef, x, d, q)
+        gq[:] = 0.0
+        ea, st = _particle_main(
+            a, q, xi, wq, ep_old[a], mat, area[a], False, gq, hq, sig[a], ep_new[a], dep[a], dgam[a]
+        )
+        if st != OK:
+            status = st
+        energy += ea
+        k_m = mat[M_KM] * area[a]
+        k_b = mat[M_KB] * area[a]
+        for m in range(1, ptr[a + 1] - ptr[a]):
+            p = ptr[a] + m
+            energy += _hg_inplane(a, m, ptr, idx, coef, xba, wab, x, q, k_m, False, gq, hq, r, dummy, dummy)
+            energy += _hg_normal(a, idx[p], xba[p], wab[p], x, d, k_b, r, hq, False)
+        _scatter_gq(a, ptr, idx, coef, gq, r)
+    return energy, status
+
+
+@njit(cache=True)
+def _local_b(a, ptr, coef, bmat):
+    """B (15 × 6M): ∂q/∂(x_m, d_m) of particle a's stencil (local particle m, x rows 6m..6m+2, d 6m+3..6m+5)."""
+    bmat[:, :] = 0.0
+    for m in range(ptr[a + 1] - ptr[a]):
+        c0 = coef[ptr[a] + m, 0]
+        c1 = coef[ptr[a] + m, 1]
+        for i in range(3):
+            bmat[i, 6 * m + i] = c0
+            bmat[3 + i, 6 * m + i] = c1
+            bmat[6 + i, 6 * m + 3 + i] = c0
+            bmat[9 + i, 6 * m + 3 + i] = c1
+    for i in range(3):
+        bmat[12 + i, 3 + i] += 1.0
+
+
+@njit(cache=True)
+def shell_tangent(
+    active, ptr, idx, coef, xba, wab, x, d, xi, wq, ep_old, mat, area, bm_ptr, bm_idx, kdata, r, sig, ep_new, dep, dgam
+):
+    """Internal forces (as :func:`shell_forces`) and the consistent tangent ∂²Π/∂(x, d)² into BSR blocks.
+
+    bm_ptr, bm_idx : for particle a, bm_idx[bm_ptr[a] + m1·M + m2] is the 6×6 block of (stencil m1, stencil m2)
+    in ``kdata`` (nblocks, 6, 6), or −1 where either particle is fixed. kdata is zeroed and filled.
+    Returns (Π, status).
+    """
+    r[:, :] = 0.0
+    kdata[:, :, :] = 0.0
+    q = np.empty(15)
+    gq = np.empty(15)
+    hq = np.empty((15, 15))
+    hug = np.empty((3, 3))
+    huu = np.empty((3, 3))
+    hpair = np.empty((12, 12))
+    energy = 0.0
+    status = OK
+    for a in active:
+        nm = ptr[a + 1] - ptr[a]
+        nd = 6 * nm
+        _gather_q(a, ptr, idx, coef, x, d, q)
+        gq[:] = 0.0
+        hq[:, :] = 0.0
+        ea, st = _particle_main(a, q, xi, wq, ep_old[a], mat, area[a], True, gq, hq, sig[a], ep_new[a], dep[a], dgam[a])
+        if st != OK:
+            status = st
+        energy += ea
+        k_m = mat[M_KM] * area[a]
+        k_b = mat[M_KB] * area[a]
+        kl = np.zeros((nd, nd))
+        for m in range(1, nm):
+            p = ptr[a] + m
+            energy += _hg_inplane(a, m, ptr, idx, coef, xba, wab, x, q, k_m, True, gq, hq, r, hug, huu)
+            # u = x_m − x_0 couples with g = Σ_m2 β_m2 x_m2, β_m2 = c_m2 · X_ba
+            for m2 in range(nm):
+                beta = coef[ptr[a] + m2, 0] * xba[p, 0] + coef[ptr[a] + m2, 1] * xba[p, 1]
+                for i in range(3):
+                    for j in range(3):
+                        hb = hug[i, j] * beta
+                        kl[6 * m + i, 6 * m2 + j] += hb
+                        kl[i, 6 * m2 + j] -= hb
+                        kl[6 * m2 + j, 6 * m + i] += hb
+                        kl[6 * m2 + j, i] -= hb
+            for i in range(3):
+                for j in range(3):
+                    kl[6 * m + i, 6 * m + j] += huu[i, j]
+                    kl[i, j] += huu[i, j]
+                    kl[6 * m + i, j] -= huu[i, j]
+                    kl[i, 6 * m + j] -= huu[i, j]
+            energy += _hg_normal(a, idx[p], xba[p], wab[p], x, d, k_b, r, hpair, True)
+            for i in range(6):
+                for j in range(6):
+                    kl[i, j] += hpair[i, j]
+                    kl[i, 6 * m + j] += hpair[i, 6 + j]
+                    kl[6 * m + i, j] += hpair[6 + i, j]
+                    kl[6 * m + i, 6 * m + j] += hpair[6 + i, 6 + j]
+        _scatter_gq(a, ptr, idx, coef, gq, r)
+        bl = np.empty((15, nd))
+        _local_b(a, ptr, coef, bl)
+        kl += bl.T @ (hq @ bl)
+        base = bm_ptr[a]
+        for m1 in range(nm):
+            for m2 in range(nm):
+                blk = bm_idx[base + m1 * nm + m2]
+                if blk < 0:
+                    continue
+                for i in range(6):
+                    for j in range(6):
+                        kdata[blk, i, j] += kl[6 * m1 + i, 6 * m2 + j]
+    return energy, status
+
+
+class ShellDiscretisation:
+    """Reference stencils, weights and material of a flat shell; evaluates forces and tangents.
+
+    Parameters
+    ----------
+    X : (n, 2) float — reference mid-plane positions [m]
+    area : (n,) float — particle areas A_a [m²]
+    fixed : (n,) bool — particles whose position and director are fixed (clips)
+    thickness : float — shell thickness t [m]
+    youngs_modulus, poisson_ratio, yield_stress : E [Pa], ν [-], σ_y [Pa]
+    h : float — smoothing length [m]; kernel : a :class:`.kernels.Kernel`
+    n_points : int — through-thickness Gauss–Lobatto points (≥ 3)
+    alpha_membrane, alpha_bending : hourglass coefficients [-] (module docstring)
+    plastic : bool — J2 plasticity on (else linear elastic plane stress)
+    shear_correction : float — κ_s [-] (5/6, Mindlin)
+    """
+
+    def __init__(
+        self,
+        X,
+        area,
+        fixed,
+        thickness,
+        youngs_modulus,
+        poisson_ratio,
+        yield_stress,
+        h,
+        kernel,
+        n_points=5,
+        alpha_membrane=0.1,
+        alpha_bending=0.1,
+        plastic=True,
+        shear_correction=5.0 / 6.0,
+    ):
+        from .neighbours import find_neighbours
+
+        X = np.ascontiguousarray(X, dtype=float)
+        n = X.shape[0]
+        self.n = n
+        self.X = X
+        self.area = np.ascontiguousarray(area, dtype=float)
+        self.fixed = np.asarray(fixed, dtype=bool)
+        self.thickness = float(thickness)
+        self.h = float(h)
+        nb = find_neighbours(X, kernel.support(h))
+        counts = nb.counts() + 1
+        ptr = np.zeros(n + 1, dtype=np.int64)
+        ptr[1:] = np.cumsum(counts)
+        idx = np.empty(ptr[-1], dtype=np.int64)
+        owner = np.repeat(np.arange(n), counts)
+        first = ptr[:-1]
+        idx[first] = np.arange(n)
+        rest = np.ones(ptr[-1], dtype=bool)
+        rest[first] = False
+        idx[rest] = nb.nbr_idx
+        xba = X[idx] - X[owner]
+        r = np.sqrt((xba**2).sum(axis=1))
+        dw = np.zeros_like(r)
+        wab = np.zeros_like(r)
+        dw[rest] = kernel.dw(r[rest], h, 2)
+        wab[rest] = kernel.w(r[rest], h, 2) * self.area[idx[rest]]
+        grad = np.zeros_like(xba)  # ∇_a W_ab = dW/dr (X_a − X_b)/r
+        grad[rest] = -(dw[rest] / r[rest])[:, None] * xba[rest]
+        vb = self.area[idx][:, None]
+        mom = np.zeros((n, 2, 2))
+        np.add.at(mom, owner, vb[:, :, None] * xba[:, :, None] * grad[:, None, :])
+        det = np.linalg.det(mom)
+        if np.any(np.abs(det) < 1e-8):
+            raise ValueError("shell stencil: a particle has too few neighbours for a corrected gradient")
+        minv_t = np.transpose(np.linalg.inv(mom), (0, 2, 1))
+        coef = vb * np.einsum("pij,pj->pi", minv_t[owner], grad)
+        coef[first] = -np.add.reduceat(np.where(rest[:, None], coef, 0.0), first, axis=0)
+        self.ptr, self.idx, self.owner = ptr, idx, owner
+        self.coef = np.ascontiguousarray(coef)
+        self.xba = np.ascontiguousarray(xba)
+        self.wab = np.ascontiguousarray(wab)
+        free = ~self.fixed
+        has_free = np.zeros(n, dtype=bool)
+        np.logical_or.at(has_free, owner, free[idx])
+        self.active = np.flatnonzero(has_free).astype(np.int64)
+        self.xi, self.wq = lobatto_rule(n_points)
+        self.n_points = int(n_points)
+        nu = float(poisson_ratio)
+        young = float(youngs_modulus)
+        t = self.thickness
+        mat = np.zeros(N_MAT)
+        mat[M_E], mat[M_NU], mat[M_G] = young, nu, young / (2.0 * (1.0 + nu))
+        mat[M_KSG] = shear_correction * mat[M_G]
+        mat[M_E33] = young
+        mat[M_SY] = float(yield_stress)
+        mat[M_T] = t
+        mat[M_KM] = alpha_membrane * young * t / (1.0 - nu * nu)
+        mat[M_KB] = alpha_bending * young * t**3 / (12.0 * (1.0 - nu * nu))
+        mat[M_PLASTIC] = 1.0 if plastic else 0.0
+        self.mat = mat
+        self._build_pattern()
+
+    def _build_pattern(self):
+        """BSR pattern of the free particles' 6×6 blocks and the stencil → block map."""
+        n = self.n
+        free_index = np.full(n, -1, dtype=np.int64)
+        free_ids = np.flatnonzero(~self.fixed)
+        free_index[free_ids] = np.arange(free_ids.size)
+        self.free_ids, self.free_index = free_ids, free_index
+        nf = free_ids.size
+        sizes = np.diff(self.ptr)
+        bm_ptr = np.zeros(n + 1, dtype=np.int64)
+        bm_ptr[1:] = np.cumsum(np.where(np.isin(np.arange(n), self.active), sizes**2, 0))
+        keys = np.full(bm_ptr[-1], -1, dtype=np.int64)
+        for a in self.active:
+            st = free_index[self.idx[self.ptr[a] : self.ptr[a + 1]]]
+            k = (st[:, None] * nf + st[None, :]).ravel()
+            ok = (st[:, None] >= 0) & (st[None, :] >= 0)
+            keys[bm_ptr[a] : bm_ptr[a + 1]] = np.where(ok.ravel(), k, -1)
+        valid = keys >= 0
+        uniq, inv = np.unique(keys[valid], return_inverse=True)
+        bm_idx = np.full(keys.size, -1, dtype=np.int64)
+        bm_idx[valid] = inv
+        self.bm_ptr, self.bm_idx = bm_ptr, bm_idx
+        rows, cols = uniq // nf, uniq % nf
+        self.bsr_indices = cols.astype(np.int32)
+        self.bsr_indptr = np.zeros(nf + 1, dtype=np.int32)
+        np.add.at(self.bsr_indptr, rows + 1, 1)
+        self.bsr_indptr = np.cumsum(self.bsr_indptr).astype(np.int32)
+        self.n_blocks = uniq.size
+
+    def new_point_arrays(self):
+        """Zeroed per-point arrays: (sig (n, ng, 6), ep (n, ng, 3), dep (n, ng), dgam (n, ng))."""
+        ng = self.n_points
+        return (
+            np.zeros((self.n, ng, 6)),
+            np.zeros((self.n, ng, 3)),
+            np.zeros((self.n, ng)),
+            np.zeros((self.n, ng)),
+        )
+
+    def positions(self, u, w):
+        """(x, d): positions X + u (n, 3) [m] and directors ẑ + w (n, 3) [-]."""
+        x = np.array(u, dtype=float)
+        x[:, :2] += self.X
+        d = np.array(w, dtype=float)
+        d[:, 2] += 1.0
+        return x, d
+
+    def forces(self, u, w, ep_old, out=None):
+        """Internal forces (n, 6), energy Π [J], status and the trial point state (sig, ep_new, dep, dgam).
+
+        u : (n, 3) displacements [m]; w : (n, 3) director changes d − ẑ [-] (the state is kept as increments
+        from the reference so that small strains keep their precision).
+        """
+        r = np.empty((self.n, 6)) if out is None else out
+        sig, ep_new, dep, dgam = self.new_point_arrays()
+        energy, status = shell_forces(
+            self.active, self.ptr, self.idx, self.coef, self.xba, self.wab, u, w, self.xi, self.wq,
+            ep_old, self.mat, self.area, r, sig, ep_new, dep, dgam,
+        )  # fmt: skip
+        return r, energy, status, (sig, ep_new, dep, dgam)
+
+    def tangent(self, u, w, ep_old):
+        """As :meth:`forces`, plus the tangent over the free particles' DOFs as a scipy BSR matrix (6 per particle)."""
+        import scipy.sparse as sp
+
+        r = np.empty((self.n, 6))
+        sig, ep_new, dep, dgam = self.new_point_arrays()
+        kdata = np.empty((self.n_blocks, 6, 6))
+        energy, status = shell_tangent(
+            self.active, self.ptr, self.idx, self.coef, self.xba, self.wab, u, w, self.xi, self.wq,
+            ep_old, self.mat, self.area, self.bm_ptr, self.bm_idx, kdata, r, sig, ep_new, dep, dgam,
+        )  # fmt: skip
+        nf = self.free_ids.size
+        k = sp.bsr_matrix((kdata, self.bsr_indices, self.bsr_indptr), shape=(6 * nf, 6 * nf))
+        return r, energy, status, (sig, ep_new, dep, dgam), k

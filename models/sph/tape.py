@@ -1,0 +1,400 @@
+"""The tape as an SPH shell: builder, coupling-cell mapping and the :class:`ShellModel` driver the FMU wraps.
+
+Builder: particles on the cell centres of an nx × ny lattice over the tape's reference mid-plane
+(x ∈ [0, L], y ∈ [−b/2, b/2]), nx = round(L/dx), ny = round(b/dx), area A = (L/nx)(b/ny); the particles whose
+centre lies in a clip (x < clip or x > L − clip) have fixed position and director. Particle p = i·ny + j.
+
+Coupling (DESIGN.md §3): a cell force is shared over the cell's particles in proportion to their area
+(:class:`.transfer.CellMap`: force conserved, acting at the cell's material centroid, so the torque is that
+of the cell force at the centroid). θ_k is the least-squares rotation about x of the cell's material from the
+reference to the current configuration, measured in the y–z plane from the mid-surface points *and* the
+directors (each particle stands for a patch of width h_y whose own rotation is its director's):
+
+    θ_k = atan2(S_x, S_d),  S_x = Σ A_p [a_p z_p − ℓ² d_y,p],  S_d = Σ A_p [a_p y_p + ℓ² d_z,p],
+
+a_p = Y_p − Ȳ_k the reference offset from the cell's centroid, ℓ² = h_y²/12. A rigid rotation θ₀ (|θ₀| < π)
+gives θ_k = θ₀ exactly, and S_x, S_d are linear in (x, d), which makes the torsional spring's tangent simple.
+
+Torsional spring (DESIGN.md §3, `kmag`): the step adds the energy ½ Σ_k kmag_k (θ_k − θ_ref,k)² to the shell's:
+its gradient exactly, and its Gauss–Newton tangent Jθᵀ diag(kmag) Jθ (the term with ∂²θ is left out of the
+tangent: it is proportional to θ − θ_ref, which vanishes at the converged coupled state).
+
+>>> g = TapeGeometry()
+>>> lattice_shape(g, 250e-6)
+(180, 16)
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import pathlib
+import time
+
+import numpy as np
+import scipy.sparse as sp
+
+from ..common import ConvergenceError, CouplingGrid, ModelInputError, TapeGeometry, TapeMaterial
+from .kernels import get_kernel
+from .shell import ShellDiscretisation
+from .shell_solvers import NewtonSolver, kinetic_relaxation
+from .transfer import CellMap
+
+SOLVERS = ("static", "relax")
+HOLDS = ("zoh", "interpolate")
+
+
+def lattice_shape(geometry: TapeGeometry, dx: float) -> tuple[int, int]:
+    """(nx, ny) particles along the length and across the width for spacing dx [m]."""
+    return max(1, int(round(geometry.length / dx))), max(1, int(round(geometry.width / dx)))
+
+
+@dataclasses.dataclass(frozen=True)
+class ShellConfig:
+    """Validated settings of the tape shell (SI).
+
+    dx : float — particle spacing [m] (250 µm CI, 100 µm production)
+    n_thickness_points : int — Gauss–Lobatto points through the thickness (≥ 5; the ends are the surfaces)
+    solver : str — "static" (Newton, default) or "relax" (kinetic-damping dynamic relaxation)
+    plasticity : bool — J2 elastic–perfectly-plastic (else linear elastic)
+    h_factor : float — smoothing length h = h_factor·dx [-] (0.98: the Wendland support 1.96 dx holds the 8
+        nearest lattice neighbours, so the tangent couples particles ≤ 2 columns apart; BENCHMARKS.md)
+    kernel : str — "wendland_c2" (default) or "quintic"
+    alpha_membrane, alpha_bending : float — hourglass coefficients [-] (shell.py)
+    rtol : float — relative residual tolerance of the equilibrium [-]
+    max_iter : int — Newton iterations per load increment
+    max_load_cuts : int — halvings of a load increment Newton may try before it gives up
+    relax_rtol : float — residual tolerance of `relax` [-]
+    relax_max_steps : int — pseudo-time steps of `relax` per increment
+    """
+
+    dx: float = 250e-6
+    n_thickness_points: int = 5
+    solver: str = "static"
+    plasticity: bool = True
+    h_factor: float = 0.98
+    kernel: str = "wendland_c2"
+    alpha_membrane: float = 0.1
+    alpha_bending: float = 0.1
+    rtol: float = 1e-8
+    max_iter: int = 40
+    max_load_cuts: int = 4
+    relax_rtol: float = 1e-6
+    relax_max_steps: int = 200_000
+
+    def __post_init__(self):
+        problems = []
+        if not (np.isfinite(self.dx) and 1e-6 <= self.dx <= 5e-3):
+            problems.append(f"dx = {self.dx!r} m: expected a spacing in [1e-6, 5e-3] m")
+        if int(self.n_thickness_points) != self.n_thickness_points or not 5 <= self.n_thickness_points <= 41:
+            problems.append(f"n_thickness_points = {self.n_thickness_points!r}: expected an integer in [5, 41]")
+        if self.solver not in SOLVERS:
+            problems.append(f"solver = {self.solver!r}: expected one of {SOLVERS}")
+        if not 0.9 <= self.h_factor <= 2.0:
+            problems.append(f"h_factor = {self.h_factor!r}: expected h/dx in [0.9, 2]")
+        for name in ("alpha_membrane", "alpha_bending"):
+            if not 0.0 <= getattr(self, name) <= 10.0:
+                problems.append(f"{name} = {getattr(self, name)!r}: expected a value in [0, 10]")
+        if not 0.0 < self.rtol < 1e-2:
+            problems.append(f"rtol = {self.rtol!r}: expected a value in (0, 1e-2)")
+        if not 0.0 < self.relax_rtol < 1e-1:
+            problems.append(f"relax_rtol = {self.relax_rtol!r}: expected a value in (0, 0.1)")
+        for name in ("max_iter", "max_load_cuts", "relax_max_steps"):
+            if int(getattr(self, name)) != getattr(self, name) or getattr(self, name) < 0:
+                problems.append(f"{name} = {getattr(self, name)!r}: expected a non-negative integer")
+        get_kernel(self.kernel)
+        if problems:
+            raise ModelInputError("ShellConfig: " + "; ".join(problems))
+
+
+def build_lattice(geometry: TapeGeometry, dx: float):
+    """Reference positions (n, 2) [m], areas (n,) [m²], clip mask (n,) and (nx, ny, hx, hy)."""
+    nx, ny = lattice_shape(geometry, dx)
+    if ny < 3:
+        raise ModelInputError(f"dx = {dx!r} m leaves {ny} particle(s) across the {geometry.width} m width; need ≥ 3")
+    hx, hy = geometry.length / nx, geometry.width / ny
+    xc = (np.arange(nx) + 0.5) * hx
+    yc = (np.arange(ny) + 0.5) * hy - 0.5 * geometry.width
+    xx, yy = np.meshgrid(xc, yc, indexing="ij")
+    X = np.column_stack([xx.ravel(), yy.ravel()])
+    area = np.full(X.shape[0], hx * hy)
+    fixed = (X[:, 0] < geometry.clip_length) | (X[:, 0] > geometry.length - geometry.clip_length)
+    return X, area, fixed, (nx, ny, hx, hy)
+
+
+class CellAngles:
+    """θ per coupling cell from mid-surface points and directors (module docstring) and its Jacobian."""
+
+    def __init__(self, grid: CouplingGrid, X, area, hy: float):
+        self.cells = CellMap(grid, X, area)
+        k = self.cells.cell_of
+        n = X.shape[0]
+        w = area
+        ybar = np.bincount(k, weights=w * X[:, 1], minlength=grid.n_cells) / self.cells.cell_mass
+        a = X[:, 1] - ybar[k]
+        ell2 = hy * hy / 12.0
+        p = np.arange(n)
+        # S = J·(u, w) + S_ref: the reference part of S_d is Σ A (a Y + ℓ²) (S_x has none)
+        self.sd_ref = np.bincount(k, weights=w * (a * X[:, 1] + ell2), minlength=grid.n_cells)
+        rows = np.concatenate([k, k])
+        self.jx = sp.csr_matrix(
+            (np.concatenate([w * a, -w * ell2]), (rows, np.concatenate([6 * p + 2, 6 * p + 4]))),
+            shape=(grid.n_cells, 6 * n),
+        )
+        self.jd = sp.csr_matrix(
+            (np.concatenate([w * a, w * ell2]), (rows, np.concatenate([6 * p + 1, 6 * p + 5]))),
+            shape=(grid.n_cells, 6 * n),
+        )
+
+    def sums(self, u, w):
+        """(S_x, S_d) (N,) [m⁴] at displacements u (n, 3) [m] and director changes w = d − ẑ (n, 3)."""
+        v = np.column_stack([u, w]).ravel()
+        return self.jx @ v, self.jd @ v + self.sd_ref
+
+    def theta(self, u, w):
+        """(N,) θ_k [rad]."""
+        sx, sd = self.sums(u, w)
+        return np.arctan2(sx, sd)
+
+    def jacobian(self, u, w):
+        """(θ (N,), ∂θ/∂(u, w) as a sparse (N, 6n) matrix)."""
+        sx, sd = self.sums(u, w)
+        rho2 = sx * sx + sd * sd
+        jt = sp.diags(sd / rho2) @ self.jx - sp.diags(sx / rho2) @ self.jd
+        return np.arctan2(sx, sd), jt.tocsr()
+
+
+class ShellModel:
+    """The tape's mechanics as an SPH shell (DESIGN.md §4); one equilibrium per :meth:`step`.
+
+    Parameters
+    ----------
+    grid : CouplingGrid — the coupling grid (forces in, θ out)
+    geometry : TapeGeometry — tape dimensions and clips [m]
+    material : TapeMaterial — E, G, σ_y [Pa], ρ [kg/m³]
+    config : ShellConfig — discretisation and solver settings
+    """
+
+    def __init__(self, grid: CouplingGrid, geometry: TapeGeometry = None, material: TapeMaterial = None, config=None):
+        self.grid = grid
+        self.geometry = geometry if geometry is not None else TapeGeometry()
+        self.material = material if material is not None else TapeMaterial()
+        self.config = config if config is not None else ShellConfig()
+        g, m, c = self.geometry, self.material, self.config
+        if abs(grid.length - g.length) > 1e-9 * g.length or abs(grid.width - g.width) > 1e-9 * g.width:
+            raise ModelInputError(
+                f"grid {grid.length} m × {grid.width} m does not match the tape {g.length} m × {g.width} m"
+            )
+        X, area, fixed, (nx, ny, hx, hy) = build_lattice(g, c.dx)
+        self.shape = (nx, ny)
+        self.spacing = (hx, hy)
+        kernel = get_kernel(c.kernel)
+        self.disc = ShellDiscretisation(
+            X, area, fixed, g.thickness, m.youngs_modulus, m.poisson_ratio, m.yield_stress,
+            c.h_factor * max(hx, hy), kernel, c.n_thickness_points, c.alpha_membrane, c.alpha_bending,
+            c.plasticity,
+        )  # fmt: skip
+        self.angles = CellAngles(grid, X, area, hy)
+        self.newton = NewtonSolver(self.disc, rtol=c.rtol, max_iter=c.max_iter)
+        self.X = X
+        n, ng = X.shape[0], c.n_thickness_points
+        self._u = np.zeros((n, 3))  # displacements u = x − X [m]
+        self._w = np.zeros((n, 3))  # director changes w = d − ẑ [-]
+        self._ep = np.zeros((n, ng, 3))
+        self._epbar = np.zeros((n, ng))
+        self._sig = np.zeros((n, ng, 6))
+        self._f = np.zeros((n, 3))
+        self._scalars = np.zeros(4)  # t, external work [J], plastic dissipation [J], strain energy [J]
+        self._snapshots = []
+
+    # ----------------------------------------------------------------------------------------------- state
+    def get_state(self) -> dict:
+        """Copies of everything that defines the future (positions, directors, plastic state, loads, energies)."""
+        return {
+            "u": self._u.copy(),
+            "w": self._w.copy(),
+            "ep": self._ep.copy(),
+            "epbar": self._epbar.copy(),
+            "sig": self._sig.copy(),
+            "f": self._f.copy(),
+            "scalars": self._scalars.copy(),
+        }
+
+    def set_state(self, state: dict) -> None:
+        """Restore a state from :meth:`get_state` (copied in; bit-identical rollback)."""
+        for key, ref in (("u", self._u), ("w", self._w), ("ep", self._ep), ("epbar", self._epbar)):
+            arr = np.asarray(state[key], dtype=float)
+            if arr.shape != ref.shape:
+                raise ModelInputError(f"state[{key!r}] has shape {arr.shape}, expected {ref.shape}")
+        self._u = np.array(state["u"], dtype=float)
+        self._w = np.array(state["w"], dtype=float)
+        self._ep = np.array(state["ep"], dtype=float)
+        self._epbar = np.array(state["epbar"], dtype=float)
+        self._sig = np.array(state["sig"], dtype=float)
+        self._f = np.array(state["f"], dtype=float)
+        self._scalars = np.array(state["scalars"], dtype=float)
+        self.newton.reset()
+
+    # ---------------------------------------------------------------------------------------------- inputs
+    def _check_inputs(self, dt, forces, kmag, theta_ref, hold):
+        n = self.grid.n_cells
+        if not (np.isfinite(dt) and dt > 0):
+            raise ModelInputError(f"dt = {dt!r} s: expected a positive step")
+        if hold not in HOLDS:
+            raise ModelInputError(f"hold = {hold!r}: expected one of {HOLDS}")
+        forces = np.asarray(forces, dtype=float)
+        if forces.shape != (n, 3):
+            raise ModelInputError(f"forces must have shape ({n}, 3) [N], got {forces.shape}")
+        if not np.all(np.isfinite(forces)):
+            raise ModelInputError(f"forces contain {int((~np.isfinite(forces)).sum())} non-finite value(s)")
+        if kmag is not None:
+            kmag = np.asarray(kmag, dtype=float)
+            if kmag.shape != (n,):
+                raise ModelInputError(f"kmag must have shape ({n},) [N·m/rad], got {kmag.shape}")
+            if not np.all(np.isfinite(kmag)) or np.any(kmag < 0):
+                raise ModelInputError("kmag must be finite and ≥ 0 [N·m/rad] in every cell")
+        if theta_ref is not None:
+            theta_ref = np.asarray(theta_ref, dtype=float)
+            if theta_ref.shape != (n,) or not np.all(np.isfinite(theta_ref)):
+                raise ModelInputError(f"theta_ref must be a finite ({n},) array [rad], got shape {theta_ref.shape}")
+        return forces, kmag, theta_ref
+
+    def _spring(self, kmag, theta_ref):
+        free = self.disc.free_ids
+        cols = (6 * free[:, None] + np.arange(6)).ravel()
+
+        def extra(x, d, want_tangent):
+            theta, jt = self.angles.jacobian(x, d)
+            dth = theta - theta_ref
+            r = (jt.T @ (kmag * dth)).reshape(-1, 6)
+            energy = 0.5 * float(np.sum(kmag * dth * dth))
+            if not want_tangent:
+                return r, None, energy
+            jf = jt[:, cols]
+            return r, (jf.T @ sp.diags(kmag) @ jf).tocsr(), energy
+
+        return extra
+
+    # ------------------------------------------------------------------------------------------------ step
+    def step(self, t, dt, forces, kmag=None, theta_ref=None, hold="zoh") -> dict:
+        """Equilibrium under the cell forces (N, 3) [N] at t + dt (and the optional torsional spring).
+
+        kmag (N,) [N·m/rad]: linearised magnetic torsional stiffness per cell; the load becomes forces plus
+        −kmag_k (θ_k − θ_ref,k) about x. theta_ref (N,) [rad]: the θ at which ``forces`` were evaluated
+        (default: θ at the start of the step). ``hold`` only matters for a dynamic solver; the static load
+        is the value at t + dt either way. Returns a report (iterations, factorisations, times [s]).
+        Raises ConvergenceError leaving the state unchanged; ModelInputError on bad inputs.
+        """
+        forces, kmag, theta_ref = self._check_inputs(dt, forces, kmag, theta_ref, hold)
+        t0 = time.perf_counter()
+        f_new = self.angles.cells.spread(forces)
+        theta0 = self.theta()
+        if theta_ref is None:
+            theta_ref = theta0
+        extra = self._spring(kmag, theta_ref) if kmag is not None and np.any(kmag > 0) else None
+        report = {"iterations": 0, "factorisations": 0, "krylov_iterations": 0, "increments": 0}
+        for key in ("time_assemble", "time_factorise", "time_solve", "time_residual"):
+            report[key] = 0.0
+        saved = self.get_state()
+        try:
+            self._advance(self._f, f_new, extra, kmag, theta_ref, t, dt, self.config.max_load_cuts, report)
+        except ConvergenceError:
+            self.set_state(saved)
+            raise
+        self._scalars[0] = t + dt
+        report["time_total"] = time.perf_counter() - t0
+        return report
+
+    def _advance(self, f_old, f_new, extra, kmag, theta_ref, t, dt, cuts, report):
+        try:
+            self._solve_increment(f_new, extra, kmag, theta_ref, t, dt, report)
+        except ConvergenceError:
+            if cuts <= 0:
+                raise
+            f_mid = 0.5 * (f_old + f_new)
+            self._advance(f_old, f_mid, extra, kmag, theta_ref, t, 0.5 * dt, cuts - 1, report)
+            self._advance(f_mid, f_new, extra, kmag, theta_ref, t + 0.5 * dt, 0.5 * dt, cuts - 1, report)
+
+    def _solve_increment(self, f_new, extra, kmag, theta_ref, t, dt, report):
+        c = self.config
+        if c.solver == "static":
+            x, d, pts, stats = self.newton.solve(self._u, self._w, self._ep, f_new, extra=extra, t=t, dt=dt)
+        else:
+            x, d, pts, stats = kinetic_relaxation(
+                self.disc, self._u, self._w, self._ep, f_new, extra=extra, rtol=c.relax_rtol,
+                max_steps=c.relax_max_steps, t=t, dt=dt,
+            )  # fmt: skip
+        sig, ep_new, dep, _ = pts
+        # energies of the increment: trapezoidal work of the applied forces; spring work (exact for θ linear)
+        du = x - self._u
+        work = float(np.sum(0.5 * (self._f + f_new) * du))
+        if extra is not None:
+            th0, th1 = self.angles.theta(self._u, self._w), self.angles.theta(x, d)
+            work -= float(np.sum(kmag * (0.5 * (th0 + th1) - theta_ref) * (th1 - th0)))
+        vol = self.disc.area[:, None] * 0.5 * self.geometry.thickness * self.disc.wq[None, :]
+        self._scalars[1] += work
+        self._scalars[2] += float(np.sum(self.material.yield_stress * dep * vol))
+        self._u, self._w, self._ep, self._sig = x, d, ep_new, sig
+        self._epbar = self._epbar + dep
+        self._f = f_new.copy()
+        _, energy, _, _ = self.disc.forces(x, d, ep_new)
+        self._scalars[3] = energy
+        report["increments"] += 1
+        report["iterations"] += stats.iterations
+        report["factorisations"] += stats.factorisations
+        report["krylov_iterations"] += stats.krylov_iterations
+        for key in ("time_assemble", "time_factorise", "time_solve", "time_residual"):
+            report[key] += getattr(stats, key)
+
+    # ---------------------------------------------------------------------------------------------- output
+    @property
+    def positions(self) -> np.ndarray:
+        """(n, 3) current mid-surface positions [m] (copy)."""
+        return self.disc.positions(self._u, self._w)[0]
+
+    @property
+    def directors(self) -> np.ndarray:
+        """(n, 3) current directors [-] (copy)."""
+        return self.disc.positions(self._u, self._w)[1]
+
+    @property
+    def displacements(self) -> np.ndarray:
+        """(n, 3) current mid-surface displacements [m] (copy)."""
+        return self._u.copy()
+
+    def theta(self) -> np.ndarray:
+        """(N,) rotation of each cell's cross-section about x [rad]."""
+        return self.angles.theta(self._u, self._w)
+
+    def cell_displacements(self) -> np.ndarray:
+        """(N, 3) displacement of each cell's material centroid [m]."""
+        return self.angles.cells.centroids(self._u)
+
+    def von_mises(self) -> np.ndarray:
+        """(n, ng) plane-stress von Mises stress at every point [Pa] (ξ = −1 bottom … +1 top)."""
+        s = self._sig
+        return np.sqrt(np.maximum(s[..., 0] ** 2 - s[..., 0] * s[..., 1] + s[..., 1] ** 2 + 3 * s[..., 2] ** 2, 0.0))
+
+    def plastic_strain(self) -> np.ndarray:
+        """(n, ng) equivalent plastic strain at every point [-]."""
+        return self._epbar.copy()
+
+    def outputs(self) -> dict:
+        """Scalar outputs: max von Mises [Pa], plastic fraction [-], max ε̄_p [-], energies [J]."""
+        free = ~self.disc.fixed
+        vm = self.von_mises()
+        return {
+            "max_von_mises": float(vm.max()),
+            "plastic_fraction": float(np.mean(self._epbar[free] > 0.0)),
+            "max_plastic_strain": float(self._epbar.max()),
+            "strain_energy": float(self._scalars[3]),
+            "plastic_dissipation": float(self._scalars[2]),
+            "kinetic_energy": 0.0,
+            "external_work": float(self._scalars[1]),
+        }
+
+    def write_snapshot(self, directory, t) -> pathlib.Path:
+        """Write the deformed tape (mid-surface ± t/2 along the directors, hexahedra) as VTK XML and update the
+        ``.pvd`` series in ``directory``; point data: displacement, von Mises and ε̄_p of the nearest surface."""
+        from .shell_plot import write_vtu_series
+
+        return write_vtu_series(self, pathlib.Path(directory), float(t), self._snapshots)
