@@ -104,15 +104,23 @@ def slave_class(kind: str):
     return getattr(module, spec["slave_class"])
 
 
-def normalise_parameters(kind: str, parameters: dict | None) -> dict:
-    """Parameters coerced to their FMI types; ``ValueError`` naming an unknown or ill-typed one."""
+def normalise_parameters(kind: str, parameters: dict | None, grid=None) -> dict:
+    """Parameters coerced to their FMI types, without those equal to their defaults (so equal FMUs share a
+    cache key); ``ValueError`` naming an unknown or ill-typed one. A ``CouplingGrid`` given as ``grid``
+    contributes its ``length`` and ``width`` [m] unless ``parameters`` set them."""
     cls = slave_class(kind)
     specs = {p.name: p for p in cls.PARAMETERS}
+    given = dict(parameters or {})
+    for name in ("length", "width"):
+        if hasattr(grid, name):
+            given.setdefault(name, getattr(grid, name))
     out = {}
-    for name, value in sorted((parameters or {}).items()):
+    for name, value in sorted(given.items()):
         if name not in specs:
             raise ValueError(f"{kind} FMU has no parameter {name!r}; parameters: {', '.join(sorted(specs))}")
-        out[name] = specs[name].coerce(value)
+        value = specs[name].coerce(value)
+        if value != specs[name].coerce(specs[name].default):
+            out[name] = value
     return out
 
 
@@ -188,7 +196,7 @@ def build_fmu(kind: str, grid, parameters: dict | None = None, out_dir: str | Pa
 
     spec = _check_kind(kind)
     nw, nl = parse_grid(grid)
-    params = normalise_parameters(kind, parameters)
+    params = normalise_parameters(kind, parameters, grid)
     cls = slave_class(kind)
     cls.check_build(nw, nl, params)  # ValueError naming the parameter, before anything is written
     chash = code_hash(kind)
@@ -254,7 +262,7 @@ def build_cached(kind: str, grid, parameters: dict | None = None, cache_dir: str
     """Path of the ``kind`` FMU for ``grid`` and ``parameters``, building it if the cache lacks it.
 
     kind : str — "peec" or "sph"
-    grid : str | tuple | CouplingGrid — e.g. "10x45"
+    grid : str | tuple | CouplingGrid — e.g. "10x45" (a CouplingGrid also gives the length and width [m])
     parameters : dict — parameter start values baked into the FMU (part of the cache key)
     cache_dir : path — cache folder (default :func:`default_cache_dir`)
 
@@ -262,7 +270,7 @@ def build_cached(kind: str, grid, parameters: dict | None = None, cache_dir: str
     the entry script. The key covers the code version, so editing the model code rebuilds.
     """
     nw, nl = parse_grid(grid)
-    params = normalise_parameters(kind, parameters)
+    params = normalise_parameters(kind, parameters, grid)
     cache = Path(cache_dir) if cache_dir is not None else default_cache_dir()
     key = build_key(kind, (nw, nl), params)
     target = cache / f"{kind}_{nw}x{nl}_{key}.fmu"

@@ -15,6 +15,8 @@ What it fixes in pythonfmu 0.7 (research/cosim_master.md §3):
   and then reads F sees F(θ) of this instant, not of the last step.
 - **State.** :meth:`VectorSlave._get_fmu_state` returns copies of the whole internal state (the store and
   the model's arrays); serialisation is npz (no pickle, no JSON: JSON cannot hold arrays).
+- **Instances.** pythonfmu releases a borrowed reference to the entry module's globals on every
+  instantiation; :class:`VectorSlave` re-balances it, or the third instance in a process crashes.
 - **Errors.** pythonfmu turns any Python exception into fmi2Fatal and then drops its references to the
   instance twice (once in the error path, once in ``fmi2FreeInstance``). :meth:`VectorSlave.fail` logs the
   message with status error first and keeps the instance, its class and its log queue referenced, so that a
@@ -24,6 +26,7 @@ What it fixes in pythonfmu 0.7 (research/cosim_master.md §3):
 from __future__ import annotations
 
 import io
+import sys
 from dataclasses import dataclass
 
 import numpy as np
@@ -119,6 +122,12 @@ class VectorSlave(Fmi2Slave):
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
+        # pythonfmu 0.7's findClass (PySlaveInstance.cpp) Py_DECREFs the entry module's __dict__, a borrowed
+        # reference, once per fmi2Instantiate: after two instances the module's globals are freed and the host
+        # crashes. One extra reference per instance (this constructor runs once per instantiation) balances it.
+        module = sys.modules.get(type(self).__module__)
+        if module is not None:
+            _KEEP_ALIVE.append(module.__dict__)
         self.real = np.zeros(0)
         self.ports: dict[str, Port] = {}
         self.causality: dict[str, Fmi2Causality] = {}
@@ -298,6 +307,7 @@ class VectorSlave(Fmi2Slave):
             return {
                 "format": STATE_FORMAT,
                 "real": self.real.copy(),
+                "dirty": self.dirty,
                 "other": dict(self.other),
                 "slave": self.capture_state(),
             }
@@ -316,7 +326,7 @@ class VectorSlave(Fmi2Slave):
             self.real[:] = state["real"]
             self.other.update(state["other"])
             self.restore_state(_deep_copy(state["slave"]))
-            self.dirty = True
+            self.dirty = bool(state["dirty"])  # the store holds outputs consistent with its inputs unless dirty
         except Exception as exc:
             self.fail(exc, "fmi2SetFMUstate")
             raise

@@ -63,6 +63,7 @@ class CouplingSlave(VectorSlave):
             default = spec.coerce(starts.get(spec.name, spec.default))
             self.add_parameter(replace(spec, default=default))
         self.register_ports(self.n_cells)
+        self.has_feedthrough = bool(self.output_dependencies())
         self.model = None
         self.values: dict = {}
         self.t = 0.0
@@ -190,7 +191,7 @@ class CouplingSlave(VectorSlave):
         Non-finite inputs or outputs are logged as errors and the previous outputs are kept, so no NaN is
         ever read from an output.
         """
-        if self.model is None:
+        if self.model is None or not self.has_feedthrough:
             return
         bad = self.non_finite_inputs()
         if bad:
