@@ -55,7 +55,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import DivergenceError, MasterError, StepTooSmall
+from .errors import DivergenceError, MasterError, StepTooSmall, UnitError
 
 STEP_KEY = "experiment.step"
 VERDICTS = ("stable", "unstable", "invalid", "failed")
@@ -395,8 +395,9 @@ def _unit_parameters(resolved, unit: str) -> dict[str, float]:
 
 
 def analytic_model(resolved):
-    """(ρ(H) function, hashable key of the model and its parameters) when the scenario is a master test
-    problem with a known amplification matrix (:mod:`rebcosim.master.testing.analytic`), else None.
+    """(ρ(H) function, hashable key of the model and its parameters, 1/ω of its fastest mode [s]) when the
+    scenario is a master test problem with a known amplification matrix (:mod:`~rebcosim.master.testing.analytic`),
+    else None.
 
     - units ``oscillator.mass`` + ``oscillator.coupled`` (d_k = 0): Jacobi-ZOH, GS-ZOH (mass first),
       GS with the coupled unit interpolating, and converged iteration with ZOH or interpolation;
@@ -426,7 +427,9 @@ def analytic_model(resolved):
         if name is None:
             return None
         params = dict(m1=p1["m"], c1=p1["c"], d1=p1["d"], m2=p2["m"], c2=p2["c"], d2=p2["d"], ck=p2["ck"])
-        return (lambda H: analytic.rho(H, name, **params)), (name, tuple(sorted(params.items())))
+        K = np.array([[params["c1"] + params["ck"], -params["ck"]], [-params["ck"], params["c2"] + params["ck"]]])
+        omega = math.sqrt(max(np.linalg.eigvals(K / np.array([[params["m1"]], [params["m2"]]])).real))
+        return (lambda H: analytic.rho(H, name, **params)), (name, tuple(sorted(params.items()))), 1 / omega
     if set(by_kind) == {"oscillator.mass", "oscillator.algebraic"} and s.iteration == "none" and s.hold == "zoh":
         p1 = _unit_parameters(resolved, by_kind["oscillator.mass"])
         k = _unit_parameters(resolved, by_kind["oscillator.algebraic"])["k"]
@@ -434,35 +437,43 @@ def analytic_model(resolved):
         def rho(H):
             return analytic.spectral_radius(analytic.algebraic_amplification(H, p1["m"], p1["c"], p1["d"], k))
 
-        return rho, ("algebraic", p1["m"], p1["c"], p1["d"], k)
+        return rho, ("algebraic", p1["m"], p1["c"], p1["d"], k), math.sqrt(p1["m"] / (p1["c"] + k))
     return None
 
 
 _BOUNDARIES: dict = {}
+_SCAN_PER_DECADE = 48  # geometric scan of ρ(H): ratio 10^(1/48) ≈ 1.049 between points
 
 
-def _cached_boundary(analytic, H: float) -> float:
+def _cached_boundary(analytic) -> float:
     """:func:`analytic_boundary` once per analytic model and parameter set in this process."""
-    rho, key = analytic
+    rho, key, timescale = analytic
     if key not in _BOUNDARIES:
-        _BOUNDARIES[key] = analytic_boundary(rho, H)
+        _BOUNDARIES[key] = analytic_boundary(rho, timescale)
     return _BOUNDARIES[key]
 
 
-def analytic_boundary(rho, H_start: float, rtol: float = 1e-9) -> float:
-    """Smallest H [s] with ρ(H) = 1 found by doubling from H_start·1e-4 (stable) and bisection; NaN when
-    ρ ≥ 1 already there (e.g. undamped, §2.2 (a)) or no instability shows below H_start·1e4."""
-    low = H_start * 1e-4
-    if not rho(low) < 1:
+def analytic_boundary(rho, timescale: float, rtol: float = 1e-9) -> float:
+    """Smallest H [s] with ρ(H) = 1: a geometric scan of H from 1e-4 to 1e2 × ``timescale`` (1/ω of the
+    fastest mode), ratio 10^(1/48), then bisection between the last stable and the first unstable point.
+
+    ρ(H) need not be monotone (iterated FOH on the oscillator has an unstable window 0.73–0.94 s and a stable
+    one above it), so the scan, not a doubling, finds the first crossing; windows narrower than the scan ratio
+    may be missed. NaN when ρ ≥ 1 at the start (undamped, §2.2 (a)) or no instability shows in the range.
+
+    >>> round(analytic_boundary(lambda H: 0.5 + H, 1.0), 6)  # ρ = 1 at H = 0.5
+    0.5
+    """
+    grid = timescale * 10.0 ** (np.arange(-4 * _SCAN_PER_DECADE, 2 * _SCAN_PER_DECADE + 1) / _SCAN_PER_DECADE)
+    if not rho(grid[0]) < 1:
         return math.nan
-    high = low
-    for _ in range(27):  # 2^27 > 1e8
-        high *= 2
+    low = grid[0]
+    for high in grid[1:]:
         if rho(high) >= 1:
             break
+        low = high
     else:
         return math.nan
-    low = high / 2
     while high - low > rtol * high:
         mid = 0.5 * (low + high)
         low, high = (mid, high) if rho(mid) < 1 else (low, mid)
@@ -486,7 +497,18 @@ def execute_run(study: Study, spec: RunSpec, reference: dict | None = None) -> d
     With ``reference`` None this is the reference run: the row carries its trajectory under ``"_trajectory"``
     (times, compared values, scales). Scenario errors give verdict ``invalid``; divergence and step failures
     give ``unstable``; any other exception propagates (the cluster retries the task).
+
+    BLAS runs single-threaded inside (threadpoolctl): the units' small dense algebra is 10–16× slower with
+    threads contending for a shared machine's cores (scipy expm of a 6 × 6: 16 ms vs 1 ms measured), and a
+    study gets its parallelism from its workers.
     """
+    from threadpoolctl import threadpool_limits
+
+    with threadpool_limits(limits=1, user_api="blas"):
+        return _execute_run(study, spec, reference)
+
+
+def _execute_run(study: Study, spec: RunSpec, reference: dict | None) -> dict:
     from .runner import build_simulation
     from .scenario import ScenarioError, load_scenario
 
@@ -499,7 +521,7 @@ def execute_run(study: Study, spec: RunSpec, reference: dict | None = None) -> d
     H = resolved.step.H
     analytic = analytic_model(resolved)
     rho_analytic = analytic[0](H) if analytic else math.nan
-    H_star_analytic = _cached_boundary(analytic, H) if analytic else math.nan
+    H_star_analytic = _cached_boundary(analytic) if analytic else math.nan
     state = tuple(study.state)
     compare = tuple(study.compare) or state
     scales = reference["_scales"] if reference else (0.0, 0.0)
@@ -519,6 +541,10 @@ def execute_run(study: Study, spec: RunSpec, reference: dict | None = None) -> d
         cause = exc.cause
         what = "coupling iteration did not converge" if isinstance(cause, DivergenceError) else str(cause)
         verdict, reason, fail_step, fail_time = "unstable", f"step cut below H_min: {what}", sim.step_index + 1, exc.t
+    except UnitError as exc:  # fmi2Discard / fmi2Error in doStep with no step cut allowed (H_min = H)
+        if not exc.retryable:
+            raise
+        verdict, reason, fail_step, fail_time = "unstable", f"at H_min: {exc}", sim.step_index + 1, sim.t
     finally:
         try:
             sim.terminate()
@@ -709,8 +735,10 @@ def _reference(executor: _Executor, study: Study, spec: RunSpec) -> dict:
     result = box["r"]
     if isinstance(result, Exception):
         raise StudyError(f"the reference run ({spec.label}) failed: {type(result).__name__}: {result}")
-    if result["verdict"] != "stable" or "_trajectory" not in result:
+    if result["verdict"] not in ("stable", "unstable") or result["fail_step"] >= 0 or "_trajectory" not in result:
         raise StudyError(f"the reference run ({spec.label}) is {result['verdict']}: {result['reason']}")
+    # an unconditionally unstable problem (undamped, §2.2 (a)) has no stable reference: one that ran to its
+    # stop time still measures accuracy
     return result
 
 
