@@ -196,7 +196,10 @@ def run(quick: bool = False) -> dict:
     gs = _time_master(
         fmu, SchemeConfig(kind="gauss_seidel", order=("a", "b"), iteration="fixed", max_iterations=3), steps, N
     )
+    import os
+
     return {
+        "load_average_1min": os.getloadavg()[0],
         "system": f"2 native C FMUs, 2 × {N} connected scalars (native_vec_fmu.c), H = 1 ms, {steps} steps",
         "dataflow_ok": _check_dataflow(fmu, N),
         "budget_per_iteration_us": budget,

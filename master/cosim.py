@@ -207,10 +207,12 @@ class CoSimulation:
         t_stop = self.t_stop if t_stop is None else float(t_stop)
         if t_stop > self.t_stop * (1 + 1e-12) + 1e-300:
             raise ConfigError(f"run: t_stop = {t_stop!r} is after the experiment's stop time {self.t_stop!r}")
-        while self.t < t_stop:
-            self.advance(t_stop)
-        for observer in self.observers:
-            observer.on_end(self)
+        try:
+            while self.t < t_stop:
+                self.advance(t_stop)
+        finally:  # observers close their files and bars also when a step fails
+            for observer in self.observers:
+                observer.on_end(self)
 
     def advance(self, t_stop: float | None = None) -> StepRecord:
         """One accepted macro-step, not past ``t_stop`` [s]; returns (and records) its :class:`StepRecord`."""
@@ -427,7 +429,8 @@ class CoSimulation:
         }
 
     def restore(self, checkpoint: dict) -> None:
-        """Continue from a :meth:`checkpoint` (after :meth:`initialize` with the same start and stop)."""
+        """Continue from a :meth:`checkpoint`, after :meth:`initialize` with the same units and start time (the
+        stop time may be later than the checkpointed run's)."""
         self._require_initialized()
         if checkpoint.get("version") != CHECKPOINT_VERSION:
             raise ConfigError(f"checkpoint version {checkpoint.get('version')!r}: expected {CHECKPOINT_VERSION}")
@@ -452,7 +455,9 @@ class CoSimulation:
             applied=coupling["applied"].copy(),
         )
         self.acceleration.restore(checkpoint["acceleration"])
-        self.t, self.t_stop, self.H = checkpoint["t"], checkpoint["t_stop"], checkpoint["H"]
+        if checkpoint["t"] > self.t_stop:
+            raise ConfigError(f"checkpoint at t = {checkpoint['t']!r} s is after the stop time {self.t_stop!r} s")
+        self.t, self.H = checkpoint["t"], checkpoint["H"]  # t_stop stays the one given to initialize
         self.step_index = checkpoint["step_index"]
         self._grid = tuple(checkpoint["grid"])
 

@@ -45,10 +45,7 @@ class Port:
     vrs: ctypes.Array
     buffer: np.ndarray
     pointer: object = field(repr=False)
-
-    @property
-    def size(self) -> int:
-        return len(self.names)
+    size: int = 0  # number of variables (set by Unit.port)
 
 
 def group_structured(names: list[str]) -> dict[str, list[str]]:
@@ -135,7 +132,7 @@ class Unit:
             refs.append(var.valueReference)
         buffer = np.zeros(len(names))
         vrs = (ctypes.c_uint * len(names))(*refs)
-        return Port(names, vrs, buffer, buffer.ctypes.data_as(_C_DOUBLE_P))
+        return Port(names, vrs, buffer, buffer.ctypes.data_as(_C_DOUBLE_P), len(names))
 
     # -- life cycle -------------------------------------------------------------------------------------
     def instantiate(self, t0: float, t_stop: float | None = None, exit_initialization: bool = True) -> None:
@@ -215,9 +212,10 @@ class Unit:
     # -- the time loop ----------------------------------------------------------------------------------
     def get(self, port: Port) -> np.ndarray:
         """Read the port into ``port.buffer`` and return that buffer (overwritten by the next call)."""
-        t = time.perf_counter()
+        clock = time.perf_counter
+        t = clock()
         status = self._get_real(self._c, port.vrs, port.size, port.pointer)
-        self.elapsed += time.perf_counter() - t
+        self.elapsed += clock() - t
         if status > FMI2_WARNING:
             raise UnitError(self.name, "fmi2GetReal", status, f"port {port.names[0]}…")
         return port.buffer

@@ -97,8 +97,8 @@ def test_plain_iteration_diverges_on_the_interface(test_fmus):
     assert abs(analytic.gs_slope(0.3, ck=100.0)) > 1  # §2.2 (d): plain iteration diverges iff |a| > 1
     sim = oscillator(test_fmus, kind="gauss_seidel", iteration="tolerance", max_iterations=12, tol=1e-8, **DIVERGENT)
     sim.initialize(0.0, 1.0)
-    with pytest.raises(StepTooSmall, match="did not converge") as info:  # fixed H: H_min = H, no cut possible
-        sim.advance()
+    with pytest.raises(StepTooSmall, match="did not converge at t = 0.0 s, H = 0.3 s after 12") as info:
+        sim.advance()  # fixed H (H_min = H): no room for a cut
     sim.terminate()
     assert isinstance(info.value.cause, DivergenceError)
     r = info.value.cause.residuals
