@@ -351,3 +351,28 @@ def test_observed_orders_of_accuracy(tmp_path):
         kind, hold, iteration = (v.split("=")[1] for v in group.split(", ")[:3])
         expected = 2 if hold == "extrapolate" or iteration == "tolerance" else 1
         assert abs(order - expected) < 0.1, (group, order)
+
+
+# ------------------------------------------------------------------------------------------------ dask
+
+
+@pytest.mark.slow
+@pytest.mark.ci
+def test_local_cluster_gives_the_serial_table(tmp_path):
+    """A two-worker LocalCluster (processes) gives the same table as the serial run: every column but the
+    wall time equal bit for bit (the runs are deterministic; floats are written with repr)."""
+    study = Study(
+        scenario=OSCILLATOR,
+        axes=(parse_vary("scheme.kind=jacobi,gauss_seidel"), parse_vary("experiment.step=0.002,0.004,0.01")),
+        reference=("experiment.step=0.001",),
+        base=("experiment.stop=0.2",),
+        state=STATE,
+        refine=1,
+    )
+    serial = run_study(study, tmp_path / "serial", workers=0, progress=False)
+    parallel = run_study(study, tmp_path / "dask", workers=2, progress=False)
+    a, b = (read_table(r.out_dir / "results.csv") for r in (serial, parallel))
+    assert len(a) == len(b) == 1 + 6 + 2  # reference, grid, one bisection run per bracketed scheme
+    for ra, rb in zip(a, b, strict=True):
+        ra.pop("wall"), rb.pop("wall")
+        assert ra == rb or all((ra[k] == rb[k]) or (ra[k] != ra[k] and rb[k] != rb[k]) for k in ra), ra["run"]
