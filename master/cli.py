@@ -53,6 +53,7 @@ def _parser() -> argparse.ArgumentParser:
     export.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
 
     sub.add_parser("fmu", help="build or inspect the tape's FMUs (see `rebcosim fmu --help`)", add_help=False)
+    sub.add_parser("study", help="sweep a scenario over schemes and steps (`rebcosim study --help`)", add_help=False)
     return parser
 
 
@@ -112,6 +113,10 @@ def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     if argv[:1] == ["fmu"]:
         return _fmu(argv[1:])
+    if argv[:1] == ["study"]:  # coupling-scheme studies: rebcosim.master.studies parses its own options
+        from .studies import main as study_main
+
+        return study_main(argv[1:])
     args = _parser().parse_args(argv)  # exits 2 with argparse's message on a usage error
 
     from .checkpoint import CheckpointError
