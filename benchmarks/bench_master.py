@@ -198,15 +198,23 @@ def run(quick: bool = False) -> dict:
     )
     import os
 
+    raw = _time_raw_loop(fmu, steps, N)
+    libcosim = _time_libcosim(fmu, steps, N)
     return {
         "load_average_1min": os.getloadavg()[0],
         "system": f"2 native C FMUs, 2 × {N} connected scalars (native_vec_fmu.c), H = 1 ms, {steps} steps",
         "dataflow_ok": _check_dataflow(fmu, N),
         "budget_per_iteration_us": budget,
-        "raw_ctypes_loop_us": _time_raw_loop(fmu, steps, N),
+        "raw_ctypes_loop_us": raw,
         "jacobi": jacobi,
         "gs_fixed3": gs,
-        "libcosimpy": _time_libcosim(fmu, steps, N),
+        "libcosimpy": libcosim,
+        "ratios": {  # same run, same load: comparable even on a busy machine
+            "jacobi_total_over_raw_loop": jacobi["total_us"] / raw,
+            "jacobi_total_over_libcosim": jacobi["total_us"] / libcosim["per_step_us"]
+            if "per_step_us" in libcosim
+            else None,
+        },
         "within_budget": {
             "jacobi_total": jacobi["total_per_iteration_us"] <= budget,
             "gs_fixed3_total_per_iteration": gs["total_per_iteration_us"] <= budget,

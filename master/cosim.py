@@ -137,7 +137,7 @@ class CoSimulation:
         self.graph = CouplingGraph(self.units, connections)
         self.scheme = make_scheme(self.graph, scheme)
         self.acceleration = make_acceleration(scheme.acceleration)
-        self.acceleration.initialize(len(self.scheme.primary_index))
+        self.acceleration.initialize(self.scheme.primary_size)
         self.measure = make_measure(scheme.convergence)
         self.controller = StepController(step, order=1 if scheme.hold == "zoh" else 2)
         needs_rollback = scheme.iterative or step.mode == "adaptive" or step.H_min < step.H

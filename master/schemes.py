@@ -197,11 +197,15 @@ class Scheme:
         }
         self.ramps = np.array([self.unit_ramps[conn.target_unit] for conn in graph.connections], dtype=bool)
         self.holds = [make_hold(config.hold, bool(self.ramps[c])) for c in range(len(graph.connections))]
-        self.primary_index = (
+        index = (
             np.concatenate([np.arange(graph.slices[c].start, graph.slices[c].stop) for c in self.primary])
             if self.primary
             else np.zeros(0, dtype=int)
         )
+        self.primary_size = int(index.size)
+        contiguous = index.size > 0 and np.array_equal(index, np.arange(index[0], index[0] + index.size))
+        # the flat positions of the accelerated data: a slice when contiguous (views, no fancy-index copies)
+        self.primary_index = slice(int(index[0]), int(index[0]) + index.size) if contiguous else index
         self.in_ports = [graph.units[c.target_unit].port(c.target_vars) for c in graph.connections]
         self.out_ports = [graph.units[c.source_unit].port(c.source_vars) for c in graph.connections]
         self.bonds = [self._bond(b) for b in config.bonds]
