@@ -658,7 +658,12 @@ class _Executor:
 
 
 def run_study(
-    study: Study, out_dir, scheduler: str | None = None, workers: int = 2, progress: bool = True
+    study: Study,
+    out_dir,
+    scheduler: str | None = None,
+    workers: int = 2,
+    progress: bool = True,
+    plots: bool = True,
 ) -> StudyResult:
     """Run a study: the reference, every point of the sweep, the boundary refinement; write table and plots.
 
@@ -670,6 +675,7 @@ def run_study(
     scheduler : str | None — address of an existing dask scheduler (``tcp://host:8786``)
     workers : int — LocalCluster worker processes when no scheduler is given; 0: serial, in this process
     progress : bool — a progress bar over the runs (stderr)
+    plots : bool — write the plots (with ``experiment.step`` among the axes)
     """
     from tqdm import tqdm
 
@@ -716,9 +722,10 @@ def run_study(
         result.orders = convergence_orders(ordered)
         _write_csv(out_dir / "boundaries.csv", result.boundaries)
         _write_csv(out_dir / "orders.csv", result.orders)
-        from .study_plots import write_plots
+        if plots:
+            from .study_plots import write_plots
 
-        result.plots = write_plots(result, out_dir / "plots")
+            result.plots = write_plots(result, out_dir / "plots")
     return result
 
 
@@ -904,6 +911,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     parser.add_argument("--compare", default="", metavar="VARS", help="outputs compared with the reference")
     parser.add_argument("--stability", choices=("rho", "bound"), default="rho", help="verdict from ρ̂ or bounds only")
     parser.add_argument("--divergence-factor", type=float, default=1e6, help="growth that counts as divergence")
+    parser.add_argument("--no-plots", action="store_true", help="write the tables only")
     parser.add_argument("--quiet", action="store_true", help="no progress bar, no summary")
     return parser
 
@@ -936,7 +944,14 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(sys.argv[1:] if argv is None else argv)
     try:
         study = study_from_args(args)
-        result = run_study(study, args.out, scheduler=args.scheduler, workers=args.workers, progress=not args.quiet)
+        result = run_study(
+            study,
+            args.out,
+            scheduler=args.scheduler,
+            workers=args.workers,
+            progress=not args.quiet,
+            plots=not args.no_plots,
+        )
     except (StudyError, ScenarioError) as exc:
         print(f"rebcosim study: error: {exc}", file=sys.stderr)
         return 2

@@ -177,7 +177,7 @@ def test_iterated_interpolation_limit_is_far_larger(tmp_path):
         state=STATE,
         refine=3,
     )
-    result = run_study(study, tmp_path, workers=0, progress=False)
+    result = run_study(study, tmp_path, workers=0, progress=False, plots=False)
     (b,) = result.boundaries
     assert b["H_star_analytic"] == pytest.approx(exact, rel=1e-6)
     assert abs(b["H_star"] - exact) < 0.02 * exact
@@ -200,7 +200,7 @@ def test_algebraic_det_without_damping(tmp_path):
         base=("experiment.stop=4",),
         state=("s1.x", "s1.v"),
     )
-    result = run_study(study, tmp_path / "out", workers=0, progress=False)
+    result = run_study(study, tmp_path / "out", workers=0, progress=False, plots=False)
     runs = [r for r in result.rows if r["group"] != "reference"]
     assert len(runs) == 3
     for r in runs:
@@ -219,7 +219,7 @@ def test_algebraic_limit_with_damping(tmp_path):
         state=("s1.x", "s1.v"),
         refine=2,
     )
-    result = run_study(study, tmp_path / "out", workers=0, progress=False)
+    result = run_study(study, tmp_path / "out", workers=0, progress=False, plots=False)
     (b,) = result.boundaries
     assert abs(b["H_star"] - 2 * d / k) < 0.02 * 2 * d / k
     assert abs(b["H_star_analytic"] - 2 * d / k) < 0.01 * 2 * d / k
@@ -240,7 +240,7 @@ def test_divergence_stops_the_run_at_the_step_it_happens(tmp_path):
         divergence_factor=1e3,
         stability="bound",
     )
-    result = run_study(study, tmp_path / "out", workers=0, progress=False)
+    result = run_study(study, tmp_path / "out", workers=0, progress=False, plots=False)
     r = result.rows[1]
     assert r["verdict"] == "unstable" and "‖state‖∞" in r["reason"]
     assert r["steps"] == r["fail_step"] and r["fail_time"] == pytest.approx(0.5 * r["fail_step"])
@@ -264,7 +264,7 @@ def test_discard_at_minimum_step_is_unstable_and_others_survive(tmp_path):
         base=("experiment.stop=0.1", "experiment.step=0.005", "units.s1.parameters.discard_max_step=1e-9"),
         state=STATE,
     )
-    result = run_study(study, tmp_path / "out", workers=0, progress=False)
+    result = run_study(study, tmp_path / "out", workers=0, progress=False, plots=False)
     ok, discarded, invalid = result.rows[1:]
     assert ok["verdict"] == "stable" and ok["steps"] == 20
     assert discarded["verdict"] == "unstable" and "H_min" in discarded["reason"]
@@ -288,7 +288,7 @@ def test_crashing_task_is_kept_as_failed(tmp_path, monkeypatch):
         base=("experiment.stop=0.1",),
         state=STATE,
     )
-    result = run_study(study, tmp_path, workers=0, progress=False)
+    result = run_study(study, tmp_path, workers=0, progress=False, plots=False)
     assert [r["verdict"] for r in result.rows] == ["stable", "stable", "failed"]
     assert "worker lost" in result.rows[2]["reason"]
     assert len(read_table(tmp_path / "results.csv")) == 3
@@ -297,15 +297,18 @@ def test_crashing_task_is_kept_as_failed(tmp_path, monkeypatch):
 def test_failing_reference_is_a_study_error(tmp_path):
     study = Study(scenario=OSCILLATOR, axes=(parse_vary("experiment.step=0.01"),), reference=("scheme.kind=bogus",))
     with pytest.raises(StudyError, match="reference run"):
-        run_study(study, tmp_path, workers=0, progress=False)
+        run_study(study, tmp_path, workers=0, progress=False, plots=False)
 
 
 def test_cli_runs_a_study_and_reports_usage_errors(tmp_path, capsys):
     argv = [OSCILLATOR, "--vary", "experiment.step=0.002,0.004", "--reference", "experiment.step=0.001"]
     argv += ["--set", "experiment.stop=0.1", "--state", ",".join(STATE), "--workers", "0", "--out", str(tmp_path)]
-    assert studies.main(argv) == 0
+    argv += ["--no-plots"]  # the plots are checked on the stability map above
+    from rebcosim.master.cli import main as rebcosim
+
+    assert rebcosim(["study", *argv]) == 0
     assert "3 runs: 3 stable" in capsys.readouterr().out
-    assert (tmp_path / "orders.csv").is_file() and (tmp_path / "plots" / "stability_map.png").is_file()
+    assert len(read_table(tmp_path / "results.csv")) == 3 and (tmp_path / "orders.csv").is_file()
     assert studies.main([*argv[:2], "experiment.step", *argv[3:]]) == 2
     assert "--vary 'experiment.step'" in capsys.readouterr().err
 
@@ -344,7 +347,7 @@ def test_observed_orders_of_accuracy(tmp_path):
         ),
         state=STATE,
     )
-    result = run_study(study, tmp_path, workers=0, progress=False)
+    result = run_study(study, tmp_path, workers=0, progress=False, plots=False)
     orders = {o["group"]: o["order"] for o in result.orders}
     assert len(orders) == 5 and all(o["runs"] == 3 for o in result.orders)
     for group, order in orders.items():
@@ -369,8 +372,8 @@ def test_local_cluster_gives_the_serial_table(tmp_path):
         state=STATE,
         refine=1,
     )
-    serial = run_study(study, tmp_path / "serial", workers=0, progress=False)
-    parallel = run_study(study, tmp_path / "dask", workers=2, progress=False)
+    serial = run_study(study, tmp_path / "serial", workers=0, progress=False, plots=False)
+    parallel = run_study(study, tmp_path / "dask", workers=2, progress=False, plots=False)
     a, b = (read_table(r.out_dir / "results.csv") for r in (serial, parallel))
     assert len(a) == len(b) == 1 + 6 + 2  # reference, grid, one bisection run per bracketed scheme
     for ra, rb in zip(a, b, strict=True):
