@@ -477,7 +477,7 @@ def analytic_boundary(rho, timescale: float, rtol: float = 1e-9) -> float:
     while high - low > rtol * high:
         mid = 0.5 * (low + high)
         low, high = (mid, high) if rho(mid) < 1 else (low, mid)
-    return 0.5 * (low + high)
+    return float(0.5 * (low + high))
 
 
 # ------------------------------------------------------------------------------------------------ one run
