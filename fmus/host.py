@@ -123,6 +123,30 @@ class FmuInstance:
         if status > 1:
             raise RuntimeError(f"fmi2SetReal({port}) returned status {status}")
 
+    def _vector(self, names):
+        key = tuple(names)
+        if key not in self._cache:
+            vrs = (ctypes.c_uint * len(key))(*(self.variables[n].valueReference for n in key))
+            buffer = np.zeros(len(key))
+            self._cache[key] = (vrs, buffer, buffer.ctypes.data_as(_DOUBLE_P))
+        return self._cache[key]
+
+    def get_many(self, names) -> np.ndarray:
+        """A copy of the values of the real variables ``names`` (one fmi2GetReal)."""
+        vrs, buffer, pointer = self._vector(names)
+        status = self._raw["fmi2GetReal"](self.fmu.component, vrs, len(buffer), pointer)
+        if status > 1:
+            raise RuntimeError(f"fmi2GetReal({names[0]}…) returned status {status}")
+        return buffer.copy()
+
+    def set_many(self, names, values) -> None:
+        """Set the real variables ``names`` (one fmi2SetReal)."""
+        vrs, buffer, pointer = self._vector(names)
+        buffer[:] = values
+        status = self._raw["fmi2SetReal"](self.fmu.component, vrs, len(buffer), pointer)
+        if status > 1:
+            raise RuntimeError(f"fmi2SetReal({names[0]}…) returned status {status}")
+
     def set_value(self, name: str, value) -> None:
         """Set one variable of any type by name."""
         var = self.variables[name]
