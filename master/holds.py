@@ -16,7 +16,8 @@ already stepped in this Gauss–Seidel pass: ``fresh``), its value uₙ at tₙ 
   an interpolating unit gets the extrapolated end value (s = H) and ramps to it; a ZOH unit gets the mean of
   the extrapolation over the step (s = H/2), which is second-order for state outputs (the input error
   integrates to O(H³) per step). Fresh values are set as they are. Global error O(H²) (Arnold, Clauß &
-  Schierz 2013).
+  Schierz 2013) for Jacobi; with Gauss–Seidel the fresh values are held constant unless the unit ramps, which
+  leaves the scheme first order (measured: 1.00 with ZOH units, tests/master/test_oscillator.py).
 
 >>> import numpy as np
 >>> out = np.zeros(1)

@@ -37,11 +37,12 @@ def _spec(kind: str) -> dict:
     return {**linear_slave.SPECS[kind], "params": {**linear_slave.SPECS[kind]["params"], **linear_slave.COMMON}}
 
 
-def build_test_fmu(name: str, out_dir: str | Path, **params: float) -> Path:
+def build_test_fmu(name: str, out_dir: str | Path, *, input_hold: bool = True, **params: float) -> Path:
     """Build the test FMU ``name`` ∈ {"mass", "coupled", "algebraic"} into ``out_dir`` (cached) and return it.
 
     ``params`` override the default start values of the FMU's parameters (e.g. ``m=1.0, c=1.0, d=0.02``;
-    SI units); the master can still set them per instance.
+    SI units); the master can still set them per instance. ``input_hold=False`` leaves out the ``input_hold``
+    parameter: a plain ZOH unit, like FMUs from other tools.
     """
     if name not in KINDS:
         raise ConfigError(f"test FMU {name!r}: must be one of {', '.join(KINDS)}")
@@ -53,7 +54,7 @@ def build_test_fmu(name: str, out_dir: str | Path, **params: float) -> Path:
     import pythonfmu
 
     source = TEMPLATE.read_text()
-    key = json.dumps([source, name, defaults, pythonfmu.__version__, _BUILD_VERSION], sort_keys=True)
+    key = json.dumps([source, name, defaults, bool(input_hold), pythonfmu.__version__, _BUILD_VERSION], sort_keys=True)
     digest = hashlib.sha256(key.encode()).hexdigest()[:12]
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -64,6 +65,7 @@ def build_test_fmu(name: str, out_dir: str | Path, **params: float) -> Path:
     class_name = f"Rebcosim{name.capitalize()}"
     text = re.sub(r'^KIND = "mass".*$', f"KIND = {name!r}", source, count=1, flags=re.M)
     text = re.sub(r"^DEFAULTS = \{\}.*$", f"DEFAULTS = {defaults!r}", text, count=1, flags=re.M)
+    text = re.sub(r"^HAS_INPUT_HOLD = True.*$", f"HAS_INPUT_HOLD = {bool(input_hold)!r}", text, count=1, flags=re.M)
     text = text.replace("class LinearTestUnit(Fmi2Slave):", f"class {class_name}(Fmi2Slave):")
     from pythonfmu.builder import FmuBuilder
 

@@ -32,6 +32,7 @@ from pythonfmu.fmi2slave import Fmi2Causality, Fmi2Initial, Fmi2Slave, Fmi2Varia
 
 KIND = "mass"  # replaced by the builder
 DEFAULTS = {}  # replaced by the builder
+HAS_INPUT_HOLD = True  # replaced by the builder: False gives a plain ZOH unit, as other tools' FMUs are
 
 COMMON = {"discard_start": 0.0, "discard_stop": 0.0, "discard_max_step": 0.0}
 SPECS = {
@@ -147,6 +148,8 @@ class LinearTestUnit(Fmi2Slave):
                     getter=self._getter(name),
                 )
             )
+        if not HAS_INPUT_HOLD:
+            return
         self.register_variable(
             String(
                 "input_hold",

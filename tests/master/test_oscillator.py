@@ -10,6 +10,7 @@ from scipy.linalg import expm
 
 from rebcosim.master.testing import analytic
 from rebcosim.master.testing.oscillator import BOND, identified_matrix, oscillator, total_energy, trajectory
+from rebcosim.master.units import Unit
 
 PARAMS = {"ck": 10.0, "d1": 0.02, "d2": 0.02}  # c_k/c = 10, d = 0.02: the §2.2 (b) case
 
@@ -51,7 +52,6 @@ def test_algebraic_force_determinant(test_fmus):
     """1-DOF mass with the algebraic force F = −kθ(tₙ): det M = 1 + (k/c)(1 − cos ωH) (§2.2 (c), §5 item 7)."""
     from rebcosim.master.config import Connection, SchemeConfig, StepConfig
     from rebcosim.master.cosim import CoSimulation
-    from rebcosim.master.units import Unit
 
     m, c, k, H = 1.0, 1.0, 10.0, 0.05
     units = {
@@ -139,3 +139,25 @@ def test_convergence_order(test_fmus, config, order):
     errors = [_error_at(test_fmus, H, 2.0, params, z0, **config) for H in Hs]
     rate = np.polyfit(np.log(Hs), np.log(errors), 1)[0]
     assert abs(rate - order) < 0.1, f"observed order {rate:.3f}, errors {errors}"
+
+
+@pytest.fixture(scope="module")
+def zoh_fmus(tmp_path_factory):
+    """The oscillator's units without the input_hold parameter: plain ZOH units like other tools' FMUs."""
+    from rebcosim.master.testing import build_test_fmu
+
+    out = tmp_path_factory.mktemp("zoh_fmus")
+    return {kind: build_test_fmu(kind, out, input_hold=False) for kind in ("mass", "coupled")}
+
+
+@pytest.mark.parametrize("kind, order", [("jacobi", 2), ("gauss_seidel", 1)])
+def test_extrapolation_without_input_hold(zoh_fmus, kind, order):
+    """Units without input_hold get the mean of the extrapolated ramp (holds.py): Jacobi stays second order;
+    Gauss–Seidel holds the fresh values constant and is first order (§2.2 (f): GS with ZOH of new values)."""
+    assert not Unit("u", zoh_fmus["mass"]).has_variable("input_hold")
+    params = {"ck": 1.0, "d1": 0.1, "d2": 0.1}
+    z0 = (1.0, 0.0, -0.5, 0.2)
+    Hs = np.array([0.02, 0.01, 0.005])
+    errors = [_error_at(zoh_fmus, H, 2.0, params, z0, kind=kind, hold="extrapolate") for H in Hs]
+    rate = np.polyfit(np.log(Hs), np.log(errors), 1)[0]
+    assert abs(rate - order) < 0.1, f"observed order {rate:.3f}"
