@@ -81,7 +81,7 @@ class StepRecord:
       ``wall_master``: the rest of the step's wall time [s];
     - ``rejected``: attempts rejected before this one (discard, divergence, error estimate);
     - ``error``: step-doubling error estimate (normalised, ≤ 1), None for fixed steps;
-    - ``extra``: acceleration columns (``qn_columns``).
+    - ``extra``: acceleration columns (``qn_columns``) and ``contraction`` (‖r_k‖/‖r_{k−1}‖, ρ_est).
     """
 
     t: float
@@ -275,12 +275,20 @@ class CoSimulation:
             rejected=rejected,
             energy_ports=result["energy"],
             error=result.get("error"),
-            extra=self.acceleration.log_columns(),
+            extra=self._extra_columns(result["residuals"]),
         )
         self.records.append(record)
         for observer in self.observers:
             observer.on_step(self, record)
         return record
+
+    def _extra_columns(self, residuals: list[float]) -> dict:
+        """Acceleration columns plus ``contraction`` = ‖r_k‖/‖r_{k−1}‖ of the last two evaluations: ρ_est of the
+        fixed-point map for plain iteration (cosim_master.md §2.3)."""
+        extra = self.acceleration.log_columns()
+        if len(residuals) >= 2 and residuals[-2] > 0:
+            extra["contraction"] = residuals[-1] / residuals[-2]
+        return extra
 
     def _step_end(self, H: float, t_stop: float) -> float:
         """End of the next step of nominal size H [s], not past t_stop. Fixed steps land on the grid t₀ + k·H

@@ -91,3 +91,4 @@ def test_gs_iteration_slope_matches_formula(test_fmus):
     a = analytic.gs_slope(H, ck=ck)
     assert abs(a - (-0.2701)) < 1e-3  # the research note's check value at H = 0.1, c_k = 100
     assert np.all(np.abs(ratios[:4] - abs(a)) < 0.01 * abs(a))
+    assert record.extra["contraction"] == pytest.approx(ratios[-1], rel=1e-12)  # the logged ρ_est
