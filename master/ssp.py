@@ -29,6 +29,9 @@ ET.register_namespace("ssd", SSD)
 ET.register_namespace("ssc", SSC)
 ET.register_namespace("ssv", SSV)
 
+#: name of every unit's inline parameter set; ecos applies a named set only when asked for it
+#: (``EcosSimulation.init(parameter_set="initialValues")``); libcosim applies inline sets as they are
+PARAMETER_SET = "initialValues"
 _SSC_TYPE = {"Real": "Real", "Integer": "Integer", "Enumeration": "Integer", "Boolean": "Boolean", "String": "String"}
 
 
@@ -60,7 +63,7 @@ def _component(parent, name: str, md, connectors: dict[str, str], parameters: di
     bindings = ET.SubElement(component, _q(SSD, "ParameterBindings"))
     binding = ET.SubElement(bindings, _q(SSD, "ParameterBinding"))
     values = ET.SubElement(binding, _q(SSD, "ParameterValues"))
-    parameter_set = ET.SubElement(values, _q(SSV, "ParameterSet"), {"version": "1.0", "name": f"{name}_parameters"})
+    parameter_set = ET.SubElement(values, _q(SSV, "ParameterSet"), {"version": "1.0", "name": PARAMETER_SET})
     entries = ET.SubElement(parameter_set, _q(SSV, "Parameters"))
     for var_name, value in parameters.items():
         entry = ET.SubElement(entries, _q(SSV, "Parameter"), {"name": var_name})

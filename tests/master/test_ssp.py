@@ -1,5 +1,6 @@
 """SSP 1.0 export (master/ssp.py): the archive validates against the SSP XSD, fmpy's SSD reader gets the
-system back, and libcosim (libcosimpy) loads it and runs the same system to the same numbers as our master.
+system back, and libcosim (libcosimpy) and ecos (ecospy) load it and run the same system to the same
+numbers as our master.
 
 The cross-tool run uses Jacobi with zero-order hold and outputs without direct feedthrough (the IO units'
 theta and x are states), where every fixed-step master computes the same sequence (cosim_master.md §5,
@@ -84,6 +85,25 @@ def test_libcosim_runs_the_export_to_our_numbers(tmp_path, resolved):
     default_gain = load_scenario(resolved.path, ["units.src.parameters.gain=1.0"])
     other = read_results(run_scenario(default_gain, out_dir=tmp_path / "run1", quiet=True).results)
     assert np.abs(last("src", "theta") - other["outputs"]["src.theta"][-1]).max() > 1e-3
+
+
+def test_ecos_runs_the_export_to_our_numbers(tmp_path, resolved):
+    ecospy = pytest.importorskip("ecospy", reason="ecospy is not installed")
+    from rebcosim.master.ssp import PARAMETER_SET
+
+    archive = export_ssp(resolved, tmp_path / "io.ssp")
+    ours = read_results(run_scenario(resolved, out_dir=tmp_path / "run", quiet=True).results)
+    sim = ecospy.EcosSimulation(step_size=resolved.model.experiment.step, ssp_path=str(archive))
+    try:
+        sim.init(parameter_set=PARAMETER_SET)  # ecos applies a named parameter set only when asked
+        sim.step_until(resolved.model.experiment.stop)
+        theta = np.array([sim.get_real(f"src::theta[{i}]") for i in range(1, 5)])
+        x = np.array([sim.get_real(f"snk::x[{i}]") for i in range(1, 5)])
+    finally:
+        sim.terminate()
+    # ecos accumulates t += H in floating point like our driver; same arithmetic to a few ulps (see above)
+    np.testing.assert_allclose(theta, ours["outputs"]["src.theta"][-1], rtol=1e-13, atol=0)
+    np.testing.assert_allclose(x, ours["outputs"]["snk.x"][-1], rtol=1e-13, atol=0)
 
 
 def test_cli_export(tmp_path, resolved):
