@@ -5,8 +5,9 @@ The archive holds ``SystemStructure.ssd`` and the units' FMUs under ``resources/
 
 - one ``ssd:Component`` per unit (``type="application/x-fmu-sharedlibrary"``, ``source="resources/<unit>.fmu"``)
   with a ``ssd:Connector`` for every connected variable and every bound parameter;
-- the unit's scenario parameters as an inline ``ssd:ParameterBinding`` / ``ssv:ParameterSet`` (SI values,
-  already converted by the scenario loader);
+- the unit's scenario parameters as an inline ``ssd:ParameterBinding`` / ``ssv:ParameterSet`` named
+  :data:`PARAMETER_SET` (SI values, already converted by the scenario loader); libcosim applies it as it is,
+  ecos when asked (``EcosSimulation.init(parameter_set="initialValues")``);
 - one ``ssd:Connection`` per scalar: SSP 1.0 has no array connectors, so ``theta[*] → theta[*]`` becomes N
   connections (cosim_master.md §3);
 - ``ssd:DefaultExperiment`` with the start and stop time. The macro-step is not part of SSP 1.0 itself; it is
