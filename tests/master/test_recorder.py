@@ -208,3 +208,21 @@ def test_a_non_finite_output_stops_the_run_and_keeps_the_finite_rows(tmp_path, i
     recorder.close()
     data = read_results(recorder.path)
     assert data["time"].shape == (2,) and data["outputs"]["snk.F"].shape == (2, 4)  # rows at t = 0 and 0.1
+
+
+def test_oscillator_run_records_energy_ports_and_log_columns(tmp_path):
+    # scenarios/oscillator.toml declares the power bond (s2.F, s1.x): its two port residuals are recorded
+    root = Path(__file__).resolve().parents[2]
+    resolved = load_scenario(root / "scenarios" / "oscillator.toml", ["experiment.stop=0.05"])
+    from rebcosim.master.runner import run_scenario
+
+    result = run_scenario(resolved, out_dir=tmp_path / "osc", quiet=True)
+    data = read_results(result.results)
+    ports = data["steps"]["energy.s2.F|F"] + data["steps"]["energy.s2.F|x"]
+    np.testing.assert_allclose(ports, data["steps"]["energy_residual"], rtol=1e-12, atol=0)  # a sum, rounding only
+    # fixed H = 1 ms; each step's H is a difference of time points, so equal to 1e-3 up to rounding of t ≈ 0.05
+    np.testing.assert_allclose(data["steps"]["H"], np.full(50, 1e-3), rtol=1e-12, atol=0)
+    assert np.all(data["steps"]["wall.s1"] > 0) and np.all(data["steps"]["wall_master"] > 0)
+    header = (tmp_path / "osc" / LOG).read_text().splitlines()[1].split()
+    assert header == ["TimeWindow", "Time", "H", "Iterations", "ResNorm", "Relaxation", "EnergyResidual", "Rejected",
+                      "WallMaster", "Wall(s1)", "Wall(s2)"]  # fmt: skip

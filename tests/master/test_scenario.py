@@ -359,3 +359,12 @@ def test_parameters_are_converted_to_the_unit_the_fmu_declares(tmp_path, io_fmus
     doc["units"]["src"]["parameters"] = {"gain": "5 T"}
     (problem,) = problems_of(tmp_path, doc)
     assert "units.src.parameters.gain = '5 T': the FMU declares 'gain' in rad, expected an angle [rad]" in problem
+
+
+@given(number=st.floats(min_value=-1e6, max_value=1e6, allow_nan=False), unit=st.sampled_from(["mm", "um", "km", "ms"]))
+def test_quantity_strings_convert_like_the_definition(number, unit):
+    from rebcosim.master.quantities import _DEFINITIONS, to_si
+
+    multiplier, divisor, si_unit = _DEFINITIONS[unit]
+    # the text round-trips the number exactly (repr), then one multiply and one divide: correctly rounded each
+    assert to_si(f"{number!r} {unit}", si_unit) == number * multiplier / divisor
