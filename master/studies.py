@@ -803,6 +803,21 @@ def read_table(path) -> list[dict]:
     return rows
 
 
+def load_result(out_dir) -> StudyResult:
+    """A finished study read back from its folder (tables only), e.g. to redraw its plots::
+
+    from rebcosim.master.study_plots import write_plots
+    write_plots(load_result("results/osc-study"), "results/osc-study/plots")
+    """
+    out_dir = Path(out_dir)
+    result = StudyResult(out_dir, read_table(out_dir / "results.csv"))
+    for name in ("boundaries", "orders"):
+        path = out_dir / f"{name}.csv"
+        if path.is_file() and path.stat().st_size:
+            setattr(result, name, read_table(path))
+    return result
+
+
 def _parse_cell(text: str):
     for kind in (int, float):
         try:

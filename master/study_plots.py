@@ -32,15 +32,33 @@ def _groups(rows):
     return {g: sorted(m, key=lambda r: r["H"]) for g, m in groups.items()}
 
 
+def short_labels(groups) -> dict[str, str]:
+    """Plot labels of scheme groups: the assignments that differ between groups, keys without their section.
+
+    >>> short_labels(["scheme.kind=jacobi, scheme.iteration=none", "scheme.kind=gauss_seidel, scheme.iteration=none"])
+    {'scheme.kind=jacobi, scheme.iteration=none': 'kind=jacobi', \
+'scheme.kind=gauss_seidel, scheme.iteration=none': 'kind=gauss_seidel'}
+    """
+    parsed = {g: [tuple(p.split("=", 1)) if "=" in p else (p, "") for p in g.split(", ")] for g in groups}
+    common = set.intersection(*(set(v) for v in parsed.values())) if len(parsed) > 1 else set()
+    labels = {}
+    for g, pairs in parsed.items():
+        kept = [f"{k.split('.', 1)[-1]}={v}" if v else k for k, v in pairs if (k, v) not in common]
+        labels[g] = ", ".join(kept) or g
+    return labels
+
+
 def plot_error_vs_step(rows, orders=()):
     """log–log error vs H of the stable runs, one line per scheme, the fitted order in the legend."""
     order_of = {o["group"]: o["order"] for o in orders}
     fig, ax = plt.subplots(figsize=(7, 4.5))
-    for group, members in _groups(rows).items():
+    groups = _groups(rows)
+    short = short_labels(groups)
+    for group, members in groups.items():
         ok = [r for r in members if r["verdict"] == "stable" and math.isfinite(r["error"]) and r["error"] > 0]
         if not ok:
             continue
-        label = group + (f"  (order {order_of[group]:.2f})" if group in order_of else "")
+        label = short[group] + (f"  (order {order_of[group]:.2f})" if group in order_of else "")
         ax.loglog([r["H"] for r in ok], [r["error"] for r in ok], "o-", label=label)
     ax.set_xlabel("macro-step H [s]")
     ax.set_ylabel("max relative error vs reference")
@@ -55,7 +73,7 @@ def plot_error_vs_step(rows, orders=()):
 def plot_stability_map(rows, boundaries=()):
     """Scheme × H: stable (green o) / unstable (red x); identified H* (◆) and analytic H* (black bar)."""
     groups = _groups(rows)
-    fig, ax = plt.subplots(figsize=(8, 1.2 + 0.55 * max(1, len(groups))))
+    fig, ax = plt.subplots(figsize=(9, 1.6 + 0.55 * max(1, len(groups))))
     by_group = {b["group"]: b for b in boundaries}
     labelled = set()
     for i, (group, members) in enumerate(groups.items()):
@@ -82,7 +100,7 @@ def plot_stability_map(rows, boundaries=()):
             labelled.add("analytic")
     ax.set_xscale("log")
     ax.set_yticks(range(len(groups)))
-    ax.set_yticklabels(list(groups), fontsize=7)
+    ax.set_yticklabels([short_labels(groups)[g] for g in groups], fontsize=7)
     ax.set_ylim(-0.6, len(groups) - 0.4)
     ax.set_xlabel("macro-step H [s]")
     ax.set_title("Stability map")
@@ -96,16 +114,19 @@ def plot_stability_map(rows, boundaries=()):
 def plot_spectral_radius(rows):
     """ρ̂(H) per scheme (markers) and the analytic ρ(M(H)) (line) where known; ρ = 1 dashed."""
     fig, ax = plt.subplots(figsize=(7, 4.5))
-    for group, members in _groups(rows).items():
+    groups = _groups(rows)
+    short = short_labels(groups)
+    for group, members in groups.items():
         fit = [r for r in members if math.isfinite(r["rho"])]
         if fit:
-            (line,) = ax.semilogx([r["H"] for r in fit], [r["rho"] for r in fit], "o", label=f"{group} (identified)")
+            (line,) = ax.semilogx([r["H"] for r in fit], [r["rho"] for r in fit], "o", label=short[group])
             known = [r for r in members if math.isfinite(r["rho_analytic"])]
             if known:
                 ax.semilogx([r["H"] for r in known], [r["rho_analytic"] for r in known], "-", color=line.get_color())
     ax.axhline(1.0, color="k", ls="--", lw=1)
     ax.set_xlabel("macro-step H [s]")
-    ax.set_ylabel("spectral radius ρ of the one-step map")
+    ax.set_ylabel("spectral radius ρ")
+    ax.set_title("One-step map: identified (o), analytic (—)")
     ax.grid(True, which="both", alpha=0.3)
     if ax.lines:
         ax.legend(fontsize=7)
@@ -116,10 +137,12 @@ def plot_spectral_radius(rows):
 def plot_iterations(rows):
     """Mean unit evaluations per macro-step vs H, one line per scheme."""
     fig, ax = plt.subplots(figsize=(7, 4.5))
-    for group, members in _groups(rows).items():
+    groups = _groups(rows)
+    short = short_labels(groups)
+    for group, members in groups.items():
         ok = [r for r in members if math.isfinite(r["iterations_mean"])]
         if ok:
-            ax.semilogx([r["H"] for r in ok], [r["iterations_mean"] for r in ok], "o-", label=group)
+            ax.semilogx([r["H"] for r in ok], [r["iterations_mean"] for r in ok], "o-", label=short[group])
     ax.set_xlabel("macro-step H [s]")
     ax.set_ylabel("evaluations per macro-step (mean)")
     ax.grid(True, which="both", alpha=0.3)
