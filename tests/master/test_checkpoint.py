@@ -25,7 +25,7 @@ from rebcosim.master.scenario import load_scenario
 TIMING = ("wall", "wall_master")
 
 
-def scenario(tmp_path, io_fmus, stop, every):
+def scenario(tmp_path, io_fmus, stop, every, record_every=1):
     doc = {
         "name": "io",
         "experiment": {"start": 0.0, "stop": stop, "step": 0.1},
@@ -39,7 +39,7 @@ def scenario(tmp_path, io_fmus, stop, every):
             "convergence": {"measure": "absolute", "abs_tol": 1e-12},
             "acceleration": {"kind": "aitken"},
         },
-        "output": {"checkpoint_every": every, "flush_interval": 0.0},
+        "output": {"checkpoint_every": every, "flush_interval": 0.0, "every": record_every},
     }
     path = tmp_path / f"io_{stop}.toml"
     path.write_text(tomli_w.dumps(doc))
@@ -65,8 +65,9 @@ def assert_same_results(a, b):
     assert compared > 10
 
 
-def test_resume_after_an_interruption_equals_the_uninterrupted_run(tmp_path, io_fmus, monkeypatch):
-    path = scenario(tmp_path, io_fmus, stop=3.0, every=5)
+@pytest.mark.parametrize("record_every", [1, 4])  # 4: the checkpoint at step 15 has an unrecorded step pending
+def test_resume_after_an_interruption_equals_the_uninterrupted_run(tmp_path, io_fmus, monkeypatch, record_every):
+    path = scenario(tmp_path, io_fmus, stop=3.0, every=5, record_every=record_every)
     reference = run_scenario(load_scenario(path), out_dir=tmp_path / "ref", quiet=True)
     assert reference.steps == 30 and reference.checkpoints == 6
 
