@@ -167,7 +167,18 @@ def _hess_f(f, s, c6, hf):
         bf[4, 3 + i] = f[2, i]
         bf[4, 6 + i] = f[1, i]
         bf[5, 6 + i] = f[2, i]
-    hf[:, :] = bf.T @ (c6 @ bf)
+    hf[:, :] = 0.0
+    for k in range(6):
+        for m in range(6):
+            c = c6[k, m]
+            if c == 0.0:
+                continue
+            for i in range(9):
+                bki = bf[k, i]
+                if bki == 0.0:
+                    continue
+                for j in range(9):
+                    hf[i, j] += c * bki * bf[m, j]
     sm = np.empty((3, 3))
     sm[0, 0], sm[1, 1], sm[2, 2] = s[0], s[1], s[5]
     sm[0, 1] = sm[1, 0] = s[2]
@@ -191,7 +202,9 @@ def _particle_main(a, q, xi, wq, ep_old, mat, area, want_hess, gq, hq, sig_out, 
     df = np.empty((3, 3))
     c6 = np.zeros((6, 6))
     hf = np.empty((9, 9))
-    amap = np.zeros((9, 15))
+    # f-component → q-component maps: f_i = q[first] + ζ q[second] (second = −1 for the director)
+    first = np.array([0, 1, 2, 3, 4, 5, 12, 13, 14])
+    second = np.array([6, 7, 8, 9, 10, 11, -1, -1, -1])
     half_t = 0.5 * mat[M_T]
     energy = 0.0
     status = OK
@@ -225,13 +238,18 @@ def _particle_main(a, q, xi, wq, ep_old, mat, area, want_hess, gq, hq, sig_out, 
             c6[4, 4] = mat[M_KSG]
             c6[5, 5] = mat[M_E33]
             _hess_f(f, s, c6, hf)
-            for i in range(3):
-                amap[i, i] = 1.0
-                amap[i, 6 + i] = zeta
-                amap[3 + i, 3 + i] = 1.0
-                amap[3 + i, 9 + i] = zeta
-                amap[6 + i, 12 + i] = 1.0
-            hq += wgt * (amap.T @ (hf @ amap))
+            for fi in range(9):
+                a1, a2 = first[fi], second[fi]
+                for fj in range(9):
+                    hv = wgt * hf[fi, fj]
+                    b1, b2 = first[fj], second[fj]
+                    hq[a1, b1] += hv
+                    if b2 >= 0:
+                        hq[a1, b2] += hv * zeta
+                    if a2 >= 0:
+                        hq[a2, b1] += hv * zeta
+                        if b2 >= 0:
+                            hq[a2, b2] += hv * zeta * zeta
     return energy, status
 
 
@@ -322,13 +340,14 @@ def _hg_normal(a, b, xba_p, wab_p, x, d, k_b, r, hpair, want_hess):
             hv[i, 3 + i] += k * kap / r2
             hv[3 + i, i] += k * kap / r2
         # (x_a, d_a, x_b, d_b) → (u, s): u = x_b − x_a, s = d_a + d_b
-        t = np.zeros((6, 12))
-        for i in range(3):
-            t[i, i] = -1.0
-            t[i, 6 + i] = 1.0
-            t[3 + i, 3 + i] = 1.0
-            t[3 + i, 9 + i] = 1.0
-        hpair[:, :] = t.T @ (hv @ t)
+        var = (0, 1, 0, 1)
+        sgn = (-1.0, 1.0, 1.0, 1.0)
+        for sp in range(4):
+            for sq in range(4):
+                c = sgn[sp] * sgn[sq]
+                for i in range(3):
+                    for j in range(3):
+                        hpair[3 * sp + i, 3 * sq + j] = c * hv[3 * var[sp] + i, 3 * var[sq] + j]
     return 0.5 * k * kap * kap
 
 
@@ -390,19 +409,34 @@ def shell_forces(active, ptr, idx, coef, xba, wab, x, d, xi, wq, ep_old, mat, ar
 
 
 @njit(cache=True)
-def _local_b(a, ptr, coef, bmat):
-    """B (15 × 6M): ∂q/∂(x_m, d_m) of particle a's stencil (local particle m, x rows 6m..6m+2, d 6m+3..6m+5)."""
-    bmat[:, :] = 0.0
-    for m in range(ptr[a + 1] - ptr[a]):
+def _add_btkb(a, ptr, coef, hq, kl):
+    """kl += Bᵀ hq B, B = ∂q/∂(x_m, d_m) over particle a's stencil (local m: x rows 6m..6m+2, d 6m+3..6m+5).
+
+    x_m,i enters q through G: q[i] (c_m0) and q[3+i] (c_m1); d_m,i through H: q[6+i], q[9+i], and for m = 0
+    also d_a itself, q[12+i] (coefficient 1).
+    """
+    nm = ptr[a + 1] - ptr[a]
+    nd = 6 * nm
+    tq = np.zeros((15, nd))  # hq B
+    for m in range(nm):
+        c0 = coef[ptr[a] + m, 0]
+        c1 = coef[ptr[a] + m, 1]
+        for j in range(3):
+            for p in range(15):
+                tq[p, 6 * m + j] = c0 * hq[p, j] + c1 * hq[p, 3 + j]
+                tq[p, 6 * m + 3 + j] = c0 * hq[p, 6 + j] + c1 * hq[p, 9 + j]
+                if m == 0:
+                    tq[p, 3 + j] += hq[p, 12 + j]
+    for m in range(nm):
         c0 = coef[ptr[a] + m, 0]
         c1 = coef[ptr[a] + m, 1]
         for i in range(3):
-            bmat[i, 6 * m + i] = c0
-            bmat[3 + i, 6 * m + i] = c1
-            bmat[6 + i, 6 * m + 3 + i] = c0
-            bmat[9 + i, 6 * m + 3 + i] = c1
-    for i in range(3):
-        bmat[12 + i, 3 + i] += 1.0
+            for col in range(nd):
+                kl[6 * m + i, col] += c0 * tq[i, col] + c1 * tq[3 + i, col]
+                v = c0 * tq[6 + i, col] + c1 * tq[9 + i, col]
+                if m == 0:
+                    v += tq[12 + i, col]
+                kl[6 * m + 3 + i, col] += v
 
 
 @njit(cache=True)
@@ -465,9 +499,7 @@ def shell_tangent(
                     kl[6 * m + i, j] += hpair[6 + i, j]
                     kl[6 * m + i, 6 * m + j] += hpair[6 + i, 6 + j]
         _scatter_gq(a, ptr, idx, coef, gq, r)
-        bl = np.empty((15, nd))
-        _local_b(a, ptr, coef, bl)
-        kl += bl.T @ (hq @ bl)
+        _add_btkb(a, ptr, coef, hq, kl)
         base = bm_ptr[a]
         for m1 in range(nm):
             for m2 in range(nm):

@@ -46,6 +46,7 @@ class SolveStats:
     time_solve: float = 0.0
     time_residual: float = 0.0
     history: list = dataclasses.field(default_factory=list)
+    residual_vector: np.ndarray = None
 
 
 class NewtonSolver:
@@ -81,15 +82,19 @@ class NewtonSolver:
     def _norm(self, vec):
         return float(np.linalg.norm(vec * self._dof_scale))
 
+    def _norm_sub(self, vec, unk):
+        return float(np.linalg.norm(vec * self._dof_scale[unk]))
+
     def _linear_solve(self, k, rhs, stats, fresh):
         t0 = time.perf_counter()
-        if self._lu is not None and not fresh:
+        if self._lu is not None and not fresh and self._lu.shape == k.shape:
             sol, its, ok = _gmres_right(k, rhs, self._lu.solve, self.krylov_rtol, self.krylov_maxiter)
             stats.krylov_iterations += its
             if ok:
                 stats.time_solve += time.perf_counter() - t0
                 return sol
         t1 = time.perf_counter()
+        self._lu = None
         self._lu = _Factor(k)
         stats.factorisations += 1
         stats.time_factorise += time.perf_counter() - t1
@@ -98,14 +103,23 @@ class NewtonSolver:
         stats.time_solve += time.perf_counter() - t2
         return sol
 
-    def solve(self, x, d, ep_old, f_ext, extra=None, t=None, dt=None):
+    def solve(self, x, d, ep_old, f_ext, extra=None, held=None, refactorise=True, t=None, dt=None):
         """Equilibrium from the start (x, d) (n, 3) under f_ext (n, 3) [N]; returns (x, d, point_state, stats).
+
+        held : optional bool mask over the free DOFs (6 per free particle: x, y, z, d_x, d_y, d_z) whose values
+        stay as given in (x, d) — prescribed displacements or rotations; their reactions are
+        ``stats.residual_vector[held]`` [N, N·m].
 
         extra : optional callable (x, d, want_tangent) → (r (n, 6), K over the free DOFs or None, energy [J]): an
         added conservative term (e.g. the torsional spring), in the residual, the tangent and the line search.
+        refactorise : factorise the tangent at the start (the result is then a function of the inputs alone, which
+        makes a repeated step bit-identical); False reuses the factorisation of an earlier solve as GMRES
+        preconditioner (faster on a smooth load history).
         Raises ConvergenceError (inputs untouched) when Newton fails.
         """
         disc = self.disc
+        if refactorise:
+            self._lu = None
         free = disc.free_ids
         x = x.copy()
         d = d.copy()
@@ -134,11 +148,18 @@ class NewtonSolver:
                     k = (k.tocsr() + ke).tocsr()
             return r[free].ravel(), status, pts, k, fint, merit
 
+        unk = np.ones(6 * free.size, dtype=bool) if held is None else ~np.asarray(held, dtype=bool)
+        if unk.shape != (6 * free.size,):
+            raise ValueError(f"held must be a mask of the {6 * free.size} free DOFs, got shape {unk.shape}")
+        sliced = not np.all(unk)
         res, status, pts, k, fint, merit = residual(x, d, True)
         fresh = False
         free_passes = 2
         for it in range(self.max_iter + 1):
-            rnorm = self._norm(res)
+            stats.residual_vector = res
+            res_u = res[unk] if sliced else res
+            k_u = k.tocsr()[unk][:, unk] if sliced else k
+            rnorm = self._norm_sub(res_u, unk)
             tol = self.rtol * max(fnorm, fint) + self.atol
             stats.residual = rnorm
             stats.history.append((rnorm, tol))
@@ -149,16 +170,20 @@ class NewtonSolver:
             if it == self.max_iter:
                 break
             stats.iterations += 1
-            du = -self._linear_solve(k, res, stats, fresh)
-            slope = float(np.dot(res, du))
+            du = np.zeros(unk.size)
+            du[unk] = -self._linear_solve(k_u, res_u, stats, fresh)
+            slope = float(np.dot(res_u, du[unk]))
             du = du.reshape(-1, 6)
             alpha = 1.0
             for _ in range(10):
                 xt = x.copy()
                 xt[free] += alpha * du[:, :3]
                 dt_ = _update_directors(d, free, alpha * du[:, 3:])
+                if sliced:
+                    keep = ~unk.reshape(-1, 6)[:, 3:]
+                    dt_[free] = np.where(keep, d[free], dt_[free])
                 res_t, status_t, _, _, _, merit_t = residual(xt, dt_, False)
-                rn_t = self._norm(res_t)
+                rn_t = self._norm_sub(res_t[unk], unk)
                 ok = status_t == 0 and np.isfinite(rn_t)
                 # accept on a decrease of the residual, or an Armijo decrease of the potential along a descent step;
                 # a full step that raises both is still taken twice per solve (non-monotone "watchdog": a linear
@@ -245,6 +270,7 @@ class _Factor:
         diag = np.abs(k.diagonal())
         diag[diag == 0] = 1.0
         self.scale = 1.0 / np.sqrt(diag)
+        self.shape = k.shape
         sm = sp.diags(self.scale)
         ks = (sm @ k @ sm).tocsc()
         try:

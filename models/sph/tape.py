@@ -65,6 +65,9 @@ class ShellConfig:
     max_load_cuts : int — halvings of a load increment Newton may try before it gives up
     relax_rtol : float — residual tolerance of `relax` [-]
     relax_max_steps : int — pseudo-time steps of `relax` per increment
+    reuse_factorisation : bool — keep the tangent's LU from one step to the next as the preconditioner of GMRES
+        (faster on smooth load histories; a step repeated after :meth:`ShellModel.set_state` then agrees with the
+        first run to the solver tolerance, not bit for bit). False factorises at the start of every step.
     """
 
     dx: float = 250e-6
@@ -80,6 +83,7 @@ class ShellConfig:
     max_load_cuts: int = 4
     relax_rtol: float = 1e-6
     relax_max_steps: int = 200_000
+    reuse_factorisation: bool = False
 
     def __post_init__(self):
         problems = []
@@ -106,19 +110,40 @@ class ShellConfig:
             raise ModelInputError("ShellConfig: " + "; ".join(problems))
 
 
-def build_lattice(geometry: TapeGeometry, dx: float):
-    """Reference positions (n, 2) [m], areas (n,) [m²], clip mask (n,) and (nx, ny, hx, hy)."""
-    nx, ny = lattice_shape(geometry, dx)
-    if ny < 3:
-        raise ModelInputError(f"dx = {dx!r} m leaves {ny} particle(s) across the {geometry.width} m width; need ≥ 3")
-    hx, hy = geometry.length / nx, geometry.width / ny
+def strip_lattice(length: float, width: float, dx: float):
+    """Cell-centred lattice over [0, length] × [−width/2, width/2]: positions (n, 2) [m], areas (n,) [m²] and
+    (nx, ny, hx, hy); particle p = i·ny + j."""
+    nx, ny = max(1, int(round(length / dx))), max(1, int(round(width / dx)))
+    if ny < 3 or nx < 3:
+        raise ModelInputError(f"dx = {dx!r} m leaves a {nx} × {ny} lattice on {length} m × {width} m; need ≥ 3 × 3")
+    hx, hy = length / nx, width / ny
     xc = (np.arange(nx) + 0.5) * hx
-    yc = (np.arange(ny) + 0.5) * hy - 0.5 * geometry.width
+    yc = (np.arange(ny) + 0.5) * hy - 0.5 * width
     xx, yy = np.meshgrid(xc, yc, indexing="ij")
     X = np.column_stack([xx.ravel(), yy.ravel()])
-    area = np.full(X.shape[0], hx * hy)
+    return X, np.full(X.shape[0], hx * hy), (nx, ny, hx, hy)
+
+
+def build_lattice(geometry: TapeGeometry, dx: float):
+    """Reference positions (n, 2) [m], areas (n,) [m²], clip mask (n,) and (nx, ny, hx, hy) of the tape."""
+    X, area, shape = strip_lattice(geometry.length, geometry.width, dx)
     fixed = (X[:, 0] < geometry.clip_length) | (X[:, 0] > geometry.length - geometry.clip_length)
-    return X, area, fixed, (nx, ny, hx, hy)
+    return X, area, fixed, shape
+
+
+def strip_shell(length, width, thickness, material: TapeMaterial, config: ShellConfig, fixed=None):
+    """A :class:`.shell.ShellDiscretisation` of a flat strip (tests, benchmarks, other geometries).
+
+    fixed : callable (X (n, 2)) → bool mask of the clamped particles (default: none). Returns (disc, shape).
+    """
+    X, area, shape = strip_lattice(length, width, config.dx)
+    mask = np.zeros(X.shape[0], dtype=bool) if fixed is None else np.asarray(fixed(X), dtype=bool)
+    disc = ShellDiscretisation(
+        X, area, mask, thickness, material.youngs_modulus, material.poisson_ratio, material.yield_stress,
+        config.h_factor * max(shape[2], shape[3]), get_kernel(config.kernel), config.n_thickness_points,
+        config.alpha_membrane, config.alpha_bending, config.plasticity,
+    )  # fmt: skip
+    return disc, shape
 
 
 class CellAngles:
@@ -317,7 +342,9 @@ class ShellModel:
     def _solve_increment(self, f_new, extra, kmag, theta_ref, t, dt, report):
         c = self.config
         if c.solver == "static":
-            x, d, pts, stats = self.newton.solve(self._u, self._w, self._ep, f_new, extra=extra, t=t, dt=dt)
+            x, d, pts, stats = self.newton.solve(
+                self._u, self._w, self._ep, f_new, extra=extra, refactorise=not c.reuse_factorisation, t=t, dt=dt
+            )
         else:
             x, d, pts, stats = kinetic_relaxation(
                 self.disc, self._u, self._w, self._ep, f_new, extra=extra, rtol=c.relax_rtol,

@@ -1,0 +1,269 @@
+"""Reduced-dimension SPH shell: kinematics, consistency of forces and tangent, coupling maps, ShellModel API.
+
+Physics checks against plate and torsion theory live in test_shell_physics.py (slow).
+"""
+
+import numpy as np
+import pytest
+
+from rebcosim.models.common import ConvergenceError, CouplingGrid, ModelInputError, TapeGeometry, TapeMaterial
+from rebcosim.models.sph import ShellConfig, ShellModel
+from rebcosim.models.sph.shell import lobatto_rule
+from rebcosim.models.sph.tape import strip_shell
+
+TAPE = TapeMaterial()
+
+
+def _small_strip(plastic=False, dx=0.5e-3):
+    cfg = ShellConfig(dx=dx, plasticity=plastic)
+    disc, shape = strip_shell(6e-3, 3e-3, 50e-6, TAPE, cfg, fixed=lambda X: X[:, 0] < 1e-3)
+    return disc, shape, cfg
+
+
+def _rotation_x(theta):
+    c, s = np.cos(theta), np.sin(theta)
+    return np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
+
+
+def _rigid_state(disc, rot, shift):
+    """(u, w) of the rigid motion x = R X + shift, d = R ẑ."""
+    X3 = np.column_stack([disc.X, np.zeros(disc.n)])
+    u = X3 @ rot.T + shift - X3
+    w = np.tile(rot[:, 2] - np.array([0.0, 0.0, 1.0]), (disc.n, 1))
+    return u, w
+
+
+def _random_state(disc, rng, amp_u=2e-6, amp_w=1e-2):
+    u = amp_u * rng.standard_normal((disc.n, 3)) * np.array([1.0, 1.0, 5.0])
+    w = amp_w * rng.standard_normal((disc.n, 3))
+    u[disc.fixed] = 0.0
+    w[disc.fixed] = 0.0
+    return u, w
+
+
+def test_lobatto_rule_integrates_degree_2n_minus_3():
+    # Gauss–Lobatto with n points is exact to degree 2n − 3 (Abramowitz & Stegun 25.4.32)
+    xi, w = lobatto_rule(5)
+    for k in range(8):
+        exact = 2.0 / (k + 1) if k % 2 == 0 else 0.0
+        assert np.sum(w * xi**k) == pytest.approx(exact, abs=1e-14)
+
+
+def test_rigid_motion_gives_no_force_and_no_energy():
+    # Green–Lagrange strains vanish for any rigid motion (frame invariance), so do the hourglass terms
+    disc, _, _ = _small_strip()
+    ep = np.zeros((disc.n, disc.n_points, 3))
+    u, w = _rigid_state(disc, _rotation_x(0.9) @ np.array([[0.8, -0.6, 0], [0.6, 0.8, 0], [0, 0, 1.0]]), 1e-3)
+    r, energy, status, _ = disc.forces(u, w, ep)
+    scale = TAPE.youngs_modulus * disc.thickness * 0.5e-3  # E t dx: force of a unit strain on one particle
+    assert status == 0
+    assert np.abs(r).max() < 1e-13 * scale  # round-off of O(1) displacement gradients
+    assert abs(energy) < 1e-25
+
+
+def test_forces_are_the_gradient_of_the_energy_and_the_tangent_their_jacobian():
+    # elastic: r = ∂Π/∂q exactly and K = ∂r/∂q; central differences are accurate to O(ε²) ≈ 1e-8 relative
+    disc, _, _ = _small_strip(plastic=False)
+    rng = np.random.default_rng(7)
+    ep = np.zeros((disc.n, disc.n_points, 3))
+    u, w = _random_state(disc, rng)
+    r, _, _, _, k = disc.tangent(u, w, ep)
+    free = disc.free_ids
+    v = rng.standard_normal((free.size, 6))
+    v[:, :3] *= 1e-3  # displacement directions [m] on the scale of the director directions × a length
+    eps = 1e-7
+    up, wp, um, wm = u.copy(), w.copy(), u.copy(), w.copy()
+    up[free] += eps * v[:, :3]
+    wp[free] += eps * v[:, 3:]
+    um[free] -= eps * v[:, :3]
+    wm[free] -= eps * v[:, 3:]
+    rp, ep_plus, _, _ = disc.forces(up, wp, ep)
+    rm, ep_minus, _, _ = disc.forces(um, wm, ep)
+    directional = float(r[free].ravel() @ v.ravel())
+    assert (ep_plus - ep_minus) / (2 * eps) == pytest.approx(directional, rel=1e-6)
+    jv = k @ v.ravel()
+    fd = ((rp - rm) / (2 * eps))[free].ravel()
+    assert np.abs(fd - jv).max() < 1e-6 * np.abs(jv).max()
+    assert abs(k - k.T).max() < 1e-12 * abs(k).max()  # a Hessian is symmetric
+
+
+def test_plastic_tangent_is_consistent():
+    # with the return mapping active the consistent tangent is still ∂r/∂q (Simo & Taylor 1986)
+    disc, _, _ = _small_strip(plastic=True)
+    rng = np.random.default_rng(3)
+    ep = np.zeros((disc.n, disc.n_points, 3))
+    u, w = _random_state(disc, rng, amp_u=2e-5, amp_w=3e-2)
+    r, _, _, pts, k = disc.tangent(u, w, ep)
+    assert np.mean(pts[2] > 0) > 0.2  # a good share of points is plastic
+    free = disc.free_ids
+    v = rng.standard_normal((free.size, 6))
+    v[:, :3] *= 1e-3
+    eps = 1e-8
+    up, wp = u.copy(), w.copy()
+    up[free] += eps * v[:, :3]
+    wp[free] += eps * v[:, 3:]
+    rp, _, _, _ = disc.forces(up, wp, ep)
+    fd = ((rp - r) / eps)[free].ravel()
+    jv = k @ v.ravel()
+    # forward difference across the smooth plastic branch: O(ε) ≈ 1e-5 relative
+    assert np.linalg.norm(fd - jv) < 1e-4 * np.linalg.norm(jv)
+
+
+def test_config_rejects_bad_values_with_their_names():
+    with pytest.raises(ModelInputError, match="dx"):
+        ShellConfig(dx=-1.0)
+    with pytest.raises(ModelInputError, match="n_thickness_points"):
+        ShellConfig(n_thickness_points=3)
+    with pytest.raises(ModelInputError, match="solver"):
+        ShellConfig(solver="explicit-ish")
+
+
+# ------------------------------------------------------------------------------------------------ coupling map
+
+
+@pytest.fixture(scope="module")
+def tape_model():
+    grid = CouplingGrid(nw=4, nl=9, length=9e-3, width=2e-3)
+    geometry = TapeGeometry(length=9e-3, width=2e-3, thickness=50e-6, clip_length=2e-3)
+    return ShellModel(grid, geometry=geometry, config=ShellConfig(dx=0.25e-3))
+
+
+def test_spreading_conserves_force_and_torque(tape_model):
+    # Σ f_p = F_k and Σ X_p × f_p = X̄_k × F_k (cell force at the cell's material centroid): exact sums
+    m = tape_model
+    rng = np.random.default_rng(11)
+    forces = rng.standard_normal((m.grid.n_cells, 3))
+    f = m.angles.cells.spread(forces)
+    assert f.sum(axis=0) == pytest.approx(forces.sum(axis=0), abs=1e-13)
+    X3 = np.column_stack([m.X, np.zeros(len(m.X))])
+    cent = m.angles.cells.centroids(X3)
+    torque_cells = np.cross(cent, forces).sum(axis=0)
+    assert np.cross(X3, f).sum(axis=0) == pytest.approx(torque_cells, abs=1e-15)
+
+
+def test_rigid_rotation_reports_theta0_in_every_cell(tape_model):
+    m = tape_model
+    for theta0 in (0.3, -1.2, 2.5):
+        u, w = _rigid_state(m.disc, _rotation_x(theta0), np.array([0.0, 1e-4, -2e-4]))
+        assert np.abs(m.angles.theta(u, w) - theta0).max() < 1e-12
+
+
+def test_pure_twist_reports_linear_theta(tape_model):
+    # each cross-section X turned by κX about the axis: cells report κ x̄_k (their columns are symmetric about x̄_k)
+    m = tape_model
+    kappa = 40.0  # rad/m
+    X3 = np.column_stack([m.X, np.zeros(len(m.X))])
+    th = kappa * m.X[:, 0]
+    x = np.column_stack([m.X[:, 0], m.X[:, 1] * np.cos(th), m.X[:, 1] * np.sin(th)])
+    d = np.column_stack([np.zeros_like(th), -np.sin(th), np.cos(th)])
+    theta = m.angles.theta(x - X3, d - np.array([0.0, 0.0, 1.0]))
+    xbar = m.angles.cells.centroids(X3)[:, 0]
+    assert np.abs(theta - kappa * xbar).max() < 1e-12
+
+
+def test_theta_jacobian_matches_finite_differences(tape_model):
+    m = tape_model
+    rng = np.random.default_rng(5)
+    u, w = _random_state(m.disc, rng, amp_u=1e-5, amp_w=0.05)
+    theta, jac = m.angles.jacobian(u, w)
+    v = rng.standard_normal((m.disc.n, 6)) * np.r_[np.full(3, 1e-4), np.ones(3)]
+    eps = 1e-7
+    tp = m.angles.theta(u + eps * v[:, :3], w + eps * v[:, 3:])
+    tm = m.angles.theta(u - eps * v[:, :3], w - eps * v[:, 3:])
+    assert (tp - tm) / (2 * eps) == pytest.approx(jac @ v.ravel(), rel=1e-6, abs=1e-9)
+
+
+# ------------------------------------------------------------------------------------------------ ShellModel
+
+
+def _edge_forces(grid, line_load):
+    """Opposite out-of-plane line loads [N/m] on the two edge rows of cells (the seed's K × B∥ pattern)."""
+    i, _ = grid.cell_ij(np.arange(grid.n_cells))
+    f = np.zeros((grid.n_cells, 3))
+    f[i == 0, 2] = -line_load * grid.hx
+    f[i == grid.nw - 1, 2] = line_load * grid.hx
+    return f
+
+
+def test_step_twists_the_tape_and_rolls_back_bit_identically():
+    grid = CouplingGrid(nw=4, nl=9, length=9e-3, width=2e-3)
+    geometry = TapeGeometry(length=9e-3, width=2e-3, thickness=50e-6, clip_length=2e-3)
+    m = ShellModel(grid, geometry=geometry, config=ShellConfig(dx=0.25e-3))
+    assert np.all(m.theta() == 0.0)
+    m.step(0.0, 1.0, _edge_forces(grid, 2.0))
+    theta1 = m.theta()
+    # positive z on the +y edge, negative on the −y edge turn the section positively about x
+    assert theta1.max() > 0 and np.all(theta1 >= -1e-12)
+    saved = m.get_state()
+    m.step(1.0, 1.0, _edge_forces(grid, 4.0))
+    after = m.get_state()
+    m.set_state(saved)
+    assert np.array_equal(m.theta(), theta1)
+    m.step(1.0, 1.0, _edge_forces(grid, 4.0))
+    for key, value in after.items():
+        assert np.array_equal(m.get_state()[key], value), key
+    out = m.outputs()
+    # static equilibrium: the work of the forces, trapezoidal over the increments, equals the stored energy for a
+    # linear-elastic response up to the geometric nonlinearity (here θ ≈ 0.1 rad, so a few per cent)
+    assert out["strain_energy"] == pytest.approx(out["external_work"], rel=0.05)
+    assert out["plastic_dissipation"] == 0.0
+
+
+def test_step_rejects_bad_inputs_and_keeps_state_on_failure():
+    grid = CouplingGrid(nw=4, nl=9, length=9e-3, width=2e-3)
+    geometry = TapeGeometry(length=9e-3, width=2e-3, thickness=50e-6, clip_length=2e-3)
+    m = ShellModel(grid, geometry=geometry, config=ShellConfig(dx=0.25e-3, max_iter=1, max_load_cuts=0))
+    with pytest.raises(ModelInputError, match="forces"):
+        m.step(0.0, 1.0, np.zeros((3, 3)))
+    bad = np.zeros((grid.n_cells, 3))
+    bad[0, 0] = np.nan
+    with pytest.raises(ModelInputError, match="non-finite"):
+        m.step(0.0, 1.0, bad)
+    with pytest.raises(ModelInputError, match="kmag"):
+        m.step(0.0, 1.0, np.zeros((grid.n_cells, 3)), kmag=-np.ones(grid.n_cells))
+    before = m.get_state()
+    with pytest.raises(ConvergenceError):
+        m.step(0.0, 1.0, _edge_forces(grid, 50.0))  # one Newton iteration cannot reach 1e-8
+    for key, value in before.items():
+        assert np.array_equal(m.get_state()[key], value), key
+
+
+def test_torsional_spring_pulls_theta_to_its_reference():
+    # with only the spring (no forces) and kmag ≫ the tape's own torsional stiffness per cell
+    # (GJ/ℓ ≈ 1e-5 N·m² / 1e-3 m), θ_k → θ_ref in the cells of the free span
+    grid = CouplingGrid(nw=4, nl=9, length=9e-3, width=2e-3)
+    geometry = TapeGeometry(length=9e-3, width=2e-3, thickness=50e-6, clip_length=2e-3)
+    m = ShellModel(grid, geometry=geometry, config=ShellConfig(dx=0.25e-3))
+    _, j = grid.cell_ij(np.arange(grid.n_cells))
+    middle = j == 4  # the central column of cells
+    theta_ref = np.where(middle, 0.02, 0.0)
+    kmag = np.where(middle, 1.0, 0.0)  # N·m/rad
+    m.step(0.0, 1.0, np.zeros((grid.n_cells, 3)), kmag=kmag, theta_ref=theta_ref)
+    theta = m.theta()
+    # the spring torque kmag(θref − θ) balances the tape's, of order GJ θ/(ℓ/2) ≈ 1.14e-5·0.02/1e-3 ≈ 2e-4 N·m,
+    # so θ falls short of θref by about 2e-4/kmag ≈ 2e-4 rad (1 %)
+    assert theta[middle] == pytest.approx(0.02, rel=0.03)
+
+
+def test_snapshot_and_cross_section_plot(tmp_path):
+    import meshio
+
+    grid = CouplingGrid(nw=4, nl=9, length=9e-3, width=2e-3)
+    geometry = TapeGeometry(length=9e-3, width=2e-3, thickness=50e-6, clip_length=2e-3)
+    m = ShellModel(grid, geometry=geometry, config=ShellConfig(dx=0.25e-3))
+    m.step(0.0, 1.0, _edge_forces(grid, 2.0))
+    path = m.write_snapshot(tmp_path, 1.0)
+    m.write_snapshot(tmp_path, 2.0)
+    mesh = meshio.read(path)
+    nx, ny = m.shape
+    assert mesh.points.shape == (2 * nx * ny, 3)
+    assert mesh.cells_dict["hexahedron"].shape == ((nx - 1) * (ny - 1), 8)
+    # the extrusion spans the thickness along the directors
+    gap = np.linalg.norm(mesh.points[nx * ny :] - mesh.points[: nx * ny], axis=1)
+    assert gap == pytest.approx(np.full(nx * ny, geometry.thickness), rel=1e-3)
+    assert (tmp_path / "shell.pvd").read_text().count("<DataSet") == 2
+
+    from rebcosim.models.sph.shell_plot import plot_cross_sections
+
+    ax = plot_cross_sections(m, [4.5e-3, 6e-3])
+    assert len(ax.get_legend().get_texts()) == 2
