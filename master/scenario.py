@@ -492,6 +492,25 @@ def _check_parameter(variable, value, key: str) -> tuple[Any, str | None]:
     return (float(value) if variable.type == "Real" else value), None
 
 
+def _missing_fmus(doc, base_dir: Path) -> list[str]:
+    """FMU files that do not exist, for units whose own entry is valid (reported beside schema problems)."""
+    from .registry import RegistryError, fmu_file
+
+    problems = []
+    units = doc.get("units") if isinstance(doc, dict) else None
+    for name, entry in (units or {}).items() if isinstance(units, dict) else ():
+        try:
+            spec = UnitSpec.model_validate(entry)
+        except ValidationError:
+            continue  # its own problems are already listed
+        if spec.fmu is not None:
+            try:
+                fmu_file(spec.fmu, base_dir)
+            except RegistryError as exc:
+                problems.append(f"units.{name}.fmu: {exc}")
+    return problems
+
+
 def _check_names(model: ScenarioModel) -> list[str]:
     problems = []
     for name in model.units:
@@ -725,7 +744,9 @@ def resolve(doc: dict, path: Path | None = None, cache_dir: Path | None = None) 
     try:
         model = ScenarioModel.model_validate(doc)
     except ValidationError as exc:
-        raise ScenarioError([f"{where}: {_describe_error(e)}" for e in exc.errors()]) from None
+        problems = [_describe_error(e) for e in exc.errors()]
+        problems += _missing_fmus(doc, path.parent if path is not None else Path.cwd())
+        raise ScenarioError([f"{where}: {p}" for p in problems]) from None
     problems: list[str] = _check_names(model)
     base_dir = path.parent if path is not None else Path.cwd()
     fmu_paths, descriptions = _resolve_units(model, base_dir, problems, cache_dir)

@@ -37,16 +37,18 @@ def test_run_options_reach_the_run(tmp_path):
 
 def test_the_console_script_prints_one_message_and_no_traceback(tmp_path):
     bad = tmp_path / "bad.toml"
-    bad.write_text('[experiment]\nstop = "later"\nstep = 0.1\n[units.a]\nfmu = "none.fmu"\nparams = {}\n')
+    text = '[experiment]\nstop = "later"\nstep = 0.1\n[units.a]\nfmu = "none.fmu"\n'
+    bad.write_text(text + '[units.b]\nfmu = "b.fmu"\nparams = {}\n')
     env = dict(os.environ, REBCOSIM_DEBUG="")
     proc = subprocess.run(
         [sys.executable, "-m", "rebcosim.master.cli", "run", str(bad)], capture_output=True, text=True, env=env
     )
     assert proc.returncode == EXIT_USAGE
     assert "Traceback" not in proc.stderr
-    assert proc.stderr.startswith("rebcosim: error: 2 problem(s) in the scenario:")
+    assert proc.stderr.startswith("rebcosim: error: 3 problem(s) in the scenario:")
     assert "experiment.stop: 'later' is not '<number> <unit>'" in proc.stderr
-    assert "units.a.params: unknown key (allowed here: fmu, build, grid, build_options, parameters)" in proc.stderr
+    assert "units.b.params: unknown key (allowed here: fmu, build, grid, build_options, parameters)" in proc.stderr
+    assert "units.a.fmu: no FMU file at" in proc.stderr  # found beside the schema problems
 
 
 @pytest.mark.parametrize(
