@@ -18,8 +18,12 @@ import numpy as np
 from rebcosim.fmus.host import FmuInstance
 
 
-def run_plain(units, connections, inputs, record, h: float, n_steps: int) -> dict:
-    """The reference: fmpy FMU2Slave instances stepped by a plain Jacobi loop."""
+def run_plain(units, connections, inputs, record, h: float, n_steps: int) -> tuple[dict, dict]:
+    """The reference: fmpy FMU2Slave instances stepped by a plain Jacobi loop.
+
+    Returns the samples taken right after each step (what libcosim's observer sees) and those taken after the
+    exchange (what ecos's ``get_real`` sees: a feedthrough output such as PEEC's F then reflects the new θ).
+    """
     inst = {name: FmuInstance(path, name, params) for name, (path, params) in units.items()}
     try:
         for name, unit in inst.items():
@@ -41,15 +45,18 @@ def run_plain(units, connections, inputs, record, h: float, n_steps: int) -> dic
                 inst[key[1]].set_many(dst, values[key])
 
         exchange()
-        out = {key: [] for key in record}
+        before = {key: [] for key in record}
+        after = {key: [] for key in record}
         for _ in range(n_steps):
             statuses = [unit.step(h) for unit in inst.values()]
             if any(statuses):
                 raise RuntimeError(f"doStep statuses {statuses}")
             for unit_name, var in record:  # outputs as the step left them, before new inputs arrive
-                out[(unit_name, var)].append(inst[unit_name].get_many([var])[0])
+                before[(unit_name, var)].append(inst[unit_name].get_many([var])[0])
             exchange()
-        return {key: np.array(v) for key, v in out.items()}
+            for unit_name, var in record:  # feedthrough outputs now see the new inputs
+                after[(unit_name, var)].append(inst[unit_name].get_many([var])[0])
+        return {key: np.array(v) for key, v in before.items()}, {key: np.array(v) for key, v in after.items()}
     finally:
         for unit in inst.values():
             unit.close()

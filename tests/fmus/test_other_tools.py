@@ -2,6 +2,8 @@
 
 All three hosts run deterministic fixed-step ZOH Jacobi, so each trajectory must equal the plain fmpy loop of
 tests/fmus/cross_tools.py to 1e-12 relative (issue 6); the bound is round-off, the code paths are the same.
+libcosim's observer samples outputs right after the steps; ecos's ``get_real`` reads them after the exchange,
+when PEEC's feedthrough F already sees the new θ, so each is compared with the plain loop's matching sample.
 """
 
 import importlib.util
@@ -41,7 +43,7 @@ def _assert_equal_trajectories(got, ref):
 def coupled_reference(peec_fmu_10x45, sph_fmu_10x45, peec_parameters):
     system = _coupled(peec_fmu_10x45, sph_fmu_10x45, peec_parameters)
     ref = cross_tools.run_plain(*system, H, 3)
-    assert np.abs(ref[("sph", "theta[234]")]).max() > 0  # the loop is closed: PEEC forces twist the shell
+    assert np.abs(ref[0][("sph", "theta[234]")]).max() > 0  # the loop is closed: PEEC forces twist the shell
     return system, ref
 
 
@@ -50,10 +52,10 @@ def test_peec_alone_under_libcosim_and_ecos(peec_fmu_10x45, peec_parameters):
     units = {"peec": (peec_fmu_10x45, peec_parameters)}
     inputs = {"peec": {f"theta[{k}]": 1e-3 * k / N for k in range(1, N + 1)}}
     record = [("peec", f"Fz[{k}]") for k in (1, 3, 225, 450)] + [("peec", "magnetic_energy"), ("peec", "torque")]
-    ref = cross_tools.run_plain(units, [], inputs, record, H, 3)
-    assert np.abs(ref[("peec", "Fz[3]")]).max() > 0
-    _assert_equal_trajectories(cross_tools.run_libcosim(units, [], inputs, record, H, 3), ref)
-    _assert_equal_trajectories(cross_tools.run_ecos(units, [], inputs, record, H, 3), ref)
+    before, after = cross_tools.run_plain(units, [], inputs, record, H, 3)
+    assert np.abs(before[("peec", "Fz[3]")]).max() > 0
+    _assert_equal_trajectories(cross_tools.run_libcosim(units, [], inputs, record, H, 3), before)
+    _assert_equal_trajectories(cross_tools.run_ecos(units, [], inputs, record, H, 3), after)
 
 
 def test_sph_alone_under_libcosim_and_ecos(sph_fmu_10x45):
@@ -62,18 +64,18 @@ def test_sph_alone_under_libcosim_and_ecos(sph_fmu_10x45):
             for k in range(101, 351)}  # opposite edge loads on the free span: a twist  # fmt: skip
     inputs = {"sph": load}
     record = [("sph", f"theta[{k}]") for k in (5, 225, 226)] + [("sph", "strain_energy")]
-    ref = cross_tools.run_plain(units, [], inputs, record, H, 1)
-    assert np.abs(ref[("sph", "theta[225]")]).max() > 0
-    _assert_equal_trajectories(cross_tools.run_libcosim(units, [], inputs, record, H, 1), ref)
-    _assert_equal_trajectories(cross_tools.run_ecos(units, [], inputs, record, H, 1), ref)
+    before, after = cross_tools.run_plain(units, [], inputs, record, H, 1)
+    assert np.abs(before[("sph", "theta[225]")]).max() > 0
+    _assert_equal_trajectories(cross_tools.run_libcosim(units, [], inputs, record, H, 1), before)
+    _assert_equal_trajectories(cross_tools.run_ecos(units, [], inputs, record, H, 1), after)
 
 
 @pytest.mark.ci
 def test_coupled_pair_under_libcosim_equals_the_plain_jacobi_loop(coupled_reference):
-    system, ref = coupled_reference
-    _assert_equal_trajectories(cross_tools.run_libcosim(*system, H, 3), ref)
+    system, (before, _) = coupled_reference
+    _assert_equal_trajectories(cross_tools.run_libcosim(*system, H, 3), before)
 
 
 def test_coupled_pair_under_ecos_equals_the_plain_jacobi_loop(coupled_reference):
-    system, ref = coupled_reference
-    _assert_equal_trajectories(cross_tools.run_ecos(*system, H, 3), ref)
+    system, (_, after) = coupled_reference
+    _assert_equal_trajectories(cross_tools.run_ecos(*system, H, 3), after)

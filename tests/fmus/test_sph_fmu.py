@@ -2,6 +2,7 @@
 FMUs in one process.
 
 Reference: the ShellModel driven directly with the same forces (same code, bundled under another name).
+Tests that step the shell are slow (a 250 µm equilibrium takes seconds on this machine).
 """
 
 import numpy as np
@@ -46,6 +47,8 @@ def test_validation_tools_pass(sph_fmu_10x45, fmutool_check):
     assert "compliant with FMI-2.0" in log and "No semantic error" in log, log
 
 
+@pytest.mark.slow
+@pytest.mark.ci
 def test_fmu_reproduces_the_model_and_rolls_back_bit_identically(sph_fmu_10x45):
     unit = _sph(sph_fmu_10x45)
     model = ShellModel(GRID)
@@ -73,6 +76,7 @@ def test_fmu_reproduces_the_model_and_rolls_back_bit_identically(sph_fmu_10x45):
         unit.close()
 
 
+@pytest.mark.slow
 def test_non_converging_step_is_discarded_with_the_state_unchanged(sph_fmu_10x45):
     # one Newton iteration, no load cuts: a large load cannot reach equilibrium
     unit = _sph(sph_fmu_10x45, params={"max_iter": 1, "max_load_cuts": 0})
@@ -97,6 +101,8 @@ def test_invalid_parameter_fails_initialisation_and_names_it(sph_fmu_10x45):
     unit.fmu.freeInstance()
 
 
+@pytest.mark.slow
+@pytest.mark.ci
 def test_both_fmus_and_two_instances_in_one_process(sph_fmu_10x45, peec_fmu_10x45, peec_parameters):
     units = [
         _sph(sph_fmu_10x45, "sph_a"),
