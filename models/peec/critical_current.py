@@ -4,7 +4,7 @@ Anisotropic Kim law [PardoGrilli2012]:
 
 .. math::
 
-    K_c(B_\\parallel, B_\\perp) = \\frac{K_{c0}}{\\left(1 + \\sqrt{k^2 B_\\parallel^2 + B_\\perp^2}/B_0\\right)^{\\alpha}}
+    K_c = \\frac{K_{c0}}{(1 + \\sqrt{k^2 B_\\parallel^2 + B_\\perp^2}/B_0)^{\\alpha}}
 
 with B∥ the field component along the (rotated) tape width and B⊥ the normal one. Any plain callable
 ``f(b_par, b_perp) -> Kc`` (arrays in tesla → A/m, same shape) can stand in for it.

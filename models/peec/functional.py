@@ -222,18 +222,33 @@ class StepFunctional:
             lstep = lmat @ step
             slope = grad @ step
             quad = step @ lstep
+
+            def merit(s_try, out):
+                np.add(current, s_try * step, out=out)
+                _bar_currents(out, self.loops, self.signs, ib)
+                pot_t = _potential(ib, self.width, self.length, self.kc, self.ec, self.n)
+                quad_t = 0.5 * e @ le + s_try * (step @ le) + 0.5 * s_try * s_try * quad
+                return quad_t + dt * pot_t + self.dflux @ out
+
             s = 1.0
             trial = np.empty_like(current)
             for _ in range(40):
-                np.add(current, s * step, out=trial)
-                _bar_currents(trial, self.loops, self.signs, ib)
-                pot_t = _potential(ib, self.width, self.length, self.kc, self.ec, self.n)
-                value_t = (0.5 * e @ le + s * (step @ le) + 0.5 * s * s * quad) + dt * pot_t + self.dflux @ trial
+                value_t = merit(s, trial)
                 if np.isfinite(value_t) and value_t <= value + armijo * s * slope:
                     break
                 s *= 0.5
             else:
                 return NewtonResult(current, iteration, False, "line search failed", t_asm, t_fac, t_res)
+            if s == 1.0:
+                # far from the solution Newton on |I|^(n+1) shortens the excess only by 1/n per step: expand the
+                # step while Π keeps falling (cheap: no matrix products)
+                spare = np.empty_like(current)
+                while s < 1e3:
+                    value_e = merit(2.0 * s, spare)
+                    if not (np.isfinite(value_e) and value_e < value_t):
+                        break
+                    s, value_t = 2.0 * s, value_e
+                    trial, spare = spare, trial
             current, trial = trial, current
             e += s * step
             le += s * lstep

@@ -116,7 +116,7 @@ def _fill_partial_inductance(rects_a, rects_b, symmetric, far, out):
 
 def rect_pair_integral(x1, x2, y1, y2, x3, x4, y3, y4) -> float:
     """∫∫ dA dA'/|r − r'| [m³] over rectangles [x1,x2]×[y1,y2] and [x3,x4]×[y3,y4] in one plane (closed form)."""
-    return float(_rect_pair_integral(x1, x2, y1, y2, x3, x4, y3, y4))
+    return float(_rect_pair_integral(*(float(v) for v in (x1, x2, y1, y2, x3, x4, y3, y4))))
 
 
 def partial_inductance(

@@ -25,6 +25,7 @@ substep, em_peec.md §3).
 
 from __future__ import annotations
 
+import functools
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -41,6 +42,30 @@ from .functional import StepFunctional, _bar_currents, power_law
 from .loops import LoopSystem, loop_system
 
 HOLDS = ("zoh", "interpolate")
+_CONTROLLER = None
+
+
+def _blas_limit(threads: int):
+    """Context manager limiting the BLAS thread pools (threadpoolctl; the library scan is done once)."""
+    global _CONTROLLER
+    from threadpoolctl import ThreadpoolController
+
+    if _CONTROLLER is None:
+        _CONTROLLER = ThreadpoolController()
+    return _CONTROLLER.limit(limits=int(threads), user_api="blas")
+
+
+def _limited(method):
+    """Run a PeecModel method under the config's BLAS thread limit."""
+
+    @functools.wraps(method)
+    def wrapper(self, *args, **kwargs):
+        if self.config.blas_threads is None:
+            return method(self, *args, **kwargs)
+        with _blas_limit(self.config.blas_threads):
+            return method(self, *args, **kwargs)
+
+    return wrapper
 
 
 @dataclass(frozen=True)
@@ -60,6 +85,8 @@ class PeecConfig:
     t0 : float — initial time [s] (currents zero, the field at t0 is taken as applied before cooling)
     cache_dir : str or None — folder for the on-disk cache of L
     predictor : bool — start Newton from I + h·dI/dt of the last substep (else from I)
+    blas_threads : int or None — BLAS threads during a step (threadpoolctl); 1 by default because a multi-threaded
+        BLAS on a loaded machine (or beside another co-simulation unit) spins and runs ~20× slower; None: leave as is
     """
 
     field: FieldHistory
@@ -75,6 +102,7 @@ class PeecConfig:
     t0: float = 0.0
     cache_dir: str | None = None
     predictor: bool = True
+    blas_threads: int | None = 1
 
     def __post_init__(self):
         if not isinstance(self.field, FieldHistory):
@@ -93,6 +121,10 @@ class PeecConfig:
             raise ModelInputError(f"PeecConfig.current_change must be in (0, 1), got {self.current_change!r}")
         if int(self.max_newton) != self.max_newton or self.max_newton < 1:
             raise ModelInputError(f"PeecConfig.max_newton must be a positive integer, got {self.max_newton!r}")
+        if self.blas_threads is not None and (int(self.blas_threads) != self.blas_threads or self.blas_threads < 1):
+            raise ModelInputError(
+                f"PeecConfig.blas_threads must be None or a positive integer, got {self.blas_threads!r}"
+            )
         if not np.isfinite(self.t0):
             raise ModelInputError(f"PeecConfig.t0 must be finite [s], got {self.t0!r}")
 
@@ -213,6 +245,7 @@ class PeecModel:
         return self.config.flux_step * b_d / rate
 
     # ------------------------------------------------------------------ stepping
+    @_limited
     def step(self, t: float, dt: float, theta=None, hold: str = "zoh") -> StepReport:
         """Advance the state from t to t + dt [s].
 
@@ -371,6 +404,7 @@ class PeecModel:
         theta = self._check_theta(theta)
         return _forces.torques(_forces.cell_positions(self.system, theta), self.cell_forces(theta))
 
+    @_limited
     def kmag(self, theta=None, mode: str = "cell") -> np.ndarray:
         """(N,) magnetic torsional stiffness −∂τ_k/∂θ_k [N·m/rad] (see :func:`.forces.kmag`)."""
         theta = self._check_theta(theta)
@@ -399,6 +433,7 @@ class PeecModel:
         current = self._state["current"]
         return 0.5 * float(current @ (self.system.inductance @ current))
 
+    @_limited
     def outputs(self, theta=None) -> dict:
         """The model's outputs at orientation θ (default: the state's θ).
 
