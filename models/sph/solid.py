@@ -373,9 +373,11 @@ class TLSPHSolid:
 
     def commit(self):
         """Accept the trial plastic state of the last evaluation (an accepted step)."""
+        if not np.isfinite(self.material.yield_stress):
+            return  # elastic material: no plastic state to commit
         self.eps_p[...] = self._eps_p_trial
         self.eps_bar += self._dep_trial
-        self.dissipation += float(np.sum(self.depth * self.vol * self.material.yield_stress * self._dep_trial))
+        self.dissipation += float(np.sum(self.depth * self.vol * self._dep_trial)) * self.material.yield_stress
 
     def energy(self) -> dict:
         """Energies of the last evaluation [J]: elastic, hourglass, kinetic, plastic dissipation (committed)."""
