@@ -111,7 +111,7 @@ class SphFmu(CouplingSlave):
                 values["density"], values["youngs_modulus"], values["shear_modulus"], values["yield_stress"]
             ),
         )
-        names = [f.name for f in ShellConfig.__dataclass_fields__.values()]
+        names = [name for name in ShellConfig.__dataclass_fields__ if name in values]  # others keep defaults
         config = tagged(names, lambda: ShellConfig(**{name: values[name] for name in names}))
         nw, nl = self.grid_shape
         grid = CouplingGrid(nw=nw, nl=nl, length=values["length"], width=values["width"])
