@@ -188,78 +188,90 @@ class StepFunctional:
         _add_bar_hessian(jac, self.loops, self.signs, cond, self.dt)
         return jac
 
-    def minimise(self, start, tol: float, max_iter: int = 50, armijo: float = 1e-4) -> NewtonResult:
-        """Newton with Armijo backtracking; converged when max |Newton step| ≤ tol [A]."""
-        t_asm = t_fac = t_res = 0.0
+    def minimise(self, start, tol: float, max_iter: int = 50) -> NewtonResult:
+        """Newton with Armijo backtracking (and step expansion); converged when max |Newton step| ≤ tol [A]."""
+        timing = np.zeros(3)  # assembly, factorisation + solve, residual + line search [s]
         current = np.array(start, dtype=float)
-        lmat, dt = self.inductance, self.dt
-        ib, volt, cond = self._ib, self._volt, self._cond
-        cvolt = np.empty_like(current)
         t0 = time.perf_counter()
         e = current - self.previous
-        le = lmat @ e
-        t_res += time.perf_counter() - t0
+        le = self.inductance @ e
+        timing[2] += time.perf_counter() - t0
         for iteration in range(1, max_iter + 1):
             t0 = time.perf_counter()
-            _bar_currents(current, self.loops, self.signs, ib)
-            pot, status = _power_law(ib, self.width, self.length, self.kc, self.ec, self.n, volt, cond)
+            value, grad, status = self._value_and_gradient(current, e, le)
+            timing[2] += time.perf_counter() - t0
             if status != OK:
-                return NewtonResult(current, iteration, False, "non-finite power-law potential", t_asm, t_fac, t_res)
-            _loop_sum(volt, self.loops, self.signs, cvolt)
-            grad = le + dt * cvolt + self.dflux
-            value = 0.5 * e @ le + dt * pot + self.dflux @ current
-            t1 = time.perf_counter()
-            work = self.work
-            np.copyto(work, lmat)
-            _add_bar_hessian(work, self.loops, self.signs, cond, dt)
-            t2 = time.perf_counter()
-            try:
-                factor = cho_factor(work, lower=True, overwrite_a=True, check_finite=False)
-            except LinAlgError:
-                return NewtonResult(current, iteration, False, "Hessian not positive definite", t_asm, t_fac, t_res)
-            step = -cho_solve(factor, grad, check_finite=False)
-            t3 = time.perf_counter()
-            lstep = lmat @ step
-            slope = grad @ step
-            quad = step @ lstep
-
-            def merit(s_try, out):
-                np.add(current, s_try * step, out=out)
-                _bar_currents(out, self.loops, self.signs, ib)
-                pot_t = _potential(ib, self.width, self.length, self.kc, self.ec, self.n)
-                quad_t = 0.5 * e @ le + s_try * (step @ le) + 0.5 * s_try * s_try * quad
-                return quad_t + dt * pot_t + self.dflux @ out
-
-            s = 1.0
-            trial = np.empty_like(current)
-            for _ in range(40):
-                value_t = merit(s, trial)
-                if np.isfinite(value_t) and value_t <= value + armijo * s * slope:
-                    break
-                s *= 0.5
-            else:
-                return NewtonResult(current, iteration, False, "line search failed", t_asm, t_fac, t_res)
-            if s == 1.0:
-                # far from the solution Newton on |I|^(n+1) shortens the excess only by 1/n per step: expand the
-                # step while Π keeps falling (cheap: no matrix products)
-                spare = np.empty_like(current)
-                while s < 1e3:
-                    value_e = merit(2.0 * s, spare)
-                    if not (np.isfinite(value_e) and value_e < value_t):
-                        break
-                    s, value_t = 2.0 * s, value_e
-                    trial, spare = spare, trial
-            current, trial = trial, current
+                return NewtonResult(current, iteration, False, "non-finite power-law potential", *timing)
+            step = self._newton_direction(grad, timing)
+            if step is None:
+                return NewtonResult(current, iteration, False, "Hessian not positive definite", *timing)
+            t0 = time.perf_counter()
+            lstep = self.inductance @ step
+            s = self._line_search(current, step, grad @ step, value, e @ le, step @ le, step @ lstep)
+            timing[2] += time.perf_counter() - t0
+            if s == 0.0:
+                return NewtonResult(current, iteration, False, "line search failed", *timing)
+            current = current + s * step
             e += s * step
             le += s * lstep
-            t4 = time.perf_counter()
-            t_res += (t1 - t0) + (t4 - t3)
-            t_asm += t2 - t1
-            t_fac += t3 - t2
             if not np.all(np.isfinite(current)):
-                return NewtonResult(current, iteration, False, "non-finite iterate", t_asm, t_fac, t_res)
+                return NewtonResult(current, iteration, False, "non-finite iterate", *timing)
             if s * np.max(np.abs(step)) <= tol:
-                return NewtonResult(current, iteration, True, "converged", t_asm, t_fac, t_res)
-        return NewtonResult(
-            current, max_iter, False, f"no convergence in {max_iter} Newton iterations", t_asm, t_fac, t_res
-        )
+                return NewtonResult(current, iteration, True, "converged", *timing)
+        return NewtonResult(current, max_iter, False, f"no convergence in {max_iter} Newton iterations", *timing)
+
+    def _value_and_gradient(self, current, e, le):
+        """Π and ∇Π at ``current`` given e = I − I^k and L e; leaves G of the bars in ``self._cond``."""
+        ib, volt, cond = self._ib, self._volt, self._cond
+        _bar_currents(current, self.loops, self.signs, ib)
+        pot, status = _power_law(ib, self.width, self.length, self.kc, self.ec, self.n, volt, cond)
+        cvolt = np.empty_like(current)
+        _loop_sum(volt, self.loops, self.signs, cvolt)
+        grad = le + self.dt * cvolt + self.dflux
+        value = 0.5 * (e @ le) + self.dt * pot + self.dflux @ current
+        return value, grad, status
+
+    def _newton_direction(self, grad, timing):
+        """Solve (L + Δt CᵀGC) δ = −∇Π by dense Cholesky (LAPACK); None if not positive definite."""
+        t0 = time.perf_counter()
+        work = self.work
+        np.copyto(work, self.inductance)
+        _add_bar_hessian(work, self.loops, self.signs, self._cond, self.dt)
+        t1 = time.perf_counter()
+        timing[0] += t1 - t0
+        try:
+            factor = cho_factor(work, lower=True, overwrite_a=True, check_finite=False)
+        except LinAlgError:
+            return None
+        step = -cho_solve(factor, grad, check_finite=False)
+        timing[1] += time.perf_counter() - t1
+        return step
+
+    def _merit(self, current, step, s, quad_coeffs, out):
+        """Π(I + sδ) from the quadratic part's coefficients (eᵀLe, δᵀLe, δᵀLδ) and the bar potential."""
+        np.add(current, s * step, out=out)
+        _bar_currents(out, self.loops, self.signs, self._ib)
+        pot = _potential(self._ib, self.width, self.length, self.kc, self.ec, self.n)
+        ele, sle, sls = quad_coeffs
+        return 0.5 * ele + s * sle + 0.5 * s * s * sls + self.dt * pot + self.dflux @ out
+
+    def _line_search(self, current, step, slope, value, ele, sle, sls, armijo: float = 1e-4) -> float:
+        """Armijo backtracking from s = 1; if s = 1 is accepted, double s while Π keeps falling (far from the
+        solution Newton on |I|^(n+1) shortens the excess only by 1/n per step). Returns s (0 if it failed)."""
+        coeffs = (ele, sle, sls)
+        trial = np.empty_like(current)
+        s = 1.0
+        for _ in range(40):
+            value_t = self._merit(current, step, s, coeffs, trial)
+            if np.isfinite(value_t) and value_t <= value + armijo * s * slope:
+                break
+            s *= 0.5
+        else:
+            return 0.0
+        if s == 1.0:
+            while s < 1e3:
+                value_e = self._merit(current, step, 2.0 * s, coeffs, trial)
+                if not (np.isfinite(value_e) and value_e < value_t):
+                    break
+                s, value_t = 2.0 * s, value_e
+        return s
