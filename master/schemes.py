@@ -156,7 +156,8 @@ class BondRecord:
 
     force_applied: tuple[np.ndarray, np.ndarray]  # force set into A at the ramp start and end
     disp_applied: tuple[np.ndarray, np.ndarray]  # displacement set into B at the ramp start and end
-    force_seen: list[np.ndarray] = field(default_factory=list)  # B's force right after set, and after step
+    force_seen: list[np.ndarray] = field(default_factory=list)  # B's force: before set, after set, after step
+    disp_current: np.ndarray | None = None  # B's displacement input before the set (what B last held)
 
 
 @dataclass
@@ -250,6 +251,11 @@ class Scheme:
     def _set_inputs(self, name, t, H, latest, fresh, state: CouplingState, applied, info_bonds):
         graph = self.graph
         unit = graph.units[name]
+        bond = self._bond_force_sources.get(name) if self.bonds else None
+        if bond is not None:  # B's force and displacement input as it stands, before the new inputs
+            f, fi, d, di = self.bonds[bond]
+            info_bonds[bond].disp_current = unit.get(self.in_ports[d])[di - graph.slices[d].start].copy()
+            info_bonds[bond].force_seen.append(unit.get(self.out_ports[f])[fi - graph.slices[f].start].copy())
         for c, sl, port, hold in self._unit_inputs[name]:
             if hold.uses_history:
                 previous = None if state.previous is None else state.previous[sl]
@@ -258,11 +264,8 @@ class Scheme:
                 port.buffer[...] = latest[sl]
             unit.set(port)
             applied[sl] = port.buffer
-        bond = self._bond_force_sources.get(name) if self.bonds else None
         if bond is not None:
-            f, fi = self.bonds[bond][:2]
-            local = fi - graph.slices[f].start
-            info_bonds[bond].force_seen.append(unit.get(self.out_ports[f])[local].copy())
+            info_bonds[bond].force_seen.append(unit.get(self.out_ports[f])[fi - graph.slices[f].start].copy())
 
     def _read_outputs(self, name, y):
         unit = self.graph.units[name]
@@ -288,7 +291,7 @@ class Scheme:
             self._read_outputs(name, y)
             changed.add(name)
         for bond, (_, fi, _, _) in enumerate(self.bonds):
-            if len(info_bonds[bond].force_seen) == 1:  # no update: the value after the step is final
+            if len(info_bonds[bond].force_seen) == 2:  # no update: the value after the step is final
                 info_bonds[bond].force_seen.append(y[fi])
 
     def _bond_records(self, applied, state: CouplingState) -> list[BondRecord]:
@@ -330,7 +333,7 @@ class JacobiScheme(Scheme):
             return []
         records = self._bond_records(applied, state)
         for record, seen in zip(records, info_bonds, strict=True):
-            record.force_seen = seen.force_seen
+            record.force_seen, record.disp_current = seen.force_seen, seen.disp_current
         return records
 
 
@@ -379,18 +382,20 @@ def energy_residuals(record: BondRecord, F_n, F_new, x_n, x_new) -> tuple[float,
 
     - force port: δE_F = ½(F_a⁰ + F_a¹)·Δx − W, with F_a the force A was given (ramp start/end; both equal for
       a hold) — −½ΔF·Δx for ZOH of the old value;
-    - displacement port: B's energy E_B(s, x) has ∂E_B/∂x = −F, so with a the displacement B was given and F'
-      B's force at the given displacement (read after setting it, and after B's step):
-      δE_x = −½(Fₙ + F'⁰)(a⁰ − xₙ) − ½(F'⁰ + F'¹)(a¹ − a⁰) − ½(F'¹ + Fₙ₊₁)(xₙ₊₁ − a¹) + W.
+    - displacement port: B's energy E_B(s, x) has ∂E_B/∂x = −F. B's input goes xₙ (consistent) → c (what B
+      held) → a⁰ (ramp start) → a¹ (ramp end, over the step) → xₙ₊₁, and the master reads B's force at
+      (sₙ, c), (sₙ, a¹), (sₙ₊₁, a¹); each leg is a trapezoid in x (F at (sₙ, a⁰) by linear interpolation
+      between c and a¹ when a⁰ is neither):
+      δE_x = −½(Fₙ + F_c)(c − xₙ) − ½(F_c + F_a⁰)(a⁰ − c) − ½(F_a⁰ + F'¹)(a¹ − a⁰) − ½(F'¹ + Fₙ₊₁)(xₙ₊₁ − a¹) + W.
 
     δE_F + δE_x is the energy the coupling created in the step; summed over steps it equals the drift of the
-    total (stored + dissipated) energy, exactly when F is linear in x and the holds are constant (the
-    trapezoids are then exact), else to the trapezoids' accuracy.
+    total (stored + dissipated) energy — exactly for holds (constant inputs) and F affine in x; with ramps the
+    legs over the step are trapezoids in time, good to O(H³) per step.
 
     >>> import numpy as np
     >>> a = np.array
-    >>> r = BondRecord((a([1.0]), a([1.0])), (a([0.0]), a([0.0])), [a([1.0]), a([0.0])])  # ZOH of old values
-    >>> energy_residuals(r, a([1.0]), a([-1.0]), a([0.0]), a([0.5]))   # δE_F = −½ΔF·Δx = 0.5
+    >>> r = BondRecord((a([1.0]), a([1.0])), (a([0.0]), a([0.0])), [a([1.0]), a([1.0]), a([0.0])], a([0.0]))
+    >>> energy_residuals(r, a([1.0]), a([-1.0]), a([0.0]), a([0.5]))   # ZOH of old values: δE_F = −½ΔF·Δx = 0.5
     (0.5, 0.25)
     """
     dx = x_new - x_n
@@ -398,11 +403,21 @@ def energy_residuals(record: BondRecord, F_n, F_new, x_n, x_new) -> tuple[float,
     fa0, fa1 = record.force_applied
     dE_F = 0.5 * float((fa0 + fa1) @ dx) - W
     a0, a1 = record.disp_applied
-    fp0, fp1 = record.force_seen[0], record.force_seen[-1]
+    F_c, F_set, F_end = record.force_seen[0], record.force_seen[1], record.force_seen[-1]
+    c = record.disp_current
+    if np.array_equal(a0, c):
+        F_a0 = F_c
+    elif np.array_equal(a0, a1):
+        F_a0 = F_set
+    else:  # affine in x between (sₙ, c) and (sₙ, a¹), per scalar
+        span = a1 - c
+        safe = np.where(span != 0, span, 1.0)
+        F_a0 = np.where(span != 0, F_c + (F_set - F_c) * (a0 - c) / safe, F_c)
     dE_x = (
-        -0.5 * float((F_n + fp0) @ (a0 - x_n))
-        - 0.5 * float((fp0 + fp1) @ (a1 - a0))
-        - 0.5 * float((fp1 + F_new) @ (x_new - a1))
+        -0.5 * float((F_n + F_c) @ (c - x_n))
+        - 0.5 * float((F_c + F_a0) @ (a0 - c))
+        - 0.5 * float((F_a0 + F_end) @ (a1 - a0))
+        - 0.5 * float((F_end + F_new) @ (x_new - a1))
         + W
     )
     return dE_F, dE_x

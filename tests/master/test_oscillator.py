@@ -161,3 +161,32 @@ def test_extrapolation_without_input_hold(zoh_fmus, kind, order):
     errors = [_error_at(zoh_fmus, H, 2.0, params, z0, kind=kind, hold="extrapolate") for H in Hs]
     rate = np.polyfit(np.log(Hs), np.log(errors), 1)[0]
     assert abs(rate - order) < 0.1, f"observed order {rate:.3f}"
+
+
+@pytest.mark.parametrize(
+    "config",
+    [
+        {"kind": "gauss_seidel", "hold": "interpolate"},
+        {
+            "kind": "gauss_seidel",
+            "hold": "interpolate",
+            "iteration": "tolerance",
+            "max_iterations": 30,
+            "acceleration": "iqn_ils",
+        },
+    ],
+)
+def test_port_energy_residuals_with_ramps_are_second_order(test_fmus, config):
+    """With interpolating units the in-step legs of δE_x are trapezoids in time (schemes.energy_residuals), so
+    Σ δE − drift is O(H²): halving H divides it by 4 (slope 2 ± 0.2 over H = 0.02, 0.01, 0.005)."""
+    Hs = np.array([0.02, 0.01, 0.005])
+    gaps = []
+    for H in Hs:
+        sim = oscillator(test_fmus, H=H, params={"ck": 10.0, "d1": 0.0, "d2": 0.0}, bonds=(BOND,), **config)
+        sim.initialize(0.0, 1.0)
+        E0 = total_energy(sim)
+        sim.run()
+        gaps.append(abs(sum(r.energy_residual for r in sim.records) - (total_energy(sim) - E0)))
+        sim.terminate()
+    rate = np.polyfit(np.log(Hs), np.log(gaps), 1)[0]
+    assert abs(rate - 2) < 0.2, f"slope {rate:.3f}, gaps {gaps}"

@@ -59,7 +59,7 @@ def test_energy_residual_of_gs_new_value_hold():
     ck, x1n, x1, x2n, x2 = 10.0, 0.0, 0.1, 0.5, 0.6
     Fn, Fnew, Fp0 = ck * (x2n - x1n), ck * (x2 - x1), ck * (x2n - x1)
     Fp1 = ck * (x2 - x1)  # after S2's step, still at the new x1
-    record = BondRecord((a([Fn]), a([Fn])), (a([x1]), a([x1])), [a([Fp0]), a([Fp1])])
+    record = BondRecord((a([Fn]), a([Fn])), (a([x1]), a([x1])), [a([Fn]), a([Fp0]), a([Fp1])], a([x1n]))
     _, dE_x = energy_residuals(record, a([Fn]), a([Fnew]), a([x1n]), a([x1]))
     assert dE_x == pytest.approx(0.5 * ck * (x1 - x1n) * (x2 - x2n), rel=1e-12)
 
