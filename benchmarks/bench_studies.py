@@ -2,8 +2,8 @@
 
 The sweep: scenarios/oscillator.toml, Jacobi and Gauss–Seidel × n macro-steps, 0.4 s of simulated time
 (100–400 steps per run), plus the reference run; no plots. Figures: wall time of each study, runs per
-second, the cluster's start-up (spawning the worker processes and their first imports), and the speed-up
-of the cluster over the serial baseline with and without its start-up.
+second, the cluster's start-up (spawning the worker processes), its first study (cold workers: imports, FMU
+loading) and a second one (warm), and the speed-up of the warm cluster over the warm serial baseline.
 """
 
 from __future__ import annotations
@@ -47,6 +47,9 @@ def run(quick: bool) -> dict:
         start_up = time.perf_counter() - t0
         try:
             t0 = time.perf_counter()
+            run_study(study, Path(tmp) / "cold", scheduler=cluster.scheduler_address, progress=False, plots=False)
+            cold = time.perf_counter() - t0  # each worker's first runs import the master and load the FMUs
+            t0 = time.perf_counter()
             run_study(study, Path(tmp) / "dask", scheduler=cluster.scheduler_address, progress=False, plots=False)
             parallel = time.perf_counter() - t0
         finally:
@@ -57,6 +60,7 @@ def run(quick: bool) -> dict:
         "serial_s": serial,
         "serial_runs_per_s": n_runs / serial,
         "cluster_start_s": start_up,
+        "cluster_cold_s": cold,
         "cluster_s": parallel,
         "cluster_runs_per_s": n_runs / parallel,
         "speedup": serial / parallel,

@@ -650,6 +650,12 @@ class _Executor:
             except Exception as exc:  # the task failed after its retries (or its worker died)
                 on_done(i, exc)
 
+    def share(self, value):
+        """Send ``value`` to every worker once (a future the tasks receive resolved); as is when serial."""
+        if self.client is None:
+            return value
+        return self.client.scatter([value], broadcast=True)[0]  # a list: a dict would be scattered per key
+
     def close(self):
         if self.client is not None:
             self.client.close()
@@ -692,7 +698,7 @@ def run_study(
         ref_row = {k: v for k, v in reference.items() if k != "_trajectory"}
         ref_row["group"] = "reference"
         rows["ref"] = ref_row
-        trajectory = reference["_trajectory"]
+        trajectory = executor.share(reference["_trajectory"])  # sent once, not with every task
         bar.update(1)
 
         def done(spec_list):
