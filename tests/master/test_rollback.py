@@ -1,9 +1,10 @@
 """FMU-state rollback (cosim_master.md §3, pitfalls 2 and 4; §5 item 8)."""
 
 import ctypes
+import os
+from pathlib import Path
 
 import numpy as np
-import psutil
 import pytest
 
 from rebcosim.master.units import Unit
@@ -51,10 +52,15 @@ def test_serialised_state_restores_bit_identically(coupled):
     assert np.array_equal(coupled.get(outputs), reference)
 
 
+STATM = Path("/proc/self/statm")
+
+
 def _rss_mb() -> float:
-    return psutil.Process().memory_info().rss / 2**20
+    """Resident set size of this process [MiB] (Linux /proc; no extra dependency)."""
+    return int(STATM.read_text().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
 
 
+@pytest.mark.skipif(not STATM.exists(), reason="needs Linux /proc/self/statm")
 def test_fresh_get_free_pairs_do_not_grow_the_process(coupled):
     """10 000 get/free pairs leave RSS flat (pitfall 2). The positive control reuses one handle, as libcosim's
     overwrite path does, and must leak: each leaked state (a dict of three numpy arrays) holds ≳ 0.5 kB, so 10 000
