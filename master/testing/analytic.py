@@ -10,7 +10,14 @@ Schemes (the names the tests and the stability study use):
 - ``"gs_zoh"`` — S1 first with Fₙ, S2 holds the new x₁ (GS₁₂);
 - ``"gs_interp"`` — S1 with Fₙ, S2 interpolates x₁ from tₙ to tₙ₊₁;
 - ``"iter_zoh"`` — iterated to convergence, end values held;
-- ``"iter_foh"`` — iterated to convergence, inputs interpolated over the step (trapezoidal-like).
+- ``"iter_foh"`` — iterated to convergence, inputs interpolated over the step (trapezoidal-like);
+- ``"jacobi_extrap"`` — Jacobi with first-order extrapolation into units that ramp (``input_hold``): each
+  unit ramps from its previous end value eₙ₋₁ to eₙ = 2uₙ − uₙ₋₁ (the master's ``hold = "extrapolate"``;
+  not the research note's J-FOH, which ramps from uₙ). State w = (zₙ, zₙ₋₁, eₙ₋₁), 11 × 11;
+- ``"jacobi_extrap_mid"`` — the same for plain ZOH units: they hold the ramp's mean 1.5uₙ − 0.5uₙ₋₁.
+  State w = (zₙ, zₙ₋₁), 8 × 8.
+
+The extrapolating maps hold from the third communication point on (the first step has no history).
 
 >>> round(stability_limit("jacobi_zoh", ck=10.0, d1=0.02, d2=0.02), 5)     # 4d/(3c_k) = 0.002667 (§2.2 (b))
 0.00267
@@ -23,7 +30,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.linalg import expm
 
-SCHEMES = ("jacobi_zoh", "gs_zoh", "gs_interp", "iter_zoh", "iter_foh")
+SCHEMES = ("jacobi_zoh", "gs_zoh", "gs_interp", "iter_zoh", "iter_foh", "jacobi_extrap", "jacobi_extrap_mid")
 
 
 def discretize(A: np.ndarray, B: np.ndarray, H: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -48,8 +55,9 @@ def amplification(
     d1: float = 0.02,
     d2: float = 0.02,
 ) -> np.ndarray:
-    """Amplification matrix M(H) (4 × 4) of a coupling scheme on the two-mass oscillator (force/displacement
-    coupling, d_k = 0). Masses [kg], stiffnesses [N/m], dampings [N·s/m], H [s]."""
+    """Amplification matrix M(H) of a coupling scheme on the two-mass oscillator (force/displacement coupling,
+    d_k = 0): 4 × 4 on z, larger for the extrapolating schemes (module docstring). Masses [kg], stiffnesses
+    [N/m], dampings [N·s/m], H [s]."""
     if scheme not in SCHEMES:
         raise ValueError(f"scheme = {scheme!r}: must be one of {SCHEMES}")
     A1 = np.array([[0.0, 1.0], [-c1 / m1, -d1 / m1]])
@@ -74,6 +82,21 @@ def amplification(
     Gb[:2, :1], Gb[2:, 1:] = G1, G2
     Rb[:2, :1], Rb[2:, 1:] = R1, R2
     S = np.vstack([S1, S2])
+    if scheme == "jacobi_extrap":  # z⁺ = S z + (Gb − Rb) eₙ₋₁ + Rb eₙ, eₙ = 2C zₙ − C zₙ₋₁
+        M = np.zeros((11, 11))
+        M[:4, :4] = S + 2 * Rb @ C
+        M[:4, 4:8] = -Rb @ C
+        M[:4, 8:] = Gb - Rb
+        M[4:8, :4] = np.eye(4)
+        M[8:, :4] = 2 * C
+        M[8:, 4:8] = -C
+        return M
+    if scheme == "jacobi_extrap_mid":  # z⁺ = S z + Gb (1.5 C zₙ − 0.5 C zₙ₋₁)
+        M = np.zeros((8, 8))
+        M[:4, :4] = S + 1.5 * Gb @ C
+        M[:4, 4:] = -0.5 * Gb @ C
+        M[4:, :4] = np.eye(4)
+        return M
     if scheme == "iter_zoh":  # z⁺ = S z + Gb C z⁺
         return np.linalg.solve(np.eye(4) - Gb @ C, S)
     return np.linalg.solve(np.eye(4) - Rb @ C, S + (Gb - Rb) @ C)  # ramp from C z to C z⁺

@@ -9,7 +9,7 @@ import pytest
 from scipy.linalg import expm
 
 from rebcosim.master.testing import analytic
-from rebcosim.master.testing.oscillator import BOND, identified_matrix, oscillator, total_energy, trajectory
+from rebcosim.master.testing.oscillator import BOND, identified_matrix, oscillator, state, total_energy, trajectory
 from rebcosim.master.units import Unit
 
 PARAMS = {"ck": 10.0, "d1": 0.02, "d2": 0.02}  # c_k/c = 10, d = 0.02: the §2.2 (b) case
@@ -190,3 +190,23 @@ def test_port_energy_residuals_with_ramps_are_second_order(test_fmus, config):
         sim.terminate()
     rate = np.polyfit(np.log(Hs), np.log(gaps), 1)[0]
     assert abs(rate - 2) < 0.2, f"slope {rate:.3f}, gaps {gaps}"
+
+
+@pytest.mark.parametrize("scheme, ramps", [("jacobi_extrap", True), ("jacobi_extrap_mid", False)])
+def test_extrapolation_follows_its_analytic_map(test_fmus, zoh_fmus, scheme, ramps):
+    """Jacobi with extrapolation: from the third communication point the master's trajectory is the linear map of
+    analytic.amplification(scheme) on w = (zₙ, zₙ₋₁[, eₙ₋₁]) to round-off (exact stepping)."""
+    H = 0.01
+    sim = oscillator(test_fmus if ramps else zoh_fmus, kind="jacobi", hold="extrapolate", H=H, params=PARAMS)
+    sim.initialize(0.0, 1.0)
+    zs, es = [state(sim)], [None]
+    for _ in range(30):
+        sim.advance()
+        zs.append(state(sim))
+        es.append(sim.state.applied.copy())  # eₙ: the end values the units ramped to
+    sim.terminate()
+    M = analytic.amplification(H, scheme, **PARAMS)
+    w = np.concatenate([zs[2], zs[1], es[2]] if ramps else [zs[2], zs[1]])
+    for n in range(3, len(zs)):
+        w = M @ w
+        assert np.max(np.abs(w[:4] - zs[n])) < 1e-12  # |z| ~ 1: round-off of n exact steps
