@@ -34,6 +34,7 @@ from numba import njit
 from scipy.linalg import LinAlgError, cho_factor, cho_solve
 
 OK, NOT_FINITE = 0, 1
+PRECISIONS = {"double": np.float64, "single": np.float32}  # dtype of the Cholesky factor of the Hessian
 
 
 @njit(cache=True)
@@ -146,15 +147,25 @@ class StepFunctional:
     dt : float — step Δt [s]
     previous : (N,) float — I^k [A]
     dflux : (N,) float — ΔΦ over the step [Wb]
+    work : (N, N) array or None — Fortran-ordered scratch for the Hessian (reused between steps)
+    precision : "double" or "single" — dtype of the Hessian's Cholesky factor (single: refined to double accuracy)
     """
 
-    def __init__(self, inductance, loops, signs, width, length, kc, ec, n, dt, previous, dflux, work=None):
+    def __init__(
+        self, inductance, loops, signs, width, length, kc, ec, n, dt, previous, dflux, work=None, precision="double"
+    ):
         self.inductance = inductance
         self.loops, self.signs = loops, signs
         self.width, self.length, self.kc = width, length, kc
         self.ec, self.n, self.dt = float(ec), float(n), float(dt)
         self.previous, self.dflux = previous, dflux
-        self.work = work if work is not None else np.empty_like(inductance, order="F")
+        if precision not in PRECISIONS:
+            raise ValueError(f"precision must be one of {tuple(PRECISIONS)}, got {precision!r}")
+        dtype = PRECISIONS[precision]
+        if work is None or work.dtype != dtype or work.shape != inductance.shape:
+            work = np.empty(inductance.shape, dtype=dtype, order="F")
+        self.work = work
+        self.refinements = 2
         nb = loops.shape[0]
         self._ib, self._volt, self._cond = np.empty(nb), np.empty(nb), np.empty(nb)
 
@@ -232,10 +243,15 @@ class StepFunctional:
         return value, grad, status
 
     def _newton_direction(self, grad, timing):
-        """Solve (L + Δt CᵀGC) δ = −∇Π by dense Cholesky (LAPACK); None if not positive definite."""
+        """Solve (L + Δt CᵀGC) δ = −∇Π by dense Cholesky (LAPACK); None if not positive definite.
+
+        With ``precision="single"`` the Hessian is factorised in float32 (half the time of float64) and the
+        direction is brought to double accuracy by two steps of iterative refinement against the float64 Hessian
+        (each a matvec with L and the sparse bar term).
+        """
         t0 = time.perf_counter()
         work = self.work
-        np.copyto(work, self.inductance)
+        np.copyto(work, self.inductance, casting="same_kind")
         _add_bar_hessian(work, self.loops, self.signs, self._cond, self.dt)
         t1 = time.perf_counter()
         timing[0] += t1 - t0
@@ -243,9 +259,22 @@ class StepFunctional:
             factor = cho_factor(work, lower=True, overwrite_a=True, check_finite=False)
         except LinAlgError:
             return None
-        step = -cho_solve(factor, grad, check_finite=False)
+        rhs = -grad
+        step = cho_solve(factor, rhs.astype(work.dtype), check_finite=False).astype(float)
+        if work.dtype != np.float64:
+            for _ in range(self.refinements):
+                residual = rhs - self.hessian_product(step)
+                step += cho_solve(factor, residual.astype(work.dtype), check_finite=False)
         timing[1] += time.perf_counter() - t1
         return step
+
+    def hessian_product(self, vector) -> np.ndarray:
+        """(L + Δt Cᵀ diag(G) C) v with G of the last gradient evaluation [Wb]."""
+        ib = np.empty(self.loops.shape[0])
+        _bar_currents(vector, self.loops, self.signs, ib)
+        out = np.empty_like(vector)
+        _loop_sum(self._cond * ib, self.loops, self.signs, out)
+        return self.inductance @ vector + self.dt * out
 
     def _merit(self, current, step, s, quad_coeffs, out):
         """Π(I + sδ) from the quadratic part's coefficients (eᵀLe, δᵀLe, δᵀLδ) and the bar potential."""

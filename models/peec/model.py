@@ -38,7 +38,7 @@ from ..common.materials import MU0, PowerLaw
 from . import forces as _forces
 from .critical_current import ConstantCriticalCurrent, KimCriticalCurrent, evaluate
 from .field import FieldHistory
-from .functional import StepFunctional, _bar_currents, power_law
+from .functional import PRECISIONS, StepFunctional, _bar_currents, power_law
 from .loops import LoopSystem, loop_system
 
 HOLDS = ("zoh", "interpolate")
@@ -85,6 +85,8 @@ class PeecConfig:
     t0 : float — initial time [s] (currents zero, the field at t0 is taken as applied before cooling)
     cache_dir : str or None — folder for the on-disk cache of L
     predictor : bool — start Newton from I + h·dI/dt of the last substep (else from I)
+    factor_precision : "double" or "single" — dtype of the Newton Hessian's Cholesky factor; "single" halves the
+        factorisation time and two refinement steps restore double-precision Newton directions
     blas_threads : int or None — BLAS threads during a step (threadpoolctl); 1 by default because a multi-threaded
         BLAS on a loaded machine (or beside another co-simulation unit) spins and runs ~20× slower; None: leave as is
     """
@@ -92,9 +94,9 @@ class PeecConfig:
     field: FieldHistory
     critical_current: Callable = field(default_factory=lambda: KimCriticalCurrent.preset("4.2K"))
     power_law: PowerLaw = field(default_factory=PowerLaw)
-    dt_max: float = 2.0
+    dt_max: float = 5.0
     dt_min: float = 1e-6
-    current_change: float = 0.05
+    current_change: float = 0.1
     flux_step: float = 0.05
     self_field: bool = True
     newton_tol: float = 1e-8
@@ -102,6 +104,7 @@ class PeecConfig:
     t0: float = 0.0
     cache_dir: str | None = None
     predictor: bool = True
+    factor_precision: str = "single"
     blas_threads: int | None = 1
 
     def __post_init__(self):
@@ -124,6 +127,10 @@ class PeecConfig:
         if self.blas_threads is not None and (int(self.blas_threads) != self.blas_threads or self.blas_threads < 1):
             raise ModelInputError(
                 f"PeecConfig.blas_threads must be None or a positive integer, got {self.blas_threads!r}"
+            )
+        if self.factor_precision not in PRECISIONS:
+            raise ModelInputError(
+                f"PeecConfig.factor_precision must be one of {tuple(PRECISIONS)}, got {self.factor_precision!r}"
             )
         if not np.isfinite(self.t0):
             raise ModelInputError(f"PeecConfig.t0 must be finite [s], got {self.t0!r}")
@@ -165,7 +172,7 @@ class PeecModel:
         bars = self.system.bars
         self._loops, self._signs = bars.loops, bars.signs
         self._width, self._length = bars.width, bars.length
-        self._work = np.empty_like(self.system.inductance, order="F")
+        self._work = np.empty(self.system.inductance.shape, dtype=PRECISIONS[config.factor_precision], order="F")
         n = grid.n_cells
         theta = np.zeros(n)
         self._state = {
@@ -344,6 +351,7 @@ class PeecModel:
             current,
             dflux,
             work=self._work,
+            precision=cfg.factor_precision,
         )
         start = current + h * st["rate"] if cfg.predictor else current
         scale = max(float(np.max(np.abs(current))), float(np.mean(kc_bar)) * min(self.grid.hx, self.grid.hy))
