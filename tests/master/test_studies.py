@@ -322,8 +322,6 @@ SCHEMES = (
 )
 
 
-@pytest.mark.slow
-@pytest.mark.ci
 def test_observed_orders_of_accuracy(tmp_path):
     """Orders of cosim_master.md §2.2 (f) (Arnold, Clauß & Schierz 2013: O(H^{p+1}) for extrapolation of
     degree p): ZOH 1, GS with only S2 interpolating 1, Jacobi-FOH 2, iterated FOH 2; ±0.1 on the fitted
