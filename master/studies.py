@@ -555,9 +555,11 @@ def _execute_run(study: Study, spec: RunSpec, reference: dict | None) -> dict:
         full += 1
     Z = np.array(monitor.states[: full + 1])
     rho, det = spectral_estimates(Z, study.delays, study.window)
-    if verdict == "stable" and study.stability == "rho" and not rho <= 1 + study.rho_tol:
-        verdict = "unstable"
-        reason = f"estimated spectral radius {rho:.9g} > 1" if math.isfinite(rho) else "spectral radius not identified"
+    if verdict == "stable" and study.stability == "rho":
+        if rho > 1 + study.rho_tol:
+            verdict, reason = "unstable", f"estimated spectral radius {rho:.9g} > 1"
+        elif not math.isfinite(rho):  # too few full steps (short run, adaptive steps): the bounds decide
+            reason = f"spectral radius not identified from {full} full steps; verdict from the divergence checks"
     records = monitor.records
     iterations = [r.iterations for r in records]
     energy = [r.energy_residual for r in records if r.energy_residual is not None]

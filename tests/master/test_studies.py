@@ -137,6 +137,37 @@ def test_identified_rho_matches_amplification_matrix(zoh_map):
         assert r["verdict"] == ("stable" if r["rho_analytic"] <= 1 else "unstable")
 
 
+def test_default_state_is_the_delayed_coupling_vector(tmp_path):
+    """Without --state the fit uses the coupling vector (F, x₁, v₁) with one delay: 3 of the 4 state
+    dimensions per sample, observable through the delay; ρ̂ still equals ρ(M(H)) (measured |Δρ| ≤ 1.2e-11,
+    1e-9 as above)."""
+    study = Study(
+        scenario=OSCILLATOR,
+        axes=(parse_vary("scheme.kind=jacobi,gauss_seidel"), parse_vary("experiment.step=0.004,0.012")),
+        reference=("experiment.step=0.002",),
+        base=("experiment.stop=0.5",),
+    )
+    result = run_study(study, tmp_path, workers=0, progress=False, plots=False)
+    for r in result.rows:
+        assert abs(r["rho"] - r["rho_analytic"]) < 1e-9, r["label"]
+
+
+def test_adaptive_steps_are_judged_by_the_divergence_checks(tmp_path):
+    """With adaptive steps there is no fixed one-step map to identify (ρ̂ = NaN, no analytic ρ): the verdict
+    comes from the divergence checks alone and says so."""
+    study = Study(
+        scenario=OSCILLATOR,
+        axes=(parse_vary("experiment.step=0.004"),),
+        reference=("experiment.step=0.001", "experiment.step_control.mode=fixed"),
+        base=("experiment.stop=0.2", "experiment.step_control.mode=adaptive"),
+        state=STATE,
+    )
+    (r,) = run_study(study, tmp_path, workers=0, progress=False, plots=False).rows[1:]
+    assert r["verdict"] == "stable" and "not identified" in r["reason"]
+    assert math.isnan(r["rho"]) and math.isnan(r["rho_analytic"])
+    assert r["t_end"] == pytest.approx(0.2) and math.isfinite(r["error"])  # ran to the end, compared
+
+
 def test_table_columns_and_csv_round_trip(zoh_map):
     rows = read_table(zoh_map.out_dir / "results.csv")
     assert [r["run"] for r in rows] == [r["run"] for r in zoh_map.rows]
