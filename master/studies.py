@@ -188,7 +188,11 @@ class Study:
       response grows for physical reasons); ``rho_tol``: ρ̂ above 1 + rho_tol is unstable;
     - ``divergence_factor``: a state or the coupling defect beyond this × its scale stops the run;
     - ``window``: samples used by the fit (after the first two steps, which the start-up may perturb);
-    - ``refine``: bisection runs per scheme at its stability boundary (only with ``experiment.step`` swept).
+    - ``refine``: bisection runs per scheme at its stability boundary (only with ``experiment.step`` swept);
+    - ``retries``: of a task that raised, on the cluster;
+    - ``record_dir``: if set, each run also writes its ``results.h5`` / ``iterations.log`` (the
+      :class:`~rebcosim.master.recorder.Recorder` of ``rebcosim run``) to ``record_dir/<run>/``; the folder must
+      be reachable from the workers.
     """
 
     scenario: str
@@ -204,6 +208,7 @@ class Study:
     window: int = 100
     refine: int = 0
     retries: int = 2
+    record_dir: str = ""
 
     def __post_init__(self):
         if self.stability not in ("rho", "bound"):
@@ -526,7 +531,15 @@ def _execute_run(study: Study, spec: RunSpec, reference: dict | None) -> dict:
     compare = tuple(study.compare) or state
     scales = reference["_scales"] if reference else (0.0, 0.0)
     monitor = DivergenceMonitor(state, compare, study.divergence_factor, scales)
-    sim = build_simulation(resolved, observers=[monitor])
+    recorder = None
+    if study.record_dir:  # before the monitor: the step that diverges is recorded too
+        from .recorder import Recorder
+
+        output = resolved.model.output
+        recorder = Recorder(
+            Path(study.record_dir) / spec.run, resolved, output.every, output.log, None, output.flush_interval
+        )
+    sim = build_simulation(resolved, observers=[o for o in (recorder, monitor) if o is not None])
     exp = resolved.model.experiment
     verdict, reason, fail_step, fail_time = "stable", "", -1, math.nan
     try:
@@ -546,6 +559,8 @@ def _execute_run(study: Study, spec: RunSpec, reference: dict | None) -> dict:
             raise
         verdict, reason, fail_step, fail_time = "unstable", f"at H_min: {exc}", sim.step_index + 1, sim.t
     finally:
+        if recorder is not None:
+            recorder.close()
         try:
             sim.terminate()
         except MasterError:
@@ -935,6 +950,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     parser.add_argument("--stability", choices=("rho", "bound"), default="rho", help="verdict from ρ̂ or bounds only")
     parser.add_argument("--divergence-factor", type=float, default=1e6, help="growth that counts as divergence")
     parser.add_argument("--no-plots", action="store_true", help="write the tables only")
+    parser.add_argument("--keep-runs", action="store_true", help="each run's results.h5 in DIR/runs/<run>/")
     parser.add_argument("--quiet", action="store_true", help="no progress bar, no summary")
     return parser
 
@@ -956,6 +972,7 @@ def study_from_args(args: argparse.Namespace) -> Study:
         divergence_factor=args.divergence_factor,
         refine=args.refine,
         retries=args.retries,
+        record_dir=str(Path(args.out).resolve() / "runs") if args.keep_runs else "",
     )
 
 

@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 from rebcosim.master import studies
+from rebcosim.master.recorder import read_results
 from rebcosim.master.studies import (
     Study,
     StudyError,
@@ -270,6 +271,7 @@ def test_divergence_stops_the_run_at_the_step_it_happens(tmp_path):
         state=("s1.x", "s1.v"),
         divergence_factor=1e3,
         stability="bound",
+        record_dir=str(tmp_path / "runs"),
     )
     result = run_study(study, tmp_path / "out", workers=0, progress=False, plots=False)
     r = result.rows[1]
@@ -278,6 +280,10 @@ def test_divergence_stops_the_run_at_the_step_it_happens(tmp_path):
     rho = analytic.spectral_radius(analytic.algebraic_amplification(0.5, d=0.0, k=10.0))
     expected = math.log(1e3) / math.log(rho)  # steps for a growth of 1e3 (± the modes' phase)
     assert abs(r["fail_step"] - expected) < 4
+    recorded = read_results(tmp_path / "runs" / "r000" / "results.h5")  # kept up to the step that diverged
+    assert len(recorded["time"]) == r["fail_step"] + 1 and recorded["time"][-1] == pytest.approx(r["fail_time"])
+    last = max(abs(recorded["outputs"]["s1.x"][-1]), abs(recorded["outputs"]["s1.v"][-1]))
+    assert f"‖state‖∞ = {last:.3g} >" in r["reason"]  # the recorded last step is the one that crossed the bound
 
 
 def test_discard_at_minimum_step_is_unstable_and_others_survive(tmp_path):
