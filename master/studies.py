@@ -33,6 +33,10 @@ pythonfmu units never run concurrently in one process) or on the cluster at ``sc
 runs them serially in this process. The table is rewritten as runs finish, so a study that is stopped
 keeps what it has.
 
+References: [Tu2014] Tu, Rowley, Luchtenburg, Brunton & Kutz, "On dynamic mode decomposition", J. Comput.
+Dyn. 1 (2014) 391 (exact DMD); [Kubler2000] Kübler & Schiehlen, Math. Comput. Model. Dyn. Syst. 6 (2000) 93
+(the two-mass oscillator); [Arnold2013] Arnold, Clauß & Schierz, Arch. Mech. Eng. 60 (2013) 75 (orders).
+
 >>> parse_vary("scheme.kind=jacobi,gauss_seidel")
 Axis(keys=('scheme.kind',), values=(('jacobi',), ('gauss_seidel',)))
 >>> parse_vary('scheme.order=["s1","s2"],["s2","s1"]').values
@@ -528,7 +532,7 @@ def _execute_run(study: Study, spec: RunSpec, reference: dict | None) -> dict:
     rho_analytic = analytic[0](H) if analytic else math.nan
     H_star_analytic = _cached_boundary(analytic) if analytic else math.nan
     state = tuple(study.state)
-    compare = tuple(study.compare) or state
+    compare = tuple(study.compare) or state or (tuple(reference["names"]) if reference else ())
     scales = reference["_scales"] if reference else (0.0, 0.0)
     monitor = DivergenceMonitor(state, compare, study.divergence_factor, scales)
     recorder = None
@@ -624,9 +628,6 @@ class StudyResult:
     boundaries: list[dict] = field(default_factory=list)
     orders: list[dict] = field(default_factory=list)
     plots: list[Path] = field(default_factory=list)
-
-    def table(self) -> list[dict]:
-        return self.rows
 
 
 class _Executor:
