@@ -1,0 +1,132 @@
+"""The SPH shell against plate and torsion theory, and the seed's mechanical picture (slow)."""
+
+import numpy as np
+import pytest
+
+from rebcosim.models.common import CouplingGrid, TapeMaterial
+from rebcosim.models.sph import ShellConfig, ShellModel
+from rebcosim.models.sph.shell_solvers import NewtonSolver
+from rebcosim.models.sph.tape import strip_shell
+
+E = 182e9
+
+
+def _cantilever_ratio(dx):
+    """Tip deflection of a clamped strip under an end load over Timoshenko's δ = PL³/(3EI) + PL/(κGA).
+
+    ν = 0, so the plate strip and the beam agree (no anticlastic curvature; Timoshenko & Goodier §…,
+    plate-strip theory); the span L runs from the last clamped column to the loaded end column.
+    """
+    mat = TapeMaterial(youngs_modulus=E, shear_modulus=E / 2, yield_stress=1e12)
+    length, width, t, clamp = 21e-3, 4e-3, 50e-6, 1e-3
+    cfg = ShellConfig(dx=dx, plasticity=False)
+    disc, (_, _, hx, _) = strip_shell(length, width, t, mat, cfg, fixed=lambda X: X[:, 0] < clamp)
+    end = disc.X[:, 0] > length - hx
+    span = length - clamp
+    inertia = width * t**3 / 12
+    load = 1e-3 * 3 * E * inertia * t / span**3  # tip deflection 1e-3 t: geometrically linear
+    f = np.zeros((disc.n, 3))
+    f[end, 2] = load / end.sum()
+    zeros = np.zeros((disc.n, 3))
+    u, _, _, _ = NewtonSolver(disc).solve(zeros, zeros, np.zeros((disc.n, cfg.n_thickness_points, 3)), f)
+    theory = load * span**3 / (3 * E * inertia) + load * span / (5 / 6 * (E / 2) * width * t)
+    return u[end, 2].mean() / theory
+
+
+@pytest.mark.slow
+@pytest.mark.ci
+def test_flatwise_cantilever_matches_plate_strip_theory_with_first_order_convergence():
+    dxs = np.array([0.5e-3, 0.25e-3, 0.125e-3])
+    err = np.array([_cantilever_ratio(dx) - 1.0 for dx in dxs])
+    # issue 5: within 3 % at the finest (≈ production, 100 µm) resolution
+    assert abs(err[-1]) < 0.03
+    # the clamp line lies between the last fixed and the first free column, an O(dx) uncertainty of the span,
+    # so the error falls at first order (measured 0.88; a fitted slope is good to ±0.3 on three points)
+    order = np.polyfit(np.log(dxs), np.log(np.abs(err)), 1)[0]
+    assert 0.7 < order < 1.3, (err, order)
+
+
+def _twist_rate(disc, nx, ny, hx, u, w):
+    """θ′ [rad/m] between 40 % and 70 % of the strip from the directors of two lattice columns."""
+    _, d = disc.positions(u, w)
+    cols = (int(0.4 * nx), int(0.7 * nx))
+    th = [np.arctan2(-d[i * ny : (i + 1) * ny, 1].sum(), d[i * ny : (i + 1) * ny, 2].sum()) for i in cols]
+    return (th[1] - th[0]) / ((cols[1] - cols[0]) * hx)
+
+
+@pytest.mark.slow
+def test_st_venant_torsion_and_trapeze_effect():
+    """Thin strip b/t = 80 clamped at one end, end torque from z-forces ∝ y on the end column.
+
+    Linear range: θ′ = T/(GJ), J = b t³/3 (1 − 0.63 t/b) (Timoshenko & Goodier, thin rectangle), within 5 %.
+    Large twist: T = GJθ′ + E b⁵ t θ′³/360 (the trapeze effect; Timoshenko & Gere, *Theory of Elastic
+    Stability* §5.7 / Ashwell 1950), within 10 %. The torque is measured from the deformed lever arms.
+    """
+    mat = TapeMaterial()
+    g_mod = mat.shear_modulus
+    length, b, t, clamp = 21e-3, 4e-3, 50e-6, 1e-3
+    cfg = ShellConfig(dx=0.25e-3, plasticity=False)
+    disc, (nx, ny, hx, _) = strip_shell(length, b, t, mat, cfg, fixed=lambda X: X[:, 0] < clamp)
+    gj = g_mod * b * t**3 / 3 * (1 - 0.63 * t / b)
+    end = disc.X[:, 0] > length - hx
+    ys = disc.X[end, 1]
+    u = np.zeros((disc.n, 3))
+    w = np.zeros((disc.n, 3))
+    ep = np.zeros((disc.n, cfg.n_thickness_points, 3))
+    solver = NewtonSolver(disc)
+    results = []
+    for torque in (1e-5, 1e-4, 3e-4, 6e-4, 1e-3, 1.5e-3):
+        f = np.zeros((disc.n, 3))
+        f[end, 2] = torque * ys / np.sum(ys**2)
+        u, w, _, _ = solver.solve(u, w, ep, f)
+        x, _ = disc.positions(u, w)
+        t_act = float(np.sum(x[end, 1] * f[end, 2] - x[end, 2] * f[end, 1]))
+        results.append((t_act, _twist_rate(disc, nx, ny, hx, u, w)))
+    t_lin, rate_lin = results[0]
+    assert rate_lin == pytest.approx(t_lin / gj, rel=0.05)  # measured: +2.0 %
+    t_big, rate_big = results[-1]
+    assert rate_big > 30.0  # rad/m: the cubic term is ≥ 3× the linear one here
+    trapeze = gj * rate_big + mat.youngs_modulus * b**5 * t * rate_big**3 / 360
+    assert t_big == pytest.approx(trapeze, rel=0.10)  # measured: −6 %
+
+
+@pytest.mark.slow
+def test_seed_picture_twist_yield_at_the_clips_and_residual_twist():
+    """Opposite out-of-plane line loads on the two edges, growing then removed (sph_solid.md note, DESIGN §1):
+    the twist grows with the load, the first plastic points lie next to the clips (the largest bending of the
+    cross-section's fibres), plastic zones then grow, and the unloaded tape keeps a twist."""
+    grid = CouplingGrid(nw=10, nl=45, length=45e-3, width=4e-3)
+    m = ShellModel(grid, config=ShellConfig(dx=0.25e-3))
+    i, j = grid.cell_ij(np.arange(grid.n_cells))
+    mid = j == grid.nl // 2
+
+    def load(q):
+        f = np.zeros((grid.n_cells, 3))
+        f[i == 0, 2] = -q * grid.hx
+        f[i == grid.nw - 1, 2] = q * grid.hx
+        return f
+
+    clip = m.geometry.clip_length
+    twist = []
+    first_yield_x = None
+    n_first = 0
+    for q in np.linspace(10.0, 100.0, 10):
+        m.step(0.0, 1.0, load(q))
+        twist.append(m.theta()[mid].mean())
+        plastic = m.plastic_strain() > 0
+        if first_yield_x is None and plastic.any():
+            first_yield_x = m.X[plastic.any(axis=1), 0]
+            n_first = int(plastic.sum())
+    assert np.all(np.diff(twist) > 0)
+    # elastic twist at 10 N/m; first yield (≈ 60 N/m at 250 µm) within one particle spacing of a clip edge
+    assert first_yield_x is not None
+    near_clip = np.minimum(np.abs(first_yield_x - clip), np.abs(first_yield_x - (m.geometry.length - clip)))
+    assert near_clip.max() <= m.spacing[0]
+    # the plastic zones grow with the load (more yielded points at 100 N/m than at first yield)
+    assert int((m.plastic_strain() > 0).sum()) > n_first
+    theta_loaded = m.theta()[mid].mean()
+    for q in (60.0, 20.0, 0.0):
+        m.step(0.0, 1.0, load(q))
+    residual = m.theta()[mid].mean()
+    assert 0.0 < residual < theta_loaded
+    assert m.outputs()["plastic_dissipation"] > 0
