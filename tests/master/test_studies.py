@@ -218,6 +218,58 @@ def test_iterated_interpolation_limit_is_far_larger(tmp_path):
     assert all(r["iterations_mean"] <= 5 + 1e-12 for r in iterated)  # IQN-ILS: ≤ m + 2 for m = 3 (§2.2 (d))
 
 
+def _extrapolation_rho(H, ramp_from_last_set):
+    """ρ of Jacobi with first-order extrapolation on the oscillator, both units ramping (``input_hold``).
+
+    The coupling values are u = C z = (F, x₁, v₁), and each unit ramps to the extrapolated end value
+    ũₙ₊₁ = 2uₙ − uₙ₋₁:
+    - ramp_from_last_set=True starts the ramp at the value set last step, ũₙ (master/holds.py). The state is
+      (z, uₙ₋₁, ũₙ), 10-D;
+    - False starts it at uₙ (the FOH extrapolation of cosim_master.md §2.2 b). The state is (z, uₙ₋₁), 7-D.
+    """
+    A1 = np.array([[0.0, 1.0], [-1.0, -D]])
+    B1 = np.array([[0.0], [1.0]])
+    A2 = np.array([[0.0, 1.0], [-(1.0 + CK), -D]])
+    B2 = np.array([[0.0, 0.0], [CK, 0.0]])
+    C = np.vstack([[-CK, 0.0, CK, 0.0], np.eye(4)[:2]])
+    P1, G1, R1 = analytic.discretize(A1, B1, H)
+    P2, G2, R2 = analytic.discretize(A2, B2, H)
+    Phi, G, R = np.zeros((4, 4)), np.zeros((4, 3)), np.zeros((4, 3))
+    Phi[:2, :2], Phi[2:, 2:] = P1, P2
+    G[:2, :1], G[2:, 1:], R[:2, :1], R[2:, 1:] = G1, G2, R1, R2
+    if not ramp_from_last_set:  # z⁺ = Φz + G uₙ + R (uₙ − uₙ₋₁)
+        M = np.zeros((7, 7))
+        M[:4, :4], M[:4, 4:], M[4:, :4] = Phi + (G + R) @ C, -R, C
+        return analytic.spectral_radius(M)
+    M = np.zeros((10, 10))  # z⁺ = Φz + G ũₙ + R (ũₙ₊₁ − ũₙ)
+    M[:4, :4], M[:4, 4:7], M[:4, 7:] = Phi + 2 * R @ C, -R, G - R
+    M[4:7, :4] = C
+    M[7:, :4], M[7:, 4:7] = 2 * C, -np.eye(3)
+    return analytic.spectral_radius(M)
+
+
+def test_master_extrapolation_ramps_from_its_last_prediction(tmp_path):
+    """The master's Jacobi-extrapolate scheme, with both units ramping, follows the map that starts each ramp at
+    the previous prediction ũₙ: ρ̂ agrees with it to 1e-9 (measured ≤ 4e-12). The note's FOH map ramps from uₙ
+    and gives other ρ: at H = 0.045 s it is stable (0.99976), while the master's scheme is unstable (1.00021).
+    That is why the study finds H* = 0.0397 s, not the note's 0.0573 s (docs/coupling-stability.md).
+    State with two delays: the scheme carries z and two past coupling vectors."""
+    study = Study(
+        scenario=OSCILLATOR,
+        axes=(parse_vary("experiment.step=0.03,0.045"),),
+        reference=("experiment.step=0.005",),
+        base=("experiment.stop=1.8", "scheme.kind=jacobi", "scheme.hold=extrapolate"),
+        state=STATE,
+        delays=2,
+    )
+    result = run_study(study, tmp_path, workers=0, progress=False, plots=False)
+    for r in result.rows[1:]:
+        assert abs(r["rho"] - _extrapolation_rho(r["H"], True)) < 1e-9
+    H = 0.045
+    assert _extrapolation_rho(H, False) < 1 < _extrapolation_rho(H, True)
+    assert result.rows[2]["verdict"] == "unstable"
+
+
 # ------------------------------------------------------------------------------------------------ 1-DOF
 
 
