@@ -15,6 +15,7 @@ Parameters are listed in ``PARAMETERS`` (``rebcosim fmu params peec``), each wit
 
 from __future__ import annotations
 
+import dataclasses
 import os
 
 import numpy as np
@@ -28,10 +29,13 @@ from .ports import Parameter
 from .slave import COMMON_PARAMETERS, CouplingSlave
 
 OUT = Fmi2Causality.output
+# defaults are the models' own, so the FMU and the bare model agree unless a parameter is set
+_PC = {f.name: f.default for f in dataclasses.fields(PeecConfig)}
+_LAW, _KC = PowerLaw(), KimCriticalCurrent.preset("4.2K")
 
 PARAMETERS = COMMON_PARAMETERS + (
-    Parameter("ec", "real", 1e-4, "V/m", "power-law electric-field criterion Ec", domain="positive"),
-    Parameter("n", "real", 25.0, "-", "power-law exponent n (E = Ec (|K|/Kc)^n)", domain="positive"),
+    Parameter("ec", "real", _LAW.ec, "V/m", "power-law electric-field criterion Ec", domain="positive"),
+    Parameter("n", "real", _LAW.n, "-", "power-law exponent n (E = Ec (|K|/Kc)^n)", domain="positive"),
     Parameter(
         "kc_model",
         "string",
@@ -41,10 +45,10 @@ PARAMETERS = COMMON_PARAMETERS + (
         "kc_alpha, kc_k, or constant = kc0",
         choices=("4.2K", "77K", "kim", "constant"),
     ),
-    Parameter("kc0", "real", 3.0e5, "A/m", "sheet critical current at zero field (kim, constant)", domain="positive"),
-    Parameter("kc_b0", "real", 3.3, "T", "Kim field B0 (kim)", domain="positive"),
-    Parameter("kc_alpha", "real", 0.65, "-", "Kim exponent (kim)", domain="nonnegative"),
-    Parameter("kc_k", "real", 0.25, "-", "anisotropy factor on the parallel field (kim)", domain="nonnegative"),
+    Parameter("kc0", "real", _KC.kc0, "A/m", "sheet critical current at zero field (kim, constant)", domain="positive"),
+    Parameter("kc_b0", "real", _KC.b0, "T", "Kim field B0 (kim)", domain="positive"),
+    Parameter("kc_alpha", "real", _KC.alpha, "-", "Kim exponent (kim)", domain="nonnegative"),
+    Parameter("kc_k", "real", _KC.k, "-", "anisotropy factor on the parallel field (kim)", domain="nonnegative"),
     Parameter(
         "field_shape",
         "string",
@@ -64,15 +68,48 @@ PARAMETERS = COMMON_PARAMETERS + (
         "s:T",
         "piecewise-linear table 'time:field, time:field, ...' with increasing times (field_shape = table)",
     ),
-    Parameter("dt_max", "real", 2.0, "s", "longest internal substep", domain="positive"),
-    Parameter("dt_min", "real", 1e-6, "s", "shortest internal substep before the step is discarded", domain="positive"),
-    Parameter("current_change", "real", 0.05, "-", "target max change of |K|/Kc per substep", domain="positive"),
+    Parameter("dt_max", "real", _PC["dt_max"], "s", "longest internal substep", domain="positive"),
     Parameter(
-        "flux_step", "real", 0.05, "-", "first substep after a rate change: ΔB⊥ ≤ flux_step·B_d", domain="positive"
+        "dt_min",
+        "real",
+        _PC["dt_min"],
+        "s",
+        "shortest substep before the step is discarded",
+        domain="positive",
     ),
-    Parameter("self_field", "boolean", True, "-", "include the normal self-field in Kc and in the forces"),
-    Parameter("newton_tol", "real", 1e-8, "-", "Newton tolerance relative to the current scale", domain="positive"),
-    Parameter("max_newton", "integer", 50, "-", "Newton iterations per substep before it is cut", domain="positive"),
+    Parameter(
+        "current_change",
+        "real",
+        _PC["current_change"],
+        "-",
+        "target max Δ|K|/Kc per substep",
+        domain="positive",
+    ),
+    Parameter(
+        "flux_step",
+        "real",
+        _PC["flux_step"],
+        "-",
+        "first substep after a rate change: ΔB⊥ ≤ this·B_d",
+        domain="positive",
+    ),
+    Parameter("self_field", "boolean", _PC["self_field"], "-", "include the normal self-field in Kc and in the forces"),
+    Parameter(
+        "newton_tol",
+        "real",
+        _PC["newton_tol"],
+        "-",
+        "Newton tolerance / current scale",
+        domain="positive",
+    ),
+    Parameter(
+        "max_newton",
+        "integer",
+        _PC["max_newton"],
+        "-",
+        "Newton iterations before a substep is cut",
+        domain="positive",
+    ),
     Parameter(
         "kmag_mode",
         "string",

@@ -20,11 +20,14 @@ import numpy as np
 from pythonfmu import Fmi2Causality
 from pythonfmu.enums import Fmi2Status
 
+from ..models.common import TapeGeometry
 from .ports import Parameter, VectorSlave
 
+_GEOMETRY = TapeGeometry()
+
 COMMON_PARAMETERS = (
-    Parameter("length", "real", 45e-3, "m", "tape length along x (coupling grid)", domain="positive"),
-    Parameter("width", "real", 4e-3, "m", "tape width along y (coupling grid)", domain="positive"),
+    Parameter("length", "real", _GEOMETRY.length, "m", "tape length along x (coupling grid)", domain="positive"),
+    Parameter("width", "real", _GEOMETRY.width, "m", "tape width along y (coupling grid)", domain="positive"),
     Parameter(
         "input_hold",
         "string",

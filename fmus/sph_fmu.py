@@ -26,35 +26,49 @@ from .slave import COMMON_PARAMETERS, CouplingSlave
 
 OUT = Fmi2Causality.output
 EXACT = dict(initial=Fmi2Initial.exact, start=0.0)
+# defaults are the models' own, so the FMU and the bare model agree unless a parameter is set
+_G, _M, _C = TapeGeometry(), TapeMaterial(), ShellConfig()
 
 PARAMETERS = COMMON_PARAMETERS + (
-    Parameter("thickness", "real", 50e-6, "m", "tape thickness", domain="positive"),
-    Parameter("clip_length", "real", 10e-3, "m", "clipped (fixed) length at each end", domain="nonnegative"),
-    Parameter("density", "real", 8890.0, "kg/m3", "density of the composite", domain="positive"),
-    Parameter("youngs_modulus", "real", 182e9, "Pa", "Young's modulus E", domain="positive"),
-    Parameter("shear_modulus", "real", 69e9, "Pa", "shear modulus G (ν = E/2G − 1)", domain="positive"),
-    Parameter("yield_stress", "real", 800e6, "Pa", "von Mises yield stress σ_y", domain="positive"),
-    Parameter("dx", "real", 250e-6, "m", "particle spacing (250 µm CI, 100 µm production)", domain="positive"),
-    Parameter("n_thickness_points", "integer", 5, "-", "through-thickness integration points (≥ 5)", domain="positive"),
-    Parameter("solver", "string", "static", "-", "equilibrium solver", choices=("static", "relax")),
-    Parameter("plasticity", "boolean", True, "-", "J2 elastic–perfectly-plastic (false: linear elastic)"),
-    Parameter("h_factor", "real", 1.3, "-", "smoothing length h = h_factor·dx", domain="positive"),
-    Parameter("kernel", "string", "wendland_c2", "-", "SPH kernel", choices=("wendland_c2", "quintic")),
-    Parameter("alpha_membrane", "real", 0.1, "-", "membrane hourglass coefficient", domain="nonnegative"),
-    Parameter("alpha_bending", "real", 0.1, "-", "bending hourglass coefficient", domain="nonnegative"),
-    Parameter("rtol", "real", 1e-8, "-", "relative residual tolerance of the equilibrium", domain="positive"),
-    Parameter("max_iter", "integer", 40, "-", "Newton iterations per load increment", domain="positive"),
+    Parameter("thickness", "real", _G.thickness, "m", "tape thickness", domain="positive"),
+    Parameter("clip_length", "real", _G.clip_length, "m", "clipped (fixed) length at each end", domain="nonnegative"),
+    Parameter("density", "real", _M.density, "kg/m3", "density of the composite", domain="positive"),
+    Parameter("youngs_modulus", "real", _M.youngs_modulus, "Pa", "Young's modulus E", domain="positive"),
+    Parameter("shear_modulus", "real", _M.shear_modulus, "Pa", "shear modulus G (ν = E/2G − 1)", domain="positive"),
+    Parameter("yield_stress", "real", _M.yield_stress, "Pa", "von Mises yield stress σ_y", domain="positive"),
+    Parameter("dx", "real", _C.dx, "m", "particle spacing (250 µm CI, 100 µm production)", domain="positive"),
+    Parameter(
+        "n_thickness_points",
+        "integer",
+        _C.n_thickness_points,
+        "-",
+        "through-thickness points (≥ 5)",
+        domain="positive",
+    ),
+    Parameter("solver", "string", _C.solver, "-", "equilibrium solver", choices=("static", "relax")),
+    Parameter("plasticity", "boolean", _C.plasticity, "-", "J2 elastic–perfectly-plastic (false: linear elastic)"),
+    Parameter("h_factor", "real", _C.h_factor, "-", "smoothing length h = h_factor·dx", domain="positive"),
+    Parameter("kernel", "string", _C.kernel, "-", "SPH kernel", choices=("wendland_c2", "quintic")),
+    Parameter("alpha_membrane", "real", _C.alpha_membrane, "-", "membrane hourglass coefficient", domain="nonnegative"),
+    Parameter("alpha_bending", "real", _C.alpha_bending, "-", "bending hourglass coefficient", domain="nonnegative"),
+    Parameter("rtol", "real", _C.rtol, "-", "relative residual tolerance of the equilibrium", domain="positive"),
+    Parameter("max_iter", "integer", _C.max_iter, "-", "Newton iterations per load increment", domain="positive"),
     Parameter(
         "max_load_cuts",
         "integer",
-        4,
+        _C.max_load_cuts,
         "-",
         "halvings of a load increment before the step is discarded",
         domain="nonnegative",
     ),
-    Parameter("relax_rtol", "real", 1e-6, "-", "residual tolerance of the relax solver", domain="positive"),
+    Parameter("relax_rtol", "real", _C.relax_rtol, "-", "residual tolerance of the relax solver", domain="positive"),
     Parameter(
-        "relax_max_steps", "integer", 200_000, "-", "pseudo-time steps of relax per increment", domain="positive"
+        "relax_max_steps",
+        "integer",
+        _C.relax_max_steps,
+        "-",
+        "relax pseudo-steps per increment",
+        domain="positive",
     ),
     Parameter(
         "kmag_reference",

@@ -206,3 +206,35 @@ def test_invalid_parameter_fails_initialisation_and_names_it(peec_fmu_10x45, pee
         assert good.step(H) == 0
     finally:
         good.close()
+
+
+def test_interpolated_input_hold_matches_the_model(peec_fmu_10x45, peec_parameters):
+    """input_hold = interpolate: θ set before doStep(t, H) is θ(t + H), reached linearly (DESIGN.md §3)."""
+    unit = _peec(peec_fmu_10x45, dict(peec_parameters, input_hold="interpolate"))
+    model = _plain_model()
+    try:
+        theta = np.full(N, 0.05)
+        unit.set("theta", theta)
+        assert unit.step(H) == 0
+        model.step(0.0, H, theta, hold="interpolate")
+        expected = model.cell_forces(theta)[:, 2]
+        assert np.abs(unit.get("Fz") - expected).max() <= 1e-12 * np.abs(expected).max()
+        zoh = _plain_model()
+        zoh.step(0.0, H, theta, hold="zoh")
+        assert np.abs(zoh.cell_forces(theta)[:, 2] - expected).max() > 1e-6 * np.abs(expected).max()  # it matters
+    finally:
+        unit.close()
+
+
+def test_snapshots_follow_the_interval(peec_fmu_10x45, peec_parameters, tmp_path):
+    unit = _peec(peec_fmu_10x45, dict(peec_parameters, snapshot_dir=str(tmp_path), snapshot_interval=2.0))
+    try:
+        for _ in range(4):
+            assert unit.step(H) == 0
+    finally:
+        unit.close()
+    files = sorted(tmp_path.glob("peec_*.npz"))
+    times = [float(np.load(f)["t"]) for f in files]
+    assert times == [0.0, 2.0, 4.0]  # at initialisation, then every 2 s of simulated time
+    last = np.load(files[-1])
+    assert last["loop_currents"].shape == (N,) and last["forces"].shape == (N, 3)
