@@ -69,32 +69,39 @@ def magnetisation(system: LoopSystem, current, theta) -> np.ndarray:
     return (np.asarray(current) * system.areas) @ n
 
 
-def kmag(system: LoopSystem, current, theta, b, angle, mode: str = "cell") -> np.ndarray:
-    """Magnetic torsional stiffness −∂τ_k/∂θ_k [N·m/rad], flux-conserving (inductive) response.
+def kmag(system: LoopSystem, current, theta, b, angle, b_self_bar=None, mode: str = "cell") -> np.ndarray:
+    """Magnetic torsional stiffness −∂τ_k/∂θ_k [N·m/rad], with the flux-conserving (inductive) current response.
 
     A rotation δθ_j changes the flux of loop j by −S_j B cos(α − θ_j) δθ_j; the currents answer inductively,
-    δI = −L⁻¹ δΦ (the unloading, Meissner-like response, em_peec.md §3 — the stiffest one). τ_k = Σ_b A_kb I_b at
-    fixed field, so ∂τ_k/∂θ_j = (A C L⁻¹)_kj S_j B cos(α − θ_j) plus the frozen-current term
-    y_k Σ_b A'_kb I_b l_b B sin(α − θ_k) (B∥ of the x-bars turning with the cell).
+    δI = −L⁻¹ δΦ (the unloading, Meissner-like response, em_peec.md §3 — the stiffest one). With the cell torques
+    τ_k = Σ_b A_kb I_b at frozen field (A: spread weight × (r_k × force per ampere)_x),
 
-    current : (N,) loop currents [A]; theta : (N,) [rad]; b : field magnitude [T]; angle : α [rad]
+        ∂τ_k/∂θ_j = (A C L⁻¹)_kj S_j B cos(α − θ_j)  +  δ_kj [−y_k ŵ_k·F_k]  +  (self-field rotation of the bars),
+
+    the second term being the lever arm r_k turning with θ_k, the third the normal self-field of the x-bars turning
+    with their θ_b. The self-field's own dependence on I is frozen.
+
+    current : (N,) loop currents [A]; theta : (N,) [rad]; b : applied field magnitude [T]; angle : α [rad]
+    b_self_bar : (nb,) normal self-field at the bars [T], or None (no self-field)
     mode : "cell" — the diagonal −∂τ_k/∂θ_k (DESIGN.md §3); "section" — −Σ_j ∂τ_k/∂θ_j over the cells j of k's
-        cross-section (the stiffness against rotating the whole cross-section, ~230 N·m/(rad·m) at 5 T)
+        cross-section (the stiffness against turning a whole cross-section; ~230 N·m/(rad·m) at 5 T)
     """
     if mode not in ("cell", "section"):
         raise ValueError(f"kmag mode must be 'cell' or 'section', got {mode!r}")
     theta = np.asarray(theta, float)
-    bars = system.bars
+    current = np.asarray(current, float)
+    bars, grid = system.bars, system.grid
+    n_cells = grid.n_cells
+    b_self = np.zeros(bars.n_bars) if b_self_bar is None else np.asarray(b_self_bar, float)
     theta_bar = system.bar_average @ theta
-    zeros = np.zeros(bars.n_bars)
-    # torque per unit bar current from the parallel field only (B⊥ forces are in-plane, no torque about x)
-    per_amp = bar_force_per_current(system, theta_bar, b * np.cos(angle - theta_bar), zeros)
-    spread = spread_matrix(system)
+    per_amp = bar_force_per_current(
+        system, theta_bar, b * np.cos(angle - theta_bar), b * np.sin(angle - theta_bar) + b_self
+    )
+    spread = spread_matrix(system).tocoo()
+    rows, cols, weights = spread.row, spread.col, spread.data
     pos = cell_positions(system, theta)
-    rows, cols = spread.nonzero()
-    vals = np.asarray(spread[rows, cols]).ravel()
     lever = pos[rows, 1] * per_amp[cols, 2] - pos[rows, 2] * per_amp[cols, 1]
-    amat = sparse.csr_matrix((vals * lever, (rows, cols)), shape=spread.shape)
+    amat = sparse.csr_matrix((weights * lever, (rows, cols)), shape=(n_cells, bars.n_bars))
     ac = (amat @ system.incidence).tocsr()
     dflux_dtheta = system.areas * b * np.cos(angle - theta)  # −∂Φ_j/∂θ_j [Wb/rad]
     linv = system.inverse_inductance
@@ -102,11 +109,19 @@ def kmag(system: LoopSystem, current, theta, b, angle, mode: str = "cell") -> np
         inductive = np.asarray(ac.multiply(linv).sum(axis=1)).ravel() * dflux_dtheta
     else:
         full = np.asarray(ac @ linv) * dflux_dtheta[None, :]
-        n_cells, nl, nw = system.grid.n_cells, system.grid.nl, system.grid.nw
-        per_section = full.reshape(n_cells, nl, nw).sum(axis=2)  # (N, nl): Σ over the cells of each section
-        inductive = per_section[np.arange(n_cells), np.arange(n_cells) // nw]
-    ib = system.incidence @ np.asarray(current, float)
-    is_x = bars.direction == 0
-    dfn = np.where(is_x, ib * bars.length * b * np.sin(angle - theta_bar), 0.0)  # ∂F_n/∂θ at fixed I [N/rad]
-    explicit = np.asarray(spread @ dfn).ravel() * system.grid.centroids()[:, 1]
-    return -(inductive + explicit)
+        per_section = full.reshape(n_cells, grid.nl, grid.nw).sum(axis=2)  # (N, nl): Σ over each section's cells
+        inductive = per_section[np.arange(n_cells), np.arange(n_cells) // grid.nw]
+    ib = system.incidence @ current
+    cell_f = np.asarray(spread.tocsr() @ (per_amp * ib[:, None]))
+    w_k, _ = frame(theta)
+    y = grid.centroids()[:, 1]
+    lever_turn = -y * np.einsum("ij,ij->i", w_k, cell_f)
+    # x-bars: ∂F_b/∂θ_b = −I_b l_b B_self,b n̂_b; (r_k × n̂_b)_x = y_k cos(θ_k − θ_b); ∂θ_b/∂θ_k = 1/(loops of b)
+    dfn = np.where(bars.direction == 0, -ib * bars.length * b_self, 0.0)
+    torque_of_dfn = weights * dfn[cols] * y[rows] * np.cos(theta[rows] - theta_bar[cols])
+    if mode == "cell":
+        share = np.asarray(system.bar_average[cols, rows]).ravel()  # ∂θ_b/∂θ_k for the receiving cell k
+    else:
+        share = np.ones_like(weights)  # x-bars turn with their own cross-section as a whole
+    self_turn = np.bincount(rows, weights=torque_of_dfn * share, minlength=n_cells)
+    return -(inductive + lever_turn + self_turn)

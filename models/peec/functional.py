@@ -134,6 +134,21 @@ class NewtonResult:
     time_assembly: float
     time_factor: float
     time_residual: float
+    factorisations: int = 0
+    cg_iterations: int = 0
+
+
+class FactorCache:
+    """A Cholesky factor of a recent Hessian, reused as the preconditioner of CG on later Hessians.
+
+    max_cg : int — CG iterations allowed before the Hessian is refactorised (0: always factorise)
+    """
+
+    def __init__(self, max_cg: int = 8):
+        self.factor = None
+        self.max_cg = int(max_cg)
+        self.factorisations = 0
+        self.cg_iterations = 0
 
 
 class StepFunctional:
@@ -149,10 +164,26 @@ class StepFunctional:
     dflux : (N,) float — ΔΦ over the step [Wb]
     work : (N, N) array or None — Fortran-ordered scratch for the Hessian (reused between steps)
     precision : "double" or "single" — dtype of the Hessian's Cholesky factor (single: refined to double accuracy)
+    cache : FactorCache or None — a factor to try first as CG preconditioner (shared between substeps); it lives in
+        ``work``, so a cache and its work array go together
     """
 
     def __init__(
-        self, inductance, loops, signs, width, length, kc, ec, n, dt, previous, dflux, work=None, precision="double"
+        self,
+        inductance,
+        loops,
+        signs,
+        width,
+        length,
+        kc,
+        ec,
+        n,
+        dt,
+        previous,
+        dflux,
+        work=None,
+        precision="double",
+        cache=None,
     ):
         self.inductance = inductance
         self.loops, self.signs = loops, signs
@@ -166,6 +197,7 @@ class StepFunctional:
             work = np.empty(inductance.shape, dtype=dtype, order="F")
         self.work = work
         self.refinements = 2
+        self.cache = cache if cache is not None else FactorCache(max_cg=0)
         nb = loops.shape[0]
         self._ib, self._volt, self._cond = np.empty(nb), np.empty(nb), np.empty(nb)
 
@@ -207,29 +239,43 @@ class StepFunctional:
         e = current - self.previous
         le = self.inductance @ e
         timing[2] += time.perf_counter() - t0
+        previous_size = 0.0
+        counts0 = (self.cache.factorisations, self.cache.cg_iterations)
         for iteration in range(1, max_iter + 1):
             t0 = time.perf_counter()
             value, grad, status = self._value_and_gradient(current, e, le)
             timing[2] += time.perf_counter() - t0
             if status != OK:
-                return NewtonResult(current, iteration, False, "non-finite power-law potential", *timing)
+                return self._result(current, iteration, False, "non-finite power-law potential", timing, counts0)
             step = self._newton_direction(grad, timing)
             if step is None:
-                return NewtonResult(current, iteration, False, "Hessian not positive definite", *timing)
+                return self._result(current, iteration, False, "Hessian not positive definite", timing, counts0)
             t0 = time.perf_counter()
             lstep = self.inductance @ step
             s = self._line_search(current, step, grad @ step, value, e @ le, step @ le, step @ lstep)
             timing[2] += time.perf_counter() - t0
             if s == 0.0:
-                return NewtonResult(current, iteration, False, "line search failed", *timing)
+                return self._result(current, iteration, False, "line search failed", timing, counts0)
             current = current + s * step
             e += s * step
             le += s * lstep
             if not np.all(np.isfinite(current)):
-                return NewtonResult(current, iteration, False, "non-finite iterate", *timing)
-            if s * np.max(np.abs(step)) <= tol:
-                return NewtonResult(current, iteration, True, "converged", *timing)
-        return NewtonResult(current, max_iter, False, f"no convergence in {max_iter} Newton iterations", *timing)
+                return self._result(current, iteration, False, "non-finite iterate", timing, counts0)
+            size = s * np.max(np.abs(step))
+            # converged if this step is below tol, or if the observed contraction ρ = |δ_k|/|δ_{k−1}| predicts the
+            # remaining error ρ/(1−ρ)·|δ_k| below tol (the SUNDIALS-style Newton test; saves the confirming step)
+            rho = size / previous_size if previous_size > 0 else 1.0
+            if size <= tol or (rho < 0.5 and s == 1.0 and rho / (1.0 - rho) * size <= tol):
+                return self._result(current, iteration, True, "converged", timing, counts0)
+            previous_size = size
+        return self._result(
+            current, max_iter, False, f"no convergence in {max_iter} Newton iterations", timing, counts0
+        )
+
+    def _result(self, current, iterations, converged, message, timing, counts0) -> NewtonResult:
+        factorisations = self.cache.factorisations - counts0[0]
+        cg_iterations = self.cache.cg_iterations - counts0[1]
+        return NewtonResult(current, iterations, converged, message, *timing, factorisations, cg_iterations)
 
     def _value_and_gradient(self, current, e, le):
         """Π and ∇Π at ``current`` given e = I − I^k and L e; leaves G of the bars in ``self._cond``."""
@@ -243,12 +289,21 @@ class StepFunctional:
         return value, grad, status
 
     def _newton_direction(self, grad, timing):
-        """Solve (L + Δt CᵀGC) δ = −∇Π by dense Cholesky (LAPACK); None if not positive definite.
+        """Solve (L + Δt CᵀGC) δ = −∇Π; None if the Hessian is not positive definite.
 
-        With ``precision="single"`` the Hessian is factorised in float32 (half the time of float64) and the
-        direction is brought to double accuracy by two steps of iterative refinement against the float64 Hessian
-        (each a matvec with L and the sparse bar term).
+        First, if the cache holds a factor of an earlier Hessian, preconditioned CG with it (at most
+        ``cache.max_cg`` iterations to a relative residual of 1e-10); otherwise, or if CG is slow, a fresh dense
+        Cholesky (LAPACK). With ``precision="single"`` the factor is float32 (half the time of float64) and the
+        direction is brought to double accuracy by refinement (two steps, or the CG iterations).
         """
+        rhs = -grad
+        cache = self.cache
+        if cache.factor is not None and cache.max_cg > 0:
+            t0 = time.perf_counter()
+            step = self._pcg(rhs, cache.factor, tol=1e-10, max_iter=cache.max_cg)
+            timing[1] += time.perf_counter() - t0
+            if step is not None:
+                return step
         t0 = time.perf_counter()
         work = self.work
         np.copyto(work, self.inductance, casting="same_kind")
@@ -258,8 +313,10 @@ class StepFunctional:
         try:
             factor = cho_factor(work, lower=True, overwrite_a=True, check_finite=False)
         except LinAlgError:
+            cache.factor = None
             return None
-        rhs = -grad
+        cache.factor = factor
+        cache.factorisations += 1
         step = cho_solve(factor, rhs.astype(work.dtype), check_finite=False).astype(float)
         if work.dtype != np.float64:
             for _ in range(self.refinements):
@@ -267,6 +324,38 @@ class StepFunctional:
                 step += cho_solve(factor, residual.astype(work.dtype), check_finite=False)
         timing[1] += time.perf_counter() - t1
         return step
+
+    def _pcg(self, rhs, factor, tol: float, max_iter: int):
+        """Preconditioned CG on the Hessian with a (possibly stale) Cholesky factor; None if not converged."""
+        dtype = factor[0].dtype
+        precond = lambda r: cho_solve(factor, r.astype(dtype), check_finite=False).astype(float)
+        x = precond(rhs)
+        r = rhs - self.hessian_product(x)
+        norm0 = np.linalg.norm(rhs)
+        if np.linalg.norm(r) <= tol * norm0:
+            self.cache.cg_iterations += 1
+            return x
+        z = precond(r)
+        p = z.copy()
+        rz = r @ z
+        for k in range(1, max_iter + 1):
+            hp = self.hessian_product(p)
+            php = p @ hp
+            if not php > 0:
+                return None
+            a = rz / php
+            x += a * p
+            r -= a * hp
+            self.cache.cg_iterations += 1
+            if np.linalg.norm(r) <= tol * norm0:
+                return x
+            if k == max_iter:
+                break
+            z = precond(r)
+            rz_new = r @ z
+            p = z + (rz_new / rz) * p
+            rz = rz_new
+        return None
 
     def hessian_product(self, vector) -> np.ndarray:
         """(L + Δt Cᵀ diag(G) C) v with G of the last gradient evaluation [Wb]."""

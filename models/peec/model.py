@@ -38,7 +38,7 @@ from ..common.materials import MU0, PowerLaw
 from . import forces as _forces
 from .critical_current import ConstantCriticalCurrent, KimCriticalCurrent, evaluate
 from .field import FieldHistory
-from .functional import PRECISIONS, StepFunctional, _bar_currents, power_law
+from .functional import PRECISIONS, FactorCache, StepFunctional, _bar_currents, power_law
 from .loops import LoopSystem, loop_system
 
 HOLDS = ("zoh", "interpolate")
@@ -87,6 +87,9 @@ class PeecConfig:
     predictor : bool — start Newton from I + h·dI/dt of the last substep (else from I)
     factor_precision : "double" or "single" — dtype of the Newton Hessian's Cholesky factor; "single" halves the
         factorisation time and two refinement steps restore double-precision Newton directions
+    max_cg : int — Newton directions are first sought by CG preconditioned with the last Cholesky factor of the
+        same ``step`` call, for at most this many iterations, before refactorising (0: a factorisation per Newton
+        iteration); the cache starts empty in every ``step`` call, so results depend only on state and inputs
     blas_threads : int or None — BLAS threads during a step (threadpoolctl); 1 by default because a multi-threaded
         BLAS on a loaded machine (or beside another co-simulation unit) spins and runs ~20× slower; None: leave as is
     """
@@ -99,12 +102,13 @@ class PeecConfig:
     current_change: float = 0.1
     flux_step: float = 0.05
     self_field: bool = True
-    newton_tol: float = 1e-8
+    newton_tol: float = 1e-6
     max_newton: int = 50
     t0: float = 0.0
     cache_dir: str | None = None
     predictor: bool = True
     factor_precision: str = "single"
+    max_cg: int = 0
     blas_threads: int | None = 1
 
     def __post_init__(self):
@@ -122,6 +126,8 @@ class PeecConfig:
             raise ModelInputError(f"PeecConfig.dt_min = {self.dt_min!r} s exceeds dt_max = {self.dt_max!r} s")
         if self.current_change >= 1:
             raise ModelInputError(f"PeecConfig.current_change must be in (0, 1), got {self.current_change!r}")
+        if int(self.max_cg) != self.max_cg or self.max_cg < 0:
+            raise ModelInputError(f"PeecConfig.max_cg must be a non-negative integer, got {self.max_cg!r}")
         if int(self.max_newton) != self.max_newton or self.max_newton < 1:
             raise ModelInputError(f"PeecConfig.max_newton must be a positive integer, got {self.max_newton!r}")
         if self.blas_threads is not None and (int(self.blas_threads) != self.blas_threads or self.blas_threads < 1):
@@ -149,6 +155,8 @@ class StepReport:
     time_factor: float = 0.0
     time_residual: float = 0.0
     time_total: float = 0.0
+    factorisations: int = 0
+    cg_iterations: int = 0
     substep_sizes: list = field(default_factory=list)
 
 
@@ -173,6 +181,7 @@ class PeecModel:
         self._loops, self._signs = bars.loops, bars.signs
         self._width, self._length = bars.width, bars.length
         self._work = np.empty(self.system.inductance.shape, dtype=PRECISIONS[config.factor_precision], order="F")
+        self._factor_cache = FactorCache(max_cg=config.max_cg)
         n = grid.n_cells
         theta = np.zeros(n)
         self._state = {
@@ -277,11 +286,14 @@ class PeecModel:
         theta_end = self._check_theta(theta)
         st = {key: np.array(value, copy=True) for key, value in self._state.items()}
         theta_start = st["theta"]
+        self._factor_cache = FactorCache(max_cg=cfg.max_cg)
         t_cur, t_end = float(self.t), float(self.t) + float(dt)
         report = StepReport()
         fieldh = cfg.field
         h_ctrl = float(st["h"])
         eta = cfg.current_change
+        # a zoh θ jump enters the first substep whatever its length: shortening it cannot shrink the change
+        jump = hold == "zoh" and not np.array_equal(theta_end, theta_start)
         while t_end - t_cur > tol_t:
             at_break = abs(fieldh.rate(t_cur, "left") - fieldh.rate(t_cur, "right")) > 0 and np.any(
                 np.abs(fieldh.breakpoints - t_cur) <= tol_t
@@ -312,12 +324,12 @@ class PeecModel:
                 report.rejected += 1
                 continue
             new_current, kc_bar, change = outcome
-            if change > 3.0 * eta and h > cfg.dt_min * (1 + 1e-12):
+            if change > 3.0 * eta and h > cfg.dt_min * (1 + 1e-12) and not jump:
                 h_ctrl = max(h * max(0.1, 0.9 * eta / change), cfg.dt_min)
                 report.rejected += 1
                 continue
             self._accept(st, t_new, h, theta_new, new_current, kc_bar)
-            t_cur = t_new
+            t_cur, jump = t_new, False
             report.substeps += 1
             report.substep_sizes.append(h)
             report.last_substep = h
@@ -328,6 +340,8 @@ class PeecModel:
         st["h"] = np.array(h_ctrl)
         self._state = st
         report.max_k_over_kc = self.max_k_over_kc()
+        report.factorisations = self._factor_cache.factorisations
+        report.cg_iterations = self._factor_cache.cg_iterations
         report.time_total = time.perf_counter() - wall
         return report
 
@@ -352,6 +366,7 @@ class PeecModel:
             dflux,
             work=self._work,
             precision=cfg.factor_precision,
+            cache=self._factor_cache,
         )
         start = current + h * st["rate"] if cfg.predictor else current
         scale = max(float(np.max(np.abs(current))), float(np.mean(kc_bar)) * min(self.grid.hx, self.grid.hy))
@@ -386,6 +401,10 @@ class PeecModel:
         st["t"] = np.array(t_new)
 
     # ------------------------------------------------------------------ outputs
+    def snapshot(self) -> dict:
+        """{"t", "loop_currents", "kc_bar"}: what :mod:`.plot` needs to draw the present current distribution."""
+        return {"t": self.t, "loop_currents": self.current, "kc_bar": self._state["kc_bar"].copy()}
+
     def bar_currents(self) -> np.ndarray:
         """(nb,) bar currents C I [A]."""
         return self.system.incidence @ self._state["current"]
@@ -414,16 +433,12 @@ class PeecModel:
 
     @_limited
     def kmag(self, theta=None, mode: str = "cell") -> np.ndarray:
-        """(N,) magnetic torsional stiffness −∂τ_k/∂θ_k [N·m/rad] (see :func:`.forces.kmag`)."""
+        """(N,) magnetic torsional stiffness −∂τ_k/∂θ_k [N·m/rad] (see :func:`.forces.kmag`); ``mode="section"``
+        gives the stiffness against turning each cell's whole cross-section."""
         theta = self._check_theta(theta)
-        return _forces.kmag(
-            self.system,
-            self._state["current"],
-            theta,
-            float(self.config.field.b(self.t)),
-            self.config.field.angle,
-            mode=mode,
-        )
+        b_self = self._self_field_bar(self._state["current"]) if self.config.self_field else None
+        b = float(self.config.field.b(self.t))
+        return _forces.kmag(self.system, self._state["current"], theta, b, self.config.field.angle, b_self, mode)
 
     def magnetisation(self, theta=None) -> np.ndarray:
         """(3,) magnetic moment Σ I_k S_k n̂_k [A·m²]."""
