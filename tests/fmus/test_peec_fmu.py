@@ -26,11 +26,11 @@ def _peec(path, params, name="peec"):
     return unit
 
 
-def _plain_model():
+def _plain_model(**config):
     """The model the FMU wraps, configured like conftest.PEEC_TEST_PARAMETERS (ramp 0.5 T at 0.05 T/s, 18°)."""
     grid = CouplingGrid(nw=10, nl=45, length=45e-3, width=4e-3)
     field = FieldHistory.ramp(0.5, 10.0, angle=np.deg2rad(18.0))
-    return PeecModel(grid, PeecConfig(field=field))
+    return PeecModel(grid, PeecConfig(field=field, **config))
 
 
 def test_validation_tools_pass(peec_fmu_10x45, fmutool_check):
@@ -210,8 +210,9 @@ def test_invalid_parameter_fails_initialisation_and_names_it(peec_fmu_10x45, pee
 
 def test_interpolated_input_hold_matches_the_model(peec_fmu_10x45, peec_parameters):
     """input_hold = interpolate: θ set before doStep(t, H) is θ(t + H), reached linearly (DESIGN.md §3)."""
-    unit = _peec(peec_fmu_10x45, dict(peec_parameters, input_hold="interpolate"))
-    model = _plain_model()
+    # substeps of at most 0.25 s, so the θ ramp inside the step is resolved (one substep would see only θ(t + H))
+    unit = _peec(peec_fmu_10x45, dict(peec_parameters, input_hold="interpolate", dt_max=0.25))
+    model = _plain_model(dt_max=0.25)
     try:
         theta = np.full(N, 0.05)
         unit.set("theta", theta)
@@ -219,7 +220,7 @@ def test_interpolated_input_hold_matches_the_model(peec_fmu_10x45, peec_paramete
         model.step(0.0, H, theta, hold="interpolate")
         expected = model.cell_forces(theta)[:, 2]
         assert np.abs(unit.get("Fz") - expected).max() <= 1e-12 * np.abs(expected).max()
-        zoh = _plain_model()
+        zoh = _plain_model(dt_max=0.25)
         zoh.step(0.0, H, theta, hold="zoh")
         assert np.abs(zoh.cell_forces(theta)[:, 2] - expected).max() > 1e-6 * np.abs(expected).max()  # it matters
     finally:

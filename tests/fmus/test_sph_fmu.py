@@ -65,9 +65,10 @@ def test_fmu_reproduces_the_model_and_rolls_back_bit_identically(sph_fmu_10x45):
         _set_forces(unit, 2 * forces)
         assert unit.step(H) == 0
         first = unit.outputs()
-        unit.set_state(state)
+        unit.set_state(state)  # restores the inputs of that instant too: set the new load again, as a master does
         unit.free_state(state)
         unit.t = H
+        _set_forces(unit, 2 * forces)
         assert unit.step(H) == 0
         second = unit.outputs()
         for name, values in first.items():
