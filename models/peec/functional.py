@@ -31,7 +31,9 @@ from dataclasses import dataclass
 
 import numpy as np
 from numba import njit
+from scipy import sparse
 from scipy.linalg import LinAlgError, cho_factor, cho_solve
+from scipy.sparse.linalg import splu
 
 OK, NOT_FINITE = 0, 1
 PRECISIONS = {"double": np.float64, "single": np.float32}  # dtype of the Cholesky factor of the Hessian
@@ -151,6 +153,46 @@ class FactorCache:
         self.cg_iterations = 0
 
 
+class NearFieldPreconditioner:
+    """Sparse near-field Hessian P = L_near + Δt Cᵀ diag(G) C, factorised by sparse LU, as CG preconditioner.
+
+    L_near keeps the entries of L between cells at most ``radius`` cells apart along both grid directions
+    (em_peec.md §3: r = 2 gives ~8–13 CG iterations at N = 1800). The bar term couples neighbouring cells only,
+    so it lies inside the near-field pattern for radius ≥ 1.
+
+    inductance : (N, N) L [H]; nw, nl : grid shape; incidence : (nb, N) sparse C; radius : int ≥ 1
+    max_iter : CG iterations before falling back to dense Cholesky
+    """
+
+    def __init__(self, inductance, nw: int, nl: int, incidence, radius: int = 2, max_iter: int = 200):
+        if int(radius) != radius or radius < 1:
+            raise ValueError(f"near-field radius must be an integer ≥ 1, got {radius!r}")
+        n = nw * nl
+        k = np.arange(n)
+        i, j = k % nw, k // nw
+        rows, cols = [], []
+        for di in range(-radius, radius + 1):
+            for dj in range(-radius, radius + 1):
+                ii, jj = i + di, j + dj
+                ok = (ii >= 0) & (ii < nw) & (jj >= 0) & (jj < nl)
+                rows.append(k[ok])
+                cols.append((jj * nw + ii)[ok])
+        rows, cols = np.concatenate(rows), np.concatenate(cols)
+        self.near = sparse.csr_matrix((inductance[rows, cols], (rows, cols)), shape=(n, n))
+        self.incidence = sparse.csr_matrix(incidence)
+        self.max_iter = int(max_iter)
+
+    def preconditioner(self, cond, dt):
+        """M⁻¹ as a function for the bar conductances ``cond`` [V/A] and step dt [s]; None if P is singular."""
+        c = self.incidence
+        p = (self.near + dt * (c.T @ sparse.diags(cond) @ c)).tocsc()
+        try:
+            lu = splu(p)
+        except RuntimeError:
+            return None
+        return lu.solve
+
+
 class StepFunctional:
     """Π of one implicit step (module docstring), with value, gradient, Hessian and a Newton minimiser.
 
@@ -166,6 +208,8 @@ class StepFunctional:
     precision : "double" or "single" — dtype of the Hessian's Cholesky factor (single: refined to double accuracy)
     cache : FactorCache or None — a factor to try first as CG preconditioner (shared between substeps); it lives in
         ``work``, so a cache and its work array go together
+    near_field : NearFieldPreconditioner or None — if given, Newton directions come from CG preconditioned with the
+        sparse near-field Hessian (em_peec.md §3, for grids beyond ~2000 cells); dense Cholesky is the fallback
     """
 
     def __init__(
@@ -184,6 +228,7 @@ class StepFunctional:
         work=None,
         precision="double",
         cache=None,
+        near_field=None,
     ):
         self.inductance = inductance
         self.loops, self.signs = loops, signs
@@ -198,6 +243,7 @@ class StepFunctional:
         self.work = work
         self.refinements = 2
         self.cache = cache if cache is not None else FactorCache(max_cg=0)
+        self.near_field = near_field
         nb = loops.shape[0]
         self._ib, self._volt, self._cond = np.empty(nb), np.empty(nb), np.empty(nb)
 
@@ -298,9 +344,21 @@ class StepFunctional:
         """
         rhs = -grad
         cache = self.cache
+        if self.near_field is not None:
+            t0 = time.perf_counter()
+            precond = self.near_field.preconditioner(self._cond, self.dt)
+            t1 = time.perf_counter()
+            timing[0] += t1 - t0
+            step = None if precond is None else self._pcg(rhs, precond, tol=1e-10, max_iter=self.near_field.max_iter)
+            timing[1] += time.perf_counter() - t1
+            if step is not None:
+                return step
         if cache.factor is not None and cache.max_cg > 0:
             t0 = time.perf_counter()
-            step = self._pcg(rhs, cache.factor, tol=1e-10, max_iter=cache.max_cg)
+            factor = cache.factor
+            dtype = factor[0].dtype
+            precond = lambda r: cho_solve(factor, r.astype(dtype), check_finite=False).astype(float)
+            step = self._pcg(rhs, precond, tol=1e-10, max_iter=cache.max_cg)
             timing[1] += time.perf_counter() - t0
             if step is not None:
                 return step
@@ -325,10 +383,8 @@ class StepFunctional:
         timing[1] += time.perf_counter() - t1
         return step
 
-    def _pcg(self, rhs, factor, tol: float, max_iter: int):
-        """Preconditioned CG on the Hessian with a (possibly stale) Cholesky factor; None if not converged."""
-        dtype = factor[0].dtype
-        precond = lambda r: cho_solve(factor, r.astype(dtype), check_finite=False).astype(float)
+    def _pcg(self, rhs, precond, tol: float, max_iter: int):
+        """Preconditioned CG on the Hessian; ``precond(r)`` applies M⁻¹. Returns δ, or None if not converged."""
         x = precond(rhs)
         r = rhs - self.hessian_product(x)
         norm0 = np.linalg.norm(rhs)

@@ -38,10 +38,12 @@ from ..common.materials import MU0, PowerLaw
 from . import forces as _forces
 from .critical_current import ConstantCriticalCurrent, KimCriticalCurrent, evaluate
 from .field import FieldHistory
-from .functional import PRECISIONS, FactorCache, StepFunctional, _bar_currents, power_law
+from .functional import PRECISIONS, FactorCache, NearFieldPreconditioner, StepFunctional, _bar_currents, power_law
 from .loops import LoopSystem, loop_system
 
 HOLDS = ("zoh", "interpolate")
+SOLVERS = ("auto", "cholesky", "pcg")
+AUTO_PCG_CELLS = 1500  # dense Cholesky below, near-field PCG above: measured crossover (BENCHMARKS.md, PEEC)
 _CONTROLLER = None
 
 
@@ -90,6 +92,9 @@ class PeecConfig:
     max_cg : int — Newton directions are first sought by CG preconditioned with the last Cholesky factor of the
         same ``step`` call, for at most this many iterations, before refactorising (0: a factorisation per Newton
         iteration); the cache starts empty in every ``step`` call, so results depend only on state and inputs
+    linear_solver : "auto", "cholesky" or "pcg" — Newton directions by dense Cholesky, or by CG with the sparse
+        near-field Hessian as preconditioner (dense matvec, O(N²) per iteration); auto: PCG beyond 1500 cells
+    near_field_radius : int — cells kept in the near-field preconditioner along each direction
     blas_threads : int or None — BLAS threads during a step (threadpoolctl); 1 by default because a multi-threaded
         BLAS on a loaded machine (or beside another co-simulation unit) spins and runs ~20× slower; None: leave as is
     """
@@ -109,6 +114,8 @@ class PeecConfig:
     predictor: bool = True
     factor_precision: str = "single"
     max_cg: int = 0
+    linear_solver: str = "auto"
+    near_field_radius: int = 2
     blas_threads: int | None = 1
 
     def __post_init__(self):
@@ -126,6 +133,12 @@ class PeecConfig:
             raise ModelInputError(f"PeecConfig.dt_min = {self.dt_min!r} s exceeds dt_max = {self.dt_max!r} s")
         if self.current_change >= 1:
             raise ModelInputError(f"PeecConfig.current_change must be in (0, 1), got {self.current_change!r}")
+        if self.linear_solver not in SOLVERS:
+            raise ModelInputError(f"PeecConfig.linear_solver must be one of {SOLVERS}, got {self.linear_solver!r}")
+        if int(self.near_field_radius) != self.near_field_radius or self.near_field_radius < 1:
+            raise ModelInputError(
+                f"PeecConfig.near_field_radius must be an integer ≥ 1, got {self.near_field_radius!r}"
+            )
         if int(self.max_cg) != self.max_cg or self.max_cg < 0:
             raise ModelInputError(f"PeecConfig.max_cg must be a non-negative integer, got {self.max_cg!r}")
         if int(self.max_newton) != self.max_newton or self.max_newton < 1:
@@ -182,6 +195,14 @@ class PeecModel:
         self._width, self._length = bars.width, bars.length
         self._work = np.empty(self.system.inductance.shape, dtype=PRECISIONS[config.factor_precision], order="F")
         self._factor_cache = FactorCache(max_cg=config.max_cg)
+        solver = config.linear_solver
+        if solver == "auto":
+            solver = "pcg" if grid.n_cells > AUTO_PCG_CELLS else "cholesky"
+        self._near_field = None
+        if solver == "pcg":
+            self._near_field = NearFieldPreconditioner(
+                self.system.inductance, grid.nw, grid.nl, self.system.incidence, radius=config.near_field_radius
+            )
         n = grid.n_cells
         theta = np.zeros(n)
         self._state = {
@@ -367,6 +388,7 @@ class PeecModel:
             work=self._work,
             precision=cfg.factor_precision,
             cache=self._factor_cache,
+            near_field=self._near_field,
         )
         start = current + h * st["rate"] if cfg.predictor else current
         scale = max(float(np.max(np.abs(current))), float(np.mean(kc_bar)) * min(self.grid.hx, self.grid.hy))

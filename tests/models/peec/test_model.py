@@ -319,3 +319,16 @@ def test_power_law_is_honoured():
         A, 0.5 / 60, KC, 1e-4, 15.0
     )
     assert moments[1] / moments[0] == pytest.approx(ratio, rel=0.01)  # ratio of two T5-type states, 4×8 mesh
+
+
+def test_near_field_pcg_matches_dense_cholesky():
+    field = FieldHistory.table([0.0, 30.0], [0.0, 0.3], angle=np.deg2rad(18))
+    results = {}
+    for solver in ("cholesky", "pcg"):
+        model = PeecModel(tape_grid(6, 12), PeecConfig(field=field, linear_solver=solver, newton_tol=1e-10))
+        report = model.step(0.0, 30.0, np.zeros(72))
+        results[solver] = (model.current, report)
+    (dense, _), (pcg, report) = results["cholesky"], results["pcg"]
+    assert report.cg_iterations > 0 and report.factorisations == 0  # every direction came from near-field PCG
+    # both solve the same Newton systems, CG to 1e-10 relative residual: agreement to Newton's tolerance
+    assert np.allclose(pcg, dense, rtol=0, atol=1e-7 * np.abs(dense).max())
