@@ -14,7 +14,7 @@ from fmpy.validation import validate_fmu
 
 from rebcosim.fmus.host import FmuInstance
 from rebcosim.models.common import CouplingGrid
-from rebcosim.models.peec import FieldHistory, PeecConfig, PeecModel
+from rebcosim.models.peec import ConstantCriticalCurrent, FieldHistory, PeecConfig, PeecModel
 
 N = 450
 H = 1.0  # macro-step [s]: exact in binary, so t = k·H is the same double in every host
@@ -210,9 +210,12 @@ def test_invalid_parameter_fails_initialisation_and_names_it(peec_fmu_10x45, pee
 
 def test_interpolated_input_hold_matches_the_model(peec_fmu_10x45, peec_parameters):
     """input_hold = interpolate: θ set before doStep(t, H) is θ(t + H), reached linearly (DESIGN.md §3)."""
-    # substeps of at most 0.25 s, so the θ ramp inside the step is resolved (one substep would see only θ(t + H))
-    unit = _peec(peec_fmu_10x45, dict(peec_parameters, input_hold="interpolate", dt_max=0.25))
-    model = _plain_model(dt_max=0.25)
+    # substeps of at most 0.25 s resolve the θ ramp inside the step; a low constant Kc puts the currents in the
+    # dissipative (path-dependent) regime — below Kc the response is inductive, I = −L⁻¹ΔΦ, and the path is moot
+    kc = ConstantCriticalCurrent(2e3)
+    unit = _peec(peec_fmu_10x45, dict(peec_parameters, input_hold="interpolate", dt_max=0.25, kc_model="constant",
+                                      kc0=kc.kc))  # fmt: skip
+    model = _plain_model(dt_max=0.25, critical_current=kc)
     try:
         theta = np.full(N, 0.05)
         unit.set("theta", theta)
@@ -220,7 +223,7 @@ def test_interpolated_input_hold_matches_the_model(peec_fmu_10x45, peec_paramete
         model.step(0.0, H, theta, hold="interpolate")
         expected = model.cell_forces(theta)[:, 2]
         assert np.abs(unit.get("Fz") - expected).max() <= 1e-12 * np.abs(expected).max()
-        zoh = _plain_model(dt_max=0.25)
+        zoh = _plain_model(dt_max=0.25, critical_current=kc)
         zoh.step(0.0, H, theta, hold="zoh")
         assert np.abs(zoh.cell_forces(theta)[:, 2] - expected).max() > 1e-6 * np.abs(expected).max()  # it matters
     finally:
