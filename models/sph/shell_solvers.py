@@ -103,7 +103,7 @@ class NewtonSolver:
         stats.time_solve += time.perf_counter() - t2
         return sol
 
-    def solve(self, x, d, ep_old, f_ext, extra=None, held=None, refactorise=True, t=None, dt=None):
+    def solve(self, x, d, ep_old, f_ext, extra=None, held=None, refactorise=True, predictor=None, t=None, dt=None):
         """Equilibrium from the start (x, d) (n, 3) under f_ext (n, 3) [N]; returns (x, d, point_state, stats).
 
         held : optional bool mask over the free DOFs (6 per free particle: x, y, z, d_x, d_y, d_z) whose values
@@ -112,6 +112,8 @@ class NewtonSolver:
 
         extra : optional callable (x, d, want_tangent) → (r (n, 6), K over the free DOFs or None, energy [J]): an
         added conservative term (e.g. the torsional spring), in the residual, the tangent and the line search.
+        predictor : optional (du, dw) (n, 3) each, a guess of the increment (e.g. the previous one, scaled); used
+        when it lowers the starting residual
         refactorise : factorise the tangent at the start (the result is then a function of the inputs alone, which
         makes a repeated step bit-identical); False reuses the factorisation of an earlier solve as GMRES
         preconditioner (faster on a smooth load history).
@@ -152,6 +154,14 @@ class NewtonSolver:
         if unk.shape != (6 * free.size,):
             raise ValueError(f"held must be a mask of the {6 * free.size} free DOFs, got shape {unk.shape}")
         sliced = not np.all(unk)
+        if predictor is not None:
+            # start from the predicted state if its residual is smaller than that of the given one
+            xp, dp = x + predictor[0], d + predictor[1]
+            r0, st0, *_ = residual(x, d, False)
+            rp, stp, *_ = residual(xp, dp, False)
+            if stp == 0 and self._norm_sub(rp[unk], unk) < self._norm_sub(r0[unk], unk):
+                x, d = xp, dp
+                stats.history.append(("predictor", 1.0))
         res, status, pts, k, fint, merit = residual(x, d, True)
         fresh = False
         free_passes = 2

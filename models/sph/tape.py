@@ -229,6 +229,7 @@ class ShellModel:
         self._sig = np.zeros((n, ng, 6))
         self._f = np.zeros((n, 3))
         self._scalars = np.zeros(4)  # t, external work [J], plastic dissipation [J], strain energy [J]
+        self._prev = np.zeros((3, n, 3))  # last increment: Δu, Δw, Δf (the secant predictor of the next one)
         self._snapshots = []
 
     # ----------------------------------------------------------------------------------------------- state
@@ -242,6 +243,7 @@ class ShellModel:
             "sig": self._sig.copy(),
             "f": self._f.copy(),
             "scalars": self._scalars.copy(),
+            "prev": self._prev.copy(),
         }
 
     def set_state(self, state: dict) -> None:
@@ -257,6 +259,7 @@ class ShellModel:
         self._sig = np.array(state["sig"], dtype=float)
         self._f = np.array(state["f"], dtype=float)
         self._scalars = np.array(state["scalars"], dtype=float)
+        self._prev = np.array(state["prev"], dtype=float)
         self.newton.reset()
 
     # ---------------------------------------------------------------------------------------------- inputs
@@ -343,8 +346,9 @@ class ShellModel:
         c = self.config
         if c.solver == "static":
             x, d, pts, stats = self.newton.solve(
-                self._u, self._w, self._ep, f_new, extra=extra, refactorise=not c.reuse_factorisation, t=t, dt=dt
-            )
+                self._u, self._w, self._ep, f_new, extra=extra, refactorise=not c.reuse_factorisation,
+                predictor=self._predictor(f_new), t=t, dt=dt,
+            )  # fmt: skip
         else:
             x, d, pts, stats = kinetic_relaxation(
                 self.disc, self._u, self._w, self._ep, f_new, extra=extra, rtol=c.relax_rtol,
@@ -360,6 +364,7 @@ class ShellModel:
         vol = self.disc.area[:, None] * 0.5 * self.geometry.thickness * self.disc.wq[None, :]
         self._scalars[1] += work
         self._scalars[2] += float(np.sum(self.material.yield_stress * dep * vol))
+        self._prev = np.stack([x - self._u, d - self._w, f_new - self._f])
         self._u, self._w, self._ep, self._sig = x, d, ep_new, sig
         self._epbar = self._epbar + dep
         self._f = f_new.copy()
@@ -371,6 +376,16 @@ class ShellModel:
         report["krylov_iterations"] += stats.krylov_iterations
         for key in ("time_assemble", "time_factorise", "time_solve", "time_residual"):
             report[key] += getattr(stats, key)
+
+    def _predictor(self, f_new):
+        """Secant guess of the increment: the last one scaled by the projection of the new load increment on
+        the last (clipped to [0, 2]); None without a previous increment."""
+        df_prev = self._prev[2]
+        norm2 = float(np.sum(df_prev * df_prev))
+        if norm2 == 0.0:
+            return None
+        s = float(np.clip(np.sum((f_new - self._f) * df_prev) / norm2, 0.0, 2.0))
+        return s * self._prev[0], s * self._prev[1]
 
     # ---------------------------------------------------------------------------------------------- output
     @property

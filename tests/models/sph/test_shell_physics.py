@@ -130,3 +130,23 @@ def test_seed_picture_twist_yield_at_the_clips_and_residual_twist():
     residual = m.theta()[mid].mean()
     assert 0.0 < residual < theta_loaded
     assert m.outputs()["plastic_dissipation"] > 0
+
+
+@pytest.mark.slow
+def test_relax_agrees_with_static():
+    """Kinetic-damping relaxation reaches the Newton equilibrium of the same small strip (elastic, bending and
+    twist): both stop on their residual tolerances (relax 1e-6, Newton 1e-8), so they agree to ~1e-6."""
+    from rebcosim.models.sph.shell_solvers import kinetic_relaxation
+
+    cfg = ShellConfig(dx=0.5e-3, plasticity=False)
+    disc, (_, _, hx, _) = strip_shell(6e-3, 2e-3, 50e-6, TapeMaterial(), cfg, fixed=lambda X: X[:, 0] < 1e-3)
+    end = disc.X[:, 0] > 6e-3 - hx
+    f = np.zeros((disc.n, 3))
+    f[end, 2] = 1e-5 + 1e-9 * disc.X[end, 1] / np.sum(disc.X[end, 1] ** 2)  # N: bending plus an end torque
+    zeros = np.zeros((disc.n, 3))
+    ep = np.zeros((disc.n, cfg.n_thickness_points, 3))
+    u_s, w_s, _, _ = NewtonSolver(disc).solve(zeros, zeros, ep, f)
+    u_r, w_r, _, stats = kinetic_relaxation(disc, zeros, zeros, ep, f, rtol=1e-6)
+    assert stats.iterations > 0
+    assert np.abs(u_r - u_s).max() < 1e-5 * np.abs(u_s).max()
+    assert np.abs(w_r - w_s).max() < 1e-5 * np.abs(w_s).max()
