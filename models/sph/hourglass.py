@@ -19,32 +19,32 @@ Hydrodynamics", CMAME 286 (2015) 87–106; arXiv:1410.7221. LAMMPS MACHDYN ``pai
 
 from __future__ import annotations
 
-import math
-
 from numba import njit
 
 
-@njit(cache=True)
-def hourglass_pair(ha, hb, xr0, xr1, xr2, du0, du1, du2, coef):
+@njit(cache=True, inline="always")
+def hourglass_pair(hgrad, a, b, xr0, xr1, xr2, du0, du1, du2, k):
     """Hourglass force on a from b and the pair's energy share: returns (f0, f1, f2 [N], energy [J]).
 
-    ha, hb : (3, 3) displacement gradients H = F − I of a and b [-] (γ = ½(H_a + H_b) X_ba − (u_b − u_a)
+    hgrad : (N, 3, 3) displacement gradients H = F − I [-]; a, b : the pair (γ = ½(H_a + H_b) X_ba − (u_b − u_a)
     equals ½(F_a + F_b) X_ba − x_ba without the cancellation of forming F first)
     xr0..xr2 : reference separation X_b − X_a [m]; du0..du2 : u_b − u_a [m]
-    coef : α_hg E V_a V_b W_ab [N·m] (times the out-of-plane depth in 2-D)
+    k : α_hg E V_a V_b W_ab / |X_ba|² [N/m] (times the out-of-plane depth in 2-D)
+
+    With g = γ·x_ba, δ = g/r and the force −k δ x̂ = −k g x_ba / r², so no square root is needed.
     """
     xc0 = xr0 + du0
     xc1 = xr1 + du1
     xc2 = xr2 + du2
     r2 = xc0 * xc0 + xc1 * xc1 + xc2 * xc2
-    x2 = xr0 * xr0 + xr1 * xr1 + xr2 * xr2
-    if r2 == 0.0 or x2 == 0.0:
+    if r2 == 0.0:
         return 0.0, 0.0, 0.0, 0.0
-    g0 = 0.5 * ((ha[0, 0] + hb[0, 0]) * xr0 + (ha[0, 1] + hb[0, 1]) * xr1 + (ha[0, 2] + hb[0, 2]) * xr2) - du0
-    g1 = 0.5 * ((ha[1, 0] + hb[1, 0]) * xr0 + (ha[1, 1] + hb[1, 1]) * xr1 + (ha[1, 2] + hb[1, 2]) * xr2) - du1
-    g2 = 0.5 * ((ha[2, 0] + hb[2, 0]) * xr0 + (ha[2, 1] + hb[2, 1]) * xr1 + (ha[2, 2] + hb[2, 2]) * xr2) - du2
-    r = math.sqrt(r2)
-    delta = (g0 * xc0 + g1 * xc1 + g2 * xc2) / r
-    k = coef / x2
-    s = -k * delta / r
-    return s * xc0, s * xc1, s * xc2, 0.25 * k * delta * delta
+    g0 = 0.5 * ((hgrad[a, 0, 0] + hgrad[b, 0, 0]) * xr0 + (hgrad[a, 0, 1] + hgrad[b, 0, 1]) * xr1
+                + (hgrad[a, 0, 2] + hgrad[b, 0, 2]) * xr2) - du0  # fmt: skip
+    g1 = 0.5 * ((hgrad[a, 1, 0] + hgrad[b, 1, 0]) * xr0 + (hgrad[a, 1, 1] + hgrad[b, 1, 1]) * xr1
+                + (hgrad[a, 1, 2] + hgrad[b, 1, 2]) * xr2) - du1  # fmt: skip
+    g2 = 0.5 * ((hgrad[a, 2, 0] + hgrad[b, 2, 0]) * xr0 + (hgrad[a, 2, 1] + hgrad[b, 2, 1]) * xr1
+                + (hgrad[a, 2, 2] + hgrad[b, 2, 2]) * xr2) - du2  # fmt: skip
+    g = g0 * xc0 + g1 * xc1 + g2 * xc2
+    kg = k * g / r2
+    return -kg * xc0, -kg * xc1, -kg * xc2, 0.25 * kg * g

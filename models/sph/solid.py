@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import math
 
+import numba
 import numpy as np
 import scipy.sparse as sp
 from numba import njit, prange
@@ -122,12 +123,11 @@ def _pk1(hg, eps_p_old, mode, plane_stress, lam, mu, young, nu, sigma_y, p_out, 
     return dep, psi, status
 
 
-@njit(cache=True, parallel=True)
-def _stress_pass(u3, vol, nbr_ptr, nbr_idx, gradw, lmat, mode, plane_stress, lam, mu, young, nu, sigma_y, eps_p_old,
-                 hgrad, pl, sig, eps_p_new, dep, psi, status):  # fmt: skip
-    """Pass 1: H_a = F_a − I, stress and P_a L_a at every particle (gather over neighbours; race-free)."""
-    n = u3.shape[0]
-    for a in prange(n):
+@njit(cache=True)
+def _stress_rows(a0, a1, u3, vol, nbr_ptr, nbr_idx, gradw, lmat, mode, plane_stress, lam, mu, young, nu, sigma_y,
+                 eps_p_old, hgrad, pl, sig, eps_p_new, dep, psi, status):  # fmt: skip
+    """Pass 1 on particles a0 ≤ a < a1: H_a = F_a − I, stress and P_a L_a (gather over neighbours)."""
+    for a in range(a0, a1):
         acc = np.zeros((3, 3))
         for p in range(nbr_ptr[a], nbr_ptr[a + 1]):
             b = nbr_idx[p]
@@ -159,53 +159,78 @@ def _stress_pass(u3, vol, nbr_ptr, nbr_idx, gradw, lmat, mode, plane_stress, lam
         _matmul3(pk, la, pl[a])
 
 
-@njit(cache=True, parallel=True)
-def _force_pass(x3, u3, vol, nbr_ptr, nbr_idx, gradw, wval, hgrad, pl, hg, depth, f_out, e_hg):
-    """Pass 2: f_a = depth V_a Σ_b V_b (P_aL_a + P_bL_b) ∇W_ab + hourglass (gather; race-free)."""
-    n = x3.shape[0]
-    for a in prange(n):
+@njit(cache=True)
+def _force_rows(a0, a1, x3, u3, vol, nbr_ptr, nbr_idx, gradw, whg, hgrad, pl, hg, depth, f_out, e_hg):
+    """Pass 2 on particles a0 ≤ a < a1: f_a = depth V_a Σ_b V_b (P_aL_a + P_bL_b) ∇W_ab + hourglass.
+
+    whg : (nnz,) W_ab/|X_ab|² [1/m^(d+2)], precomputed for the hourglass term.
+    """
+    for a in range(a0, a1):
         f0 = 0.0
         f1 = 0.0
         f2 = 0.0
+        h0 = 0.0
+        h1 = 0.0
+        h2 = 0.0
         eh = 0.0
-        pa = pl[a]
+        scale = depth * vol[a]
         for p in range(nbr_ptr[a], nbr_ptr[a + 1]):
             b = nbr_idx[p]
-            pb = pl[b]
             vb = vol[b]
             g0 = gradw[p, 0]
             g1 = gradw[p, 1]
             g2 = gradw[p, 2]
-            f0 += vb * ((pa[0, 0] + pb[0, 0]) * g0 + (pa[0, 1] + pb[0, 1]) * g1 + (pa[0, 2] + pb[0, 2]) * g2)
-            f1 += vb * ((pa[1, 0] + pb[1, 0]) * g0 + (pa[1, 1] + pb[1, 1]) * g1 + (pa[1, 2] + pb[1, 2]) * g2)
-            f2 += vb * ((pa[2, 0] + pb[2, 0]) * g0 + (pa[2, 1] + pb[2, 1]) * g1 + (pa[2, 2] + pb[2, 2]) * g2)
-        scale = depth * vol[a]
-        f0 *= scale
-        f1 *= scale
-        f2 *= scale
-        if hg > 0.0:
-            ha = hgrad[a]
-            for p in range(nbr_ptr[a], nbr_ptr[a + 1]):
-                b = nbr_idx[p]
-                h0, h1, h2, e = hourglass_pair(
-                    ha,
-                    hgrad[b],
-                    x3[b, 0] - x3[a, 0],
-                    x3[b, 1] - x3[a, 1],
-                    x3[b, 2] - x3[a, 2],
-                    u3[b, 0] - u3[a, 0],
-                    u3[b, 1] - u3[a, 1],
-                    u3[b, 2] - u3[a, 2],
-                    hg * scale * vol[b] * wval[p],
-                )
-                f0 += h0
-                f1 += h1
-                f2 += h2
+            f0 += vb * ((pl[a, 0, 0] + pl[b, 0, 0]) * g0 + (pl[a, 0, 1] + pl[b, 0, 1]) * g1
+                        + (pl[a, 0, 2] + pl[b, 0, 2]) * g2)  # fmt: skip
+            f1 += vb * ((pl[a, 1, 0] + pl[b, 1, 0]) * g0 + (pl[a, 1, 1] + pl[b, 1, 1]) * g1
+                        + (pl[a, 1, 2] + pl[b, 1, 2]) * g2)  # fmt: skip
+            f2 += vb * ((pl[a, 2, 0] + pl[b, 2, 0]) * g0 + (pl[a, 2, 1] + pl[b, 2, 1]) * g1
+                        + (pl[a, 2, 2] + pl[b, 2, 2]) * g2)  # fmt: skip
+            if hg > 0.0:
+                c0, c1, c2, e = hourglass_pair(
+                    hgrad, a, b, x3[b, 0] - x3[a, 0], x3[b, 1] - x3[a, 1], x3[b, 2] - x3[a, 2],
+                    u3[b, 0] - u3[a, 0], u3[b, 1] - u3[a, 1], u3[b, 2] - u3[a, 2], hg * scale * vb * whg[p],
+                )  # fmt: skip
+                h0 += c0
+                h1 += c1
+                h2 += c2
                 eh += e
-        f_out[a, 0] = f0
-        f_out[a, 1] = f1
-        f_out[a, 2] = f2
+        f_out[a, 0] = f0 * scale + h0
+        f_out[a, 1] = f1 * scale + h1
+        f_out[a, 2] = f2 * scale + h2
         e_hg[a] = eh
+
+
+@njit(cache=True, parallel=True)
+def _stress_pass(nchunk, u3, vol, nbr_ptr, nbr_idx, gradw, lmat, mode, plane_stress, lam, mu, young, nu, sigma_y,
+                 eps_p_old, hgrad, pl, sig, eps_p_new, dep, psi, status):  # fmt: skip
+    """Pass 1 over all particles in ``nchunk`` parallel row blocks (each row is written by one block only)."""
+    n = u3.shape[0]
+    for c in prange(nchunk):
+        _stress_rows(c * n // nchunk, (c + 1) * n // nchunk, u3, vol, nbr_ptr, nbr_idx, gradw, lmat, mode,
+                     plane_stress, lam, mu, young, nu, sigma_y, eps_p_old, hgrad, pl, sig, eps_p_new, dep, psi,
+                     status)  # fmt: skip
+
+
+@njit(cache=True, parallel=True)
+def _force_pass(nchunk, x3, u3, vol, nbr_ptr, nbr_idx, gradw, whg, hgrad, pl, hg, depth, f_out, e_hg):
+    """Pass 2 over all particles in ``nchunk`` parallel row blocks (gather: race-free)."""
+    n = x3.shape[0]
+    for c in prange(nchunk):
+        _force_rows(c * n // nchunk, (c + 1) * n // nchunk, x3, u3, vol, nbr_ptr, nbr_idx, gradw, whg, hgrad, pl,
+                    hg, depth, f_out, e_hg)  # fmt: skip
+
+
+PARALLEL_MIN_PAIRS = 200_000  # below this a parallel launch costs more than it saves (threads wake-up ~0.1–1 ms)
+
+
+def _run_rows(serial, parallel, n_pairs, n, *args):
+    """Run a row kernel serially for small problems or one thread, else in 4 blocks per thread."""
+    threads = numba.get_num_threads()
+    if threads == 1 or n_pairs < PARALLEL_MIN_PAIRS:
+        serial(0, n, *args)
+    else:
+        parallel(4 * threads, *args)
 
 
 class TLSPHSolid:
@@ -277,6 +302,8 @@ class TLSPHSolid:
         self.w, self.gradw = pair_kernel(x_ref, self.nbrs, self.h, self.kernel, self.dim)
         self.lmat = correction_matrices(x_ref, self.vol, self.nbrs, self.gradw, self.dim)
         self._x3 = as3(x_ref)
+        sep2 = np.sum((self._x3[self.nbrs.owners()] - self._x3[self.nbrs.nbr_idx]) ** 2, axis=1)
+        self._w_hg = self.w / sep2  # W_ab/|X_ab|² for the hourglass penalty (pairs never coincide: r > 0)
         self.u = np.zeros((self.n, self.dim))
         self.v = np.zeros((self.n, self.dim))
         self.t = 0.0
@@ -323,6 +350,10 @@ class TLSPHSolid:
     def qdot(self, value):
         self.v[...] = np.asarray(value, dtype=float).reshape(self.n, self.dim)
 
+    def dof_scale(self) -> np.ndarray:
+        """(dim,) length scale of each DOF component [m] (h): finite-difference steps are a fraction of it."""
+        return np.full(self.dim, self.h)
+
     def dof_mass(self) -> np.ndarray:
         """(N·dim,) lumped mass of each DOF [kg]."""
         return np.repeat(self.mass, self.dim)
@@ -348,7 +379,8 @@ class TLSPHSolid:
         self._u3[:, : self.dim] = u
         m = self.material
         self._status[:] = OK
-        _stress_pass(
+        _run_rows(
+            _stress_rows, _stress_pass, self.nbrs.n_pairs, self.n,
             self._u3, self.vol, self.nbrs.nbr_ptr, self.nbrs.nbr_idx, self.gradw, self.lmat,
             _STRESS[self.stress_model], self.plane == "stress", self._lam, self._mu, m.youngs_modulus,
             m.poisson_ratio, m.yield_stress, self.eps_p, self.grad_u, self._pl, self.cauchy,
@@ -361,8 +393,9 @@ class TLSPHSolid:
                 f"deformation at particle {bad} (X = {self.x_ref[bad].tolist()} m) is "
                 f"{what.get(int(self._status[bad]), 'invalid')}; the load or time step is too large"
             )
-        _force_pass(
-            self._x3, self._u3, self.vol, self.nbrs.nbr_ptr, self.nbrs.nbr_idx, self.gradw, self.w,
+        _run_rows(
+            _force_rows, _force_pass, self.nbrs.n_pairs, self.n,
+            self._x3, self._u3, self.vol, self.nbrs.nbr_ptr, self.nbrs.nbr_idx, self.gradw, self._w_hg,
             self.grad_u, self._pl, self.alpha_hg * m.youngs_modulus, self.depth, self._f3, self._e_hg,
         )  # fmt: skip
         return self._f3[:, : self.dim].copy()

@@ -138,11 +138,14 @@ class StaticSolver:
         self.rtol, self.atol, self.max_iter, self.slow_rate = float(rtol), float(atol), int(max_iter), slow_rate
         self.jacobian = FDJacobian(model)
         self._lu = None
+        self._jfc = None
         self.total_factorisations = 0
+        self.history: list[tuple[float, float, bool]] = []  # (‖R‖, reference, fresh tangent) per iteration
 
-    def _factorise(self, q, free):
+    def _factorise(self, q, free, fixed):
         jac = self.jacobian(q)
         jff = jac[free][:, free].tocsc()
+        self._jfc = jac[free][:, fixed].tocsr()
         try:
             self._lu = spla.splu(jff)
         except RuntimeError as exc:  # exactly singular: a mechanism (unconstrained rigid mode)
@@ -156,19 +159,28 @@ class StaticSolver:
         free, fixed = bc.free_dofs(), bc.fixed_dofs()
         f_ext = load_factor * bc.force.ravel()
         q = model.q.copy()
-        q[fixed] = load_factor * bc.value.ravel()[fixed]
         fact0 = self.total_factorisations
+        # Predictor: the linearised response to the new loads and prescribed values, with the tangent of the
+        # last converged state (so a prescribed increment does not start from a locally crushed trial state)
         try:
+            f_int = model.internal_forces(q)
+            if self._lu is None or self._lu.shape[0] != free.size:
+                self._factorise(q, free, fixed)
+            dq_fixed = load_factor * bc.value.ravel()[fixed] - q[fixed]
+            q[free] += self._lu.solve(-(f_int[free] + f_ext[free] + self._jfc @ dq_fixed))
+            q[fixed] += dq_fixed
             f_int = model.internal_forces(q)
         except ModelInputError as exc:
             model.set_state(saved)
-            raise ConvergenceError(f"static solve: initial state invalid: {exc}") from exc
+            raise ConvergenceError(f"static solve: predictor state invalid: {exc}") from exc
         r = f_int[free] + f_ext[free]
         fresh = False
         it = 0
+        self.history = []
         while True:
             ref = max(np.linalg.norm(f_ext[free]), np.linalg.norm(f_int[fixed]), 1e-300)
             res = np.linalg.norm(r)
+            self.history.append((res, ref, fresh))
             if res <= self.rtol * ref + self.atol:
                 break
             if it >= self.max_iter:
@@ -178,7 +190,7 @@ class StaticSolver:
                     f"> {self.rtol:g} × {ref:.3e} N"
                 )
             if self._lu is None or self._lu.shape[0] != free.size:
-                self._factorise(q, free)
+                self._factorise(q, free, fixed)
                 fresh = True
             dq = self._lu.solve(-r)
             step, accepted = 1.0, False
@@ -200,7 +212,7 @@ class StaticSolver:
                 if fresh:
                     model.set_state(saved)
                     raise ConvergenceError(f"static solve: no descent along the Newton step at ‖R‖ = {res:.3e} N")
-                self._factorise(q, free)  # stale tangent: rebuild at the current state and retry
+                self._factorise(q, free, fixed)  # stale tangent: rebuild at the current state and retry
                 fresh = True
                 continue
             rate = np.linalg.norm(rt) / res

@@ -1,0 +1,75 @@
+"""static, relax and dynamic (slow ramp) agree on the same elastic problem; LU reuse; rollback on failure."""
+
+import numpy as np
+import pytest
+
+from rebcosim.models.common import ConvergenceError, TapeMaterial
+from rebcosim.models.sph.boundary import Boundary
+from rebcosim.models.sph.solid import TLSPHSolid
+from rebcosim.models.sph.solvers.dynamic import run_dynamic
+from rebcosim.models.sph.solvers.relax import relax
+from rebcosim.models.sph.solvers.static import StaticSolver
+
+E, NU = 1e9, 0.3
+MAT = TapeMaterial(density=1000.0, youngs_modulus=E, shear_modulus=E / (2 * (1 + NU)), yield_stress=np.inf)
+
+
+def _stubby_cantilever(lattice, stress="svk"):
+    """L/H = 4, H/dx = 4, plane stress, uniform tip load: a tiny problem all three solvers can afford."""
+    dx = 0.25
+    x = lattice([16 + 3, 4], dx, origin=[-3 * dx, -0.5])
+    body = TLSPHSolid(x, dx, MAT, plane="stress", stress=stress)
+    bc = Boundary(body.n, 2)
+    bc.fix(x[:, 0] < 0)
+    tip = np.flatnonzero(np.isclose(x[:, 0], x[:, 0].max()))
+    bc.add_force(tip, -1e3 / tip.size, components=[1])  # δ/L ≈ 1e-5: linear regime
+    return body, bc, tip
+
+
+def test_static_and_relax_agree(lattice):
+    a, bc, tip = _stubby_cantilever(lattice)
+    StaticSolver(a, bc, rtol=1e-10).solve()
+    b, _, _ = _stubby_cantilever(lattice)
+    res = relax(b, bc, rtol=1e-7, ke_tol=1e-8)
+    assert res.converged and res.peaks > 0
+    # DR stops at ‖R‖ ≤ 1e-7 ‖F‖; the displacement error is that times the condition of K, ≲ 1e-4 here
+    assert np.allclose(b.u, a.u, rtol=0, atol=1e-4 * np.abs(a.u).max())
+
+
+@pytest.mark.slow
+@pytest.mark.ci
+def test_dynamic_slow_ramp_reaches_the_static_solution(lattice):
+    a, bc, tip = _stubby_cantilever(lattice)
+    StaticSolver(a, bc).solve()
+    b, _, _ = _stubby_cantilever(lattice)
+    # first period from the static tip stiffness and the beam's modal mass (≈ 0.24 m_total, Rayleigh)
+    k_tip = 1e3 / abs(a.u[tip, 1].mean())
+    period = 2 * np.pi * np.sqrt(0.24 * b.mass.sum() / k_tip)
+    t_ramp = 20 * period  # sph_solid.md §2.2: ramp ≥ 10–20 T₁ for a quasi-static explicit run
+    ramp = lambda t: 0.5 * (1 - np.cos(np.pi * min(t / t_ramp, 1.0)))  # smooth start and end: no shock
+    res = run_dynamic(b, bc, t_ramp, cfl=0.5, ramp=ramp, record_every=50)
+    assert res.kinetic[-1] <= 0.05 * res.elastic[-1]  # the Abaqus quasi-static criterion (§2.2)
+    # residual vibration after a C¹ ramp of 20 T₁ is far below 1 % of the static deflection
+    assert np.allclose(b.u[tip, 1].mean(), a.u[tip, 1].mean(), rtol=0.01)
+    del ramp
+
+
+def test_lu_is_reused_across_load_steps_and_plastic_state_commits_only_on_success(lattice):
+    mat = TapeMaterial(density=1000.0, youngs_modulus=E, shear_modulus=E / (2 * (1 + NU)), yield_stress=2e5)
+    dx = 0.25
+    x = lattice([16 + 3, 4], dx, origin=[-3 * dx, -0.5])
+    body = TLSPHSolid(x, dx, mat, plane="stress")
+    bc = Boundary(body.n, 2)
+    bc.fix(x[:, 0] < 0)
+    tip = np.flatnonzero(np.isclose(x[:, 0], x[:, 0].max()))
+    bc.add_force(tip, -1.0 / tip.size, components=[1])
+    solver = StaticSolver(body, bc)
+    r1 = solver.solve(0.5)
+    r2 = solver.solve(1.0)
+    assert r1.factorisations == 1 and r2.factorisations == 0  # linear elastic: the first LU serves both
+    assert np.array_equal(body.eps_p, np.zeros_like(body.eps_p))
+    before = body.get_state()
+    with pytest.raises(ConvergenceError):
+        # 8× the collapse load M_p/L = σ_y H²/4/L = 1.25e4 N: no equilibrium exists
+        StaticSolver(body, bc, max_iter=8).solve(1e5)
+    assert np.array_equal(body.u, before["u"]) and np.array_equal(body.eps_p, before["eps_p"])
