@@ -1,5 +1,8 @@
 """PEEC model: full seed cycle (0 → 5 → 0 T at ±1 T/min, α = 18°, θ = 0) at 10×45 and 20×90 cells.
 
+The model runs with its defaults (near-field banded-Cholesky preconditioned CG for the Newton directions);
+the first 100 s at 20×90 are also run with dense Cholesky directions.
+
 Baseline: a plain numpy/scipy implementation of the same implicit-Euler step (vectorised numpy power law,
 scipy.sparse incidence, J = L + Δt CᵀGC assembled with sparse products, float64 scipy Cholesky, Armijo
 backtracking), run over the *same* substeps the model took, with the same Kc per substep, in the same process.
@@ -56,10 +59,10 @@ def _baseline_step(lmat, cmat, width, length, kc, ec, n, dt, previous, dflux, to
     return current, iterations
 
 
-def _seed_run(grid, t_end, record_kc=False):
+def _seed_run(grid, t_end, record_kc=False, solver="auto"):
     """Model run over [0, t_end] in 10 s macro-steps; returns figures and the substep log for the baseline."""
     field = FieldHistory.seed_cycle(peak=5.0, rate=1.0 / 60, angle=np.deg2rad(18))
-    config = PeecConfig(field=field)
+    config = PeecConfig(field=field, linear_solver=solver)
     _CACHE.clear()
     t0 = time.perf_counter()
     model = PeecModel(grid, config)
@@ -81,6 +84,8 @@ def _seed_run(grid, t_end, record_kc=False):
         totals["assembly"] += report.time_assembly
         totals["factor"] += report.time_factor
         totals["residual"] += report.time_residual
+        totals["factorisations"] = totals.get("factorisations", 0) + report.factorisations
+        totals["cg"] = totals.get("cg", 0) + report.cg_iterations
         torque_peak = max(torque_peak, model.outputs(theta)["torque"])
     wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     figures = {
@@ -95,6 +100,9 @@ def _seed_run(grid, t_end, record_kc=False):
         "rejected_substeps": totals["rejected"],
         "newton_iterations": totals["newton"],
         "newton_per_substep": round(totals["newton"] / max(totals["substeps"], 1), 2),
+        "linear_solver": "pcg" if model._near_field is not None else "cholesky",
+        "cholesky_factorisations": totals.get("factorisations", 0),
+        "cg_iterations": totals.get("cg", 0),
         "time_assembly_s": round(totals["assembly"], 2),
         "time_factorisation_s": round(totals["factor"], 2),
         "time_residual_linesearch_s": round(totals["residual"], 2),
@@ -164,10 +172,14 @@ def run(quick: bool = False) -> dict:
             grid = CouplingGrid.parse("20x90", length=45e-3, width=4e-3)
             figures, model, log = _seed_run(grid, 100.0, record_kc=True)
             base = _baseline(model, log)
+            dense, _, _ = _seed_run(grid, 100.0, solver="cholesky")
             out["20x90_first_100s"] = {
-                "model_wall_s": figures["wall_s"],
+                "model_pcg": {key: figures[key] for key in ("wall_s", "cpu_s", "newton_iterations", "cg_iterations")},
+                "model_cholesky": {
+                    key: dense[key] for key in ("wall_s", "cpu_s", "newton_iterations", "cholesky_factorisations")
+                },
                 "baseline": base,
-                "speedup_vs_baseline": round(base["wall_s"] / figures["wall_s"], 2),
+                "speedup_vs_baseline_cpu": round(base["cpu_s"] / max(figures["cpu_s"], 1e-9), 2),
             }
     out["load_average_1min_end"] = os.getloadavg()[0]
     return out

@@ -31,9 +31,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from numba import njit
-from scipy import sparse
-from scipy.linalg import LinAlgError, cho_factor, cho_solve
-from scipy.sparse.linalg import splu
+from scipy.linalg import LinAlgError, cho_factor, cho_solve, cho_solve_banded, cholesky_banded
 
 OK, NOT_FINITE = 0, 1
 PRECISIONS = {"double": np.float64, "single": np.float32}  # dtype of the Cholesky factor of the Hessian
@@ -154,43 +152,49 @@ class FactorCache:
 
 
 class NearFieldPreconditioner:
-    """Sparse near-field Hessian P = L_near + Δt Cᵀ diag(G) C, factorised by sparse LU, as CG preconditioner.
+    """Banded near-field Hessian P = band(L) + Δt Cᵀ diag(G) C, factorised by banded Cholesky, as CG preconditioner.
 
-    L_near keeps the entries of L between cells at most ``radius`` cells apart along both grid directions
-    (em_peec.md §3: r = 2 gives ~8–13 CG iterations at N = 1800). The bar term couples neighbouring cells only,
-    so it lies inside the near-field pattern for radius ≥ 1.
+    Cells are numbered across the width first (k = j·nw + i), so the near field of a cell — the cells at most
+    ``radius`` cross-sections away — lies within the bandwidth b = radius·nw + radius; P keeps every entry of L in
+    that band (em_peec.md §3: a near-field r = 2 preconditioner needs ~8–13 CG iterations at N = 1800). The bar
+    term couples a cell with its neighbours (offsets 1 and nw) only, so it lies inside the band. Factorising P costs
+    O(N b²) and applying it O(N b): negligible beside the dense matvec of each CG iteration.
 
-    inductance : (N, N) L [H]; nw, nl : grid shape; incidence : (nb, N) sparse C; radius : int ≥ 1
-    max_iter : CG iterations before falling back to dense Cholesky
+    inductance : (N, N) L [H]; nw : cells across the width; loops, signs : bar incidence (see :class:`.loops.Bars`)
+    radius : int ≥ 1 — cross-sections in the near field; max_iter : CG iterations before falling back to Cholesky
     """
 
-    def __init__(self, inductance, nw: int, nl: int, incidence, radius: int = 2, max_iter: int = 200):
+    def __init__(self, inductance, nw: int, loops, signs, radius: int = 2, max_iter: int = 200):
         if int(radius) != radius or radius < 1:
             raise ValueError(f"near-field radius must be an integer ≥ 1, got {radius!r}")
-        n = nw * nl
-        k = np.arange(n)
-        i, j = k % nw, k // nw
-        rows, cols = [], []
-        for di in range(-radius, radius + 1):
-            for dj in range(-radius, radius + 1):
-                ii, jj = i + di, j + dj
-                ok = (ii >= 0) & (ii < nw) & (jj >= 0) & (jj < nl)
-                rows.append(k[ok])
-                cols.append((jj * nw + ii)[ok])
-        rows, cols = np.concatenate(rows), np.concatenate(cols)
-        self.near = sparse.csr_matrix((inductance[rows, cols], (rows, cols)), shape=(n, n))
-        self.incidence = sparse.csr_matrix(incidence)
+        n = inductance.shape[0]
+        self.band = min(int(radius) * nw + int(radius), n - 1)
+        self.ab_l = np.zeros((self.band + 1, n))  # lower banded storage: ab[d, m] = L[m + d, m]
+        for d in range(self.band + 1):
+            self.ab_l[d, : n - d] = np.diagonal(inductance, offset=-d)
+        rows, cols, which = [], [], []
+        for a in range(2):
+            for b in range(2):
+                k, m = loops[:, a], loops[:, b]
+                ok = (k >= 0) & (m >= 0) & (k >= m)
+                rows.append(k[ok] - m[ok])
+                cols.append(m[ok])
+                which.append(np.column_stack([np.nonzero(ok)[0], np.full(ok.sum(), a), np.full(ok.sum(), b)]))
+        self._d, self._m = np.concatenate(rows), np.concatenate(cols)
+        w = np.concatenate(which)
+        self._bar = w[:, 0]
+        self._sign = signs[w[:, 0], w[:, 1]] * signs[w[:, 0], w[:, 2]]
         self.max_iter = int(max_iter)
 
     def preconditioner(self, cond, dt):
-        """M⁻¹ as a function for the bar conductances ``cond`` [V/A] and step dt [s]; None if P is singular."""
-        c = self.incidence
-        p = (self.near + dt * (c.T @ sparse.diags(cond) @ c)).tocsc()
+        """M⁻¹ as a function for the bar conductances ``cond`` [V/A] and step dt [s]; None if P is not SPD."""
+        ab = self.ab_l.copy()
+        np.add.at(ab, (self._d, self._m), dt * self._sign * cond[self._bar])
         try:
-            lu = splu(p)
-        except RuntimeError:
+            factor = cholesky_banded(ab, lower=True, overwrite_ab=True, check_finite=False)
+        except LinAlgError:
             return None
-        return lu.solve
+        return lambda r: cho_solve_banded((factor, True), r, check_finite=False)
 
 
 class StepFunctional:

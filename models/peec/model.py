@@ -43,7 +43,7 @@ from .loops import LoopSystem, loop_system
 
 HOLDS = ("zoh", "interpolate")
 SOLVERS = ("auto", "cholesky", "pcg")
-AUTO_PCG_CELLS = 1500  # dense Cholesky below, near-field PCG above: measured crossover (BENCHMARKS.md, PEEC)
+AUTO_PCG_CELLS = 200  # near-field PCG above: 2× (450 cells) to 3.7× (1800) faster than dense Cholesky (BENCHMARKS.md)
 _CONTROLLER = None
 
 
@@ -92,9 +92,9 @@ class PeecConfig:
     max_cg : int — Newton directions are first sought by CG preconditioned with the last Cholesky factor of the
         same ``step`` call, for at most this many iterations, before refactorising (0: a factorisation per Newton
         iteration); the cache starts empty in every ``step`` call, so results depend only on state and inputs
-    linear_solver : "auto", "cholesky" or "pcg" — Newton directions by dense Cholesky, or by CG with the sparse
-        near-field Hessian as preconditioner (dense matvec, O(N²) per iteration); auto: PCG beyond 1500 cells
-    near_field_radius : int — cells kept in the near-field preconditioner along each direction
+    linear_solver : "auto", "cholesky" or "pcg" — Newton directions by dense Cholesky, or by CG with the banded
+        near-field Hessian as preconditioner (dense matvec, O(N²) per iteration); auto: PCG beyond 200 cells
+    near_field_radius : int — cross-sections kept in the banded near-field preconditioner
     blas_threads : int or None — BLAS threads during a step (threadpoolctl); 1 by default because a multi-threaded
         BLAS on a loaded machine (or beside another co-simulation unit) spins and runs ~20× slower; None: leave as is
     """
@@ -201,7 +201,7 @@ class PeecModel:
         self._near_field = None
         if solver == "pcg":
             self._near_field = NearFieldPreconditioner(
-                self.system.inductance, grid.nw, grid.nl, self.system.incidence, radius=config.near_field_radius
+                self.system.inductance, grid.nw, self._loops, self._signs, radius=config.near_field_radius
             )
         n = grid.n_cells
         theta = np.zeros(n)
