@@ -117,6 +117,10 @@ def main(argv: list[str] | None = None) -> int:
         from .studies import main as study_main
 
         return study_main(argv[1:])
+    if argv[:1] == ["report"]:  # figures and a summary page of a run folder: rebcosim.master.report
+        from .report import main as report_main
+
+        return report_main(argv[1:])
     args = _parser().parse_args(argv)  # exits 2 with argparse's message on a usage error
 
     from .checkpoint import CheckpointError
