@@ -1,7 +1,8 @@
 """Convergence measures of a coupling iteration (preCICE's ``impl/*ConvergenceMeasure``, MasterSim's WRMS).
 
 A measure looks at the residual r = G(u) − u of the accelerated coupling data and the new values G(u), and
-says whether the iteration has converged; :meth:`norm` is what the per-step log records.
+says whether the iteration has converged (``norm(r, G(u)) ≤ limit``); :meth:`norm` is what the per-step log
+records.
 
 >>> import numpy as np
 >>> m = WRMSMeasure(abs_tol=1e-6, rel_tol=1e-3)
@@ -23,12 +24,13 @@ class AbsoluteMeasure:
 
     def __init__(self, abs_tol: float):
         self.abs_tol = abs_tol
+        self.limit = abs_tol  # converged iff norm ≤ limit
 
     def norm(self, residual: np.ndarray, values: np.ndarray) -> float:
         return float(np.linalg.norm(residual))
 
     def converged(self, residual: np.ndarray, values: np.ndarray) -> bool:
-        return self.norm(residual, values) <= self.abs_tol
+        return self.norm(residual, values) <= self.limit
 
 
 class RelativeMeasure:
@@ -36,6 +38,7 @@ class RelativeMeasure:
 
     def __init__(self, rel_tol: float):
         self.rel_tol = rel_tol
+        self.limit = rel_tol
 
     def norm(self, residual: np.ndarray, values: np.ndarray) -> float:
         scale = float(np.linalg.norm(values))
@@ -43,7 +46,7 @@ class RelativeMeasure:
         return r / scale if scale > 0 else (0.0 if r == 0 else np.inf)
 
     def converged(self, residual: np.ndarray, values: np.ndarray) -> bool:
-        return self.norm(residual, values) <= self.rel_tol
+        return self.norm(residual, values) <= self.limit
 
 
 class WRMSMeasure:
@@ -51,6 +54,7 @@ class WRMSMeasure:
 
     def __init__(self, abs_tol: float, rel_tol: float):
         self.abs_tol, self.rel_tol = abs_tol, rel_tol
+        self.limit = 1.0
 
     def norm(self, residual: np.ndarray, values: np.ndarray) -> float:
         if residual.size == 0:
@@ -59,7 +63,7 @@ class WRMSMeasure:
         return float(np.sqrt(scaled @ scaled / scaled.size))
 
     def converged(self, residual: np.ndarray, values: np.ndarray) -> bool:
-        return self.norm(residual, values) <= 1.0
+        return self.norm(residual, values) <= self.limit
 
 
 def make_measure(config: ConvergenceConfig):

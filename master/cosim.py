@@ -227,7 +227,8 @@ class CoSimulation:
             t_end = self._step_end(H, t_stop)
             H_try = t_end - self.t
             if self._needs_rollback:
-                snapshot, acc_state, fmu_states = self.state.copy(), self.acceleration.state(), self._get_states()
+                # CouplingState arrays are never written in place (each step makes a new one): keep a reference
+                snapshot, acc_state, fmu_states = self.state, self.acceleration.state(), self._get_states()
             else:
                 snapshot = acc_state = fmu_states = None
             try:
@@ -312,7 +313,7 @@ class CoSimulation:
         coarse = self._substep(t, H, fmu_states)
         y_coarse = self.state.current.copy()
         self._set_states(fmu_states)
-        self.state = snapshot.copy()
+        self.state = snapshot
         first = self._substep(t, 0.5 * H, fmu_states)
         mid_states = self._get_states()
         try:
@@ -347,12 +348,12 @@ class CoSimulation:
                 info = scheme.evaluate(t, H, state, u)
                 evaluations += 1
                 g = info.y[index]
-                r = g - u
-                residuals.append(self.measure.norm(r, g))
+                norm = self.measure.norm(g - u, g)
+                residuals.append(norm)
                 if cfg.iteration == "fixed":
                     if evaluations >= cfg.max_iterations:
                         break
-                elif self.measure.converged(r, g):
+                elif norm <= self.measure.limit:
                     break
                 elif evaluations >= cfg.max_iterations:
                     raise DivergenceError(t, H, evaluations, residuals)
