@@ -134,6 +134,7 @@ class VectorSlave(Fmi2Slave):
         self.parameters: dict[str, Parameter] = {}
         self.other: dict[str, int | bool | str] = {}  # integer, boolean and string parameters by name
         self.dirty = False  # an input changed since the lazy outputs were computed
+        self._ranges: dict[tuple[int, int], list[int]] = {}
         self.failed = False
 
     # ---------------------------------------------------------------- registration
@@ -240,19 +241,38 @@ class VectorSlave(Fmi2Slave):
     def refresh_outputs(self) -> None:
         """Recompute the outputs that depend on the current inputs (feedthrough). Override."""
 
+    def _contiguous(self, vrs):
+        """``slice(lo, lo + n)`` when ``vrs`` is the list lo, lo+1, …, lo+n−1 (a port), else ``vrs`` itself.
+
+        Turning 1000 Python ints into an index array costs more than the whole transfer otherwise; comparing the
+        list with a cached range list is a C-level loop.
+        """
+        n = len(vrs)
+        if type(vrs) is not list or n < 8:
+            return vrs
+        lo = vrs[0]
+        if vrs[-1] - lo != n - 1:
+            return vrs
+        ref = self._ranges.get((lo, n))
+        if ref is None:
+            if len(self._ranges) > 256:
+                self._ranges.clear()
+            ref = self._ranges[(lo, n)] = list(range(lo, lo + n))
+        return slice(lo, lo + n) if vrs == ref else vrs
+
     def get_real(self, vrs):
         try:
             if self.dirty:
                 self.refresh_outputs()
                 self.dirty = False
-            return self.real[vrs].tolist()
+            return self.real[self._contiguous(vrs)].tolist()
         except Exception as exc:
             self.fail(exc, "fmi2GetReal")
             raise
 
     def set_real(self, vrs, values):
         try:
-            self.real[vrs] = values
+            self.real[self._contiguous(vrs)] = values
             self.dirty = True
         except Exception as exc:
             self.fail(exc, "fmi2SetReal")

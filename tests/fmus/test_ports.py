@@ -100,3 +100,13 @@ def test_model_structure_lists_calculated_outputs_as_initial_unknowns():
     by_index = {int(u.get("index")): u.get("dependencies") for u in root.find("ModelStructure/Outputs")}
     state_output = next(i + 1 for i, v in enumerate(variables) if v.get("name") == "I[1]")
     assert by_index[state_output] == ""  # a state output depends on no input
+
+
+def test_non_contiguous_and_reversed_value_references_are_honoured():
+    slave = _slave()
+    vrs = list(slave.ports["theta"].vrs)
+    slave.set_real(vrs[::-1], [float(k) for k in range(12)])  # reversed: not the contiguous fast path
+    assert slave.get_real(vrs) == [float(k) for k in range(11, -1, -1)]
+    slave.set_real(vrs[::2], [1.0] * 6)  # a stride
+    assert slave.get_real(vrs)[::2] == [1.0] * 6
+    assert slave.get_real([vrs[3], vrs[0]]) == [slave.real[vrs[3]], slave.real[vrs[0]]]
