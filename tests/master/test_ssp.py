@@ -18,6 +18,7 @@ from rebcosim.master.recorder import read_results
 from rebcosim.master.runner import run_scenario
 from rebcosim.master.scenario import load_scenario
 from rebcosim.master.ssp import export_ssp
+from rebcosim.master.testing.isolated import call_isolated
 
 
 @pytest.fixture
@@ -58,52 +59,49 @@ def test_export_round_trips_through_fmpys_ssd_reader(tmp_path, resolved):
 
 
 def test_libcosim_runs_the_export_to_our_numbers(tmp_path, resolved):
-    libcosim = pytest.importorskip("libcosimpy.CosimExecution", reason="libcosimpy is not installed")
-    from libcosimpy.CosimLogging import CosimLogLevel, log_output_level
-    from libcosimpy.CosimObserver import CosimObserver
-
-    log_output_level(CosimLogLevel.ERROR)
+    pytest.importorskip("libcosimpy.CosimExecution", reason="libcosimpy is not installed")
     archive = export_ssp(resolved, tmp_path / "io.ssp")
     ours = read_results(run_scenario(resolved, out_dir=tmp_path / "run", quiet=True).results)
 
-    step_ns = round(resolved.model.experiment.step * 1e9)  # libcosim counts time in integer nanoseconds
-    execution = libcosim.CosimExecution.from_ssp_file(str(archive), step_size=step_ns)
-    observer = CosimObserver.create_last_value()
-    execution.add_observer(observer)
-    assert execution.simulate_until(round(resolved.model.experiment.stop * 1e9))
-    index = {s.name.decode(): s.index for s in execution.slave_infos()}
-    refs = {n: {v.name.decode(): v.reference for v in execution.slave_variables(i)} for n, i in index.items()}
-
-    def last(unit, base):
-        return np.array(observer.last_real_values(index[unit], [refs[unit][f"{base}[{i}]"] for i in range(1, 5)]))
+    # libcosim runs in its own process: its C++ teardown of pythonfmu slaves can crash at interpreter exit
+    # after the run itself succeeded (master/testing/isolated.py), which must not take the test session down
+    names = {"src": [f"theta[{i}]" for i in range(1, 5)], "snk": [f"x[{i}]" for i in range(1, 5)]}
+    experiment = resolved.model.experiment
+    last = call_isolated(
+        "rebcosim.master.testing.hosts", "libcosim_last_values", str(archive), experiment.step, experiment.stop, names
+    )
 
     # the sequences are the same arithmetic; libcosim's step (1e8 ns → s) may differ from 0.1 by an ulp,
     # so allow a few ulps of the O(1) values over 10 contractive steps
-    np.testing.assert_allclose(last("src", "theta"), ours["outputs"]["src.theta"][-1], rtol=1e-13, atol=0)
-    np.testing.assert_allclose(last("snk", "x"), ours["outputs"]["snk.x"][-1], rtol=1e-13, atol=0)
+    np.testing.assert_allclose(last["src"], ours["outputs"]["src.theta"][-1], rtol=1e-13, atol=0)
+    np.testing.assert_allclose(last["snk"], ours["outputs"]["snk.x"][-1], rtol=1e-13, atol=0)
     # the comparison can tell a lost parameter: with the FMU's default gain (1.0) our theta differs at O(1e-3)
     default_gain = load_scenario(resolved.path, ["units.src.parameters.gain=1.0"])
     other = read_results(run_scenario(default_gain, out_dir=tmp_path / "run1", quiet=True).results)
-    assert np.abs(last("src", "theta") - other["outputs"]["src.theta"][-1]).max() > 1e-3
+    assert np.abs(np.array(last["src"]) - other["outputs"]["src.theta"][-1]).max() > 1e-3
 
 
 def test_ecos_runs_the_export_to_our_numbers(tmp_path, resolved):
-    ecospy = pytest.importorskip("ecospy", reason="ecospy is not installed")
+    pytest.importorskip("ecospy", reason="ecospy is not installed")
     from rebcosim.master.ssp import PARAMETER_SET
 
     archive = export_ssp(resolved, tmp_path / "io.ssp")
     ours = read_results(run_scenario(resolved, out_dir=tmp_path / "run", quiet=True).results)
-    sim = ecospy.EcosSimulation(step_size=resolved.model.experiment.step, ssp_path=str(archive))
-    try:
-        sim.init(parameter_set=PARAMETER_SET)  # ecos applies a named parameter set only when asked
-        sim.step_until(resolved.model.experiment.stop)
-        theta = np.array([sim.get_real(f"src::theta[{i}]") for i in range(1, 5)])
-        x = np.array([sim.get_real(f"snk::x[{i}]") for i in range(1, 5)])
-    finally:
-        sim.terminate()
+    names = {"src": [f"theta[{i}]" for i in range(1, 5)], "snk": [f"x[{i}]" for i in range(1, 5)]}
+    experiment = resolved.model.experiment
+    # in its own process, like libcosim above; ecos applies a named parameter set only when asked
+    got = call_isolated(
+        "rebcosim.master.testing.hosts",
+        "ecos_values",
+        str(archive),
+        experiment.step,
+        experiment.stop,
+        names,
+        parameter_set=PARAMETER_SET,
+    )
     # ecos accumulates t += H in floating point like our driver; same arithmetic to a few ulps (see above)
-    np.testing.assert_allclose(theta, ours["outputs"]["src.theta"][-1], rtol=1e-13, atol=0)
-    np.testing.assert_allclose(x, ours["outputs"]["snk.x"][-1], rtol=1e-13, atol=0)
+    np.testing.assert_allclose(got["src"], ours["outputs"]["src.theta"][-1], rtol=1e-13, atol=0)
+    np.testing.assert_allclose(got["snk"], ours["outputs"]["snk.x"][-1], rtol=1e-13, atol=0)
 
 
 def test_cli_export(tmp_path, resolved):
