@@ -52,7 +52,8 @@ def lattice_shape(geometry: TapeGeometry, dx: float) -> tuple[int, int]:
 class ShellConfig:
     """Validated settings of the tape shell (SI).
 
-    dx : float — particle spacing [m] (250 µm CI, 100 µm production)
+    dx : float — particle spacing [m] (250 µm CI, 100 µm production); every coupling cell must hold a particle
+        centre, so dx ≤ the cell size (250 µm suits the 10 × 45 grid, 100 µm the 20 × 90 grid)
     n_thickness_points : int — Gauss–Lobatto points through the thickness (≥ 5; the ends are the surfaces)
     solver : str — "static" (Newton, default) or "relax" (kinetic-damping dynamic relaxation)
     plasticity : bool — J2 elastic–perfectly-plastic (else linear elastic)

@@ -14,8 +14,8 @@ E = 182e9
 def _cantilever_ratio(dx):
     """Tip deflection of a clamped strip under an end load over Timoshenko's δ = PL³/(3EI) + PL/(κGA).
 
-    ν = 0, so the plate strip and the beam agree (no anticlastic curvature; Timoshenko & Goodier §…,
-    plate-strip theory); the span L runs from the last clamped column to the loaded end column.
+    ν = 0: no anticlastic curvature, so plate-strip (Kirchhoff/Mindlin) and beam theory coincide; the span L runs
+    from the last clamped column to the loaded end column.
     """
     mat = TapeMaterial(youngs_modulus=E, shear_modulus=E / 2, yield_stress=1e12)
     length, width, t, clamp = 21e-3, 4e-3, 50e-6, 1e-3
@@ -55,6 +55,7 @@ def _twist_rate(disc, nx, ny, hx, u, w):
 
 
 @pytest.mark.slow
+@pytest.mark.ci
 def test_st_venant_torsion_and_trapeze_effect():
     """Thin strip b/t = 80 clamped at one end, end torque from z-forces ∝ y on the end column.
 
