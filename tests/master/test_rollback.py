@@ -1,12 +1,10 @@
 """FMU-state rollback (cosim_master.md §3, pitfalls 2 and 4; §5 item 8)."""
 
-import ctypes
-import os
-from pathlib import Path
-
 import numpy as np
 import pytest
 
+from rebcosim.master.testing.isolated import call_isolated
+from rebcosim.master.testing.leaks import STATM
 from rebcosim.master.units import Unit
 
 
@@ -52,34 +50,18 @@ def test_serialised_state_restores_bit_identically(coupled):
     assert np.array_equal(coupled.get(outputs), reference)
 
 
-STATM = Path("/proc/self/statm")
-
-
-def _rss_mb() -> float:
-    """Resident set size of this process [MiB] (Linux /proc; no extra dependency)."""
-    return int(STATM.read_text().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
-
-
 @pytest.mark.skipif(not STATM.exists(), reason="needs Linux /proc/self/statm")
-def test_fresh_get_free_pairs_do_not_grow_the_process(coupled):
+def test_fresh_get_free_pairs_do_not_grow_the_process(test_fmus):
     """10 000 get/free pairs leave RSS flat (pitfall 2). The positive control reuses one handle, as libcosim's
     overwrite path does, and must leak: each leaked state (a dict of three numpy arrays) holds ≳ 0.5 kB, so 10 000
-    of them are ≳ 5 MB, while the fresh pairs must stay below 2 MB (allocator noise)."""
-    for _ in range(1000):  # warm up the allocator and the pythonfmu wrapper
-        coupled.free_state(coupled.get_state())
-    start = _rss_mb()
-    for _ in range(10_000):
-        state = coupled.get_state()
-        coupled.set_state(state)
-        coupled.free_state(state)
-    fresh_growth = _rss_mb() - start
-    handle = coupled.get_state()
-    get = coupled._fmu._functions["fmi2GetFMUstate"]
-    start = _rss_mb()
-    for _ in range(10_000):  # the forbidden pattern: GetFMUstate into an existing handle
-        get(coupled._c, ctypes.byref(handle))
-    reuse_growth = _rss_mb() - start
-    coupled.free_state(handle)
-    print(f"RSS growth: fresh pairs {fresh_growth:.2f} MB, reused handle {reuse_growth:.2f} MB")
-    assert fresh_growth < 2.0, f"fresh get/free pairs grew RSS by {fresh_growth:.1f} MB"
-    assert reuse_growth > 5.0, f"the reused handle did not leak ({reuse_growth:.1f} MB): the control is void"
+    of them are ≳ 5 MB, while the fresh pairs must stay below 2 MB (allocator noise). Measured in a fresh process
+    (master/testing/leaks.py): in a long session leaked states can fill pages freed by earlier tests."""
+    growth = call_isolated(
+        "rebcosim.master.testing.leaks",
+        "state_pair_growth",
+        str(test_fmus["coupled"]),
+        {"ck": 10.0, "d": 0.1, "x0": 0.5, "v0": -0.2},
+    )
+    print(f"RSS growth: fresh pairs {growth['fresh']:.2f} MB, reused handle {growth['reused']:.2f} MB")
+    assert growth["fresh"] < 2.0, f"fresh get/free pairs grew RSS by {growth['fresh']:.1f} MB"
+    assert growth["reused"] > 5.0, f"the reused handle did not leak ({growth['reused']:.1f} MB): the control is void"
