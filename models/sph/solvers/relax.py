@@ -82,3 +82,13 @@ def relax(model, boundary: Boundary, load_factor: float = 1.0, *, rtol: float = 
                 return RelaxResult(True, step, peaks, float(res), float(ref))
     model.set_state(saved)
     raise ConvergenceError(f"relaxation did not converge in {max_steps} steps: ‖R‖ = {res:.3e} N, ref {ref:.3e} N")
+
+
+class RelaxSolver:
+    """:func:`relax` behind the ``solve(load_factor)`` interface of :class:`.static.StaticSolver`."""
+
+    def __init__(self, model, boundary: Boundary, **options):
+        self.model, self.boundary, self.options = model, boundary, options
+
+    def solve(self, load_factor: float = 1.0) -> RelaxResult:
+        return relax(self.model, self.boundary, load_factor, **self.options)
