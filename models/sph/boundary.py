@@ -16,7 +16,7 @@ natural (sph_solid.md §1.4).
 >>> bc.fix(np.array([0, 1]))
 >>> bc.prescribe(np.array([3]), [1e-3], components=[0])
 >>> bc.free_dofs().tolist()
-[5, 7]
+[4, 5, 7]
 """
 
 from __future__ import annotations
