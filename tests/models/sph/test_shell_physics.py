@@ -151,3 +151,55 @@ def test_relax_agrees_with_static():
     assert stats.iterations > 0
     assert np.abs(u_r - u_s).max() < 1e-5 * np.abs(u_s).max()
     assert np.abs(w_r - w_s).max() < 1e-5 * np.abs(w_s).max()
+
+
+@pytest.mark.slow
+@pytest.mark.ci
+def test_fully_plastic_torsion_of_a_thin_strip():
+    """Twist control: the end section of a clamped strip (b/t = 20) is turned rigidly (axially free); the
+    reaction torque tends to T_p = τ_y b t²/2 (1 − t/(3b)), τ_y = σ_y/√3 (Nadai's sand-heap analogy for a thin
+    rectangle), within 5 %. σ_y = 2 MPa keeps the twist small, so the trapeze term E b⁵ t θ′³/360 stays below
+    1e-3 T_p. 21 Lobatto points: the fully plastic shear profile sign(ζ) is integrated to −0.4 %."""
+    sigma_y = 2e6
+    mat = TapeMaterial(yield_stress=sigma_y)
+    length, b, t, clamp = 11e-3, 2e-3, 0.1e-3, 1e-3
+    cfg = ShellConfig(dx=0.25e-3, plasticity=True, n_thickness_points=21)
+    disc, (_, _, hx, _) = strip_shell(length, b, t, mat, cfg, fixed=lambda X: X[:, 0] < clamp)
+    end = disc.X[:, 0] > length - hx
+    end_free = disc.free_index[np.flatnonzero(end)]
+    held = np.zeros((disc.free_ids.size, 6), dtype=bool)
+    held[end_free, 1:] = True  # y, z and the director of the end section prescribed; x free
+    tau_y = sigma_y / np.sqrt(3)
+    t_plastic = tau_y * b * t**2 / 2 * (1 - t / (3 * b))
+    rate_yield = tau_y / (mat.shear_modulus * t)  # first yield at the surfaces, τ = G t θ′
+    span = length - clamp
+    y = disc.X[:, 1]
+    u = np.zeros((disc.n, 3))
+    w = np.zeros((disc.n, 3))
+    ep = np.zeros((disc.n, cfg.n_thickness_points, 3))
+    solver = NewtonSolver(disc)
+    ratios = {}
+    prev = None
+    for k in (0.5, 1, 2, 4, 8, 12, 16):
+        th = np.clip((disc.X[:, 0] - (clamp - hx / 2)) / span, 0.0, 1.0) * k * rate_yield * span
+        u_twist = np.column_stack([np.zeros(disc.n), y * (np.cos(th) - 1), y * np.sin(th)])
+        w_twist = np.column_stack([np.zeros(disc.n), -np.sin(th), np.cos(th) - 1])
+        if prev is not None:  # keep the last solution's deviation from a pure twist as the guess
+            u, w = u_twist + (u - prev[0]), w_twist + (w - prev[1])
+        else:
+            u, w = u_twist.copy(), w_twist.copy()
+        u[disc.fixed] = 0.0
+        w[disc.fixed] = 0.0
+        u[end, 1:] = u_twist[end, 1:]
+        w[end] = w_twist[end]
+        prev = (u_twist, w_twist)
+        u, w, pts, stats = solver.solve(u, w, ep, np.zeros((disc.n, 3)), held=held.ravel())
+        ep = pts[1]
+        react = stats.residual_vector.reshape(-1, 6)[end_free]
+        x, d = disc.positions(u, w)
+        torque = np.sum(x[end, 1] * react[:, 2] - x[end, 2] * react[:, 1])
+        torque += np.sum(d[end, 1] * react[:, 5] - d[end, 2] * react[:, 4])  # director moments (d × r_d)·x̂
+        ratios[k] = torque / t_plastic
+    assert ratios[1] < 0.75  # still mostly elastic at first yield (theory: 2/3 of T_p)
+    assert ratios[8] == pytest.approx(1.0, abs=0.05)  # measured 1.017
+    assert ratios[16] == pytest.approx(1.0, abs=0.05)  # measured 1.024
