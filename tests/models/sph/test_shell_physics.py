@@ -203,3 +203,58 @@ def test_fully_plastic_torsion_of_a_thin_strip():
     assert ratios[1] < 0.75  # still mostly elastic at first yield (theory: 2/3 of T_p)
     assert ratios[8] == pytest.approx(1.0, abs=0.05)  # measured 1.017
     assert ratios[16] == pytest.approx(1.0, abs=0.05)  # measured 1.024
+
+
+@pytest.mark.slow
+@pytest.mark.ci
+def test_flatwise_cantilever_collapse_at_the_plastic_moment():
+    """Tip-displacement control of a narrow flatwise cantilever (b/t = 1.5, σ_y = 10 MPa: small rotations);
+    the tip reaction levels off at P_c = M_p/L, M_p = σ_y b t²/4 (sph_solid.md §3.4: plateau within +0…+7 %).
+
+    The clamp holds x, the slope d_x and z on the two centre rows, so the root section may curl across the width
+    like a beam's built-in end. A wider strip does not reach M_p: its hinge is held near plane strain by the
+    plate (measured σ_yy ≈ σ_xx/2 at mid-width and P → 1.13 P_c at b/t = 5), which bounds the moment by
+    2/√3 M_p; this test is the beam limit. The plateau rises slowly (≈ 0.3 % per yield deflection) because the
+    hourglass penalties stay elastic.
+    """
+    sigma_y = 10e6
+    mat = TapeMaterial(youngs_modulus=E, shear_modulus=E / (2 * 1.319), yield_stress=sigma_y)
+    length, b, t, clamp = 10.5e-3, 0.3e-3, 0.2e-3, 0.5e-3
+    cfg = ShellConfig(dx=0.075e-3, plasticity=True, n_thickness_points=21)
+    disc, (_, _, hx, hy) = strip_shell(length, b, t, mat, cfg)
+    span = length - clamp
+    m_p = sigma_y * b * t**2 / 4
+    p_c = m_p / span
+    delta_y = (2 / 3 * m_p) * span**2 / (3 * E * b * t**3 / 12)  # tip deflection at first yield
+    end = disc.X[:, 0] > length - hx
+    root = disc.X[:, 0] < clamp
+    held = np.zeros((disc.free_ids.size, 6), dtype=bool)
+    root_free = disc.free_index[np.flatnonzero(root)]
+    held[root_free, 0] = True
+    held[root_free, 3] = True
+    held[disc.free_index[np.flatnonzero(root & (np.abs(disc.X[:, 1]) < hy))], 2] = True
+    held[root_free[0], 1] = True
+    end_free = disc.free_index[np.flatnonzero(end)]
+    held[end_free, 2] = True
+    xi = np.clip((disc.X[:, 0] - clamp + hx / 2) / span, 0.0, None)
+    u = np.zeros((disc.n, 3))
+    w = np.zeros((disc.n, 3))
+    u[:, 2] = 0.5 * delta_y * xi**2 * (3 - xi) / 2  # elastic cantilever shape as the first guess
+    w[:, 0] = -0.5 * delta_y * (3 * xi - 1.5 * xi**2) / span
+    u[root] = 0.0
+    w[root] = 0.0
+    ep = np.zeros((disc.n, cfg.n_thickness_points, 3))
+    solver = NewtonSolver(disc)
+    ratio = {}
+    previous = 0.5
+    for s in (0.5, 1.0, 1.5, 2.0, 2.5, 3.0, 3.5, 4.0, 5.0, 6.0):
+        u, w = u * s / previous, w * s / previous
+        previous = s
+        u[end, 2] = s * delta_y
+        u, w, pts, stats = solver.solve(u, w, ep, np.zeros((disc.n, 3)), held=held.ravel())
+        ep = pts[1]
+        ratio[s] = stats.residual_vector.reshape(-1, 6)[end_free, 2].sum() / p_c
+    assert ratio[1.0] == pytest.approx(2 / 3, rel=0.01)  # elastic: P_y = (2/3) P_c (measured 0.6666)
+    for s in (4.0, 5.0, 6.0):
+        assert 1.0 <= ratio[s] <= 1.07, ratio  # measured 1.060, 1.065, 1.069
+    assert ratio[6.0] - ratio[4.0] < 0.015
