@@ -10,7 +10,8 @@ import sys
 
 import numpy as np
 import pytest
-from fmpy.validation import validate_fmu
+from fmpy import read_model_description
+from fmpy.validation import validate_fmu, validate_model_description
 
 from rebcosim.fmus.host import FmuInstance
 from rebcosim.models.common import CouplingGrid
@@ -33,10 +34,18 @@ def _plain_model(**config):
     return PeecModel(grid, PeecConfig(field=field, **config))
 
 
-def test_validation_tools_pass(peec_fmu_10x45, fmutool_check):
-    assert validate_fmu(str(peec_fmu_10x45)) == []  # fmpy: schema + ModelStructure
+def test_model_structure_and_fmutool_pass(peec_fmu_10x45, fmutool_check):
+    md = read_model_description(str(peec_fmu_10x45))
+    assert validate_model_description(md, validate_variable_names=False, validate_model_structure=True) == []
     log = fmutool_check(peec_fmu_10x45)
     assert "compliant with FMI-2.0" in log and "No semantic error" in log, log
+
+
+@pytest.mark.slow
+@pytest.mark.ci
+def test_fmpy_validation_passes(peec_fmu_10x45):
+    # everything, including fmpy's grammar check of 2700 structured names (a lark parse each: ~20 s here)
+    assert validate_fmu(str(peec_fmu_10x45)) == []
 
 
 def test_feedthrough_forces_follow_theta_and_match_the_model(peec_fmu_10x45, peec_parameters):
@@ -64,8 +73,6 @@ def test_feedthrough_forces_follow_theta_and_match_the_model(peec_fmu_10x45, pee
 
 def test_declared_dependencies_cover_the_real_ones(peec_fmu_10x45):
     """Every θ_j that changes F_k numerically is listed in F_k's ModelStructure dependencies."""
-    from fmpy import read_model_description
-
     md = read_model_description(str(peec_fmu_10x45))
     declared = {u.variable.name: {d.name for d in u.dependencies} for u in md.outputs}
     model = _plain_model()

@@ -7,7 +7,8 @@ Tests that step the shell are slow (a 250 µm equilibrium takes seconds on this 
 
 import numpy as np
 import pytest
-from fmpy.validation import validate_fmu
+from fmpy import read_model_description
+from fmpy.validation import validate_fmu, validate_model_description
 
 from rebcosim.fmus.host import FmuInstance
 from rebcosim.fmus.ports import state_from_bytes
@@ -41,10 +42,18 @@ def _set_forces(unit, forces):
         unit.set(f"F{axis}", column)
 
 
-def test_validation_tools_pass(sph_fmu_10x45, fmutool_check):
-    assert validate_fmu(str(sph_fmu_10x45)) == []
+def test_model_structure_and_fmutool_pass(sph_fmu_10x45, fmutool_check):
+    md = read_model_description(str(sph_fmu_10x45))
+    assert validate_model_description(md, validate_variable_names=False, validate_model_structure=True) == []
     log = fmutool_check(sph_fmu_10x45)
     assert "compliant with FMI-2.0" in log and "No semantic error" in log, log
+
+
+@pytest.mark.slow
+@pytest.mark.ci
+def test_fmpy_validation_passes(sph_fmu_10x45):
+    # everything, including fmpy's grammar check of 4000 structured names (a lark parse each: ~30 s here)
+    assert validate_fmu(str(sph_fmu_10x45)) == []
 
 
 @pytest.mark.slow
