@@ -29,7 +29,7 @@ from numba import njit, prange
 from rebcosim.models.common import TapeMaterial
 from rebcosim.models.sph.boundary import Boundary
 from rebcosim.models.sph.kernels import WENDLAND_C2, kernel_dw
-from rebcosim.models.sph.solid import TLSPHSolid, _force_pass, _stress_pass
+from rebcosim.models.sph.solid import TLSPHSolid, _force_pass, _force_rows, _stress_pass, _stress_rows
 from rebcosim.models.sph.solvers.dynamic import run_dynamic
 
 CACHE = pathlib.Path(os.environ.get("XDG_CACHE_HOME", pathlib.Path.home() / ".cache")) / "rebcosim" / "bench_sph"
@@ -96,7 +96,7 @@ def pair_kernel(quick: bool) -> dict:
     args1 = (body._u3, body.vol, nb.nbr_ptr, nb.nbr_idx, body.gradw, body.lmat, 1, False, body._lam, body._mu,
              m.youngs_modulus, m.poisson_ratio, m.yield_stress, body.eps_p, body.grad_u, body._pl, body.cauchy,
              body._eps_p_trial, body._dep_trial, body._psi, body._status)  # fmt: skip
-    args2 = (body._x3, body._u3, body.vol, nb.nbr_ptr, nb.nbr_idx, body.gradw, body.w, body.grad_u, body._pl,
+    args2 = (body._x3, body._u3, body.vol, nb.nbr_ptr, nb.nbr_idx, body.gradw, body._w_hg, body.grad_u, body._pl,
              0.1 * m.youngs_modulus, 1.0, body._f3, body._e_hg)  # fmt: skip
     repeats = 3 if quick else 10
     result = {"particles": body.n, "pairs": nb.n_pairs, "mean_neighbours": nb.n_pairs / body.n}
@@ -104,10 +104,18 @@ def pair_kernel(quick: bool) -> dict:
         if threads > numba.config.NUMBA_NUM_THREADS:
             continue
         numba.set_num_threads(threads)
-        bare_pair_loop(nb.x if hasattr(nb, "x") else body._x3, nb.nbr_ptr, nb.nbr_idx, sig6, body.h, out)
+        if threads == 1:  # what TLSPHSolid.evaluate runs with one thread: the serial row kernels
+            force = lambda: _force_rows(0, body.n, *args2)
+            stress = lambda: _stress_rows(0, body.n, *args1)
+        else:
+            force = lambda: _force_pass(4 * threads, *args2)  # noqa: B023 (called inside this iteration)
+            stress = lambda: _stress_pass(4 * threads, *args1)  # noqa: B023
+        bare_pair_loop(body._x3, nb.nbr_ptr, nb.nbr_idx, sig6, body.h, out)
+        force()
+        stress()
         t_bare = _best(lambda: bare_pair_loop(body._x3, nb.nbr_ptr, nb.nbr_idx, sig6, body.h, out), repeats)
-        t_force = _best(lambda: _force_pass(*args2), repeats)
-        t_full = _best(lambda: (_stress_pass(*args1), _force_pass(*args2)), repeats)
+        t_force = _best(force, repeats)
+        t_full = _best(lambda: (stress(), force()), repeats)  # noqa: B023
         result[f"threads_{threads}"] = {
             "bare_pairs_per_s": nb.n_pairs / t_bare,
             "force_pass_pairs_per_s": nb.n_pairs / t_force,

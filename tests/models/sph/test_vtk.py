@@ -34,3 +34,23 @@ def test_bad_snapshot_input(tmp_path):
         series.write(0.0, np.zeros((3, 3)), {"a": np.zeros(4)})
     with pytest.raises(ModelInputError, match="file stem"):
         SnapshotSeries(tmp_path, "a/b")
+
+
+def test_solid_snapshot_fields(tmp_path, lattice):
+    from rebcosim.models.common import TapeMaterial
+    from rebcosim.models.sph.solid import TLSPHSolid
+    from rebcosim.models.sph.vtk import solid_point_data
+
+    x = lattice([5, 4], 1e-4)
+    body = TLSPHSolid(x, 1e-4, TapeMaterial(), plane="stress")
+    body.u[:, 0] = 1e-3 * x[:, 0]  # uniaxial strain 1e-3 in plane stress: σ_xx = E ε, von Mises = |σ_xx|
+    body.evaluate(body.u)
+    path = SnapshotSeries(tmp_path, "solid").write(0.0, body.positions(), solid_point_data(body))
+    back = meshio.read(path)
+    young = TapeMaterial().youngs_modulus
+    # with σ_yy free the uniaxial *strain* gives σ_xx = E/(1−ν²) ε; von Mises of that plane-stress state
+    nu = TapeMaterial().poisson_ratio
+    sxx, syy = young / (1 - nu**2) * 1e-3, nu * young / (1 - nu**2) * 1e-3
+    expected = np.sqrt(sxx**2 + syy**2 - sxx * syy)
+    assert np.allclose(back.point_data["von_mises"], expected, rtol=1e-12)
+    assert np.array_equal(back.point_data["plastic_strain"], np.zeros(body.n))
