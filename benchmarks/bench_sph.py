@@ -34,9 +34,9 @@ from rebcosim.models.sph.solvers.dynamic import run_dynamic
 
 CACHE = pathlib.Path(os.environ.get("XDG_CACHE_HOME", pathlib.Path.home() / ".cache")) / "rebcosim" / "bench_sph"
 # PySPH 1.0b2 is built without isolation against cyarray's .pxd files, so cyarray must be installed first
-# (otherwise pysph/base/nnps_base.pxd: 'cyarray/carray.pxd' not found); the build tools are pinned to the
-# generation it was released with.
-PYSPH_BUILD = ["cython<3", "numpy<2", "mako", "setuptools<70", "wheel"]
+# (otherwise pysph/base/nnps_base.pxd: 'cyarray/carray.pxd' not found). Cython 3 is needed: with Cython 0.29
+# gpu_nnps_base.cpp reads PyArrayObject->data, hidden by NPY_NO_DEPRECATED_API (gcc error).
+PYSPH_BUILD = ["cython>=3", "numpy<2", "mako", "setuptools<70", "wheel"]
 PYSPH_DEPS = ["cyarray", "compyle", "pytools"]
 PYSPH_REQ = ["pysph==1.0b2"]
 
@@ -127,10 +127,17 @@ def pair_kernel(quick: bool) -> dict:
     return result
 
 
-def our_plate(n_particles: int, steps: int) -> dict:
-    """Our TLSPH Gray plate (plane strain, SVK, Wendland C2 h = 1.3 dx, dx = 2 mm as PySPH) with ≈ n_particles."""
+def our_plate(n_particles: int, steps: int, parallel: bool = False) -> dict:
+    """Our TLSPH Gray plate (plane strain, SVK, Wendland C2 h = 1.3 dx, dx = 2 mm as PySPH) with ≈ n_particles.
+
+    parallel : force the threaded row kernels (the model runs problems this small serially by default,
+    ``solid.PARALLEL_MIN_PAIRS``).
+    """
+    from rebcosim.models.sph import solid
     from rebcosim.models.sph.analytic import gray_plate_velocity
 
+    saved_threshold = solid.PARALLEL_MIN_PAIRS
+    solid.PARALLEL_MIN_PAIRS = 0 if parallel else saved_threshold
     dx, ny = 0.002, 11  # PySPH's plate: dx = 2 mm, 11 particle rows across H = 0.02 m
     nl = max(4, int(round(n_particles / ny)))
     axes = [(np.arange(nl) - 3 + 0.5) * dx, (np.arange(ny) + 0.5) * dx - ny * dx / 2]
@@ -146,7 +153,11 @@ def our_plate(n_particles: int, steps: int) -> dict:
     t0 = time.perf_counter()
     run_dynamic(body, bc, steps * dt, dt=dt, record_every=10**9)
     wall = time.perf_counter() - t0
-    return {"particles": body.n, "steps": steps, "wall_s": wall, "particle_steps_per_s": body.n * steps / wall}
+    solid.PARALLEL_MIN_PAIRS = saved_threshold
+    rate = body.n * steps / wall
+    threaded = parallel or body.nbrs.n_pairs >= saved_threshold
+    return {"particles": body.n, "steps": steps, "wall_s": wall, "particle_steps_per_s": rate,
+            "pairs": body.nbrs.n_pairs, "parallel_kernels": threaded}  # fmt: skip
 
 
 def _pysph_python() -> pathlib.Path:
@@ -220,7 +231,7 @@ def plate(quick: bool) -> dict:
         if threads > numba.config.NUMBA_NUM_THREADS:
             continue
         numba.set_num_threads(threads)
-        ours = our_plate(n, steps)
+        ours = our_plate(n, steps, parallel=threads > 1)
         result[f"ours_threads_{threads}"] = ours
         if theirs is not None:
             result[f"speedup_threads_{threads}"] = ours["particle_steps_per_s"] / theirs["particle_steps_per_s"]

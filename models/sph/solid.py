@@ -63,19 +63,21 @@ def _matmul3(a, b, out):
 
 
 @njit(cache=True)
-def _pk1(hg, eps_p_old, mode, plane_stress, lam, mu, young, nu, sigma_y, p_out, sig_out, eps_p_out):
+def _pk1(hg, eps_p_old, mode, plane_stress, lam, mu, young, nu, sigma_y, p_out, sig_out, eps_p_out, work):
     """PK1 stress P, Cauchy σ and updated ε_p at one point from the displacement gradient H = F − I.
 
     Returns (Δε̄_p, ψ elastic energy density [J/m³], status). Strains are formed from H, not F, so a
-    strain of 1e-9 keeps its digits: ε = sym H (linear), E = ½(H + Hᵀ + HᵀH) (SVK).
+    strain of 1e-9 keeps its digits: ε = sym H (linear), E = ½(H + Hᵀ + HᵀH) (SVK). ``work`` is (≥3, 3, 3)
+    scratch space, so the per-particle call allocates nothing in 3-D.
     """
-    e = np.empty((3, 3))
+    e = work[0]
     for i in range(3):
         for j in range(3):
             e[i, j] = 0.5 * (hg[i, j] + hg[j, i])
             if mode == SVK:
                 e[i, j] += 0.5 * (hg[0, i] * hg[0, j] + hg[1, i] * hg[1, j] + hg[2, i] * hg[2, j])
-    s = np.zeros((3, 3))
+    s = work[1]
+    s[:, :] = 0.0
     status = OK
     if not plane_stress:
         dep = return_map_3d(e, eps_p_old, lam, mu, sigma_y, s, eps_p_out)
@@ -107,7 +109,7 @@ def _pk1(hg, eps_p_old, mode, plane_stress, lam, mu, young, nu, sigma_y, p_out, 
         p_out[:, :] = s
         sig_out[:, :] = s
     else:
-        f = np.empty((3, 3))
+        f = work[2]
         for i in range(3):
             for j in range(3):
                 f[i, j] = hg[i, j] + (1.0 if i == j else 0.0)
@@ -127,8 +129,11 @@ def _pk1(hg, eps_p_old, mode, plane_stress, lam, mu, young, nu, sigma_y, p_out, 
 def _stress_rows(a0, a1, u3, vol, nbr_ptr, nbr_idx, gradw, lmat, mode, plane_stress, lam, mu, young, nu, sigma_y,
                  eps_p_old, hgrad, pl, sig, eps_p_new, dep, psi, status):  # fmt: skip
     """Pass 1 on particles a0 ≤ a < a1: H_a = F_a − I, stress and P_a L_a (gather over neighbours)."""
+    work = np.empty((5, 3, 3))
+    acc = work[3]
+    pk = work[4]
     for a in range(a0, a1):
-        acc = np.zeros((3, 3))
+        acc[:, :] = 0.0
         for p in range(nbr_ptr[a], nbr_ptr[a + 1]):
             b = nbr_idx[p]
             vb = vol[b]
@@ -152,9 +157,8 @@ def _stress_rows(a0, a1, u3, vol, nbr_ptr, nbr_idx, gradw, lmat, mode, plane_str
         if det <= 0.0:
             status[a] = INVERTED
             continue
-        pk = np.empty((3, 3))
         dep[a], psi[a], status[a] = _pk1(
-            ha, eps_p_old[a], mode, plane_stress, lam, mu, young, nu, sigma_y, pk, sig[a], eps_p_new[a]
+            ha, eps_p_old[a], mode, plane_stress, lam, mu, young, nu, sigma_y, pk, sig[a], eps_p_new[a], work
         )
         _matmul3(pk, la, pl[a])
 
