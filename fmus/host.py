@@ -79,7 +79,10 @@ class FmuInstance:
         self.fmu.enterInitializationMode()
         for port, values in (inputs or {}).items():
             self.set(port, values)
-        self.fmu.exitInitializationMode()
+        status = self._raw["fmi2ExitInitializationMode"](self.fmu.component)
+        if status > 1:
+            errors = "; ".join(msg for level, _, msg in self.messages if level >= 3)
+            raise RuntimeError(f"{self.path.name}: fmi2ExitInitializationMode returned status {status}: {errors}")
         self.t = t0
 
     def step(self, h: float) -> int:
