@@ -203,8 +203,24 @@ def run(quick: bool) -> dict:
     out: dict = {}
     for grid in grids:
         peec = build_cached("peec", grid)
-        sph = build_cached("sph", grid)
         n = int(grid.split("x")[0]) * int(grid.split("x")[1])
+        if grid != "10x45":
+            # the shell at the CI spacing (250 µm) leaves 20 × 90 cells (0.2 mm wide) without particles; at the
+            # production 100 µm one step takes minutes on this machine, so only PEEC is measured at 20 × 90
+            out[grid] = {
+                "peec_transfer": transfer_1000(
+                    peec,
+                    PEEC_PARAMETERS,
+                    [f"theta[{k}]" for k in range(1, 1001)],
+                    [f"Fz[{k}]" for k in range(1, 1001)],
+                    repeat,
+                ),
+                "peec_state": state_costs(peec, PEEC_PARAMETERS, repeat),
+                "peec_step": step_overhead("peec", peec, grid, 3),
+                "peec_instantiation": warm_instantiation(peec, PEEC_PARAMETERS),
+            }
+            continue
+        sph = build_cached("sph", grid)
         forces_in = [f"F{a}[{k}]" for a in "xyz" for k in range(1, n + 1)]
         theta_u_out = ["theta", "ux", "uy"]
         sph_out = [f"{p}[{k}]" for p in theta_u_out for k in range(1, n + 1)]
