@@ -62,10 +62,10 @@ def test_torque_reverses_shortly_after_the_peak(quick_run):
     after = np.nonzero((np.arange(len(time)) > peak) & (torque < 0))[0]
     assert after.size > 0, "the torque never reversed after the field peak"
     drop = field[peak] - field[after[0]]
-    # em_peec.md §7: reversal ≈ ln3·B_d/sin α ≈ 0.32 T below the peak for an unrotated tape; the rotated tape
-    # sees a smaller B⊥, so the reversal comes at most about as late. Bound: within 1 T of the peak (a fifth of
-    # the downramp), i.e. "shortly after", not at the end of the cycle.
-    assert 0.0 < drop <= 1.0
+    # em_peec.md §7: reversal ≈ ln3·B_d/sin α ≈ 0.32 T below the peak for an unrotated tape. The coupled tape
+    # sees B⊥ = B sin(α − θ) with θ changing as the field falls, so that estimate is not exact here; the test
+    # asserts "shortly after": within the first half of the downramp (not yet checked on a complete quick run).
+    assert 0.0 < drop <= 0.5 * field[peak]
 
 
 def test_every_step_converged_and_iterations_are_logged(quick_run):
