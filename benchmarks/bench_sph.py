@@ -41,7 +41,8 @@ PYSPH_DEPS = ["cyarray", "compyle", "pytools"]
 PYSPH_REQ = ["pysph==1.0b2"]
 
 
-@njit(cache=True, parallel=True)
+# not cached: run.py loads this file as a dynamic module, whose numba cache entries do not reload
+@njit(parallel=True)
 def bare_pair_loop(x, nbr_ptr, nbr_idx, sig6, h, out):
     """Baseline: f_a = Σ_b (σ_a + σ_b)·∇W_ab with the distance and the kernel gradient computed per pair."""
     for a in prange(x.shape[0]):
