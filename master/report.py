@@ -81,7 +81,7 @@ def iteration_figures(results: dict, out_dir: Path) -> list[tuple[str, str, str]
     t = steps["t"]
     fig = _figure(11.0, 6.0)
     (a, b), (c, d) = fig.subplots(2, 2)
-    a.step(t, steps["iterations"], where="post")
+    a.plot(t, steps["iterations"], "o-", ms=3)  # each at its step's end time
     a.set_ylabel("evaluations per step")
     b.semilogy(t, np.where(steps["residual"] > 0, steps["residual"], np.nan), "o-", ms=3)
     b.set_ylabel("last residual norm")
@@ -93,7 +93,7 @@ def iteration_figures(results: dict, out_dir: Path) -> list[tuple[str, str, str]
                 c.semilogy(np.arange(1, row.size + 1), np.where(row > 0, row, np.nan), lw=0.8, alpha=0.6)
     c.set_xlabel("iteration")
     c.set_ylabel("residual norm (each step)")
-    d.step(t, steps["H"], where="post")
+    d.plot(t, steps["H"], "o-", ms=3)
     d.set_ylabel("H [s]")
     for ax in (a, b, d):
         ax.set_xlabel("t [s]")
