@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import dataclasses
 import os
+from pathlib import Path
 
 import numpy as np
 from pythonfmu import Fmi2Causality, Fmi2Initial
@@ -118,7 +119,13 @@ PARAMETERS = COMMON_PARAMETERS + (
         "kmag output: cell = −∂τ_k/∂θ_k; section = against rotating the whole cross-section",
         choices=("cell", "section"),
     ),
-    Parameter("inductance_cache_dir", "string", "", "-", "folder for the on-disk cache of L (empty: none)"),
+    Parameter(
+        "inductance_cache_dir",
+        "string",
+        "",
+        "-",
+        "folder for the on-disk cache of L (empty: a folder beside this code version's stable copy; none: no cache)",
+    ),
 )
 
 
@@ -145,6 +152,19 @@ def parse_field_table(text: str) -> tuple[np.ndarray, np.ndarray]:
     if not times:
         raise ValueError(f"parameter field_table = {text!r}: needs at least one 'time:field' pair [s:T]")
     return np.array(times), np.array(values)
+
+
+def _inductance_cache(setting: str) -> str | None:
+    """Where L is cached on disk: the setting, none, or — by default — beside the code that computes it, so a new
+    code version never reads an L computed by an old one (building L takes seconds at 20 × 90)."""
+    if setting.lower() == "none":
+        return None
+    if setting:
+        return setting
+    if __name__.startswith("rebcosim."):  # the installed package, not an FMU's bundle: in-process cache only
+        return None
+    package_dir = Path(__file__).resolve().parents[1]  # <bundle>/ (or the installed rebcosim/)
+    return str(package_dir.parent / f"{package_dir.name}.inductance")
 
 
 class PeecFmu(CouplingSlave):
@@ -245,7 +265,7 @@ class PeecFmu(CouplingSlave):
                 newton_tol=values["newton_tol"],
                 max_newton=values["max_newton"],
                 t0=t0,
-                cache_dir=values["inductance_cache_dir"] or None,
+                cache_dir=_inductance_cache(values["inductance_cache_dir"]),
             ),
         )
 
@@ -266,13 +286,17 @@ class PeecFmu(CouplingSlave):
         self.view("Fx")[:] = forces[:, 0]
         self.view("Fy")[:] = forces[:, 1]
         self.view("Fz")[:] = forces[:, 2]
-        self.view("kmag")[:] = model.kmag(theta, mode=self.kmag_mode)
+        current = model.current
+        if np.any(current):
+            self.view("kmag")[:] = model.kmag(theta, mode=self.kmag_mode)
+        else:  # kmag is linear in the currents (models/peec/forces.py): 0 exactly, and L⁻¹ is not needed yet
+            self.view("kmag")[:] = 0.0
         positions = peec_forces.cell_positions(model.system, theta)
         self.view("torque")[0] = float(peec_forces.torques(positions, forces).sum())
         m = model.magnetisation(theta)
         for axis, value in zip("xyz", m, strict=False):
             self.view(f"m{axis}")[0] = value
-        self.view("I")[:] = model.current
+        self.view("I")[:] = current
         self.view("B")[0] = float(model.config.field.b(model.t))
         self.view("loss_power")[0] = model.loss_power()
         self.view("magnetic_energy")[0] = model.magnetic_energy()
