@@ -20,12 +20,18 @@ import tempfile
 from pathlib import Path
 
 _CHILD = """
-import importlib, os, pickle, sys, traceback
+import importlib, importlib.util, os, pickle, sys, traceback
 args_path, result_path = sys.argv[1], sys.argv[2]
 with open(args_path, "rb") as f:
     module, function, args, kwargs = pickle.load(f)
 try:
-    value = (True, getattr(importlib.import_module(module), function)(*args, **kwargs))
+    if module.endswith(".py"):  # a file outside the package (e.g. a test helper), loaded by path
+        spec = importlib.util.spec_from_file_location("isolated_module", module)
+        loaded = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(loaded)
+    else:
+        loaded = importlib.import_module(module)
+    value = (True, getattr(loaded, function)(*args, **kwargs))
 except BaseException as exc:
     value = (False, f"{type(exc).__name__}: {exc}\\n{traceback.format_exc()}")
 with open(result_path, "wb") as f:
@@ -44,6 +50,8 @@ class IsolatedCallError(RuntimeError):
 
 def call_isolated(module: str, function: str, *args, timeout: float = 600.0, **kwargs):
     """Call ``module.function(*args, **kwargs)`` in a new interpreter and return its (picklable) result.
+
+    ``module`` is a dotted module name, or the path of a ``.py`` file to load by path.
 
     Raises :class:`IsolatedCallError` with the child's traceback if the function raised, or with the
     exit status and stderr if the child died before it wrote a result.

@@ -12,7 +12,10 @@ import pathlib
 import numpy as np
 import pytest
 
-_spec = importlib.util.spec_from_file_location("cross_tools", pathlib.Path(__file__).with_name("cross_tools.py"))
+from rebcosim.master.testing.isolated import call_isolated
+
+CROSS_TOOLS = pathlib.Path(__file__).with_name("cross_tools.py")
+_spec = importlib.util.spec_from_file_location("cross_tools", CROSS_TOOLS)
 cross_tools = importlib.util.module_from_spec(_spec)
 _spec.loader.exec_module(cross_tools)
 
@@ -21,6 +24,12 @@ H = 1.0  # [s]; whole seconds are exact in libcosim's integer nanoseconds and in
 RTOL = 1e-12  # round-off: every host calls the same FMU functions with the same doubles
 
 pytestmark = pytest.mark.slow
+
+
+def _isolated(host: str, *args):
+    """Run a cross_tools host in a child process: libcosim's and ecos's C++ teardown of pythonfmu slaves can crash
+    the interpreter at exit after the run succeeded (master/testing/isolated.py)."""
+    return call_isolated(str(CROSS_TOOLS), host, *args)
 
 
 def _coupled(peec, sph, peec_parameters):
@@ -54,8 +63,8 @@ def test_peec_alone_under_libcosim_and_ecos(peec_fmu_10x45, peec_parameters):
     record = [("peec", f"Fz[{k}]") for k in (1, 3, 225, 450)] + [("peec", "magnetic_energy"), ("peec", "torque")]
     before, after = cross_tools.run_plain(units, [], inputs, record, H, 3)
     assert np.abs(before[("peec", "Fz[3]")]).max() > 0
-    _assert_equal_trajectories(cross_tools.run_libcosim(units, [], inputs, record, H, 3), before)
-    _assert_equal_trajectories(cross_tools.run_ecos(units, [], inputs, record, H, 3), after)
+    _assert_equal_trajectories(_isolated("run_libcosim", units, [], inputs, record, H, 3), before)
+    _assert_equal_trajectories(_isolated("run_ecos", units, [], inputs, record, H, 3), after)
 
 
 def test_sph_alone_under_libcosim_and_ecos(sph_fmu_10x45):
@@ -66,16 +75,16 @@ def test_sph_alone_under_libcosim_and_ecos(sph_fmu_10x45):
     record = [("sph", f"theta[{k}]") for k in (5, 225, 226)] + [("sph", "strain_energy")]
     before, after = cross_tools.run_plain(units, [], inputs, record, H, 1)
     assert np.abs(before[("sph", "theta[225]")]).max() > 0
-    _assert_equal_trajectories(cross_tools.run_libcosim(units, [], inputs, record, H, 1), before)
-    _assert_equal_trajectories(cross_tools.run_ecos(units, [], inputs, record, H, 1), after)
+    _assert_equal_trajectories(_isolated("run_libcosim", units, [], inputs, record, H, 1), before)
+    _assert_equal_trajectories(_isolated("run_ecos", units, [], inputs, record, H, 1), after)
 
 
 @pytest.mark.ci
 def test_coupled_pair_under_libcosim_equals_the_plain_jacobi_loop(coupled_reference):
     system, (before, _) = coupled_reference
-    _assert_equal_trajectories(cross_tools.run_libcosim(*system, H, 3), before)
+    _assert_equal_trajectories(_isolated("run_libcosim", *system, H, 3), before)
 
 
 def test_coupled_pair_under_ecos_equals_the_plain_jacobi_loop(coupled_reference):
     system, (_, after) = coupled_reference
-    _assert_equal_trajectories(cross_tools.run_ecos(*system, H, 3), after)
+    _assert_equal_trajectories(_isolated("run_ecos", *system, H, 3), after)
