@@ -8,6 +8,9 @@ An FMU holds, in ``resources/``:
   (``fmus/ports.py``, ``fmus/slave.py``, ``fmus/<kind>_fmu.py``) under a package name unique to this code version;
 - ``requirements.txt`` — what the host's Python needs (numpy, scipy, numba), for ``pythonfmu deploy``.
 
+On Linux the model binary ``binaries/linux64/<id>.so`` is the status shim (:mod:`.shim`) in front of pythonfmu's
+wrapper, so that an invalid parameter ends initialisation with fmi2Error rather than fmi2Fatal.
+
 On its first import the entry script copies the bundled package to a stable per-version folder
 (``$REBCOSIM_FMU_CODE_DIR``, default ``~/.cache/rebcosim/fmu-code``) and imports it from there. numba keys its
 on-disk cache on the source file's path, and every host extracts an FMU to a new temporary folder, so without
@@ -28,11 +31,14 @@ import os
 import subprocess
 import sys
 import tempfile
+import warnings
 from pathlib import Path
 
 from fmpy.validation import validate_fmu
 
 from .modelstructure import rewrite_fmu
+from .shim import SOURCE as SHIM_SOURCE
+from .shim import ShimBuildError, install_shim
 
 PACKAGE_ROOT = Path(__file__).resolve().parents[1]  # the folder that installs as `rebcosim`
 STUB_VERSION = 1  # bump when the entry-script template changes (part of the cache key)
@@ -94,6 +100,7 @@ def code_hash(kind: str) -> str:
     digest = hashlib.sha256(f"pythonfmu {pythonfmu.__version__}; stub {STUB_VERSION}".encode())
     for rel, path in bundled_files(kind).items():
         digest.update(rel.encode() + b"\0" + path.read_bytes() + b"\0")
+    digest.update(b"status shim\0" + SHIM_SOURCE.read_bytes())
     return digest.hexdigest()
 
 
@@ -235,6 +242,11 @@ def build_fmu(kind: str, grid, parameters: dict | None = None, out_dir: str | Pa
             sys.modules.pop(module, None)
         instance = cls(instance_name="build", resources=None, grid_shape=(nw, nl), build_parameters=params)
         rewrite_fmu(built, instance.output_dependencies_by_name())
+        if sys.platform == "linux":
+            try:
+                install_shim(built, spec["model_identifier"])
+            except ShimBuildError as exc:
+                warnings.warn(f"{exc}; invalid parameters will end initialisation with fmi2Fatal", stacklevel=2)
         problems = validate_fmu(str(built))
         if problems:
             raise FmuBuildError(f"{kind} FMU {nw}x{nl} failed fmpy validation:\n" + "\n".join(problems))
@@ -283,6 +295,9 @@ def build_cached(kind: str, grid, parameters: dict | None = None, cache_dir: str
     )
     if proc.returncode != 0 or not target.exists():
         raise FmuBuildError(f"building the {kind} FMU {nw}x{nl} failed:\n{proc.stderr.strip()[-4000:]}")
+    for line in proc.stderr.splitlines():  # the child's warnings (e.g. no C compiler for the status shim)
+        if "Warning:" in line:
+            warnings.warn(f"building the {kind} FMU {nw}x{nl}: {line.strip()}", stacklevel=2)
     return target
 
 

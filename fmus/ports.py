@@ -18,16 +18,20 @@ What it fixes in pythonfmu 0.7 (research/cosim_master.md §3):
 - **Instances.** pythonfmu releases a borrowed reference to the entry module's globals on every
   instantiation; :class:`VectorSlave` re-balances it, or the third instance in a process crashes.
 - **Errors.** pythonfmu turns any Python exception into fmi2Fatal and then drops its references to the
-  instance twice (once in the error path, once in ``fmi2FreeInstance``). :meth:`VectorSlave.fail` logs the
-  message with status error first and keeps the instance, its class and its log queue referenced, so that a
-  host which frees the instance afterwards does not crash.
+  instance twice (once in the error path, once in ``fmi2FreeInstance`` or ``fmi2Reset``). :meth:`VectorSlave.fail`
+  logs the message with status error first and keeps the instance, its class and its log queue referenced, so
+  that a host which frees or resets the instance afterwards does not crash. For a user error (an invalid
+  parameter) it also tells the FMU's status shim (``fmus/shim.py``), which then returns fmi2Error instead of
+  fmi2Fatal from the initialisation call.
 """
 
 from __future__ import annotations
 
+import ctypes
 import io
 import sys
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 from pythonfmu import Boolean, Fmi2Causality, Fmi2Initial, Fmi2Slave, Fmi2Variability, Integer, Real, String
@@ -300,14 +304,18 @@ class VectorSlave(Fmi2Slave):
             self.vars[vr].setter(str(value))
 
     # ---------------------------------------------------------------- errors
-    def fail(self, exc: BaseException, where: str) -> None:
+    def fail(self, exc: BaseException, where: str, user_error: bool = False) -> None:
         """Log ``exc`` with status error and keep this instance alive through pythonfmu's error path.
 
-        The caller re-raises; pythonfmu then returns fmi2Fatal from the FMI function ``where``.
+        The caller re-raises; pythonfmu then returns fmi2Fatal from the FMI function ``where``, or, with
+        ``user_error`` (an invalid parameter) in an initialisation call of an FMU with the status shim, the
+        shim returns fmi2Error.
         """
         self.failed = True
         self.log(f"{where}: {exc}", Fmi2Status.error)
         _KEEP_ALIVE.extend([self, self, self.log_queue, self.log_queue, type(self), type(self)])
+        if user_error:
+            report_user_error(self.resources, type(self).__name__)
 
     def discard(self, message: str) -> bool:
         """Log ``message`` with status discard; ``do_step`` returns the result (False → fmi2Discard)."""
@@ -358,6 +366,40 @@ class VectorSlave(Fmi2Slave):
     @staticmethod
     def _fmu_state_from_bytes(data) -> dict:
         return state_from_bytes(data)
+
+
+def report_user_error(resources: str | None, model_identifier: str) -> bool:
+    """Tell this FMU's status shim (``fmus/status_shim.c``) that the exception about to be raised on this thread
+    is a user error, so that the initialisation call returns fmi2Error instead of fmi2Fatal.
+
+    resources : str — the instance's resources folder; the model binary is ``../binaries/linux64/<id>.so``
+    model_identifier : str — the FMU's model identifier (pythonfmu: the slave's class name)
+
+    Returns False, doing nothing, where there is no shim (another platform, an FMU built without it, a slave
+    instantiated outside an FMU).
+
+    >>> report_user_error(None, "RebcosimPeec")
+    False
+    """
+    if not resources or sys.platform != "linux":
+        return False
+    path = Path(resources).parent / "binaries" / "linux64" / f"{model_identifier}.so"
+    if not path.is_file():
+        return False
+    try:
+        lib = ctypes.CDLL(str(path))  # loaded by the host already: the same library, one more reference
+    except OSError:
+        return False
+    try:
+        report = getattr(lib, "rebcosim_report_error", None)
+        if report is None:  # pythonfmu's own binary: no shim
+            return False
+        report()
+        return True
+    finally:
+        import _ctypes
+
+        _ctypes.dlclose(lib._handle)  # give the reference back: fmi2FreeInstance unloads the binary as usual
 
 
 def _deep_copy(tree):

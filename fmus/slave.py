@@ -135,7 +135,9 @@ class CouplingSlave(VectorSlave):
             self.dirty = False
             self._snapshot_if_due(self.t)
         except Exception as exc:
-            self.fail(exc, "fmi2ExitInitializationMode")
+            # invalid parameters raise ValueError naming them (Parameter.coerce, validate, the models' own checks;
+            # ModelInputError is a ValueError): a user error, fmi2Error through the status shim (fmus/shim.py)
+            self.fail(exc, "fmi2ExitInitializationMode", user_error=isinstance(exc, ValueError))
             raise
 
     def do_step(self, current_time, step_size):

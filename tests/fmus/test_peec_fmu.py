@@ -199,20 +199,38 @@ def test_nan_input_never_reaches_an_output(peec_fmu_10x45, peec_parameters):
         unit.close()
 
 
-def test_invalid_parameter_fails_initialisation_and_names_it(peec_fmu_10x45, peec_parameters):
+def test_invalid_parameter_fails_initialisation_with_fmi2error_and_names_it(peec_fmu_10x45, peec_parameters):
+    """FMI 2.0 §2.1.3: a user error is fmi2Error (3) — this instance is unusable, may be reset or freed, the
+    others are unaffected — not fmi2Fatal (4). pythonfmu alone gives 4 (test_shim.py); the status shim gives 3."""
     unit = FmuInstance(peec_fmu_10x45, "bad", dict(peec_parameters, dt_min=5.0, dt_max=1.0))
     unit.fmu.setupExperiment(startTime=0.0)
     unit.fmu.enterInitializationMode()
     status = unit._raw["fmi2ExitInitializationMode"](unit.fmu.component)
-    assert status >= 3  # pythonfmu 0.7 reports any Python exception as fmi2Fatal (4); see fmus/ports.py
+    assert status == 3  # fmi2Error
     errors = [msg for s, _, msg in unit.messages if s == 3]
     assert any("dt_min" in msg and "dt_max" in msg for msg in errors), unit.messages
-    unit.fmu.freeInstance()  # must not crash (pythonfmu drops its references twice after an exception)
-    good = _peec(peec_fmu_10x45, peec_parameters, "good")  # the process and the FMU still work
+    # fmi2Error leaves the instance resettable (FMI 2.0 §4.2.4 state machine: Error → fmi2Reset → instantiated)
+    assert unit._raw["fmi2Reset"](unit.fmu.component) == 0
+    for name, value in peec_parameters.items():
+        unit.set_value(name, value)
+    unit.initialize(0.0)
+    assert unit.step(H) == 0
+    unit.close()
+    good = _peec(peec_fmu_10x45, peec_parameters, "good")  # the process and another instance still work
     try:
         assert good.step(H) == 0
     finally:
         good.close()
+
+
+def test_bad_instance_can_be_freed_after_the_error(peec_fmu_10x45, peec_parameters):
+    """pythonfmu drops its references to a failed instance twice: freeing it must not crash (fmus/ports.py)."""
+    unit = FmuInstance(peec_fmu_10x45, "bad", dict(peec_parameters, kc_model="kim", kc_b0=-1.0))
+    unit.fmu.setupExperiment(startTime=0.0)
+    unit.fmu.enterInitializationMode()
+    assert unit._raw["fmi2ExitInitializationMode"](unit.fmu.component) == 3
+    assert any("kc_b0" in msg for s, _, msg in unit.messages if s == 3), unit.messages
+    unit.fmu.freeInstance()
 
 
 def test_interpolated_input_hold_matches_the_model(peec_fmu_10x45, peec_parameters):

@@ -102,11 +102,12 @@ def test_non_converging_step_is_discarded_with_the_state_unchanged(sph_fmu_10x45
         unit.close()
 
 
-def test_invalid_parameter_fails_initialisation_and_names_it(sph_fmu_10x45):
+def test_invalid_parameter_fails_initialisation_with_fmi2error_and_names_it(sph_fmu_10x45):
     unit = FmuInstance(sph_fmu_10x45, "bad", {"n_thickness_points": 3})
     unit.fmu.setupExperiment(startTime=0.0)
     unit.fmu.enterInitializationMode()
-    assert unit._raw["fmi2ExitInitializationMode"](unit.fmu.component) >= 3
+    # fmi2Error (FMI 2.0 §2.1.3), through the status shim (fmus/shim.py; pythonfmu alone gives fmi2Fatal)
+    assert unit._raw["fmi2ExitInitializationMode"](unit.fmu.component) == 3
     assert any("n_thickness_points" in msg for s, _, msg in unit.messages if s == 3), unit.messages
     unit.fmu.freeInstance()
 

@@ -1,0 +1,92 @@
+"""The status shim (fmus/shim.py, fmus/status_shim.c): what it fixes, and that it changes nothing else.
+
+Reference: pythonfmu 0.7.0's own wrapper, taken out of the same FMU. It returns fmi2Fatal for an invalid
+parameter (every Python exception becomes pythonfmu::fatal_error: PySlaveInstance.cpp handle_py_exception,
+lines 628–660 at NTNU-IHB/PythonFMU f301adc). If a pythonfmu release ever returns fmi2Error by itself,
+``test_pythonfmu_alone_reports_an_invalid_parameter_as_fatal`` fails and the shim can go.
+"""
+
+import ctypes
+import shutil
+import subprocess
+import sys
+import zipfile
+
+import numpy as np
+import pytest
+
+from rebcosim.fmus.host import FmuInstance
+from rebcosim.fmus.shim import WRAPPED, shim_binary_name
+
+pytestmark = pytest.mark.skipif(sys.platform != "linux", reason="the status shim is built for linux64 only")
+
+BAD = {"dt_min": 5.0, "dt_max": 1.0}  # dt_min > dt_max: PeecConfig rejects it, naming both
+H = 1.0
+
+
+def _without_shim(fmu, target):
+    """A copy of ``fmu`` whose linux64 model binary is pythonfmu's wrapper again (as pythonfmu builds it)."""
+    binary, wrapped = shim_binary_name("RebcosimPeec"), f"binaries/linux64/{WRAPPED}"
+    with zipfile.ZipFile(fmu) as src, zipfile.ZipFile(target, "w", zipfile.ZIP_DEFLATED) as dst:
+        for item in src.infolist():
+            if item.filename == binary:
+                continue
+            data = src.read(item.filename)
+            if item.filename == wrapped:
+                item.filename = binary
+            dst.writestr(item, data)
+    return target
+
+
+def _exit_status(path, params, name):
+    unit = FmuInstance(path, name, params)
+    unit.fmu.setupExperiment(startTime=0.0)
+    unit.fmu.enterInitializationMode()
+    status = unit._raw["fmi2ExitInitializationMode"](unit.fmu.component)
+    return unit, status
+
+
+def _exported_fmi2(path) -> set[str]:
+    out = subprocess.run(["nm", "-D", "--defined-only", str(path)], capture_output=True, text=True, check=True)
+    return {line.split()[-1] for line in out.stdout.splitlines() if line.split()[-1].startswith("fmi2")}
+
+
+@pytest.mark.skipif(shutil.which("nm") is None, reason="needs nm (binutils)")
+def test_shim_exports_every_fmi_function_of_pythonfmu(peec_fmu_10x45, tmp_path):
+    """A host resolves each FMI function in the model binary: the shim must export all of them."""
+    with zipfile.ZipFile(peec_fmu_10x45) as fmu:
+        fmu.extract(shim_binary_name("RebcosimPeec"), tmp_path)
+        fmu.extract(f"binaries/linux64/{WRAPPED}", tmp_path)
+    shim = _exported_fmi2(tmp_path / shim_binary_name("RebcosimPeec"))
+    wrapped = _exported_fmi2(tmp_path / "binaries" / "linux64" / WRAPPED)
+    assert len(wrapped) == 34  # FMI 2.0 co-simulation API: 34 functions (fmi2Functions.h, CS + common)
+    assert shim == wrapped
+    lib = ctypes.CDLL(str(tmp_path / shim_binary_name("RebcosimPeec")))
+    assert lib.rebcosim_status_shim_version() == 1  # it loaded pythonfmu's wrapper beside it without error
+
+
+def test_pythonfmu_alone_reports_an_invalid_parameter_as_fatal(peec_fmu_10x45, peec_parameters, tmp_path):
+    """The behaviour the shim corrects, pinned: without it the same FMU returns fmi2Fatal (4)."""
+    stock = _without_shim(peec_fmu_10x45, tmp_path / "stock.fmu")
+    unit, status = _exit_status(stock, dict(peec_parameters, **BAD), "stock")
+    assert status == 4  # fmi2Fatal: pythonfmu 0.7 maps every Python exception to it
+    assert any("dt_min" in msg for s, _, msg in unit.messages if s == 3), unit.messages  # same logged message
+    unit.fmu.freeInstance()
+
+
+def test_shim_changes_no_other_status_or_value(peec_fmu_10x45, peec_parameters, tmp_path):
+    """Valid parameters: the shimmed and the stock FMU step to bit-identical forces (the shim only forwards)."""
+    stock = _without_shim(peec_fmu_10x45, tmp_path / "stock.fmu")
+    results = []
+    for path, name in ((peec_fmu_10x45, "shimmed"), (stock, "stock")):
+        unit = FmuInstance(path, name, peec_parameters)
+        unit.initialize(0.0)
+        try:
+            unit.set("theta", 0.01)
+            assert [unit.step(H), unit.step(H)] == [0, 0]
+            assert unit._raw["fmi2DoStep"](unit.fmu.component, ctypes.c_double(0.0), ctypes.c_double(H), 0) == 2
+            results.append(unit.get("Fz"))
+        finally:
+            unit.close()
+    assert np.abs(results[0]).max() > 0
+    assert results[0].tobytes() == results[1].tobytes()
