@@ -18,8 +18,9 @@ In 2-D, ``plane="strain"`` (ε33 = 0, 3-D return) or ``plane="stress"`` (σ33 = 
 Every vector and tensor is stored with 3 components (unused ones zero / identity).
 
 The model offers the generic interface the solvers use (:mod:`.solvers`): ``q`` (displacement DOFs,
-flat), ``v`` (velocities), ``dof_mass()``, ``internal_forces(q)`` (trial plastic state), ``commit()``,
-``critical_dt(cfl)``, ``energy()``, ``block_pattern()``, ``get_state()/set_state()``.
+flat), ``v`` (velocities), ``dof_mass()``, ``internal_forces(q)`` (trial plastic state), ``tangent(q)``
+(the consistent ∂f/∂q of :mod:`.solid_tangent`), ``commit()``, ``critical_dt(cfl)``, ``energy()``,
+``block_pattern()``, ``get_state()/set_state()``.
 
 References
 ----------
@@ -43,6 +44,14 @@ from .hourglass import hourglass_pair
 from .kernels import get_kernel
 from .neighbours import Neighbours, find_neighbours
 from .plasticity import return_map_3d, return_map_plane_stress
+from .solid_tangent import (
+    _assemble_pass,
+    _assemble_rows,
+    _material_tangent_pass,
+    _material_tangent_rows,
+    material_voigt_maps,
+    stencil_weights,
+)
 
 LINEAR = 0
 SVK = 1
@@ -407,6 +416,55 @@ class TLSPHSolid:
     def internal_forces(self, q) -> np.ndarray:
         """Flat internal forces (N·dim,) [N] at flat displacements q [m] (see :meth:`evaluate`)."""
         return self.evaluate(q).reshape(-1)
+
+    def _tangent_setup(self) -> dict:
+        """Stencil weights, reverse pairs, hourglass pair stiffnesses and the block pattern (built once)."""
+        if getattr(self, "_tan", None) is None:
+            nb = self.nbrs
+            wpair = np.empty((nb.n_pairs, 3))
+            wself = np.empty((self.n, 3))
+            stencil_weights(nb.nbr_ptr, nb.nbr_idx, self.vol, self.gradw, self.lmat, wpair, wself)
+            pat = sp.csr_matrix(self.block_pattern())
+            pat.sort_indices()
+            owners = nb.owners()
+            khg = (self.alpha_hg * self.material.youngs_modulus * self.depth) * self.vol[owners] * self.vol[
+                nb.nbr_idx] * self._w_hg  # fmt: skip
+            self._tan = {
+                "wpair": wpair, "wself": wself, "rev": nb.reverse(), "khg": khg,
+                "kptr": pat.indptr.astype(np.int64), "kidx": pat.indices.astype(np.int64),
+                "atan": np.zeros((self.n, 3, 3, 3, 3)),
+            }  # fmt: skip
+        return self._tan
+
+    def tangent(self, q) -> sp.bsr_matrix:
+        """Consistent tangent J = ∂f_int/∂q (n_dof × n_dof, BSR of dim×dim blocks) [N/m] at flat q [m].
+
+        Exact derivative of :meth:`internal_forces` (trial plastic state from the committed one, consistent
+        return-map tangent; :mod:`.solid_tangent`), on the 2-ring pattern of :meth:`block_pattern`. Leaves the
+        model's trial state at q. Raises ``ModelInputError`` as :meth:`evaluate` does.
+        """
+        self.internal_forces(q)
+        t = self._tangent_setup()
+        m = self.material
+        v3, v2 = material_voigt_maps()
+        status = np.zeros(self.n, dtype=np.int64)
+        n_pairs = self.nbrs.n_pairs
+        _run_rows(
+            _material_tangent_rows, _material_tangent_pass, n_pairs, self.n,
+            self.grad_u, self.eps_p, _STRESS[self.stress_model], self.plane == "stress", self._lam, self._mu,
+            m.youngs_modulus, m.poisson_ratio, m.yield_stress, v3, v2, t["atan"], status,
+        )  # fmt: skip
+        if np.any(status != OK):
+            bad = int(np.flatnonzero(status != OK)[0])
+            raise ModelInputError(f"tangent: the return mapping failed at particle {bad} (X = {self.x_ref[bad]} m)")
+        kdata = np.zeros((t["kidx"].shape[0], 3, 3))
+        _run_rows(
+            _assemble_rows, _assemble_pass, n_pairs * 10, self.n,
+            self._x3, self._u3, self.nbrs.nbr_ptr, self.nbrs.nbr_idx, t["rev"], t["wpair"], t["wself"],
+            self.depth * self.vol, t["atan"], self.alpha_hg > 0, t["khg"], self.grad_u, t["kptr"], t["kidx"], kdata,
+        )  # fmt: skip
+        d = self.dim
+        return sp.bsr_matrix((np.ascontiguousarray(kdata[:, :d, :d]), t["kidx"], t["kptr"]), shape=(self.n_dof,) * 2)
 
     def commit(self):
         """Accept the trial plastic state of the last evaluation (an accepted step)."""

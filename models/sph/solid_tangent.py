@@ -1,0 +1,270 @@
+"""Consistent (analytic) tangent J = ∂f/∂u of the TLSPH solid's internal forces, assembled in numba.
+
+The deformation gradient of particle a is linear in the displacements of its stencil S(a) = {a} ∪ N(a):
+
+    H_a = F_a − I = Σ_{c ∈ S(a)} u_c ⊗ w_ac,   w_ab = V_b L_a ∇W_ab (b ∈ N(a)),   w_aa = −Σ_b w_ab,
+
+and the stress part of the force is f_c = −∂Π/∂u_c with Π = Σ_a V_a ψ(F_a) (:mod:`.solid`), so
+
+    J_cd,ik = −Σ_a V_a Σ_jl A_a,ijkl w_ac,j w_ad,l,    A = ∂P/∂F,                                   (1)
+
+a sum over the particles a whose stencil holds both c and d: J couples the 2-ring of the neighbour graph.
+With C the consistent (algorithmic) tangent of the return map [SimoHughes1998 box 3.2 with H = 0; plane
+stress: SimoTaylor1986] (elastic C: isotropic Hooke with 2G):
+
+- small strain, P = σ(sym H): A_ijkl = C_ijkl;
+- St-Venant–Kirchhoff, P = F S(E): A_ijkl = δ_ik S_lj + Σ_mq F_im C_mjlq F_kq (material + geometric
+  stiffness) [BonetWood2008 §5.4].
+
+The Ganzenmüller hourglass force on a from b, f = −k g x/r² with x = X_ba + u_b − u_a, r² = x·x,
+γ = ½(H_a + H_b) X_ba − (u_b − u_a) and g = γ·x (:mod:`.hourglass`), has the exact derivative
+
+    δf = −(k/r²) [ x xᵀ (½(δH_a + δH_b) X_ba) + (−x xᵀ + x γᵀ + g I − 2 g x xᵀ/r²) δ(u_b − u_a) ],   (2)
+
+where δH_a X_ba = Σ_{c ∈ S(a)} δu_c (w_ac · X_ba). The hourglass force is not the gradient of an energy
+(F is held fixed in its potential), so J is not exactly symmetric; the stress part (1) is.
+
+J is assembled row by row (a particle's 3×3 block row is written by one loop iteration only, so the
+threaded version is race-free and its result does not depend on the number of threads) into the CSR block
+pattern of :meth:`.solid.TLSPHSolid.block_pattern`, and returned as a scipy BSR matrix of dim×dim blocks.
+
+References
+----------
+[SimoHughes1998] J. C. Simo, T. J. R. Hughes, *Computational Inelasticity*, Springer (1998) §3.3.
+[SimoTaylor1986] J. C. Simo, R. L. Taylor, IJNME 22 (1986) 649–670.
+[BonetWood2008] J. Bonet, R. D. Wood, *Nonlinear Continuum Mechanics for Finite Element Analysis*, 2nd ed.,
+Cambridge (2008).
+[Ganzenmueller2015] G. C. Ganzenmüller, CMAME 286 (2015) 87–106.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit, prange
+
+from .plasticity import return_map_3d, return_map_plane_stress, tangent_3d, tangent_plane_stress
+
+LINEAR = 0  # the stress modes of .solid (kept equal)
+SVK = 1
+
+OK = 0
+RETURN_FAILED = 3  # plane-stress return mapping did not converge (same code as .solid)
+
+# Voigt index of the tensor pair (i, j): (11, 22, 33, 23, 13, 12), engineering shear (tangent_3d's order)
+_V3 = np.array([[0, 5, 4], [5, 1, 3], [4, 3, 2]], dtype=np.int64)
+# plane-stress Voigt (11, 22, 12); −1 for out-of-plane pairs (σ_i3 = 0)
+_V2 = np.array([[0, 2, -1], [2, 1, -1], [-1, -1, -1]], dtype=np.int64)
+
+
+@njit(cache=True)
+def stencil_weights(nbr_ptr, nbr_idx, vol, gradw, lmat, wpair, wself):
+    """w_ab = V_b L_a ∇W_ab into ``wpair`` (nnz, 3) [1/m] and w_aa = −Σ_b w_ab into ``wself`` (N, 3) [1/m]."""
+    n = nbr_ptr.shape[0] - 1
+    for a in range(n):
+        s0 = 0.0
+        s1 = 0.0
+        s2 = 0.0
+        la = lmat[a]
+        for p in range(nbr_ptr[a], nbr_ptr[a + 1]):
+            vb = vol[nbr_idx[p]]
+            for i in range(3):
+                wpair[p, i] = vb * (la[i, 0] * gradw[p, 0] + la[i, 1] * gradw[p, 1] + la[i, 2] * gradw[p, 2])
+            s0 += wpair[p, 0]
+            s1 += wpair[p, 1]
+            s2 += wpair[p, 2]
+        wself[a, 0] = -s0
+        wself[a, 1] = -s1
+        wself[a, 2] = -s2
+
+
+@njit(cache=True)
+def _constitutive_tangent(e, eps_p_old, plane_stress, lam, mu, young, nu, sigma_y, v3, v2, s_out, c_out):
+    """Stress S (or σ) [Pa] and consistent tangent C_ijkl = ∂S_ij/∂E_kl [Pa] (3, 3, 3, 3) at strain ``e``.
+
+    Returns a status (OK, or RETURN_FAILED from the plane-stress return).
+    """
+    c_out[:, :, :, :] = 0.0
+    s_out[:, :] = 0.0
+    if not plane_stress:
+        scratch = np.empty((3, 3))
+        return_map_3d(e, eps_p_old, lam, mu, sigma_y, s_out, scratch)
+        cv = np.empty((6, 6))
+        tangent_3d(e, eps_p_old, lam, mu, sigma_y, cv)
+        for i in range(3):
+            for j in range(3):
+                for k in range(3):
+                    for m in range(3):
+                        c_out[i, j, k, m] = cv[v3[i, j], v3[k, m]]
+        return OK
+    ev = np.array([e[0, 0], e[1, 1], 2.0 * e[0, 1]])
+    pv = np.array([eps_p_old[0, 0], eps_p_old[1, 1], 2.0 * eps_p_old[0, 1]])
+    sv = np.empty(3)
+    pn = np.empty(3)
+    _dep, dgam, st = return_map_plane_stress(ev, pv, young, nu, sigma_y, sv, pn)
+    cv = np.empty((3, 3))
+    tangent_plane_stress(sv, dgam, young, nu, cv)
+    s_out[0, 0] = sv[0]
+    s_out[1, 1] = sv[1]
+    s_out[0, 1] = sv[2]
+    s_out[1, 0] = sv[2]
+    for i in range(2):
+        for j in range(2):
+            for k in range(2):
+                for m in range(2):
+                    c_out[i, j, k, m] = cv[v2[i, j], v2[k, m]]
+    return OK if st == 0 else RETURN_FAILED
+
+
+@njit(cache=True)
+def _material_tangent_rows(a0, a1, hgrad, eps_p_old, mode, plane_stress, lam, mu, young, nu, sigma_y, v3, v2,
+                           a_out, status):  # fmt: skip
+    """A_a = ∂P/∂F (3, 3, 3, 3) [Pa] at particles a0 ≤ a < a1 from H = F − I and the committed ε_p."""
+    e = np.empty((3, 3))
+    s = np.empty((3, 3))
+    c = np.empty((3, 3, 3, 3))
+    for a in range(a0, a1):
+        h = hgrad[a]
+        for i in range(3):
+            for j in range(3):
+                e[i, j] = 0.5 * (h[i, j] + h[j, i])
+                if mode == SVK:
+                    e[i, j] += 0.5 * (h[0, i] * h[0, j] + h[1, i] * h[1, j] + h[2, i] * h[2, j])
+        status[a] = _constitutive_tangent(e, eps_p_old[a], plane_stress, lam, mu, young, nu, sigma_y, v3, v2, s, c)
+        aa = a_out[a]
+        if mode == LINEAR:
+            aa[:, :, :, :] = c
+            continue
+        for i in range(3):
+            for j in range(3):
+                for k in range(3):
+                    for m in range(3):
+                        acc = s[m, j] if i == k else 0.0
+                        for p in range(3):
+                            fip = h[i, p] + (1.0 if i == p else 0.0)
+                            for q in range(3):
+                                acc += fip * c[p, j, m, q] * (h[k, q] + (1.0 if k == q else 0.0))
+                        aa[i, j, k, m] = acc
+
+
+@njit(cache=True, inline="always")
+def _add_block(kdata, e, q, scale, w):
+    """kdata[e][i, k] += scale Σ_l q[i, k, l] w_l."""
+    for i in range(3):
+        for k in range(3):
+            kdata[e, i, k] += scale * (q[i, k, 0] * w[0] + q[i, k, 1] * w[1] + q[i, k, 2] * w[2])
+
+
+@njit(cache=True)
+def _stress_tangent_rows(c0, c1, nbr_ptr, nbr_idx, rev, wpair, wself, svol, atan, kptr, kidx, kdata, pos):
+    """Equation (1) for the block rows c0 ≤ c < c1 (``pos`` (N,) int64 scratch, all −1 on entry and exit)."""
+    q = np.empty((3, 3, 3))
+    for c in range(c0, c1):
+        for e in range(kptr[c], kptr[c + 1]):
+            pos[kidx[e]] = e
+        for m in range(-1, nbr_ptr[c + 1] - nbr_ptr[c]):
+            if m < 0:
+                a = c
+                wac = wself[c]
+            else:
+                p = nbr_ptr[c] + m
+                a = nbr_idx[p]
+                wac = wpair[rev[p]]
+            aa = atan[a]
+            for i in range(3):
+                for k in range(3):
+                    for ll in range(3):
+                        q[i, k, ll] = aa[i, 0, k, ll] * wac[0] + aa[i, 1, k, ll] * wac[1] + aa[i, 2, k, ll] * wac[2]
+            s = -svol[a]
+            _add_block(kdata, pos[a], q, s, wself[a])
+            for p2 in range(nbr_ptr[a], nbr_ptr[a + 1]):
+                _add_block(kdata, pos[nbr_idx[p2]], q, s, wpair[p2])
+        for e in range(kptr[c], kptr[c + 1]):
+            pos[kidx[e]] = -1
+
+
+@njit(cache=True, inline="always")
+def _add_rank1(kdata, e, coef, x):
+    """kdata[e] += coef x xᵀ."""
+    for i in range(3):
+        for k in range(3):
+            kdata[e, i, k] += coef * x[i] * x[k]
+
+
+@njit(cache=True)
+def _hourglass_tangent_rows(a0, a1, x3, u3, nbr_ptr, nbr_idx, wpair, wself, khg, hgrad, kptr, kidx, kdata, pos):
+    """Equation (2) for the block rows a0 ≤ a < a1; khg (nnz,) the pair stiffness k [N/m] of each pair."""
+    xr = np.empty(3)
+    xc = np.empty(3)
+    gam = np.empty(3)
+    for a in range(a0, a1):
+        for e in range(kptr[a], kptr[a + 1]):
+            pos[kidx[e]] = e
+        for p in range(nbr_ptr[a], nbr_ptr[a + 1]):
+            b = nbr_idx[p]
+            for i in range(3):
+                xr[i] = x3[b, i] - x3[a, i]
+                du = u3[b, i] - u3[a, i]
+                xc[i] = xr[i] + du
+                gam[i] = -du
+            for i in range(3):
+                for j in range(3):
+                    gam[i] += 0.5 * (hgrad[a, i, j] + hgrad[b, i, j]) * xr[j]
+            r2 = xc[0] * xc[0] + xc[1] * xc[1] + xc[2] * xc[2]
+            if r2 == 0.0:
+                continue
+            k = khg[p]
+            g = gam[0] * xc[0] + gam[1] * xc[1] + gam[2] * xc[2]
+            eab = pos[b]
+            eaa = pos[a]
+            for i in range(3):
+                for j in range(3):
+                    md = -(k / r2) * (-xc[i] * xc[j] + xc[i] * gam[j] - 2.0 * g * xc[i] * xc[j] / r2)
+                    if i == j:
+                        md -= (k / r2) * g
+                    kdata[eab, i, j] += md
+                    kdata[eaa, i, j] -= md
+            coef = -0.5 * k / r2
+            for sb in range(2):  # the δH_a X (stencil of a) and δH_b X (stencil of b) terms
+                o = a if sb == 0 else b
+                w = wself[o]
+                _add_rank1(kdata, pos[o], coef * (w[0] * xr[0] + w[1] * xr[1] + w[2] * xr[2]), xc)
+                for p2 in range(nbr_ptr[o], nbr_ptr[o + 1]):
+                    w = wpair[p2]
+                    _add_rank1(kdata, pos[nbr_idx[p2]], coef * (w[0] * xr[0] + w[1] * xr[1] + w[2] * xr[2]), xc)
+        for e in range(kptr[a], kptr[a + 1]):
+            pos[kidx[e]] = -1
+
+
+@njit(cache=True, parallel=True)
+def _material_tangent_pass(nchunk, hgrad, eps_p_old, mode, plane_stress, lam, mu, young, nu, sigma_y, v3, v2,
+                           a_out, status):  # fmt: skip
+    """:func:`_material_tangent_rows` over all particles in ``nchunk`` parallel row blocks."""
+    n = hgrad.shape[0]
+    for c in prange(nchunk):
+        _material_tangent_rows(c * n // nchunk, (c + 1) * n // nchunk, hgrad, eps_p_old, mode, plane_stress, lam, mu,
+                               young, nu, sigma_y, v3, v2, a_out, status)  # fmt: skip
+
+
+@njit(cache=True, parallel=True)
+def _assemble_pass(nchunk, x3, u3, nbr_ptr, nbr_idx, rev, wpair, wself, svol, atan, with_hg, khg, hgrad, kptr, kidx,
+                   kdata):  # fmt: skip
+    """Equations (1) and (2) over all block rows in ``nchunk`` parallel row blocks (one scratch map each)."""
+    n = kptr.shape[0] - 1
+    for c in prange(nchunk):
+        _assemble_rows(c * n // nchunk, (c + 1) * n // nchunk, x3, u3, nbr_ptr, nbr_idx, rev, wpair, wself, svol,
+                       atan, with_hg, khg, hgrad, kptr, kidx, kdata)  # fmt: skip
+
+
+@njit(cache=True)
+def _assemble_rows(r0, r1, x3, u3, nbr_ptr, nbr_idx, rev, wpair, wself, svol, atan, with_hg, khg, hgrad, kptr, kidx,
+                   kdata):  # fmt: skip
+    """Equations (1) and (2) (the latter if ``with_hg``) on the block rows r0 ≤ c < r1."""
+    pos = np.full(kptr.shape[0] - 1, -1, dtype=np.int64)
+    _stress_tangent_rows(r0, r1, nbr_ptr, nbr_idx, rev, wpair, wself, svol, atan, kptr, kidx, kdata, pos)
+    if with_hg:
+        _hourglass_tangent_rows(r0, r1, x3, u3, nbr_ptr, nbr_idx, wpair, wself, khg, hgrad, kptr, kidx, kdata, pos)
+
+
+def material_voigt_maps():
+    """The (3, 3) Voigt index maps (3-D, plane stress) the tangent kernels take."""
+    return _V3, _V2

@@ -1,0 +1,70 @@
+"""Analytic TLSPH tangent vs the coloured finite-difference Jacobian on small random deformed states."""
+
+import numpy as np
+import pytest
+
+from rebcosim.models.common import TapeMaterial
+from rebcosim.models.sph.solid import TLSPHSolid
+from rebcosim.models.sph.solvers.static import FDJacobian
+
+E, NU = 1e9, 0.3
+
+
+def _material(sigma_y):
+    return TapeMaterial(density=1000.0, youngs_modulus=E, shear_modulus=E / (2 * (1 + NU)), yield_stress=sigma_y)
+
+
+def _deformed(lattice, dim, plane, stress, sigma_y, seed=1):
+    """A small body and a random state: noise of 1 % of dx on a smooth field with strains of ~2 %."""
+    dx = 0.1
+    x = lattice([5, 4, 4] if dim == 3 else [6, 5], dx)
+    body = TLSPHSolid(x, dx, _material(sigma_y), stress=stress, plane=plane)
+    rng = np.random.default_rng(seed)
+    u = 1e-2 * dx * rng.normal(size=x.shape) + 0.02 * x * x[:, ::-1]
+    return body, u.ravel()
+
+
+def _rel_diff(a, b):
+    return np.abs(a - b).max() / np.abs(a).max()
+
+
+@pytest.mark.parametrize("dim,plane", [(2, "stress"), (3, "strain")])
+@pytest.mark.parametrize("stress", ["linear", "svk"])
+def test_elastic_tangent_matches_finite_differences(lattice, dim, plane, stress):
+    body, u = _deformed(lattice, dim, plane, stress, np.inf)
+    jac = body.tangent(u).toarray()
+    fd = FDJacobian(body, rel_step=1e-6)(u).toarray()
+    if stress == "linear":
+        # the stress is linear in u, so the difference quotient is exact up to round-off: |f| ε_mach / (1e-7 m)
+        # ~ 1e-16 × |f|/|J| / 1e-7 ≈ 1e-10 relative here; the hourglass term is slightly nonlinear (x/|x|²)
+        assert _rel_diff(jac, fd) < 1e-7
+    else:
+        # forward differences with step s = 1e-6 h err by ½ s |∂²f/∂u²| / |J| ~ s × strain scale: measured 1.5e-6
+        assert _rel_diff(jac, fd) < 1e-5
+    # the stress part is symmetric (the Hessian of Σ V ψ); only the hourglass term (α_hg = 0.1) breaks it
+    assert _rel_diff(jac, jac.T) < 1e-2
+
+
+@pytest.mark.parametrize("dim,plane", [(2, "stress"), (3, "strain")])
+def test_plastic_tangent_is_the_limit_of_finite_differences(lattice, dim, plane):
+    # σ_y = 2 MPa is exceeded everywhere at 2 % strain: every particle is on the consistent return-map tangent
+    body, u = _deformed(lattice, dim, plane, "svk", 2e6)
+    jac = body.tangent(u).toarray()
+    assert np.all(body._dep_trial > 0)
+    err = [_rel_diff(jac, FDJacobian(body, rel_step=s)(u).toarray()) for s in (1e-6, 1e-7)]
+    # forward differences are first order in the step: the error must fall tenfold with the step, to ±10 %
+    # (measured 1.2e-5 → 1.2e-6 in 3-D); a wrong tangent would leave an error floor instead
+    assert err[0] / err[1] == pytest.approx(10.0, rel=0.1)
+    assert err[0] < 1e-3
+
+
+def test_tangent_leaves_the_trial_state_at_q(lattice):
+    # the solvers rely on it, as on FDJacobian: the stress and trial plastic state afterwards are those at q
+    body, u = _deformed(lattice, 2, "stress", "svk", 2e6)
+    body.evaluate(u.reshape(body.n, 2))
+    grad_u, cauchy, dep = body.grad_u.copy(), body.cauchy.copy(), body._dep_trial.copy()
+    body.evaluate(np.zeros((body.n, 2)))
+    jac = body.tangent(u)
+    assert np.array_equal(body.grad_u, grad_u) and np.array_equal(body.cauchy, cauchy)
+    assert np.array_equal(body._dep_trial, dep)
+    assert jac.shape == (body.n_dof, body.n_dof) and jac.blocksize == (2, 2)
