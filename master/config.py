@@ -23,6 +23,7 @@ from .errors import ConfigError
 
 SCHEMES = ("jacobi", "gauss_seidel")
 HOLDS = ("zoh", "extrapolate", "interpolate")
+READ_ORDERS = ("inputs_first", "outputs_first")
 ITERATIONS = ("none", "fixed", "tolerance")
 MEASURES = ("absolute", "relative", "wrms")
 ACCELERATIONS = ("none", "constant", "aitken", "iqn_ils")
@@ -148,6 +149,13 @@ class SchemeConfig:
       set, via its ``input_hold`` parameter; needs iteration or a Gauss–Seidel successor).
     - ``iteration``: ``none``; ``fixed`` (exactly ``max_iterations`` evaluations with rollback); ``tolerance``
       (until ``convergence`` holds, at most ``max_iterations``).
+    - ``read_order``: when a unit with direct feedthrough (an output depending on an input, e.g. PEEC's F(θ)) has
+      its outputs read in a non-iterated pass. ``inputs_first`` (default): after the steps, the new inputs are
+      set into it and its outputs read again, so the value passed on is F(sₙ₊₁, θₙ₊₁) — no extra delay
+      (cosim_master.md §2.2 (e)). ``outputs_first``: every output is read right after the steps, before any new
+      input is set, so F(sₙ₊₁, θₙ) is passed on — the order of libcosim's and ecos's fixed-step algorithms, for
+      comparing with them. The two differ only for units with direct feedthrough; with iteration the inputs
+      are the iterate and both orders give the same pass.
     - ``bonds``: power bonds whose energy residuals are logged per step.
     """
 
@@ -159,6 +167,7 @@ class SchemeConfig:
     convergence: ConvergenceConfig = field(default_factory=ConvergenceConfig)
     acceleration: AccelerationConfig = field(default_factory=AccelerationConfig)
     bonds: tuple[PowerBond, ...] = ()
+    read_order: str = "inputs_first"  # feedthrough read after the new inputs: no extra delay (§2.2 (e))
 
     def __post_init__(self):
         object.__setattr__(self, "order", tuple(self.order))
@@ -166,6 +175,12 @@ class SchemeConfig:
         _choice("scheme.kind", self.kind, SCHEMES)
         _choice("scheme.hold", self.hold, HOLDS)
         _choice("scheme.iteration", self.iteration, ITERATIONS)
+        _choice("scheme.read_order", self.read_order, READ_ORDERS)
+        if self.read_order == "outputs_first" and self.bonds:
+            raise ConfigError(
+                "scheme.read_order = 'outputs_first' with power bonds: the energy residuals need the force read "
+                "at the new displacement (read_order = 'inputs_first')"
+            )
         if not (isinstance(self.max_iterations, int) and self.max_iterations >= 1):
             raise ConfigError(f"scheme.max_iterations = {self.max_iterations!r}: must be an integer ≥ 1")
         if self.iteration == "none" and self.max_iterations != 1:

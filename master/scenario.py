@@ -234,6 +234,13 @@ class Scheme(Section):
     convergence: Convergence = Field(default_factory=Convergence, description="see [scheme.convergence]")
     acceleration: Acceleration = Field(default_factory=Acceleration, description="see [scheme.acceleration]")
     bonds: list[Bond] = Field(default_factory=list, description="power bonds whose energy residuals are logged")
+    read_order: Literal["inputs_first", "outputs_first"] = Field(
+        "inputs_first",
+        description="when a unit with direct feedthrough is read in a non-iterated pass: `inputs_first` sets the "
+        "new inputs, then reads its outputs again (no extra delay); `outputs_first` reads every output right "
+        "after the steps, before any input is set (libcosim's and ecos's order; differs only with direct "
+        "feedthrough)",
+    )
 
 
 class Output(Section):
@@ -654,6 +661,7 @@ def _driver_configs(model: ScenarioModel, connections: list, problems: list[str]
             convergence=ConvergenceConfig(**sch.convergence.model_dump()),
             acceleration=AccelerationConfig(**sch.acceleration.model_dump()),
             bonds=tuple(PowerBond(b.force, b.displacement) for b in sch.bonds),
+            read_order=sch.read_order,
         )
     except ConfigError as exc:
         problems.append(str(exc) if str(exc).startswith("scheme") else f"scheme.{exc}")

@@ -13,9 +13,20 @@ and returns the new coupling vector y:
   the data fed back from later units (the "primary" data that an iteration accelerates) is the iterate or
   the tₙ value.
 
-After the pass, a unit with direct feedthrough whose inputs were stale when it stepped gets the new inputs
-and its outputs are read again (in feedthrough order): a force output F = c_k(x₂ − x₁) must be read *after*
-x₁ⁿ⁺¹ is set, or the master adds a delay (cosim_master.md §2.2 (e), §3 ModelStructure).
+Read order (``SchemeConfig.read_order``):
+
+- ``inputs_first`` (default): after the pass, a unit with direct feedthrough whose inputs were stale when it
+  stepped gets the new inputs and its outputs are read again (in feedthrough order): a force output
+  F = c_k(x₂ − x₁) must be read *after* x₁ⁿ⁺¹ is set, or the master adds a delay (cosim_master.md §2.2 (e),
+  §3 ModelStructure). The value passed on is F(sₙ₊₁, x₁ⁿ⁺¹).
+- ``outputs_first``: every output is read once, right after the steps, before any new input is set; the new
+  inputs reach the units only before their next doStep. The value passed on is F(sₙ₊₁, x₁ⁿ), one more step of
+  delay on the feedthrough path. This is what libcosim's and ecos's fixed-step algorithms do (read all
+  outputs, then transfer), so the master reproduces their trajectories with it.
+
+The orders differ only where a unit has direct feedthrough from a connected input to a connected output (the
+ModelStructure dependencies); for a system without it, or in an iterated pass (the inputs are the iterate,
+already set before the step), both give the same numbers.
 
 For each :class:`~rebcosim.master.config.PowerBond` the pass records what the energy residual needs
 (:func:`energy_residuals`).
@@ -222,6 +233,8 @@ class Scheme:
         n = len(graph.connections)
         self._fresh_all, self._fresh_none = [True] * n, [False] * n
         self._units_with_inputs = {name for name in graph.units if graph.inputs[name]}
+        # units whose feedthrough outputs are read again after the new inputs: none for libcosim's order
+        self._reread_order = graph.feedthrough_order if config.read_order == "inputs_first" else []
 
     def unit_modes(self) -> dict[str, str]:
         """``input_hold`` value for each unit that has the parameter."""
@@ -278,7 +291,7 @@ class Scheme:
         if not graph.feedthrough_order and not self.bonds:
             return
         changed: set[str] = set()
-        for name in graph.feedthrough_order:
+        for name in self._reread_order:
             sources = {graph.connections[c].source_unit for c in graph.inputs[name]}
             if name not in stale_at_step and not (sources & changed):
                 continue

@@ -419,6 +419,8 @@ def analytic_model(resolved):
     s, step = resolved.scheme, resolved.step
     if s is None or step is None or step.mode != "fixed" or set(builds.values()) - set(by_kind):
         return None
+    if s.read_order != "inputs_first":  # the analytic maps read feedthrough outputs after the new inputs
+        return None
     if set(by_kind) == {"oscillator.mass", "oscillator.coupled"}:
         p1 = _unit_parameters(resolved, by_kind["oscillator.mass"])
         p2 = _unit_parameters(resolved, by_kind["oscillator.coupled"])
