@@ -1,12 +1,25 @@
-"""Static equilibrium by Newton's method with a sparse finite-difference tangent and a reused LU.
+"""Static equilibrium by Newton's method with a sparse tangent and a reused factorisation.
 
 Solves R(q) = f_int(q) + λ f_ext = 0 on the free DOFs, the constrained ones set to λ·value
-(:class:`..boundary.Boundary`). The tangent J = ∂f_int/∂q is built by finite differences with graph
-colouring [CurtisPowellReid1974]: particles whose 2-rings of the neighbour graph do not overlap share a
-colour, so one residual evaluation per colour and DOF component gives every column of that colour
-(J is exact for a linear residual up to round-off; the plastic return map and SVK are handled the same
-way). J_ff is factorised with SuperLU and reused for later iterations and later load steps as long as the
-residual falls fast enough (modified Newton); a slow or failed iteration refactorises at the current state.
+(:class:`..boundary.Boundary`). The tangent J = ∂f_int/∂q (``tangent=``) is
+
+- ``"analytic"``: the model's consistent tangent ``model.tangent(q)`` (for the TLSPH solid
+  :mod:`..solid_tangent`: material, geometric and hourglass parts, consistent return-map tangent);
+- ``"fd"``: finite differences with graph colouring [CurtisPowellReid1974]: particles whose 2-rings of the
+  neighbour graph do not overlap share a colour, so one residual evaluation per colour and DOF component
+  gives every column of that colour (exact for a linear residual up to round-off);
+- ``"auto"`` (default): analytic when the model has one, else finite differences.
+
+The linear solver (``linear_solver=``) is ``"direct"`` (SuperLU of J_ff, default) or a Krylov method on
+−J_ff with a block-Jacobi preconditioner (the inverse of each particle's k×k diagonal block):
+``"bicgstab"`` [vanderVorst1992] (J is not exactly symmetric: the hourglass term) or ``"cg"`` (valid when
+J is symmetric positive definite up to the small hourglass asymmetry; one product per iteration instead of
+two). A 3-D body resolved through its thickness couples ~500 particle blocks per row (the 2-ring of ~80
+neighbours), so direct factorisation fill grows like a dense front; the Krylov solvers only multiply.
+The factorisation (or the tangent behind the Krylov solve) is reused for later iterations and later load
+steps as long as the residual falls fast enough (modified Newton); a slow or failed iteration rebuilds it at
+the current state. Krylov solves stop at ‖J dq + R‖ ≤ η ‖R‖ with η = min(0.1, ½ tol/‖R‖) (an inexact Newton
+step [EisenstatWalker1996] that cannot overshoot the Newton tolerance).
 
 The plastic state is evaluated as a trial from the committed one at every residual and committed only
 when the step converges; on failure the model is restored and ``ConvergenceError`` raised.
@@ -17,6 +30,8 @@ Stopping: ‖R_free‖₂ ≤ rtol · max(‖λ f_ext‖₂, ‖reactions‖₂)
 References
 ----------
 [CurtisPowellReid1974] A. R. Curtis, M. J. D. Powell, J. K. Reid, IMA J. Appl. Math. 13 (1974) 117–119.
+[vanderVorst1992] H. A. van der Vorst, SIAM J. Sci. Stat. Comput. 13 (1992) 631–644.
+[EisenstatWalker1996] S. C. Eisenstat, H. F. Walker, SIAM J. Sci. Comput. 17 (1996) 16–32.
 """
 
 from __future__ import annotations
@@ -103,6 +118,104 @@ class FDJacobian:
         return sp.csc_matrix((vals.ravel(), (self._coo_r, self._coo_c)), shape=(n, n))
 
 
+class AnalyticJacobian:
+    """The model's consistent tangent ``model.tangent(q)`` behind the call interface of :class:`FDJacobian`."""
+
+    n_evaluations = 1  # one residual evaluation (at q) per tangent
+
+    def __init__(self, model):
+        self.model = model
+
+    def __call__(self, q) -> sp.spmatrix:
+        """J = ∂f_int/∂q (n_dof × n_dof) at q; leaves the model's trial state at q."""
+        return self.model.tangent(q)
+
+
+def block_diagonal(jac, k: int) -> np.ndarray:
+    """(n, k, k) diagonal k×k blocks of the square sparse matrix ``jac`` (n·k DOFs, particle-major)."""
+    n = jac.shape[0] // k
+    out = np.zeros((n, k, k))
+    base = np.arange(n) * k
+    for i in range(k):
+        for j in range(k):
+            d = jac.diagonal(j - i)  # offset ≥ 0: d[r] = J[r, r + o]; offset < 0: d[c] = J[c − o, c]
+            out[:, i, j] = d[base + (i if j >= i else j)]
+    return out
+
+
+class _DirectSolve:
+    """SuperLU factorisation of J_ff; ``solve(b)`` returns J_ff⁻¹ b (the tolerance argument is ignored)."""
+
+    def __init__(self, jff):
+        try:
+            self._lu = spla.splu(jff.tocsc())
+        except RuntimeError as exc:  # exactly singular: a mechanism (unconstrained rigid mode)
+            raise ConvergenceError(f"singular tangent ({exc}): is the body constrained against rigid motion?") from exc
+        self.shape = jff.shape
+        self.iterations: list[int] = []
+
+    def solve(self, b, eta: float = 0.0):
+        return self._lu.solve(b)
+
+
+class _KrylovSolve:
+    """J_ff dq = b by preconditioned BiCGSTAB or CG on A = −J_ff (block-Jacobi preconditioner).
+
+    jac : the full tangent (n_dof square, sparse); free : free DOF indices; k : DOFs per particle.
+    """
+
+    def __init__(self, jac, free, k: int, method: str, max_iter: int):
+        self.shape = (free.size, free.size)
+        self._a = (-jac[free][:, free]).tocsr()
+        n = jac.shape[0] // k
+        blocks = -block_diagonal(jac, k)
+        fixed = np.ones(n * k, dtype=bool)
+        fixed[free] = False
+        fixed = fixed.reshape(n, k)
+        # constrained DOFs of a partly fixed particle: decouple them (identity) so the inverse of the block is
+        # the inverse of its free sub-block on the free DOFs
+        blocks[np.broadcast_to(fixed[:, :, None], blocks.shape)] = 0.0
+        blocks[np.broadcast_to(fixed[:, None, :], blocks.shape)] = 0.0
+        ii = np.arange(k)
+        blocks[:, ii, ii] += fixed
+        try:
+            self._binv = np.linalg.inv(blocks)
+        except np.linalg.LinAlgError as exc:
+            raise ConvergenceError(f"block-Jacobi preconditioner: a singular diagonal block ({exc})") from exc
+        self._free, self._n, self._k = free, n, k
+        self._method = spla.bicgstab if method == "bicgstab" else spla.cg
+        self.method, self.max_iter = method, int(max_iter)
+        self._full = np.zeros(n * k)
+        self.pre = spla.LinearOperator(self.shape, matvec=self._precondition, dtype=float)
+        self.iterations: list[int] = []
+
+    def _precondition(self, v):
+        self._full[self._free] = np.ravel(v)
+        y = np.einsum("aij,aj->ai", self._binv, self._full.reshape(self._n, self._k))
+        return y.reshape(-1)[self._free]
+
+    def solve(self, b, eta: float):
+        """dq with ‖J_ff dq − b‖ ≤ η ‖b‖; raises ConvergenceError if the Krylov method does not get there."""
+        count = [0]
+
+        def _count(_xk):
+            count[0] += 1
+
+        x, info = self._method(self._a, -b, rtol=eta, atol=0.0, maxiter=self.max_iter, M=self.pre, callback=_count)
+        self.iterations.append(count[0])
+        if info != 0:
+            res = np.linalg.norm(self._a @ x + b) / max(np.linalg.norm(b), 1e-300)
+            raise ConvergenceError(
+                f"{self.method} did not reach the relative residual {eta:.1e} in {self.max_iter} iterations "
+                f"(info = {info}, reached {res:.1e}); raise krylov_max_iter or use linear_solver='direct'"
+            )
+        return x
+
+
+TANGENTS = ("auto", "analytic", "fd")
+LINEAR_SOLVERS = ("direct", "bicgstab", "cg")
+
+
 @dataclass
 class StaticResult:
     """Outcome of one static solve."""
@@ -125,55 +238,56 @@ class StaticSolver:
     rtol, atol : relative tolerance [-], absolute tolerance [N]
     max_iter : Newton iterations per solve
     slow_rate : refactorise when ‖R_new‖/‖R_old‖ exceeds this with an old factorisation
+    tangent : "auto" (analytic if the model has ``tangent(q)``), "analytic" or "fd" (module docstring)
+    linear_solver : "direct" (SuperLU), "bicgstab" or "cg" (block-Jacobi preconditioned Krylov)
+    krylov_max_iter : iteration limit of one Krylov solve
     """
 
     def __init__(self, model, boundary: Boundary, *, rtol: float = 1e-8, atol: float = 0.0, max_iter: int = 40,
-                 slow_rate: float = 0.25):  # fmt: skip
+                 slow_rate: float = 0.25, tangent: str = "auto", linear_solver: str = "direct",
+                 krylov_max_iter: int = 20_000):  # fmt: skip
         if boundary.n * boundary.k != model.n_dof:
             raise ModelInputError(f"boundary has {boundary.n}×{boundary.k} DOFs, model {model.n_dof}")
         if not rtol > 0:
             raise ModelInputError(f"rtol must be positive, got {rtol!r}")
+        if tangent not in TANGENTS:
+            raise ModelInputError(f"tangent = {tangent!r}: expected one of {list(TANGENTS)}")
+        if linear_solver not in LINEAR_SOLVERS:
+            raise ModelInputError(f"linear_solver = {linear_solver!r}: expected one of {list(LINEAR_SOLVERS)}")
+        if not krylov_max_iter >= 1:
+            raise ModelInputError(f"krylov_max_iter must be ≥ 1, got {krylov_max_iter!r}")
+        has_tangent = callable(getattr(model, "tangent", None))
+        if tangent == "analytic" and not has_tangent:
+            raise ModelInputError(f"tangent = 'analytic': {type(model).__name__} has no tangent(q); use 'fd'")
         self.model = model
         self.boundary = boundary
         self.rtol, self.atol, self.max_iter, self.slow_rate = float(rtol), float(atol), int(max_iter), slow_rate
-        self.jacobian = FDJacobian(model)
+        self.tangent = "analytic" if (tangent == "auto" and has_tangent) else ("fd" if tangent == "auto" else tangent)
+        self.jacobian = AnalyticJacobian(model) if self.tangent == "analytic" else FDJacobian(model)
+        self.linear_solver, self.krylov_max_iter = linear_solver, int(krylov_max_iter)
         self._lu = None
         self._jfc = None
         self.total_factorisations = 0
         self.history: list[tuple[float, float, bool]] = []  # (‖R‖, reference, fresh tangent) per iteration
 
     def _factorise(self, q, free, fixed):
-        jac = self.jacobian(q)
-        jff = jac[free][:, free].tocsc()
-        self._jfc = jac[free][:, fixed].tocsr()
-        try:
-            self._lu = spla.splu(jff)
-        except RuntimeError as exc:  # exactly singular: a mechanism (unconstrained rigid mode)
-            raise ConvergenceError(f"singular tangent ({exc}): is the body constrained against rigid motion?") from exc
+        jac = self.jacobian(q).tocsr()
+        rows = jac[free]
+        self._jfc = rows[:, fixed].tocsr()
+        if self.linear_solver == "direct":
+            self._lu = _DirectSolve(rows[:, free])
+        else:
+            self._lu = _KrylovSolve(jac, free, self.model.dofs_per_node, self.linear_solver, self.krylov_max_iter)
         self.total_factorisations += 1
 
-    def solve(self, load_factor: float = 1.0) -> StaticResult:
-        """Equilibrium under λ = ``load_factor`` times the boundary's loads and prescribed values."""
-        model, bc = self.model, self.boundary
-        saved = model.get_state()
-        free, fixed = bc.free_dofs(), bc.fixed_dofs()
-        f_ext = load_factor * bc.force.ravel()
-        q = model.q.copy()
-        fact0 = self.total_factorisations
-        # Predictor: the linearised response to the new loads and prescribed values, with the tangent of the
-        # last converged state (so a prescribed increment does not start from a locally crushed trial state)
-        try:
-            f_int = model.internal_forces(q)
-            if self._lu is None or self._lu.shape[0] != free.size:
-                self._factorise(q, free, fixed)
-            dq_fixed = load_factor * bc.value.ravel()[fixed] - q[fixed]
-            q[free] += self._lu.solve(-(f_int[free] + f_ext[free] + self._jfc @ dq_fixed))
-            q[fixed] += dq_fixed
-            f_int = model.internal_forces(q)
-        except ModelInputError as exc:
-            model.set_state(saved)
-            raise ConvergenceError(f"static solve: predictor state invalid: {exc}") from exc
-        r = f_int[free] + f_ext[free]
+    @property
+    def krylov_iterations(self) -> list[int]:
+        """Iterations of each Krylov solve with the current factorisation (empty for the direct solver)."""
+        return [] if self._lu is None else list(self._lu.iterations)
+
+    def _newton(self, q, f_int, r, f_ext, free, fixed, saved):
+        """Newton iterations from the predicted state; returns (q, f_int, R_free, iterations, ‖R‖, reference)."""
+        model = self.model
         fresh = False
         it = 0
         self.history = []
@@ -192,7 +306,7 @@ class StaticSolver:
             if self._lu is None or self._lu.shape[0] != free.size:
                 self._factorise(q, free, fixed)
                 fresh = True
-            dq = self._lu.solve(-r)
+            dq = self._lu.solve(-r, min(0.1, 0.5 * (self.rtol * ref + self.atol) / res))
             step, accepted = 1.0, False
             for _ in range(8):  # backtracking: keep the residual from growing
                 qt = q.copy()
@@ -220,6 +334,38 @@ class StaticSolver:
             if rate > self.slow_rate and not fresh:
                 self._lu = None  # converging too slowly on an old factorisation: refresh next iteration
             fresh = False
+        return q, f_int, r, it, res, ref
+
+    def solve(self, load_factor: float = 1.0) -> StaticResult:
+        """Equilibrium under λ = ``load_factor`` times the boundary's loads and prescribed values."""
+        model, bc = self.model, self.boundary
+        saved = model.get_state()
+        free, fixed = bc.free_dofs(), bc.fixed_dofs()
+        f_ext = load_factor * bc.force.ravel()
+        q = model.q.copy()
+        fact0 = self.total_factorisations
+        # Predictor: the linearised response to the new loads and prescribed values, with the tangent of the
+        # last converged state (so a prescribed increment does not start from a locally crushed trial state)
+        try:
+            f_int = model.internal_forces(q)
+            if self._lu is None or self._lu.shape[0] != free.size:
+                self._factorise(q, free, fixed)
+            dq_fixed = load_factor * bc.value.ravel()[fixed] - q[fixed]
+            q[free] += self._lu.solve(-(f_int[free] + f_ext[free] + self._jfc @ dq_fixed), 0.5 * self.rtol)
+            q[fixed] += dq_fixed
+            f_int = model.internal_forces(q)
+        except ModelInputError as exc:
+            model.set_state(saved)
+            raise ConvergenceError(f"static solve: predictor state invalid: {exc}") from exc
+        except ConvergenceError:
+            model.set_state(saved)
+            raise
+        r = f_int[free] + f_ext[free]
+        try:
+            q, f_int, r, it, res, ref = self._newton(q, f_int, r, f_ext, free, fixed, saved)
+        except ConvergenceError:
+            model.set_state(saved)  # a singular tangent or a failed Krylov solve inside the iteration
+            raise
         model.q = q
         model.internal_forces(q)
         model.commit()
