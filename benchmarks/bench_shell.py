@@ -39,7 +39,7 @@ def _history(grid, dx, n_steps, **cfg):
 
 
 def _summary(rows):
-    keys = ("iterations", "factorisations", "krylov_iterations", "increments")
+    keys = ("iterations", "factorisations", "chord_iterations", "increments")
     out = {f"{k}_per_step": float(np.mean([r[k] for r in rows])) for k in keys}
     out["time_per_step_s"] = float(np.mean([r["wall"] for r in rows]))
     for k in ("time_assemble", "time_factorise", "time_solve", "time_residual"):

@@ -45,7 +45,7 @@ References
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
+from numba import njit, prange
 
 from .plasticity import OK, return_map_plane_stress, tangent_plane_stress
 
@@ -366,13 +366,39 @@ def _scatter_gq(a, ptr, idx, coef, gq, r):
 
 
 @njit(cache=True)
-def shell_forces(active, ptr, idx, coef, xba, wab, x, d, xi, wq, ep_old, mat, area, r, sig, ep_new, dep, dgam):
+def _forces_one(a, ptr, idx, coef, xba, wab, x, d, xi, wq, ep_old, mat, area, r, sig, ep_new, dep, dgam):
+    """Particle a's share of :func:`shell_forces`: adds to r on a's stencil; returns (Π_a, status)."""
+    q = np.empty(15)
+    gq = np.zeros(15)
+    hq = np.zeros((1, 1))
+    dummy = np.zeros((3, 3))
+    _gather_q(a, ptr, idx, coef, x, d, q)
+    energy, status = _particle_main(
+        a, q, xi, wq, ep_old[a], mat, area[a], False, gq, hq, sig[a], ep_new[a], dep[a], dgam[a]
+    )
+    k_m = mat[M_KM] * area[a]
+    k_b = mat[M_KB] * area[a]
+    for m in range(1, ptr[a + 1] - ptr[a]):
+        p = ptr[a] + m
+        energy += _hg_inplane(a, m, ptr, idx, coef, xba, wab, x, q, k_m, False, gq, hq, r, dummy, dummy)
+        energy += _hg_normal(a, idx[p], xba[p], wab[p], x, d, k_b, r, hq, False)
+    _scatter_gq(a, ptr, idx, coef, gq, r)
+    return energy, status
+
+
+@njit(cache=True, parallel=True)
+def shell_forces(
+    col_ptr, col_ids, ptr, idx, coef, xba, wab, x, d, xi, wq, ep_old, mat, area, r, sig, ep_new, dep, dgam
+):
     """Internal forces r = ∂Π/∂(x, d) (n, 6) [N, N·m] and the incremental potential Π [J].
 
     Π = stored elastic energy (with hourglass terms) + σ_y Σ Δε̄_p V, whose gradient is the internal force of the
     backward-Euler return mapping; for an elastic step it is the stored energy.
 
-    active : particles whose stencil holds a free particle (the others are rigid and stress-free)
+    col_ptr, col_ids : the active particles (those whose stencil holds a free particle; the others are rigid and
+        stress-free) grouped in colours whose stencils do not overlap (:func:`stencil_colours`): the particles of a
+        colour run in parallel, the colours in order, so every sum is formed in the same order whatever the thread
+        count (bit-identical results with 1 or N threads)
     ptr, idx : CSR stencil, each row starting with the particle itself
     coef : (nnz, 2) corrected gradient weights c_ab [1/m]; xba : (nnz, 2) X_b − X_a [m]; wab : (nnz,) A_b W_ab [-]
     x, d : (n, 3) displacements x − X [m] and director changes d − ẑ [-]
@@ -383,28 +409,24 @@ def shell_forces(active, ptr, idx, coef, xba, wab, x, d, xi, wq, ep_old, mat, ar
     Returns (Π, status).
     """
     r[:, :] = 0.0
-    q = np.empty(15)
-    gq = np.empty(15)
-    hq = np.zeros((1, 1))
-    dummy = np.zeros((3, 3))
+    n_act = col_ids.size
+    e_part = np.zeros(n_act)
+    s_part = np.zeros(n_act, dtype=np.int64)
+    for c in range(col_ptr.size - 1):
+        lo, hi = col_ptr[c], col_ptr[c + 1]
+        for t in prange(hi - lo):
+            a = col_ids[lo + t]
+            ea, st = _forces_one(
+                a, ptr, idx, coef, xba, wab, x, d, xi, wq, ep_old, mat, area, r, sig, ep_new, dep, dgam
+            )
+            e_part[lo + t] = ea
+            s_part[lo + t] = st
     energy = 0.0
     status = OK
-    for a in active:
-        _gather_q(a, ptr, idx, coef, x, d, q)
-        gq[:] = 0.0
-        ea, st = _particle_main(
-            a, q, xi, wq, ep_old[a], mat, area[a], False, gq, hq, sig[a], ep_new[a], dep[a], dgam[a]
-        )
-        if st != OK:
-            status = st
-        energy += ea
-        k_m = mat[M_KM] * area[a]
-        k_b = mat[M_KB] * area[a]
-        for m in range(1, ptr[a + 1] - ptr[a]):
-            p = ptr[a] + m
-            energy += _hg_inplane(a, m, ptr, idx, coef, xba, wab, x, q, k_m, False, gq, hq, r, dummy, dummy)
-            energy += _hg_normal(a, idx[p], xba[p], wab[p], x, d, k_b, r, hq, False)
-        _scatter_gq(a, ptr, idx, coef, gq, r)
+    for t in range(n_act):
+        energy += e_part[t]
+        if s_part[t] != OK:
+            status = s_part[t]
     return energy, status
 
 
@@ -440,76 +462,155 @@ def _add_btkb(a, ptr, coef, hq, kl):
 
 
 @njit(cache=True)
+def _tangent_one(
+    a, ptr, idx, coef, xba, wab, x, d, xi, wq, ep_old, mat, area, bm_ptr, bm_idx, kdata, r, sig, ep_new, dep, dgam
+):
+    """Particle a's share of :func:`shell_tangent`: adds to r and kdata on a's stencil; returns (Π_a, status)."""
+    nm = ptr[a + 1] - ptr[a]
+    nd = 6 * nm
+    q = np.empty(15)
+    gq = np.zeros(15)
+    hq = np.zeros((15, 15))
+    hug = np.empty((3, 3))
+    huu = np.empty((3, 3))
+    hpair = np.empty((12, 12))
+    _gather_q(a, ptr, idx, coef, x, d, q)
+    energy, status = _particle_main(
+        a, q, xi, wq, ep_old[a], mat, area[a], True, gq, hq, sig[a], ep_new[a], dep[a], dgam[a]
+    )
+    k_m = mat[M_KM] * area[a]
+    k_b = mat[M_KB] * area[a]
+    kl = np.zeros((nd, nd))
+    for m in range(1, nm):
+        p = ptr[a] + m
+        energy += _hg_inplane(a, m, ptr, idx, coef, xba, wab, x, q, k_m, True, gq, hq, r, hug, huu)
+        # u = x_m − x_0 couples with g = Σ_m2 β_m2 x_m2, β_m2 = c_m2 · X_ba
+        for m2 in range(nm):
+            beta = coef[ptr[a] + m2, 0] * xba[p, 0] + coef[ptr[a] + m2, 1] * xba[p, 1]
+            for i in range(3):
+                for j in range(3):
+                    hb = hug[i, j] * beta
+                    kl[6 * m + i, 6 * m2 + j] += hb
+                    kl[i, 6 * m2 + j] -= hb
+                    kl[6 * m2 + j, 6 * m + i] += hb
+                    kl[6 * m2 + j, i] -= hb
+        for i in range(3):
+            for j in range(3):
+                kl[6 * m + i, 6 * m + j] += huu[i, j]
+                kl[i, j] += huu[i, j]
+                kl[6 * m + i, j] -= huu[i, j]
+                kl[i, 6 * m + j] -= huu[i, j]
+        energy += _hg_normal(a, idx[p], xba[p], wab[p], x, d, k_b, r, hpair, True)
+        for i in range(6):
+            for j in range(6):
+                kl[i, j] += hpair[i, j]
+                kl[i, 6 * m + j] += hpair[i, 6 + j]
+                kl[6 * m + i, j] += hpair[6 + i, j]
+                kl[6 * m + i, 6 * m + j] += hpair[6 + i, 6 + j]
+    _scatter_gq(a, ptr, idx, coef, gq, r)
+    _add_btkb(a, ptr, coef, hq, kl)
+    base = bm_ptr[a]
+    for m1 in range(nm):
+        for m2 in range(nm):
+            blk = bm_idx[base + m1 * nm + m2]
+            if blk < 0:
+                continue
+            for i in range(6):
+                for j in range(6):
+                    kdata[blk, i, j] += kl[6 * m1 + i, 6 * m2 + j]
+    return energy, status
+
+
+@njit(cache=True, parallel=True)
 def shell_tangent(
-    active, ptr, idx, coef, xba, wab, x, d, xi, wq, ep_old, mat, area, bm_ptr, bm_idx, kdata, r, sig, ep_new, dep, dgam
+    col_ptr,
+    col_ids,
+    ptr,
+    idx,
+    coef,
+    xba,
+    wab,
+    x,
+    d,
+    xi,
+    wq,
+    ep_old,
+    mat,
+    area,
+    bm_ptr,
+    bm_idx,
+    kdata,
+    r,
+    sig,
+    ep_new,
+    dep,
+    dgam,
 ):
     """Internal forces (as :func:`shell_forces`) and the consistent tangent ∂²Π/∂(x, d)² into BSR blocks.
 
     bm_ptr, bm_idx : for particle a, bm_idx[bm_ptr[a] + m1·M + m2] is the 6×6 block of (stencil m1, stencil m2)
-    in ``kdata`` (nblocks, 6, 6), or −1 where either particle is fixed. kdata is zeroed and filled.
-    Returns (Π, status).
+    in ``kdata`` (nblocks, 6, 6), or −1 where either particle is fixed. kdata is zeroed and filled. Colours as
+    in :func:`shell_forces` (a block is written only by particles whose stencils overlap). Returns (Π, status).
     """
     r[:, :] = 0.0
     kdata[:, :, :] = 0.0
-    q = np.empty(15)
-    gq = np.empty(15)
-    hq = np.empty((15, 15))
-    hug = np.empty((3, 3))
-    huu = np.empty((3, 3))
-    hpair = np.empty((12, 12))
+    n_act = col_ids.size
+    e_part = np.zeros(n_act)
+    s_part = np.zeros(n_act, dtype=np.int64)
+    for c in range(col_ptr.size - 1):
+        lo, hi = col_ptr[c], col_ptr[c + 1]
+        for t in prange(hi - lo):
+            a = col_ids[lo + t]
+            ea, st = _tangent_one(
+                a, ptr, idx, coef, xba, wab, x, d, xi, wq, ep_old, mat, area, bm_ptr, bm_idx, kdata, r, sig,
+                ep_new, dep, dgam,
+            )  # fmt: skip
+            e_part[lo + t] = ea
+            s_part[lo + t] = st
     energy = 0.0
     status = OK
-    for a in active:
-        nm = ptr[a + 1] - ptr[a]
-        nd = 6 * nm
-        _gather_q(a, ptr, idx, coef, x, d, q)
-        gq[:] = 0.0
-        hq[:, :] = 0.0
-        ea, st = _particle_main(a, q, xi, wq, ep_old[a], mat, area[a], True, gq, hq, sig[a], ep_new[a], dep[a], dgam[a])
-        if st != OK:
-            status = st
-        energy += ea
-        k_m = mat[M_KM] * area[a]
-        k_b = mat[M_KB] * area[a]
-        kl = np.zeros((nd, nd))
-        for m in range(1, nm):
-            p = ptr[a] + m
-            energy += _hg_inplane(a, m, ptr, idx, coef, xba, wab, x, q, k_m, True, gq, hq, r, hug, huu)
-            # u = x_m − x_0 couples with g = Σ_m2 β_m2 x_m2, β_m2 = c_m2 · X_ba
-            for m2 in range(nm):
-                beta = coef[ptr[a] + m2, 0] * xba[p, 0] + coef[ptr[a] + m2, 1] * xba[p, 1]
-                for i in range(3):
-                    for j in range(3):
-                        hb = hug[i, j] * beta
-                        kl[6 * m + i, 6 * m2 + j] += hb
-                        kl[i, 6 * m2 + j] -= hb
-                        kl[6 * m2 + j, 6 * m + i] += hb
-                        kl[6 * m2 + j, i] -= hb
-            for i in range(3):
-                for j in range(3):
-                    kl[6 * m + i, 6 * m + j] += huu[i, j]
-                    kl[i, j] += huu[i, j]
-                    kl[6 * m + i, j] -= huu[i, j]
-                    kl[i, 6 * m + j] -= huu[i, j]
-            energy += _hg_normal(a, idx[p], xba[p], wab[p], x, d, k_b, r, hpair, True)
-            for i in range(6):
-                for j in range(6):
-                    kl[i, j] += hpair[i, j]
-                    kl[i, 6 * m + j] += hpair[i, 6 + j]
-                    kl[6 * m + i, j] += hpair[6 + i, j]
-                    kl[6 * m + i, 6 * m + j] += hpair[6 + i, 6 + j]
-        _scatter_gq(a, ptr, idx, coef, gq, r)
-        _add_btkb(a, ptr, coef, hq, kl)
-        base = bm_ptr[a]
-        for m1 in range(nm):
-            for m2 in range(nm):
-                blk = bm_idx[base + m1 * nm + m2]
-                if blk < 0:
-                    continue
-                for i in range(6):
-                    for j in range(6):
-                        kdata[blk, i, j] += kl[6 * m1 + i, 6 * m2 + j]
+    for t in range(n_act):
+        energy += e_part[t]
+        if s_part[t] != OK:
+            status = s_part[t]
     return energy, status
+
+
+def stencil_colours(ptr, idx, members):
+    """Greedy colouring of ``members`` so that no two particles of one colour share a stencil member.
+
+    Particles a and a' conflict when stencil(a) ∩ stencil(a') ≠ ∅ (both scatter into that particle's forces and
+    tangent blocks). Returns (col_ptr, col_ids): colour c holds col_ids[col_ptr[c]:col_ptr[c + 1]], in the order of
+    ``members``. On the tape's lattice (3 × 3 stencils) this gives 9 colours.
+
+    >>> import numpy as np
+    >>> ptr = np.array([0, 2, 5, 7]); idx = np.array([0, 1, 1, 0, 2, 2, 1])   # a chain 0 – 1 – 2
+    >>> stencil_colours(ptr, idx, np.arange(3))
+    (array([0, 1, 2, 3]), array([0, 1, 2]))
+    """
+    n = ptr.size - 1
+    members = np.asarray(members, dtype=np.int64)
+    owners_of = [[] for _ in range(n)]  # particles whose stencil holds b
+    for a in members:
+        for b in idx[ptr[a] : ptr[a + 1]]:
+            owners_of[b].append(a)
+    colour = np.full(n, -1, dtype=np.int64)
+    for a in members:
+        taken = set()
+        for b in idx[ptr[a] : ptr[a + 1]]:
+            for other in owners_of[b]:
+                if colour[other] >= 0:
+                    taken.add(int(colour[other]))
+        c = 0
+        while c in taken:
+            c += 1
+        colour[a] = c
+    col = colour[members]
+    order = np.argsort(col, kind="stable")
+    counts = np.bincount(col, minlength=int(col.max()) + 1 if col.size else 0)
+    col_ptr = np.zeros(counts.size + 1, dtype=np.int64)
+    col_ptr[1:] = np.cumsum(counts)
+    return col_ptr, members[order]
 
 
 class ShellDiscretisation:
@@ -592,6 +693,7 @@ class ShellDiscretisation:
         has_free = np.zeros(n, dtype=bool)
         np.logical_or.at(has_free, owner, free[idx])
         self.active = np.flatnonzero(has_free).astype(np.int64)
+        self.col_ptr, self.col_ids = stencil_colours(ptr, idx, self.active)
         self.xi, self.wq = lobatto_rule(n_points)
         self.n_points = int(n_points)
         nu = float(poisson_ratio)
@@ -665,7 +767,7 @@ class ShellDiscretisation:
         r = np.empty((self.n, 6)) if out is None else out
         sig, ep_new, dep, dgam = self.new_point_arrays()
         energy, status = shell_forces(
-            self.active, self.ptr, self.idx, self.coef, self.xba, self.wab, u, w, self.xi, self.wq,
+            self.col_ptr, self.col_ids, self.ptr, self.idx, self.coef, self.xba, self.wab, u, w, self.xi, self.wq,
             ep_old, self.mat, self.area, r, sig, ep_new, dep, dgam,
         )  # fmt: skip
         return r, energy, status, (sig, ep_new, dep, dgam)
@@ -678,7 +780,7 @@ class ShellDiscretisation:
         sig, ep_new, dep, dgam = self.new_point_arrays()
         kdata = np.empty((self.n_blocks, 6, 6))
         energy, status = shell_tangent(
-            self.active, self.ptr, self.idx, self.coef, self.xba, self.wab, u, w, self.xi, self.wq,
+            self.col_ptr, self.col_ids, self.ptr, self.idx, self.coef, self.xba, self.wab, u, w, self.xi, self.wq,
             ep_old, self.mat, self.area, self.bm_ptr, self.bm_idx, kdata, r, sig, ep_new, dep, dgam,
         )  # fmt: skip
         nf = self.free_ids.size

@@ -3,10 +3,11 @@
 Both find (x, d) of the free particles with R(x, d) = f_int(x, d; ε_p,n) + f_spring − f_ext = 0, the plastic state
 ε_p,n held at its committed value (backward-Euler return mapping: the trial state is a pure function of x, d).
 
-- :class:`NewtonSolver` (`static`): full Newton on the consistent tangent of :mod:`.shell` (plus a term's own
-  tangent, e.g. the magnetic torsional spring), solved by a sparse direct LU (SuperLU, ``scipy.sparse.linalg.splu``)
-  that is kept and reused as the preconditioner of GMRES on later iterations and steps while GMRES converges in
-  a few iterations; it is refactorised otherwise. Backtracking line search on the residual norm.
+- :class:`NewtonSolver` (`static`): Newton on the consistent tangent of :mod:`.shell` (plus a term's own
+  tangent, e.g. the magnetic torsional spring), factorised by a banded Cholesky (LAPACK dpbtrf: the particles are
+  numbered along the tape, so the tangent is a narrow band) and reused for chord steps while they contract the
+  residual fast; a sparse LU (SuperLU) where the tangent is not positive definite. Backtracking line search on
+  the residual norm and the incremental potential.
 - :func:`kinetic_relaxation` (`relax`): explicit pseudo-time integration with fictitious masses from the
   Gershgorin bound of the tangent (so Δt = 1 is stable), velocities zeroed at each kinetic-energy peak
   [Cundall1976; Barnes1999; sph_solid.md §2.2]. A cross-check of the Newton solver.
@@ -29,17 +30,19 @@ import time
 import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as sla
+from numba import njit
+from scipy.linalg import lapack
 
 from ..common.errors import ConvergenceError
 
 
 @dataclasses.dataclass
 class SolveStats:
-    """What one equilibrium solve did: iterations, factorisations, GMRES iterations, times [s]."""
+    """What one equilibrium solve did: linear solves (Newton + chord), factorisations, chord steps, times [s]."""
 
     iterations: int = 0
     factorisations: int = 0
-    krylov_iterations: int = 0
+    chord_iterations: int = 0
     residual: float = 0.0
     time_assemble: float = 0.0
     time_factorise: float = 0.0
@@ -50,58 +53,49 @@ class SolveStats:
 
 
 class NewtonSolver:
-    """Newton–Raphson with a reused sparse LU (see module docstring).
+    """Newton–Raphson with chord steps on a banded Cholesky factorisation (see module docstring).
+
+    Each factorisation of the tangent K(x) is used for a full Newton step and then for chord steps
+    x ← x − K(x_0)⁻¹ R(x) while they contract the residual by at least ``chord_rate`` per step; a chord step that
+    contracts less triggers a new tangent at the current iterate, one that does not decrease the residual is
+    discarded and replaced by a fresh Newton step. A chord step costs a residual and two triangular solves, about
+    a sixth of a tangent assembly and factorisation, and it removes what a full step of a rotating shell leaves
+    behind: the second-order membrane stretch of a linearised rotation, which the (nearly linear) membrane part
+    of any nearby tangent resolves in one step.
 
     Parameters
     ----------
     disc : :class:`.shell.ShellDiscretisation`
     rtol : float — relative residual tolerance [-]
     atol : float — absolute residual tolerance [N]
-    max_iter : int — Newton iterations per solve
-    krylov_rtol : float — relative tolerance of the preconditioned GMRES correction [-]
-    krylov_maxiter : int — GMRES iterations before the LU is refreshed
+    max_iter : int — linear solves (Newton and chord steps) per equilibrium solve
+    chord_rate : float — contraction ‖R_new‖/‖R_old‖ below which a chord step keeps its factorisation [-]
     """
 
-    def __init__(self, disc, rtol=1e-8, atol=None, max_iter=40, krylov_rtol=1e-6, krylov_maxiter=25):
+    def __init__(self, disc, rtol=1e-8, atol=None, max_iter=40, chord_rate=0.25):
         self.disc = disc
         self.rtol = float(rtol)
         mat = disc.mat
         # default absolute floor: a force of 1e-12 of E·t·dx (round-off level of the internal forces)
         self.atol = float(atol) if atol is not None else 1e-12 * mat[0] * disc.thickness * np.sqrt(disc.area.max())
         self.max_iter = int(max_iter)
-        self.krylov_rtol = float(krylov_rtol)
-        self.krylov_maxiter = int(krylov_maxiter)
-        self._lu = None
+        if not 0.0 < chord_rate < 1.0:
+            raise ValueError(f"chord_rate = {chord_rate!r}: expected a contraction factor in (0, 1)")
+        self.chord_rate = float(chord_rate)
+        self._factor = None
+        self._rotation = None
         free = disc.free_ids
         self._dof_scale = np.tile(np.r_[np.ones(3), np.full(3, 1.0 / disc.thickness)], free.size)
 
     def reset(self):
         """Forget the stored factorisation."""
-        self._lu = None
+        self._factor = None
 
     def _norm(self, vec):
         return float(np.linalg.norm(vec * self._dof_scale))
 
     def _norm_sub(self, vec, unk):
         return float(np.linalg.norm(vec * self._dof_scale[unk]))
-
-    def _linear_solve(self, k, rhs, stats, fresh):
-        t0 = time.perf_counter()
-        if self._lu is not None and not fresh and self._lu.shape == k.shape:
-            sol, its, ok = _gmres_right(k, rhs, self._lu.solve, self.krylov_rtol, self.krylov_maxiter)
-            stats.krylov_iterations += its
-            if ok:
-                stats.time_solve += time.perf_counter() - t0
-                return sol
-        t1 = time.perf_counter()
-        self._lu = None
-        self._lu = _Factor(k)
-        stats.factorisations += 1
-        stats.time_factorise += time.perf_counter() - t1
-        t2 = time.perf_counter()
-        sol = self._lu.solve(rhs)
-        stats.time_solve += time.perf_counter() - t2
-        return sol
 
     def solve(self, x, d, ep_old, f_ext, extra=None, held=None, refactorise=True, predictor=None, t=None, dt=None):
         """Equilibrium from the start (x, d) (n, 3) under f_ext (n, 3) [N]; returns (x, d, point_state, stats).
@@ -114,20 +108,25 @@ class NewtonSolver:
         added conservative term (e.g. the torsional spring), in the residual, the tangent and the line search.
         predictor : optional (du, dw) (n, 3) each, a guess of the increment (e.g. the previous one, scaled); used
         when it lowers the starting residual
-        refactorise : factorise the tangent at the start (the result is then a function of the inputs alone, which
-        makes a repeated step bit-identical); False reuses the factorisation of an earlier solve as GMRES
-        preconditioner (faster on a smooth load history).
+        refactorise : start from a tangent at the given state (the result is then a function of the inputs alone,
+        which makes a repeated step bit-identical); False starts with chord steps on the factorisation an earlier
+        solve left (faster on a smooth load history).
         Raises ConvergenceError (inputs untouched) when Newton fails.
         """
         disc = self.disc
         if refactorise:
-            self._lu = None
+            self._factor = None
         free = disc.free_ids
         x = x.copy()
         d = d.copy()
         stats = SolveStats()
         fx = np.zeros((disc.n, 6))
         fx[:, :3] = f_ext
+
+        unk = np.ones(6 * free.size, dtype=bool) if held is None else ~np.asarray(held, dtype=bool)
+        if unk.shape != (6 * free.size,):
+            raise ValueError(f"held must be a mask of the {6 * free.size} free DOFs, got shape {unk.shape}")
+        sliced = not np.all(unk)
         fnorm = self._norm(fx[free].ravel())
 
         def residual(xc, dc, want_tangent):
@@ -147,28 +146,25 @@ class NewtonSolver:
                 r = r + re
                 merit += ee
                 if want_tangent and ke is not None:
-                    k = (k.tocsr() + ke).tocsr()
+                    k = k.tocsr() + ke
+            if k is not None and sliced:
+                k = k.tocsr()[unk][:, unk]
             return r[free].ravel(), status, pts, k, fint, merit
 
-        unk = np.ones(6 * free.size, dtype=bool) if held is None else ~np.asarray(held, dtype=bool)
-        if unk.shape != (6 * free.size,):
-            raise ValueError(f"held must be a mask of the {6 * free.size} free DOFs, got shape {unk.shape}")
-        sliced = not np.all(unk)
         if predictor is not None:
             # start from the predicted state if its residual is smaller than that of the given one
             xp, dp = x + predictor[0], d + predictor[1]
-            r0, st0, *_ = residual(x, d, False)
-            rp, stp, *_ = residual(xp, dp, False)
-            if stp == 0 and self._norm_sub(rp[unk], unk) < self._norm_sub(r0[unk], unk):
+            *_, merit0 = residual(x, d, False)
+            _, stp, *_, merit_p = residual(xp, dp, False)
+            if stp == 0 and merit_p < merit0:
                 x, d = xp, dp
                 stats.history.append(("predictor", 1.0))
-        res, status, pts, k, fint, merit = residual(x, d, True)
-        fresh = False
+        factor = self._factor if (self._factor is not None and self._factor.shape[0] == int(unk.sum())) else None
+        res, status, pts, k, fint, merit = residual(x, d, factor is None)
         free_passes = 2
-        for it in range(self.max_iter + 1):
+        for _ in range(self.max_iter + 1):
             stats.residual_vector = res
             res_u = res[unk] if sliced else res
-            k_u = k.tocsr()[unk][:, unk] if sliced else k
             rnorm = self._norm_sub(res_u, unk)
             tol = self.rtol * max(fnorm, fint) + self.atol
             stats.residual = rnorm
@@ -176,49 +172,133 @@ class NewtonSolver:
             if status != 0 or not np.isfinite(rnorm):
                 break
             if rnorm <= tol:
+                self._factor = factor
                 return x, d, pts, stats
-            if it == self.max_iter:
+            if stats.iterations == self.max_iter:
                 break
+            fresh = factor is None
+            if fresh:
+                if k is None:
+                    res, status, pts, k, fint, merit = residual(x, d, True)
+                t1 = time.perf_counter()
+                factor = _factorise(k)
+                k = None
+                stats.factorisations += 1
+                stats.time_factorise += time.perf_counter() - t1
             stats.iterations += 1
+            t2 = time.perf_counter()
             du = np.zeros(unk.size)
-            du[unk] = -self._linear_solve(k_u, res_u, stats, fresh)
+            du[unk] = -factor.solve(res_u)
+            stats.time_solve += time.perf_counter() - t2
             slope = float(np.dot(res_u, du[unk]))
             du = du.reshape(-1, 6)
             alpha = 1.0
-            for _ in range(10):
-                xt = x.copy()
-                xt[free] += alpha * du[:, :3]
-                dt_ = _update_directors(d, free, alpha * du[:, 3:])
-                if sliced:
-                    keep = ~unk.reshape(-1, 6)[:, 3:]
-                    dt_[free] = np.where(keep, d[free], dt_[free])
-                res_t, status_t, _, _, _, merit_t = residual(xt, dt_, False)
+            accepted = False
+            for _ls in range(10 if fresh else 1):
+                xt, dt_ = self._trial(x, d, du, alpha, unk, sliced)
+                res_t, status_t, pts_t, _, fint_t, merit_t = residual(xt, dt_, False)
                 rn_t = self._norm_sub(res_t[unk], unk)
                 ok = status_t == 0 and np.isfinite(rn_t)
+                if not fresh:
+                    accepted = ok and rn_t < rnorm
+                    break
                 # accept on a decrease of the residual, or an Armijo decrease of the potential along a descent step;
                 # a full step that raises both is still taken twice per solve (non-monotone "watchdog": a linear
-                # step of a rotating shell stretches it at second order, which the next iteration removes)
+                # step of a rotating shell stretches it at second order, which the next (chord) step removes)
                 if ok and (rn_t < rnorm or (slope < 0 and merit_t <= merit + 1e-4 * alpha * slope)):
+                    accepted = True
                     break
                 if ok and alpha == 1.0 and free_passes > 0 and rn_t < 1e4 * rnorm:
                     free_passes -= 1
+                    accepted = True
                     break
                 alpha *= 0.5
-            else:
+            if not accepted:
                 if fresh:
-                    break
-                fresh = True  # the reused LU may have given a poor direction: refactorise and retry
+                    break  # even a backtracked Newton step does not help: give up
+                factor = None  # the stale factorisation gave a poor direction: new tangent at x, Newton step
                 continue
-            fresh = False
-            stats.history.append(("alpha", alpha))
+            if fresh:
+                stats.history.append(("alpha", alpha))
+            else:
+                stats.chord_iterations += 1
+                stats.history.append(("chord", rn_t / rnorm))
+                if rn_t > self.chord_rate * rnorm:
+                    factor = None  # contracting too slowly: refresh the tangent at the new iterate
             x, d = xt, dt_
-            res, status, pts, k, fint, merit = residual(x, d, True)
+            res, status, pts, fint, merit = res_t, status_t, pts_t, fint_t, merit_t
         raise ConvergenceError(
-            f"shell static solve did not converge: |R| = {stats.residual:.3e} after {stats.iterations} Newton "
-            f"iterations (tolerance {self.rtol:g} relative)",
+            f"shell static solve did not converge: |R| = {stats.residual:.3e} after {stats.iterations} linear "
+            f"solves ({stats.factorisations} factorisations; tolerance {self.rtol:g} relative)",
             t=t,
             dt=dt,
         )
+
+    def _trial(self, x, d, du, alpha, unk, sliced):
+        free = self.disc.free_ids
+        xt = x.copy()
+        xt[free] += alpha * du[:, :3]
+        if not sliced:
+            if self._rotation is None:
+                self._rotation = _RotationCorrection(self.disc)
+            xt += self._rotation(x, d, alpha * du)
+        dt_ = _update_directors(d, free, alpha * du[:, 3:])
+        if sliced:
+            keep = ~unk.reshape(-1, 6)[:, 3:]
+            dt_[free] = np.where(keep, d[free], dt_[free])
+        return xt, dt_
+
+
+class _RotationCorrection:
+    """Second-order position correction of a linearised update that rotates the particles' neighbourhoods.
+
+    A Newton update u ← u + Δu moves the particles along the tangents of their rotations: a pair a–b whose
+    neighbourhood turns by the small rotation vector ω (read from the director update, ω = d × Δd/|d|²) ends up
+    with its bond x_b − x_a lengthened at second order, by ½ ω × (ω × (x_b − x_a)) short of the rotated bond.
+    Against the stiff membrane that parasitic stretch raises the residual by orders of magnitude after a step of a
+    twisting tape (BENCHMARKS.md, "Tape shell"). The correction c is the least-squares field that adds the missing
+    second-order part to every bond,
+
+        min Σ_ab w_ab |c_b − c_a − ½ ω̄_ab × (ω̄_ab × (x_b − x_a))|²,   ω̄_ab = ½(ω_a + ω_b),   c = 0 on clamps,
+
+    i.e. L c = −Σ_b w_ab s_ab with the weighted graph Laplacian L of the stencil (factorised once). It changes an
+    update of size ε by O(ε²), so Newton's quadratic convergence stays; a rigid rotation about any axis is
+    corrected exactly to second order.
+    """
+
+    def __init__(self, disc):
+        owner, idx, wab = disc.owner, disc.idx, disc.wab
+        pair = owner != idx
+        n = disc.n
+        adj = sp.csr_matrix((wab[pair], (owner[pair], idx[pair])), shape=(n, n))
+        adj = (0.5 * (adj + adj.T)).tocoo()
+        self.a, self.b, self.w = adj.row, adj.col, adj.data
+        lap = sp.diags(np.bincount(self.a, weights=self.w, minlength=n)) - adj.tocsr()
+        self.free = disc.free_ids
+        self.X = disc.X
+        self.lu = sla.splu(lap.tocsr()[self.free][:, self.free].tocsc())
+
+    def __call__(self, u, w, du):
+        """Correction (n, 3) [m] for the update du (n_free, 6) from displacements u and director changes w."""
+        free = self.free
+        d = w[free].copy()
+        d[:, 2] += 1.0
+        omega = np.zeros((u.shape[0], 3))
+        omega[free] = np.cross(d, du[:, 3:]) / np.einsum("ni,ni->n", d, d)[:, None]
+        return self.field(u, omega)
+
+    def field(self, u, omega):
+        """Correction (n, 3) [m] for the rotation vectors omega (n, 3) [rad] at displacements u (n, 3) [m]."""
+        a, b = self.a, self.b
+        bond = u[b] - u[a]
+        bond[:, :2] += self.X[b] - self.X[a]
+        om = 0.5 * (omega[a] + omega[b])
+        s = 0.5 * np.cross(om, np.cross(om, bond))
+        rhs = np.zeros((u.shape[0], 3))
+        np.add.at(rhs, a, -self.w[:, None] * s)
+        out = np.zeros_like(rhs)
+        out[self.free] = self.lu.solve(np.ascontiguousarray(rhs[self.free]))
+        return out
 
 
 def _update_directors(w, free, dw):
@@ -238,43 +318,88 @@ def _update_directors(w, free, dw):
     return out
 
 
-def _gmres_right(k, b, precond, rtol, maxiter):
-    """Right-preconditioned GMRES from 0 (Saad, *Iterative Methods for Sparse Linear Systems* §9.3.2): the
-    true residual ‖b − K x‖ ≤ rtol ‖b‖ is what is tested. Returns (x, iterations, converged)."""
-    bnorm = float(np.linalg.norm(b))
-    if bnorm == 0.0:
-        return np.zeros_like(b), 0, True
-    basis = [b / bnorm]
-    zs = []
-    hess = np.zeros((maxiter + 1, maxiter))
-    rhs = np.zeros(maxiter + 1)
-    rhs[0] = bnorm
-    y = np.zeros(0)
-    for j in range(maxiter):
-        z = precond(basis[j])
-        w = k @ z
-        for i in range(j + 1):
-            hess[i, j] = float(np.dot(w, basis[i]))
-            w = w - hess[i, j] * basis[i]
-        hess[j + 1, j] = float(np.linalg.norm(w))
-        zs.append(z)
-        y, *_ = np.linalg.lstsq(hess[: j + 2, : j + 1], rhs[: j + 2], rcond=None)
-        res = float(np.linalg.norm(hess[: j + 2, : j + 1] @ y - rhs[: j + 2]))
-        if res <= rtol * bnorm or hess[j + 1, j] <= 1e-300:
-            x = np.column_stack(zs) @ y
-            return x, j + 1, bool(np.all(np.isfinite(x)))
-        basis.append(w / hess[j + 1, j])
-    return np.column_stack(zs) @ y, maxiter, False
+def _factorise(k):
+    """Banded Cholesky of the scaled tangent; sparse LU where the tangent is not positive definite."""
+    try:
+        return _BandCholesky(k)
+    except np.linalg.LinAlgError:
+        return _SparseLU(k)
 
 
-class _Factor:
-    """Sparse LU of the symmetrically scaled tangent S K S, S = diag(|K_ii|^-½).
+@njit(cache=True)
+def _band_from_bsr(indptr, indices, data, scale, ab):
+    """Lower band (LAPACK 'L' storage, ab[i − j, j] = s_i K_ij s_j for i ≥ j) of a BSR matrix with b × b blocks."""
+    bs = data.shape[1]
+    kd = ab.shape[0] - 1
+    for brow in range(indptr.size - 1):
+        for p in range(indptr[brow], indptr[brow + 1]):
+            bcol = indices[p]
+            if bcol > brow:
+                continue
+            for i in range(bs):
+                gi = brow * bs + i
+                for j in range(bs):
+                    gj = bcol * bs + j
+                    if gj <= gi and gi - gj <= kd:
+                        ab[gi - gj, gj] += scale[gi] * data[p, i, j] * scale[gj]
 
-    The particles are numbered along the tape (p = i·ny + j), so the natural order is a narrow band; symmetric
-    mode with diagonal pivots keeps the fill inside it. A tangent that is not positive definite enough for that
-    falls back to threshold partial pivoting with a fill-reducing order. The scaling brings the position and
-    director rows (stiffnesses 1e7 N/m against 1e-6 N·m) to one level, which keeps the solve accurate.
+
+@njit(cache=True)
+def _band_from_csr(indptr, indices, data, scale, ab):
+    """As :func:`_band_from_bsr` for a CSR matrix."""
+    kd = ab.shape[0] - 1
+    for i in range(indptr.size - 1):
+        for p in range(indptr[i], indptr[i + 1]):
+            j = indices[p]
+            if j <= i and i - j <= kd:
+                ab[i - j, j] += scale[i] * data[p] * scale[j]
+
+
+def _bandwidth(k):
+    """Lower bandwidth of a sparse matrix (BSR: from its block pattern)."""
+    if sp.isspmatrix_bsr(k) or isinstance(k, sp.bsr_array):
+        bs = k.blocksize[0]
+        rows = np.repeat(np.arange(k.indptr.size - 1), np.diff(k.indptr))
+        return int(bs * np.max(np.abs(rows - k.indices)) + bs - 1) if rows.size else 0
+    k = k.tocsr()
+    rows = np.repeat(np.arange(k.indptr.size - 1), np.diff(k.indptr))
+    return int(np.max(np.abs(rows - k.indices))) if rows.size else 0
+
+
+class _BandCholesky:
+    """Cholesky factor of the symmetrically scaled tangent S K S, S = diag(|K_ii|^-½), in LAPACK band storage.
+
+    The particles are numbered along the tape (p = i·ny + j), so the tangent of the 2-ring stencil is a band of
+    half-width ≈ (2 ny + 2)·6; the band Cholesky (LAPACK dpbtrf) has no fill outside it and runs at level-3 BLAS
+    speed. The scaling brings the position and director rows (1e7 N/m against 1e-6 N·m) to one level. Raises
+    numpy.linalg.LinAlgError where S K S is not positive definite (a buckling or softening state).
     """
+
+    def __init__(self, k):
+        diag = np.abs(k.diagonal())
+        diag[diag == 0] = 1.0
+        self.scale = 1.0 / np.sqrt(diag)
+        self.shape = k.shape
+        kd = _bandwidth(k)
+        ab = np.zeros((kd + 1, k.shape[0]), order="F")
+        if sp.isspmatrix_bsr(k) or isinstance(k, sp.bsr_array):
+            _band_from_bsr(k.indptr, k.indices, np.ascontiguousarray(k.data), self.scale, ab)
+        else:
+            k = k.tocsr()
+            _band_from_csr(k.indptr, k.indices, k.data, self.scale, ab)
+        self.factor, info = lapack.dpbtrf(ab, lower=1, overwrite_ab=1)
+        if info != 0:
+            raise np.linalg.LinAlgError(f"tangent not positive definite (dpbtrf info = {info})")
+
+    def solve(self, rhs):
+        sol, info = lapack.dpbtrs(self.factor, self.scale * rhs, lower=1)
+        if info != 0:
+            raise np.linalg.LinAlgError(f"dpbtrs info = {info}")
+        return self.scale * sol
+
+
+class _SparseLU:
+    """Sparse LU (SuperLU) of the scaled tangent, for tangents that are not positive definite."""
 
     def __init__(self, k):
         diag = np.abs(k.diagonal())
@@ -283,10 +408,7 @@ class _Factor:
         self.shape = k.shape
         sm = sp.diags(self.scale)
         ks = (sm @ k @ sm).tocsc()
-        try:
-            self.lu = sla.splu(ks, permc_spec="NATURAL", diag_pivot_thresh=0.0, options={"SymmetricMode": True})
-        except RuntimeError:
-            self.lu = sla.splu(ks, permc_spec="MMD_AT_PLUS_A")
+        self.lu = sla.splu(ks, permc_spec="MMD_AT_PLUS_A")
 
     def solve(self, rhs):
         return self.scale * self.lu.solve(self.scale * rhs)

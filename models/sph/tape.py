@@ -66,7 +66,7 @@ class ShellConfig:
     max_load_cuts : int — halvings of a load increment Newton may try before it gives up
     relax_rtol : float — residual tolerance of `relax` [-]
     relax_max_steps : int — pseudo-time steps of `relax` per increment
-    reuse_factorisation : bool — keep the tangent's LU from one step to the next as the preconditioner of GMRES
+    reuse_factorisation : bool — start each step with chord steps on the factorisation the previous step left
         (faster on smooth load histories; a step repeated after :meth:`ShellModel.set_state` then agrees with the
         first run to the solver tolerance, not bit for bit). False factorises at the start of every step.
     """
@@ -145,6 +145,12 @@ def strip_shell(length, width, thickness, material: TapeMaterial, config: ShellC
         config.alpha_membrane, config.alpha_bending, config.plasticity,
     )  # fmt: skip
     return disc, shape
+
+
+def _rotate(axis, angle, v):
+    """Rodrigues rotation of the vectors v (n, 3) about the unit axes (n, 3) by the angles (n,) [rad]."""
+    c, sn = np.cos(angle)[:, None], np.sin(angle)[:, None]
+    return v * c + np.cross(axis, v) * sn + axis * np.einsum("ni,ni->n", axis, v)[:, None] * (1.0 - c)
 
 
 class CellAngles:
@@ -279,8 +285,8 @@ class ShellModel:
             kmag = np.asarray(kmag, dtype=float)
             if kmag.shape != (n,):
                 raise ModelInputError(f"kmag must have shape ({n},) [N·m/rad], got {kmag.shape}")
-            if not np.all(np.isfinite(kmag)) or np.any(kmag < 0):
-                raise ModelInputError("kmag must be finite and ≥ 0 [N·m/rad] in every cell")
+            if not np.all(np.isfinite(kmag)):
+                raise ModelInputError(f"kmag contains {int((~np.isfinite(kmag)).sum())} non-finite value(s) [N·m/rad]")
         if theta_ref is not None:
             theta_ref = np.asarray(theta_ref, dtype=float)
             if theta_ref.shape != (n,) or not np.all(np.isfinite(theta_ref)):
@@ -308,9 +314,13 @@ class ShellModel:
         """Equilibrium under the cell forces (N, 3) [N] at t + dt (and the optional torsional spring).
 
         kmag (N,) [N·m/rad]: linearised magnetic torsional stiffness per cell; the load becomes forces plus
-        −kmag_k (θ_k − θ_ref,k) about x. theta_ref (N,) [rad]: the θ at which ``forces`` were evaluated
-        (default: θ at the start of the step). ``hold`` only matters for a dynamic solver; the static load
-        is the value at t + dt either way. Returns a report (iterations, factorisations, times [s]).
+        −kmag_k (θ_k − θ_ref,k) about x. A negative kmag_k (a magnetic torque that grows as the cell turns, which
+        PEEC reports in some cells) is a destabilising spring: accepted; where it makes the total tangent
+        indefinite the factorisation falls back to a pivoting sparse LU, and an equilibrium it makes unstable
+        ends in ConvergenceError (the master then cuts the step). theta_ref (N,) [rad]: the θ at which
+        ``forces`` were evaluated (default: θ at the start of the step). ``hold`` only matters for a dynamic
+        solver; the static load is the value at t + dt either way. Returns a report (iterations,
+        factorisations, times [s]).
         Raises ConvergenceError leaving the state unchanged; ModelInputError on bad inputs.
         """
         forces, kmag, theta_ref = self._check_inputs(dt, forces, kmag, theta_ref, hold)
@@ -319,8 +329,8 @@ class ShellModel:
         theta0 = self.theta()
         if theta_ref is None:
             theta_ref = theta0
-        extra = self._spring(kmag, theta_ref) if kmag is not None and np.any(kmag > 0) else None
-        report = {"iterations": 0, "factorisations": 0, "krylov_iterations": 0, "increments": 0}
+        extra = self._spring(kmag, theta_ref) if kmag is not None and np.any(kmag != 0) else None
+        report = {"iterations": 0, "factorisations": 0, "chord_iterations": 0, "increments": 0}
         for key in ("time_assemble", "time_factorise", "time_solve", "time_residual"):
             report[key] = 0.0
         saved = self.get_state()
@@ -374,19 +384,38 @@ class ShellModel:
         report["increments"] += 1
         report["iterations"] += stats.iterations
         report["factorisations"] += stats.factorisations
-        report["krylov_iterations"] += stats.krylov_iterations
+        report["chord_iterations"] += stats.chord_iterations
         for key in ("time_assemble", "time_factorise", "time_solve", "time_residual"):
             report[key] += getattr(stats, key)
 
     def _predictor(self, f_new):
-        """Secant guess of the increment: the last one scaled by the projection of the new load increment on
-        the last (clipped to [0, 2]); None without a previous increment."""
+        """Guess of the increment from the last one, scaled by the projection s of the new load increment on the
+        last (clipped to [0, 2]), with the motion of each particle's neighbourhood continued as a rotation.
+
+        The last increment turned particle a's director by the rotation R_a (axis d_old × d, angle between them);
+        the guess turns it by R_a(s) again and moves the particle by R_a(s) s Δu_a, i.e. the last displacement
+        increment rotated with it. For cross-sections turning about a common axis this repeats the rotation exactly
+        (the plain extrapolation u + s Δu stretches every rotating bond at second order, which the stiff
+        membrane answers with a residual ~10⁴ × the load increment). None without a previous increment.
+        """
         df_prev = self._prev[2]
         norm2 = float(np.sum(df_prev * df_prev))
         if norm2 == 0.0:
             return None
         s = float(np.clip(np.sum((f_new - self._f) * df_prev) / norm2, 0.0, 2.0))
-        return s * self._prev[0], s * self._prev[1]
+        if s == 0.0:
+            return None
+        d = self._w.copy()
+        d[:, 2] += 1.0
+        d_old = d - self._prev[1]
+        axis = np.cross(d_old, d)
+        sin = np.linalg.norm(axis, axis=1)
+        cos = np.einsum("ni,ni->n", d_old, d)
+        angle = s * np.arctan2(sin, cos)
+        unit = np.where(sin[:, None] > 0, axis / np.where(sin > 0, sin, 1.0)[:, None], 0.0)
+        du = _rotate(unit, angle, s * self._prev[0])
+        dw = _rotate(unit, angle, d) - d
+        return du, dw
 
     # ---------------------------------------------------------------------------------------------- output
     @property

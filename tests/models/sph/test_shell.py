@@ -220,7 +220,7 @@ def test_step_rejects_bad_inputs_and_keeps_state_on_failure():
     with pytest.raises(ModelInputError, match="non-finite"):
         m.step(0.0, 1.0, bad)
     with pytest.raises(ModelInputError, match="kmag"):
-        m.step(0.0, 1.0, np.zeros((grid.n_cells, 3)), kmag=-np.ones(grid.n_cells))
+        m.step(0.0, 1.0, np.zeros((grid.n_cells, 3)), kmag=np.full(grid.n_cells, np.nan))
     before = m.get_state()
     with pytest.raises(ConvergenceError):
         m.step(0.0, 1.0, _edge_forces(grid, 50.0))  # one Newton iteration cannot reach 1e-8
@@ -243,6 +243,29 @@ def test_torsional_spring_pulls_theta_to_its_reference():
     # the spring torque kmag(θref − θ) balances the tape's, of order GJ θ/(ℓ/2) ≈ 1.14e-5·0.02/1e-3 ≈ 2e-4 N·m,
     # so θ falls short of θref by about 2e-4/kmag ≈ 2e-4 rad (1 %)
     assert theta[middle] == pytest.approx(0.02, rel=0.03)
+
+
+def test_negative_kmag_is_a_destabilising_spring():
+    # PEEC reports kmag < 0 in cells whose magnetic torque grows as they turn: the shell must take it as a softening
+    # spring. With the spring on the central column of cells (θ_ref = 0) and a small twisting couple there, the
+    # response is linear, (K + kmag P) θ = b with P ≈ rank one (the column's four cells turn nearly together), so
+    # 1/θ is linear in kmag (Sherman–Morrison): measured second difference 1.2 % of the first; asserted 3 % (the
+    # four cells' θ differ by ≈ 5 %, which is what keeps P from being exactly rank one)
+    grid = CouplingGrid(nw=4, nl=9, length=9e-3, width=2e-3)
+    geometry = TapeGeometry(length=9e-3, width=2e-3, thickness=50e-6, clip_length=2e-3)
+    i, j = grid.cell_ij(np.arange(grid.n_cells))
+    middle = j == 4
+    forces = np.zeros((grid.n_cells, 3))
+    forces[(i == 0) & middle, 2] = -2e-4  # N: opposite edge loads, a couple about x
+    forces[(i == grid.nw - 1) & middle, 2] = 2e-4
+    inverse = []
+    for k in (-5e-4, 0.0, 5e-4):  # N·m/rad, about a tenth of the column's own torsional stiffness
+        m = ShellModel(grid, geometry=geometry, config=ShellConfig(dx=0.25e-3))
+        m.step(0.0, 1.0, forces, kmag=np.where(middle, k, 0.0), theta_ref=np.zeros(grid.n_cells))
+        inverse.append(1.0 / m.theta()[middle].mean())
+    assert inverse[0] < inverse[1] < inverse[2]  # softer with kmag < 0, stiffer with kmag > 0
+    first = inverse[2] - inverse[0]
+    assert abs(inverse[2] - 2 * inverse[1] + inverse[0]) < 0.03 * first
 
 
 def test_snapshot_and_cross_section_plot(tmp_path):

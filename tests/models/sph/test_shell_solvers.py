@@ -1,0 +1,124 @@
+"""The shell's static solver: banded Cholesky, rotation-consistent updates, thread-independent kernels."""
+
+import numba
+import numpy as np
+import pytest
+import scipy.sparse.linalg as sla
+
+from rebcosim.models.common import TapeMaterial
+from rebcosim.models.sph import ShellConfig
+from rebcosim.models.sph.shell import stencil_colours
+from rebcosim.models.sph.shell_solvers import _BandCholesky, _factorise, _RotationCorrection, _SparseLU
+from rebcosim.models.sph.tape import _rotate, strip_shell
+
+TAPE = TapeMaterial()
+
+
+@pytest.fixture(scope="module")
+def strip():
+    cfg = ShellConfig(dx=0.5e-3)
+    disc, shape = strip_shell(6e-3, 3e-3, 50e-6, TAPE, cfg, fixed=lambda X: X[:, 0] < 1e-3)
+    rng = np.random.default_rng(7)
+    u = 2e-6 * rng.standard_normal((disc.n, 3))
+    w = 1e-2 * rng.standard_normal((disc.n, 3))
+    u[disc.fixed] = 0.0
+    w[disc.fixed] = 0.0
+    return disc, u, w
+
+
+def test_band_cholesky_solves_the_tangent_like_a_sparse_lu(strip):
+    # the same linear system by two factorisations, at a mildly deformed (positive definite) state: agreement to
+    # the conditioning of the scaled tangent (cond(S K S) ≈ 1e6 here: membrane against bending) in double precision
+    disc, u, w = strip
+    ep = np.zeros((disc.n, disc.n_points, 3))
+    k = disc.tangent(0.01 * u, 0.01 * w, ep)[4]
+    rhs = np.random.default_rng(1).standard_normal(k.shape[0])
+    band = _BandCholesky(k)
+    ref = sla.spsolve(k.tocsc(), rhs)
+    assert np.linalg.norm(band.solve(rhs) - ref) <= 1e-8 * np.linalg.norm(ref)
+    assert isinstance(_factorise(k), _BandCholesky)
+
+
+def test_indefinite_tangent_falls_back_to_the_sparse_lu(strip):
+    # the random state compresses some bonds far past buckling: its tangent is indefinite
+    disc, u, w = strip
+    ep = np.zeros((disc.n, disc.n_points, 3))
+    k = disc.tangent(u, w, ep)[4]
+    with pytest.raises(np.linalg.LinAlgError):
+        _BandCholesky(k)
+    factor = _factorise(k)
+    assert isinstance(factor, _SparseLU)
+    rhs = np.ones(k.shape[0])
+    assert np.linalg.norm(k @ factor.solve(rhs) - rhs) <= 1e-8 * np.linalg.norm(rhs)
+
+
+def test_rotation_correction_is_the_second_order_term_of_a_rigid_rotation():
+    # for a uniform rotation ω about a held particle X_c the least-squares correction is exactly
+    # c* = ½ ω × (ω × (X − X_c)) (its bond differences are the s_ab of the normal equations): to round-off.
+    # Then x = X + ω × r + c has bond-length errors O(ω⁴) (the second-order Taylor polynomial of a rotation),
+    # against O(ω²) for the plain linear update: halving ω divides them by 16 and 4 (asserted ± 5 %)
+    cfg = ShellConfig(dx=0.5e-3)
+
+    def centre_only(X):
+        mask = np.zeros(X.shape[0], dtype=bool)
+        mask[np.argmin(np.linalg.norm(X - np.array([3e-3, 0.0]), axis=1))] = True
+        return mask
+
+    disc, _ = strip_shell(6e-3, 3e-3, 50e-6, TAPE, cfg, fixed=centre_only)
+    corr = _RotationCorrection(disc)
+    X3 = np.column_stack([disc.X, np.zeros(disc.n)])
+    r = X3 - X3[disc.fixed][0]
+    a, b = corr.a, corr.b
+    ref = np.linalg.norm(X3[b] - X3[a], axis=1)
+    errors = []
+    for omega in (4e-2, 2e-2):
+        om = np.array([omega, 0.3 * omega, 0.0])
+        c = corr.field(np.zeros((disc.n, 3)), np.tile(om, (disc.n, 1)))
+        exact = 0.5 * np.cross(om, np.cross(om, r))
+        assert np.abs(c - exact).max() <= 1e-10 * np.abs(exact).max()
+        x = X3 + np.cross(om, r)
+        plain = np.abs(np.linalg.norm(x[b] - x[a], axis=1) - ref).max()
+        x += c
+        corrected = np.abs(np.linalg.norm(x[b] - x[a], axis=1) - ref).max()
+        errors.append((corrected, plain))
+    (e1, p1), (e2, p2) = errors
+    assert p1 / p2 == pytest.approx(4.0, rel=0.05)
+    assert e1 / e2 == pytest.approx(16.0, rel=0.05)
+    assert e1 < 1e-3 * p1
+
+
+def test_rodrigues_rotation_preserves_length_and_matches_the_matrix():
+    axis = np.array([[1.0, 0.0, 0.0], [0.0, 0.6, 0.8]])
+    v = np.array([[0.0, 1.0, 0.0], [1.0, 2.0, 3.0]])
+    out = _rotate(axis, np.array([np.pi / 2, 0.3]), v)
+    assert np.allclose(out[0], [0.0, 0.0, 1.0], atol=1e-15)  # about x by 90°: ŷ → ẑ
+    assert np.linalg.norm(out[1]) == pytest.approx(np.linalg.norm(v[1]), rel=1e-14)
+    assert np.dot(out[1], axis[1]) == pytest.approx(np.dot(v[1], axis[1]), rel=1e-14)
+
+
+def test_stencil_colours_never_share_a_stencil_member(strip):
+    disc, _, _ = strip
+    col_ptr, col_ids = stencil_colours(disc.ptr, disc.idx, disc.active)
+    assert np.array_equal(np.sort(col_ids), disc.active)
+    for c in range(col_ptr.size - 1):
+        members = col_ids[col_ptr[c] : col_ptr[c + 1]]
+        touched = np.concatenate([disc.idx[disc.ptr[a] : disc.ptr[a + 1]] for a in members])
+        assert np.unique(touched).size == touched.size
+
+
+@pytest.mark.skipif(numba.config.NUMBA_NUM_THREADS < 2, reason="needs two numba threads")
+def test_forces_and_tangent_are_bit_identical_with_one_and_two_threads(strip):
+    disc, u, w = strip
+    ep = np.zeros((disc.n, disc.n_points, 3))
+    before = numba.get_num_threads()
+    try:
+        out = {}
+        for nt in (1, 2):
+            numba.set_num_threads(nt)
+            r, energy, status, _, k = disc.tangent(u, w, ep)
+            rf, energy_f, _, _ = disc.forces(u, w, ep)
+            out[nt] = (r.copy(), energy, k.data.copy(), rf.copy(), energy_f)
+    finally:
+        numba.set_num_threads(before)
+    for a, b in zip(out[1], out[2], strict=True):
+        assert np.array_equal(a, b)
