@@ -47,6 +47,10 @@ from .plasticity import return_map_3d, return_map_plane_stress
 from .solid_tangent import (
     _assemble_pass,
     _assemble_rows,
+    _diag_block_pass,
+    _diag_block_rows,
+    _jv_pass,
+    _jv_rows,
     _material_tangent_pass,
     _material_tangent_rows,
     material_voigt_maps,
@@ -246,6 +250,48 @@ def _run_rows(serial, parallel, n_pairs, n, *args):
         parallel(4 * threads, *args)
 
 
+class TangentOperator:
+    """Matrix-free consistent tangent J of a :class:`TLSPHSolid` at one state (from ``tangent_operator(q)``).
+
+    ``matvec(v)`` returns J v [N] for flat v (N·dim,) [m]; ``block_diagonal()`` the (N, dim, dim) diagonal
+    blocks J_aa [N/m] (for a block-Jacobi preconditioner). The state (u, H, A = ∂P/∂F) is copied at creation,
+    so later evaluations of the body do not change the operator. ``shape`` is (N·dim, N·dim).
+    """
+
+    def __init__(self, body, setup: dict, u3, hgrad):
+        self._body, self._t, self._u3, self._hgrad = body, setup, u3, hgrad
+        self._atan = setup["atan"].copy()
+        self.shape = (body.n_dof, body.n_dof)
+        self._v3 = np.zeros((body.n, 3))
+        self._dh = np.zeros((body.n, 3, 3))
+        self._dp = np.zeros((body.n, 3, 3))
+        self._out = np.zeros((body.n, 3))
+
+    def _args(self):
+        b, t = self._body, self._t
+        return (b._x3, self._u3, b.nbrs.nbr_ptr, b.nbrs.nbr_idx, t["rev"], t["wpair"], t["wself"], b.depth * b.vol,
+                self._atan, b.alpha_hg > 0, t["khg"], self._hgrad)  # fmt: skip
+
+    def matvec(self, v) -> np.ndarray:
+        """J v (N·dim,) [N] for v (N·dim,) [m]."""
+        b = self._body
+        self._v3[:, : b.dim] = np.asarray(v, dtype=float).reshape(b.n, b.dim)
+        args = self._args() + (self._v3, self._dh, self._dp, self._out)
+        for stage in (0, 1):
+            _run_rows(_jv_rows, _jv_pass, b.nbrs.n_pairs, b.n, *args, stage)
+        return self._out[:, : b.dim].reshape(-1).copy()
+
+    def __matmul__(self, v):
+        return self.matvec(v)
+
+    def block_diagonal(self) -> np.ndarray:
+        """(N, dim, dim) diagonal blocks J_aa [N/m]."""
+        b = self._body
+        out = np.zeros((b.n, 3, 3))
+        _run_rows(_diag_block_rows, _diag_block_pass, b.nbrs.n_pairs, b.n, *self._args(), out)
+        return out[:, : b.dim, : b.dim].copy()
+
+
 class TLSPHSolid:
     """TLSPH continuum body (module docstring).
 
@@ -443,6 +489,27 @@ class TLSPHSolid:
         return-map tangent; :mod:`.solid_tangent`), on the 2-ring pattern of :meth:`block_pattern`. Leaves the
         model's trial state at q. Raises ``ModelInputError`` as :meth:`evaluate` does.
         """
+        t = self._material_tangent(q)
+        kdata = np.zeros((t["kidx"].shape[0], 3, 3))
+        _run_rows(
+            _assemble_rows, _assemble_pass, self.nbrs.n_pairs * 10, self.n,
+            self._x3, self._u3, self.nbrs.nbr_ptr, self.nbrs.nbr_idx, t["rev"], t["wpair"], t["wself"],
+            self.depth * self.vol, t["atan"], self.alpha_hg > 0, t["khg"], self.grad_u, t["kptr"], t["kidx"], kdata,
+        )  # fmt: skip
+        d = self.dim
+        return sp.bsr_matrix((np.ascontiguousarray(kdata[:, :d, :d]), t["kidx"], t["kptr"]), shape=(self.n_dof,) * 2)
+
+    def tangent_operator(self, q) -> TangentOperator:
+        """Matrix-free J = ∂f_int/∂q at flat q [m]: the same operator as :meth:`tangent`, never assembled.
+
+        A product costs two passes over the pairs (about one residual evaluation) instead of the ~500 3×3
+        blocks per row of the assembled 3-D tangent. Leaves the model's trial state at q.
+        """
+        t = self._material_tangent(q)
+        return TangentOperator(self, t, self._u3.copy(), self.grad_u.copy())
+
+    def _material_tangent(self, q) -> dict:
+        """Evaluate at q and fill the per-particle A = ∂P/∂F of the tangent set-up; returns the set-up."""
         self.internal_forces(q)
         t = self._tangent_setup()
         m = self.material
@@ -457,14 +524,7 @@ class TLSPHSolid:
         if np.any(status != OK):
             bad = int(np.flatnonzero(status != OK)[0])
             raise ModelInputError(f"tangent: the return mapping failed at particle {bad} (X = {self.x_ref[bad]} m)")
-        kdata = np.zeros((t["kidx"].shape[0], 3, 3))
-        _run_rows(
-            _assemble_rows, _assemble_pass, n_pairs * 10, self.n,
-            self._x3, self._u3, self.nbrs.nbr_ptr, self.nbrs.nbr_idx, t["rev"], t["wpair"], t["wself"],
-            self.depth * self.vol, t["atan"], self.alpha_hg > 0, t["khg"], self.grad_u, t["kptr"], t["kidx"], kdata,
-        )  # fmt: skip
-        d = self.dim
-        return sp.bsr_matrix((np.ascontiguousarray(kdata[:, :d, :d]), t["kidx"], t["kptr"]), shape=(self.n_dof,) * 2)
+        return t
 
     def commit(self):
         """Accept the trial plastic state of the last evaluation (an accepted step)."""

@@ -268,3 +268,175 @@ def _assemble_rows(r0, r1, x3, u3, nbr_ptr, nbr_idx, rev, wpair, wself, svol, at
 def material_voigt_maps():
     """The (3, 3) Voigt index maps (3-D, plane stress) the tangent kernels take."""
     return _V3, _V2
+
+
+# --- matrix-free products and diagonal blocks ------------------------------------------------------------------
+@njit(cache=True)
+def _jv_stress_rows(a0, a1, nbr_ptr, nbr_idx, wpair, wself, svol, atan, v3, dh, dp):
+    """δH_a = Σ_c v_c ⊗ w_ac and dp_a = −V_a A_a:δH_a [N/m²·m³] on the particles a0 ≤ a < a1."""
+    for a in range(a0, a1):
+        h = dh[a]
+        for i in range(3):
+            for j in range(3):
+                h[i, j] = v3[a, i] * wself[a, j]
+        for p in range(nbr_ptr[a], nbr_ptr[a + 1]):
+            b = nbr_idx[p]
+            for i in range(3):
+                for j in range(3):
+                    h[i, j] += v3[b, i] * wpair[p, j]
+        aa = atan[a]
+        for i in range(3):
+            for j in range(3):
+                acc = 0.0
+                for k in range(3):
+                    for m in range(3):
+                        acc += aa[i, j, k, m] * h[k, m]
+                dp[a, i, j] = -svol[a] * acc
+
+
+@njit(cache=True)
+def _jv_force_rows(c0, c1, x3, u3, nbr_ptr, nbr_idx, rev, wpair, wself, dp, with_hg, khg, hgrad, v3, dh, out):
+    """(J v)_c = Σ_{a ∈ S(c)} dp_a w_ac (equation (1)) + the hourglass product (equation (2)), rows c0..c1."""
+    for c in range(c0, c1):
+        o0 = 0.0
+        o1 = 0.0
+        o2 = 0.0
+        w = wself[c]
+        o0 += dp[c, 0, 0] * w[0] + dp[c, 0, 1] * w[1] + dp[c, 0, 2] * w[2]
+        o1 += dp[c, 1, 0] * w[0] + dp[c, 1, 1] * w[1] + dp[c, 1, 2] * w[2]
+        o2 += dp[c, 2, 0] * w[0] + dp[c, 2, 1] * w[1] + dp[c, 2, 2] * w[2]
+        for p in range(nbr_ptr[c], nbr_ptr[c + 1]):
+            a = nbr_idx[p]
+            w = wpair[rev[p]]
+            o0 += dp[a, 0, 0] * w[0] + dp[a, 0, 1] * w[1] + dp[a, 0, 2] * w[2]
+            o1 += dp[a, 1, 0] * w[0] + dp[a, 1, 1] * w[1] + dp[a, 1, 2] * w[2]
+            o2 += dp[a, 2, 0] * w[0] + dp[a, 2, 1] * w[1] + dp[a, 2, 2] * w[2]
+            if with_hg:
+                h0, h1, h2 = _hourglass_jv_pair(x3, u3, hgrad, dh, v3, c, a, khg[p])
+                o0 += h0
+                o1 += h1
+                o2 += h2
+        out[c, 0] = o0
+        out[c, 1] = o1
+        out[c, 2] = o2
+
+
+@njit(cache=True, inline="always")
+def _hourglass_jv_pair(x3, u3, hgrad, dh, v3, a, b, k):
+    """Equation (2) applied to v for the pair (a, b): returns the three components of δf_a [N]."""
+    xr0 = x3[b, 0] - x3[a, 0]
+    xr1 = x3[b, 1] - x3[a, 1]
+    xr2 = x3[b, 2] - x3[a, 2]
+    d0 = u3[b, 0] - u3[a, 0]
+    d1 = u3[b, 1] - u3[a, 1]
+    d2 = u3[b, 2] - u3[a, 2]
+    x0 = xr0 + d0
+    x1 = xr1 + d1
+    x2 = xr2 + d2
+    r2 = x0 * x0 + x1 * x1 + x2 * x2
+    if r2 == 0.0:
+        return 0.0, 0.0, 0.0
+    g0 = 0.5 * ((hgrad[a, 0, 0] + hgrad[b, 0, 0]) * xr0 + (hgrad[a, 0, 1] + hgrad[b, 0, 1]) * xr1
+                + (hgrad[a, 0, 2] + hgrad[b, 0, 2]) * xr2) - d0  # fmt: skip
+    g1 = 0.5 * ((hgrad[a, 1, 0] + hgrad[b, 1, 0]) * xr0 + (hgrad[a, 1, 1] + hgrad[b, 1, 1]) * xr1
+                + (hgrad[a, 1, 2] + hgrad[b, 1, 2]) * xr2) - d1  # fmt: skip
+    g2 = 0.5 * ((hgrad[a, 2, 0] + hgrad[b, 2, 0]) * xr0 + (hgrad[a, 2, 1] + hgrad[b, 2, 1]) * xr1
+                + (hgrad[a, 2, 2] + hgrad[b, 2, 2]) * xr2) - d2  # fmt: skip
+    e0 = 0.5 * ((dh[a, 0, 0] + dh[b, 0, 0]) * xr0 + (dh[a, 0, 1] + dh[b, 0, 1]) * xr1
+                + (dh[a, 0, 2] + dh[b, 0, 2]) * xr2)  # fmt: skip
+    e1 = 0.5 * ((dh[a, 1, 0] + dh[b, 1, 0]) * xr0 + (dh[a, 1, 1] + dh[b, 1, 1]) * xr1
+                + (dh[a, 1, 2] + dh[b, 1, 2]) * xr2)  # fmt: skip
+    e2 = 0.5 * ((dh[a, 2, 0] + dh[b, 2, 0]) * xr0 + (dh[a, 2, 1] + dh[b, 2, 1]) * xr1
+                + (dh[a, 2, 2] + dh[b, 2, 2]) * xr2)  # fmt: skip
+    v0 = v3[b, 0] - v3[a, 0]
+    v1 = v3[b, 1] - v3[a, 1]
+    v2 = v3[b, 2] - v3[a, 2]
+    g = g0 * x0 + g1 * x1 + g2 * x2
+    s1 = e0 * x0 + e1 * x1 + e2 * x2
+    s2 = x0 * v0 + x1 * v1 + x2 * v2
+    s3 = g0 * v0 + g1 * v1 + g2 * v2
+    kr = -k / r2
+    sx = kr * (s1 - s2 + s3 - 2.0 * g * s2 / r2)
+    return sx * x0 + kr * g * v0, sx * x1 + kr * g * v1, sx * x2 + kr * g * v2
+
+
+@njit(cache=True)
+def _diag_block_rows(c0, c1, x3, u3, nbr_ptr, nbr_idx, rev, wpair, wself, svol, atan, with_hg, khg, hgrad, out):
+    """The 3×3 diagonal blocks J_cc of equations (1) and (2) on the rows c0 ≤ c < c1."""
+    xr = np.empty(3)
+    xc = np.empty(3)
+    gam = np.empty(3)
+    for c in range(c0, c1):
+        blk = out[c]
+        blk[:, :] = 0.0
+        for m in range(-1, nbr_ptr[c + 1] - nbr_ptr[c]):
+            if m < 0:
+                a = c
+                w = wself[c]
+            else:
+                a = nbr_idx[nbr_ptr[c] + m]
+                w = wpair[rev[nbr_ptr[c] + m]]
+            aa = atan[a]
+            s = -svol[a]
+            for i in range(3):
+                for k in range(3):
+                    acc = 0.0
+                    for j in range(3):
+                        for ll in range(3):
+                            acc += aa[i, j, k, ll] * w[j] * w[ll]
+                    blk[i, k] += s * acc
+        if not with_hg:
+            continue
+        for p in range(nbr_ptr[c], nbr_ptr[c + 1]):
+            b = nbr_idx[p]
+            for i in range(3):
+                xr[i] = x3[b, i] - x3[c, i]
+                du = u3[b, i] - u3[c, i]
+                xc[i] = xr[i] + du
+                gam[i] = -du
+            for i in range(3):
+                for j in range(3):
+                    gam[i] += 0.5 * (hgrad[c, i, j] + hgrad[b, i, j]) * xr[j]
+            r2 = xc[0] * xc[0] + xc[1] * xc[1] + xc[2] * xc[2]
+            if r2 == 0.0:
+                continue
+            k = khg[p]
+            g = gam[0] * xc[0] + gam[1] * xc[1] + gam[2] * xc[2]
+            wa = wself[c]
+            wb = wpair[rev[p]]  # w_bc: the weight of c in the stencil of b
+            sx = -0.5 * k / r2 * ((wa[0] + wb[0]) * xr[0] + (wa[1] + wb[1]) * xr[1] + (wa[2] + wb[2]) * xr[2])
+            for i in range(3):
+                for j in range(3):
+                    md = -(k / r2) * (-xc[i] * xc[j] + xc[i] * gam[j] - 2.0 * g * xc[i] * xc[j] / r2)
+                    if i == j:
+                        md -= (k / r2) * g
+                    blk[i, j] += sx * xc[i] * xc[j] - md
+
+
+@njit(cache=True)
+def _jv_rows(r0, r1, x3, u3, nbr_ptr, nbr_idx, rev, wpair, wself, svol, atan, with_hg, khg, hgrad, v3, dh, dp, out,
+             stage):  # fmt: skip
+    """Stage 0: :func:`_jv_stress_rows`; stage 1: :func:`_jv_force_rows` (rows r0..r1)."""
+    if stage == 0:
+        _jv_stress_rows(r0, r1, nbr_ptr, nbr_idx, wpair, wself, svol, atan, v3, dh, dp)
+    else:
+        _jv_force_rows(r0, r1, x3, u3, nbr_ptr, nbr_idx, rev, wpair, wself, dp, with_hg, khg, hgrad, v3, dh, out)
+
+
+@njit(cache=True, parallel=True)
+def _jv_pass(nchunk, x3, u3, nbr_ptr, nbr_idx, rev, wpair, wself, svol, atan, with_hg, khg, hgrad, v3, dh, dp, out,
+             stage):  # fmt: skip
+    """:func:`_jv_rows` over all rows in ``nchunk`` parallel blocks (stage 1 reads what stage 0 wrote)."""
+    n = x3.shape[0]
+    for c in prange(nchunk):
+        _jv_rows(c * n // nchunk, (c + 1) * n // nchunk, x3, u3, nbr_ptr, nbr_idx, rev, wpair, wself, svol, atan,
+                 with_hg, khg, hgrad, v3, dh, dp, out, stage)  # fmt: skip
+
+
+@njit(cache=True, parallel=True)
+def _diag_block_pass(nchunk, x3, u3, nbr_ptr, nbr_idx, rev, wpair, wself, svol, atan, with_hg, khg, hgrad, out):
+    """:func:`_diag_block_rows` over all rows in ``nchunk`` parallel blocks."""
+    n = x3.shape[0]
+    for c in prange(nchunk):
+        _diag_block_rows(c * n // nchunk, (c + 1) * n // nchunk, x3, u3, nbr_ptr, nbr_idx, rev, wpair, wself, svol,
+                         atan, with_hg, khg, hgrad, out)  # fmt: skip

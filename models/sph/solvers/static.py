@@ -19,7 +19,9 @@ neighbours), so direct factorisation fill grows like a dense front; the Krylov s
 The factorisation (or the tangent behind the Krylov solve) is reused for later iterations and later load
 steps as long as the residual falls fast enough (modified Newton); a slow or failed iteration rebuilds it at
 the current state. Krylov solves stop at ‖J dq + R‖ ≤ η ‖R‖ with η = min(0.1, ½ tol/‖R‖) (an inexact Newton
-step [EisenstatWalker1996] that cannot overshoot the Newton tolerance).
+step [EisenstatWalker1996] that cannot overshoot the Newton tolerance); the predictor's at η = rtol/20, since
+its right-hand side (the forces of the lifted prescribed values) can exceed the reactions that the tolerance
+is relative to (measured on the torsion bar: a factor > 2, which at η = rtol/2 cost a second solve).
 
 The plastic state is evaluated as a trial from the committed one at every residual and committed only
 when the step converges; on failure the model is restored and ``ConvergenceError`` raised.
@@ -158,17 +160,33 @@ class _DirectSolve:
         return self._lu.solve(b)
 
 
+class _Restricted:
+    """Rows ``rows`` and columns ``cols`` of the operator ``apply`` (full n_dof vectors), as ``A @ v``."""
+
+    def __init__(self, apply, n_dof: int, rows, cols, sign: float = 1.0):
+        self._apply, self._rows, self._cols, self._sign = apply, rows, cols, sign
+        self._full = np.zeros(n_dof)
+        self.shape = (rows.size, cols.size)
+
+    def __matmul__(self, v):
+        self._full[:] = 0.0
+        self._full[self._cols] = np.ravel(v)
+        return self._sign * self._apply(self._full)[self._rows]
+
+
 class _KrylovSolve:
     """J_ff dq = b by preconditioned BiCGSTAB or CG on A = −J_ff (block-Jacobi preconditioner).
 
-    jac : the full tangent (n_dof square, sparse); free : free DOF indices; k : DOFs per particle.
+    apply : v ↦ J v on full n_dof vectors (an assembled matrix's product or the model's matrix-free operator);
+    blocks : (n, k, k) diagonal blocks of J; free : free DOF indices.
     """
 
-    def __init__(self, jac, free, k: int, method: str, max_iter: int):
+    def __init__(self, apply, blocks, free, method: str, max_iter: int):
+        n, k = blocks.shape[0], blocks.shape[1]
         self.shape = (free.size, free.size)
-        self._a = (-jac[free][:, free]).tocsr()
-        n = jac.shape[0] // k
-        blocks = -block_diagonal(jac, k)
+        a = _Restricted(apply, n * k, free, free, sign=-1.0)
+        self._a = spla.LinearOperator(self.shape, matvec=a.__matmul__, dtype=float)
+        blocks = -blocks
         fixed = np.ones(n * k, dtype=bool)
         fixed[free] = False
         fixed = fixed.reshape(n, k)
@@ -271,13 +289,22 @@ class StaticSolver:
         self.history: list[tuple[float, float, bool]] = []  # (‖R‖, reference, fresh tangent) per iteration
 
     def _factorise(self, q, free, fixed):
-        jac = self.jacobian(q).tocsr()
-        rows = jac[free]
-        self._jfc = rows[:, fixed].tocsr()
+        """Tangent at q and its factorisation (direct) or preconditioner (Krylov); J_fc for the Dirichlet lift."""
+        model = self.model
         if self.linear_solver == "direct":
+            jac = self.jacobian(q).tocsr()
+            rows = jac[free]
+            self._jfc = rows[:, fixed].tocsr()
             self._lu = _DirectSolve(rows[:, free])
         else:
-            self._lu = _KrylovSolve(jac, free, self.model.dofs_per_node, self.linear_solver, self.krylov_max_iter)
+            if self.tangent == "analytic" and callable(getattr(model, "tangent_operator", None)):
+                op = model.tangent_operator(q)  # matrix-free: a product costs about one residual evaluation
+                apply, blocks = op.matvec, op.block_diagonal()
+            else:
+                jac = self.jacobian(q).tocsr()
+                apply, blocks = jac.__matmul__, block_diagonal(jac, model.dofs_per_node)
+            self._jfc = _Restricted(apply, model.n_dof, free, fixed)
+            self._lu = _KrylovSolve(apply, blocks, free, self.linear_solver, self.krylov_max_iter)
         self.total_factorisations += 1
 
     @property
@@ -351,7 +378,7 @@ class StaticSolver:
             if self._lu is None or self._lu.shape[0] != free.size:
                 self._factorise(q, free, fixed)
             dq_fixed = load_factor * bc.value.ravel()[fixed] - q[fixed]
-            q[free] += self._lu.solve(-(f_int[free] + f_ext[free] + self._jfc @ dq_fixed), 0.5 * self.rtol)
+            q[free] += self._lu.solve(-(f_int[free] + f_ext[free] + self._jfc @ dq_fixed), 0.05 * self.rtol)
             q[fixed] += dq_fixed
             f_int = model.internal_forces(q)
         except ModelInputError as exc:

@@ -68,3 +68,30 @@ def test_tangent_leaves_the_trial_state_at_q(lattice):
     assert np.array_equal(body.grad_u, grad_u) and np.array_equal(body.cauchy, cauchy)
     assert np.array_equal(body._dep_trial, dep)
     assert jac.shape == (body.n_dof, body.n_dof) and jac.blocksize == (2, 2)
+
+
+@pytest.mark.parametrize("stress", ["linear", "svk"])
+def test_taylor_remainder_is_second_order(lattice, stress):
+    # ‖f(u + εv) − f(u) − ε J v‖ = O(ε²) only if J is the exact derivative (a wrong J leaves O(ε)); halving ε
+    # must quarter the remainder (ratio 4 ± 5 %: the O(ε³) term at ε ≤ 1e-3 dx is ~1e-3 of it)
+    body, u = _deformed(lattice, 3, "strain", stress, 2e6)
+    v = 1e-2 * np.random.default_rng(7).normal(size=u.size)  # 1 % of dx per unit ε
+    f0 = body.internal_forces(u).copy()
+    jv = body.tangent(u) @ v
+    rem = [np.linalg.norm(body.internal_forces(u + e * v) - f0 - e * jv) for e in (1e-2, 5e-3, 2.5e-3)]
+    assert rem[0] / rem[1] == pytest.approx(4.0, rel=0.05) and rem[1] / rem[2] == pytest.approx(4.0, rel=0.05)
+
+
+@pytest.mark.parametrize("sigma_y", [np.inf, 2e6])
+def test_matrix_free_operator_is_the_assembled_tangent(lattice, sigma_y):
+    # the same sums in another order: equal to round-off (1e-13 of the largest entry)
+    body, u = _deformed(lattice, 3, "strain", "svk", sigma_y)
+    jac = body.tangent(u).tocsr()
+    op = body.tangent_operator(u)
+    v = np.random.default_rng(3).normal(size=u.size)
+    assert _rel_diff(jac @ v, op.matvec(v)) < 1e-13
+    diag = np.stack([jac[3 * a : 3 * a + 3, 3 * a : 3 * a + 3].toarray() for a in range(body.n)])
+    assert _rel_diff(diag, op.block_diagonal()) < 1e-13
+    # the operator holds its own copy of the state: a later evaluation elsewhere does not change it
+    body.evaluate(np.zeros((body.n, 3)))
+    assert _rel_diff(jac @ v, op.matvec(v)) < 1e-13

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from rebcosim.models.common import ConvergenceError, TapeMaterial
+from rebcosim.models.common import ConvergenceError, ModelInputError, TapeMaterial
 from rebcosim.models.sph.boundary import Boundary
 from rebcosim.models.sph.solid import TLSPHSolid
 from rebcosim.models.sph.solvers.dynamic import run_dynamic
@@ -73,3 +73,53 @@ def test_lu_is_reused_across_load_steps_and_plastic_state_commits_only_on_succes
         # 8× the collapse load M_p/L = σ_y H²/4/L = 1.25e4 N: no equilibrium exists
         StaticSolver(body, bc, max_iter=8).solve(1e5)
     assert np.array_equal(body.u, before["u"]) and np.array_equal(body.eps_p, before["eps_p"])
+
+
+def test_analytic_and_finite_difference_tangents_reach_the_same_equilibrium(lattice):
+    # both Newton variants stop at ‖R‖ ≤ 1e-10 ‖F‖; the displacements then agree to that times cond(K) ≲ 1e4
+    a, bc, tip = _stubby_cantilever(lattice)
+    bc.force *= 200.0  # δ/L ≈ 2 %: geometrically nonlinear (SVK), several Newton iterations
+    sa = StaticSolver(a, bc, rtol=1e-10, tangent="analytic")
+    ra = sa.solve()
+    b, _, _ = _stubby_cantilever(lattice)
+    sf = StaticSolver(b, bc, rtol=1e-10, tangent="fd")
+    rf = sf.solve()
+    assert sa.tangent == "analytic" and sf.tangent == "fd"
+    assert StaticSolver(a, bc).tangent == "analytic"  # "auto" picks the model's tangent
+    assert np.allclose(a.u, b.u, rtol=0, atol=1e-6 * np.abs(a.u).max())
+    assert ra.converged and rf.converged and ra.iterations <= rf.iterations
+
+
+@pytest.mark.parametrize("linear_solver", ["bicgstab", "cg"])
+def test_krylov_solvers_agree_with_the_direct_factorisation_in_3d(lattice, linear_solver):
+    # a clamped 3-D block under an end shear load; the Krylov solves are inexact Newton steps to the same
+    # tolerance (‖R‖ ≤ 1e-9 ‖F‖), so the solutions agree to ~1e-9 cond(K) ≲ 1e-6 of the deflection
+    def block():
+        dx = 0.25
+        x = lattice([10, 4, 4], dx, origin=[-3 * dx, 0, 0])
+        body = TLSPHSolid(x, dx, MAT, stress="svk")
+        bc = Boundary(body.n, 3)
+        bc.fix(x[:, 0] < 0)
+        tip = np.flatnonzero(np.isclose(x[:, 0], x[:, 0].max()))
+        bc.add_force(tip, -1e3 / tip.size, components=[2])
+        return body, bc
+
+    a, bc = block()
+    StaticSolver(a, bc, rtol=1e-9).solve()
+    b, bc = block()
+    solver = StaticSolver(b, bc, rtol=1e-9, linear_solver=linear_solver)
+    res = solver.solve()
+    assert res.converged and solver.krylov_iterations and max(solver.krylov_iterations) < 1000
+    assert np.allclose(b.u, a.u, rtol=0, atol=1e-6 * np.abs(a.u).max())
+
+
+def test_bad_solver_options(lattice):
+    a, bc, _ = _stubby_cantilever(lattice)
+    with pytest.raises(ModelInputError, match="tangent"):
+        StaticSolver(a, bc, tangent="secant")
+    with pytest.raises(ModelInputError, match="linear_solver"):
+        StaticSolver(a, bc, linear_solver="gmres")
+    with pytest.raises(ModelInputError, match="krylov_max_iter"):
+        StaticSolver(a, bc, linear_solver="cg", krylov_max_iter=0)
+    with pytest.raises(ConvergenceError, match="bicgstab did not reach"):
+        StaticSolver(a, bc, linear_solver="bicgstab", krylov_max_iter=1, rtol=1e-12).solve()
