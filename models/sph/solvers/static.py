@@ -14,8 +14,11 @@ The linear solver (``linear_solver=``) is ``"direct"`` (SuperLU of J_ff, default
 −J_ff with a block-Jacobi preconditioner (the inverse of each particle's k×k diagonal block):
 ``"bicgstab"`` [vanderVorst1992] (J is not exactly symmetric: the hourglass term) or ``"cg"`` (valid when
 J is symmetric positive definite up to the small hourglass asymmetry; one product per iteration instead of
-two). A 3-D body resolved through its thickness couples ~500 particle blocks per row (the 2-ring of ~80
-neighbours), so direct factorisation fill grows like a dense front; the Krylov solvers only multiply.
+two). The Krylov solvers multiply with the model's matrix-free tangent (``model.tangent_operator(q)``) when it
+has one and the tangent is analytic, else with the assembled J. A 3-D body resolved through its thickness
+couples ~360 particle blocks per row (the 2-ring of ~70 neighbours), so the fill of a direct factorisation
+grows like a dense front: on the torsion bar of tests/models/sph/test_torsion.py (10 752 DOFs) SuperLU took
+94 s, block-Jacobi BiCGSTAB 11 s (BENCHMARKS.md, "SPH mechanics").
 The factorisation (or the tangent behind the Krylov solve) is reused for later iterations and later load
 steps as long as the residual falls fast enough (modified Newton); a slow or failed iteration rebuilds it at
 the current state. Krylov solves stop at ‖J dq + R‖ ≤ η ‖R‖ with η = min(0.1, ½ tol/‖R‖) (an inexact Newton

@@ -123,3 +123,4 @@ def test_bad_solver_options(lattice):
         StaticSolver(a, bc, linear_solver="cg", krylov_max_iter=0)
     with pytest.raises(ConvergenceError, match="bicgstab did not reach"):
         StaticSolver(a, bc, linear_solver="bicgstab", krylov_max_iter=1, rtol=1e-12).solve()
+    assert np.array_equal(a.u, np.zeros_like(a.u))  # the failed solve left the model as it was

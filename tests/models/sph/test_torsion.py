@@ -7,10 +7,11 @@ the rotation θ(x) = θ′ x of their cross-section about the bar's axis, their 
 are free. θ(x) = θ′ x is the in-plane part of the exact St-Venant solution (u_y, u_z of a rigid rotation of
 each section, θ growing linearly along the bar; Timoshenko & Goodier §104), so the grips carry no end
 disturbance: warping is free and the twist rate is the same in the grips and in the free span between
-them. A grip held at one rotation over its length would force θ′ = 0 inside it and disturb the free span
-over a length ~b — measured here at n_t = 4 with a free span of 3t: the torque read 15 % off the
-consistent grips'. One axial DOF of one grip particle is fixed to remove the axial rigid translation (a
-zero-energy mode: its reaction is zero, so it changes nothing else).
+them. A grip held at one rotation over its length would force θ′ = 0 inside it and restrain the warping
+of the free span near it — measured at n_t = 4 with a free span of 3t: T over G J times the mid-span twist
+rate read 0.85 with such rigid grips, 0.65 with consistent ones (+31 % of end effect). One axial DOF of one
+grip particle is fixed to remove the axial rigid translation (a zero-energy mode: its reaction is zero, so
+it changes nothing else).
 
 Measured: the torque T = Σ (y R_z − z R_y) of the reactions on the twisted grip (equal and opposite on the
 other: internal forces exert no net moment); the twist rate of the free span, from the least-squares
@@ -20,7 +21,7 @@ rectangle [TimoshenkoGoodier1970 §109, eq. (170)]:
     β = (1/3) [1 − (192/π⁵)(t/b) Σ_{n odd} tanh(nπb/(2t))/n⁵]  →  β(4) = 0.2808 (their table).
 
 Measured error of the torque (SVK, Wendland C2, h = 1.3 dx, α_hg = 0.1; the bar too soft, as TLSPH is in
-bending, sph_solid.md §3.2): n_t = 4: −35.1 %, 6: −18.5 %, 8: −11.3 %, 12: −5.4 %, 16: see the test.
+bending, sph_solid.md §3.2): n_t = 4: −35.1 %, 6: −18.5 %, 8: −11.3 %, 12: −5.4 %, 16: −3.1 %.
 
 [TimoshenkoGoodier1970] S. P. Timoshenko, J. N. Goodier, *Theory of Elasticity*, 3rd ed., McGraw-Hill (1970).
 """
@@ -105,7 +106,12 @@ def test_st_venant_torsion_of_a_b_over_t_4_bar_within_5_percent(lattice):
     # equilibrium: the grips' torques cancel to the solver tolerance (‖R_free‖ ≤ 1e-6 of the reaction forces)
     assert torque["left"] == pytest.approx(-torque["right"], rel=1e-4)
     # the free span twists at the rate the grips impose (no end disturbance with consistent grips): to 1e-3,
-    # the size of the discretisation error of the layer rotations measured at n_t = 8 and 12 (1e-4)
+    # ten times the deviation measured at n_t = 8, 12 and 16 (2e-5 … 1.5e-4)
     assert rate_ratio == pytest.approx(1.0, abs=1e-3)
     # T = G J θ′ within 5 % (issue 4; the TLSPH discretisation error at 16 through the thickness)
     assert stiffness_ratio == pytest.approx(1.0, abs=0.05)
+    # and the error is the discretisation's: it falls with the resolution at the order of the bending error
+    # law (sph_solid.md §3.2: ∝ (dx/H)²; measured between n_t = 8 and 16: 1.85); band [1.5, 2.5]
+    _, _, coarse = _torsion(lattice, n_t=8, n_free=8, linear_solver="bicgstab")
+    order = np.log((1 - coarse) / (1 - stiffness_ratio)) / np.log(2.0)
+    assert coarse < stiffness_ratio < 1.0 and 1.5 < order < 2.5
