@@ -41,7 +41,7 @@ from .shim import SOURCE as SHIM_SOURCE
 from .shim import ShimBuildError, install_shim
 
 PACKAGE_ROOT = Path(__file__).resolve().parents[1]  # the folder that installs as `rebcosim`
-STUB_VERSION = 1  # bump when the entry-script template changes (part of the cache key)
+STUB_VERSION = 2  # bump when the entry-script template changes (part of the cache key)
 
 KINDS = {
     "peec": {"slave_module": "peec_fmu", "slave_class": "PeecFmu", "model_identifier": "RebcosimPeec"},
@@ -173,8 +173,11 @@ def _stable_code_root():
 
 
 _ROOT = _stable_code_root()
-if _ROOT not in _sys.path:
-    _sys.path.insert(0, _ROOT)
+# first on the path even when another FMU put it there already: pythonfmu inserts this FMU's resources folder
+# at the front on each instantiation, and a bundle imported from there recompiles on every extraction
+if _ROOT in _sys.path:
+    _sys.path.remove(_ROOT)
+_sys.path.insert(0, _ROOT)
 
 from {bundle}.fmus.{slave_module} import {slave_class} as _Slave  # noqa: E402
 

@@ -28,6 +28,13 @@ def sph_fmu_10x45():
     return build_cached("sph", "10x45")
 
 
+@pytest.fixture(scope="session")
+def tiny_pair_fmus():
+    """(PEEC, SPH) FMUs on a 4 × 9 grid, the shell at dx = 1 mm (4 particles across the width): the cheapest pair
+    that still closes the loop, for host-equivalence tests (not physics; the shell is far too coarse)."""
+    return build_cached("peec", "4x9"), build_cached("sph", "4x9", {"dx": 1e-3})
+
+
 def _fmutool_check(path) -> str:
     run = "import sys; from fmu_manipulation_toolbox.cli.fmutool import fmutool; sys.exit(fmutool())"
     proc = subprocess.run(

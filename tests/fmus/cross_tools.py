@@ -62,6 +62,39 @@ def run_plain(units, connections, inputs, record, h: float, n_steps: int) -> tup
             unit.close()
 
 
+def run_master(units, connections, record, h: float, n_steps: int, read_order: str) -> dict:
+    """The same system under rebcosim's master: fixed-step Jacobi, ZOH, no iteration, the given read order.
+
+    Connections between the same two units become one vector :class:`Connection` each (one fmi2GetReal and one
+    fmi2SetReal per port). Samples are taken after each accepted step, before the next one sets new inputs —
+    what libcosim's observer sees. No unconnected ``inputs``: the master has no constant-input source.
+    """
+    from rebcosim.master.config import Connection, SchemeConfig, StepConfig
+    from rebcosim.master.cosim import CoSimulation
+    from rebcosim.master.units import Unit
+
+    master_units = {name: Unit(name, path, dict(params)) for name, (path, params) in units.items()}
+    pairs: dict = {}
+    for su, sv, tu, tv in connections:
+        sources, targets = pairs.setdefault((su, tu), ([], []))
+        sources.append(sv)
+        targets.append(tv)
+    wiring = [Connection(su, tuple(src), tu, tuple(dst)) for (su, tu), (src, dst) in pairs.items()]
+    scheme = SchemeConfig(kind="jacobi", hold="zoh", iteration="none", read_order=read_order)
+    sim = CoSimulation(master_units, wiring, scheme, StepConfig(H=h))
+    sim.initialize(0.0, h * n_steps)
+    try:
+        ports = {key: master_units[key[0]].port([key[1]]) for key in record}
+        out = {key: [] for key in record}
+        for _ in range(n_steps):
+            sim.advance()
+            for key, port in ports.items():
+                out[key].append(master_units[key[0]].get(port)[0])
+    finally:
+        sim.terminate()
+    return {key: np.array(v) for key, v in out.items()}
+
+
 def run_libcosim(units, connections, inputs, record, h: float, n_steps: int) -> dict:
     """The same system under libcosim's fixed-step algorithm (libcosimpy; time in integer nanoseconds)."""
     from fmpy import read_model_description

@@ -5,6 +5,12 @@ Reference: the ShellModel driven directly with the same forces (same code, bundl
 Tests that step the shell are slow (a 250 µm equilibrium takes seconds on this machine).
 """
 
+import os
+import shutil
+import sys
+import zipfile
+from pathlib import Path
+
 import numpy as np
 import pytest
 from fmpy import read_model_description
@@ -110,6 +116,30 @@ def test_invalid_parameter_fails_initialisation_with_fmi2error_and_names_it(sph_
     assert unit._raw["fmi2ExitInitializationMode"](unit.fmu.component) == 3
     assert any("n_thickness_points" in msg for s, _, msg in unit.messages if s == 3), unit.messages
     unit.fmu.freeInstance()
+
+
+def _bundle_name(fmu) -> str:
+    with zipfile.ZipFile(fmu) as archive:
+        names = {n.split("/")[1] for n in archive.namelist() if n.startswith("resources/rebcosim_")}
+    (name,) = names
+    return name
+
+
+def test_both_bundles_load_from_the_stable_code_folder(sph_fmu_10x45, peec_fmu_10x45, peec_parameters):
+    """numba keys its cache on the source path (DESIGN.md §6): each FMU's code must be imported from the stable
+    per-version folder, also for the second FMU of a process, after pythonfmu has put that FMU's own extraction
+    folder first on sys.path — or every run recompiles the shell (minutes)."""
+    units = [FmuInstance(peec_fmu_10x45, "peec", peec_parameters), FmuInstance(sph_fmu_10x45, "sph")]
+    try:
+        for unit in units:
+            module = sys.modules[_bundle_name(unit.path)]
+            source = Path(module.__file__).resolve()
+            assert not source.is_relative_to(Path(unit.unzip_dir).resolve()), source
+            assert source.parent.parent.name == "fmu-code" or "REBCOSIM_FMU_CODE_DIR" in os.environ, source
+    finally:
+        for unit in units:
+            unit.fmu.freeInstance()
+            shutil.rmtree(unit.unzip_dir, ignore_errors=True)
 
 
 @pytest.mark.slow
