@@ -6,8 +6,9 @@ set-up), it reports particles, DOFs, pairs, the 2-ring block count of the tangen
 - the analytic tangent assembled into a BSR matrix vs the coloured finite-difference tangent (the baseline
   it replaces; only at the smallest size, where the FD tangent still fits in a benchmark's time);
 - one product J v: assembled matrix vs the matrix-free operator;
-- the whole static solve: SuperLU of J_ff (the direct baseline; only where it fits) vs block-Jacobi
-  BiCGSTAB on the matrix-free operator (Krylov iterations reported), and the torque ratio T/(G J θ′).
+- the whole static solve: SuperLU of J_ff (the direct baseline; only where it fits) vs BiCGSTAB with block
+  Jacobi on the matrix-free operator and with the two-level preconditioner (block Jacobi + aggregate rigid-body
+  modes, on the assembled tangent); Krylov iterations, and the torque ratio T/(G J θ′).
 
 ``quick`` runs n_t = 4 only. Set NUMBA_NUM_THREADS before running to choose the thread count.
 """
@@ -40,9 +41,9 @@ def _best(fn, repeat: int) -> float:
     return best
 
 
-def _solve(n_t: int, linear_solver: str) -> dict:
+def _solve(n_t: int, linear_solver: str, preconditioner: str = "jacobi") -> dict:
     body, bc, layer, left, right = _twisted_bar(_lattice, n_t, 8, TWIST_RATE)
-    solver = StaticSolver(body, bc, rtol=1e-6, linear_solver=linear_solver)
+    solver = StaticSolver(body, bc, rtol=1e-6, linear_solver=linear_solver, preconditioner=preconditioner)
     t0 = time.perf_counter()
     res = solver.solve()
     wall = time.perf_counter() - t0
@@ -53,6 +54,8 @@ def _solve(n_t: int, linear_solver: str) -> dict:
     out = {"solve_s": wall, "newton_iterations": res.iterations, "torque_ratio": torque / (gj * TWIST_RATE)}
     if linear_solver != "direct":
         out["krylov_iterations"] = solver.krylov_iterations
+    if preconditioner == "two_level":
+        out["coarse_dofs"] = solver._lu._coarse.size
     return out
 
 
@@ -76,6 +79,7 @@ def _size(n_t: int, fd: bool, direct: bool) -> dict:
     fig["matvec_matrix_free_s"] = _best(lambda: op.matvec(v), 5)
     del jac
     fig["bicgstab"] = _solve(n_t, "bicgstab")
+    fig["bicgstab_two_level"] = _solve(n_t, "bicgstab", "two_level")
     if direct:
         fig["direct"] = _solve(n_t, "direct")
     return fig

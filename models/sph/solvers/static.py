@@ -177,6 +177,83 @@ class _Restricted:
         return self._sign * self._apply(self._full)[self._rows]
 
 
+class CoarseSpace:
+    """Additive coarse correction P A_c⁻¹ Pᵀ on aggregates of particles (two-level preconditioner).
+
+    Particles are grouped into cubic aggregates of ``size`` particle spacings; each aggregate contributes its
+    rigid-body modes (translations and rotations about its centroid, restricted to the free DOFs and
+    orthonormalised, rank-deficient ones dropped) as coarse basis vectors, the near-null space of elasticity
+    that block Jacobi cannot reach [Vanek1996 (unsmoothed); Toselli & Widlund 2005 §3]. A_c = Pᵀ A P is
+    factorised with SuperLU.
+
+    a : (n_free × n_free) assembled operator A = −J_ff; x_ref : (N, dim) reference positions [m];
+    spacing : particle spacing [m]; free : free DOF indices (particle-major, dim per particle); size : int.
+    """
+
+    def __init__(self, a, x_ref, spacing: float, free, size: int):
+        x_ref = np.asarray(x_ref, dtype=float)
+        n, dim = x_ref.shape
+        cell = np.floor((x_ref - x_ref.min(axis=0)) / (size * spacing)).astype(np.int64)
+        _, agg = np.unique(cell, axis=0, return_inverse=True)
+        agg = agg.ravel()
+        n_agg = int(agg.max()) + 1
+        centre = np.zeros((n_agg, dim))
+        np.add.at(centre, agg, x_ref)
+        centre /= np.bincount(agg, minlength=n_agg)[:, None]
+        r = x_ref - centre[agg]
+        modes = _rigid_modes(r)  # (n, dim, m)
+        is_free = np.zeros(n * dim, dtype=bool)
+        is_free[free] = True
+        free_pos = np.full(n * dim, -1, dtype=np.int64)
+        free_pos[free] = np.arange(free.size)
+        order = np.argsort(agg, kind="stable")
+        bounds = np.searchsorted(agg[order], np.arange(n_agg + 1))
+        rows, cols, vals = [], [], []
+        n_col = 0
+        for g in range(n_agg):
+            members = order[bounds[g] : bounds[g + 1]]
+            dofs = (members[:, None] * dim + np.arange(dim)).ravel()
+            keep = is_free[dofs]
+            if not keep.any():
+                continue
+            local = modes[members].reshape(-1, modes.shape[2])[keep]
+            u, sv, _ = np.linalg.svd(local, full_matrices=False)
+            rank = int(np.sum(sv > 1e-8 * sv[0])) if sv.size and sv[0] > 0 else 0
+            if rank == 0:
+                continue
+            rows.append(np.repeat(free_pos[dofs[keep]], rank))
+            cols.append(np.tile(np.arange(n_col, n_col + rank), keep.sum()))
+            vals.append(u[:, :rank].ravel())
+            n_col += rank
+        self.p = sp.csr_matrix(
+            (np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(free.size, n_col)
+        )
+        a_c = (self.p.T @ (a @ self.p)).tocsc()
+        try:
+            self._lu = spla.splu(a_c)
+        except RuntimeError as exc:
+            raise ConvergenceError(f"coarse space: singular coarse matrix ({exc})") from exc
+        self.size = n_col
+
+    def correct(self, v):
+        """P A_c⁻¹ Pᵀ v."""
+        return self.p @ self._lu.solve(self.p.T @ v)
+
+
+def _rigid_modes(r) -> np.ndarray:
+    """(n, dim, m) rigid-body modes at offsets r (n, dim) [m]: dim translations, then rotations (3-D: 3, 2-D: 1)."""
+    n, dim = r.shape
+    rot = {1: [], 2: [[(0, 1, -1.0), (1, 0, 1.0)]], 3: [[(1, 2, -1.0), (2, 1, 1.0)], [(0, 2, 1.0), (2, 0, -1.0)],
+                                                       [(0, 1, -1.0), (1, 0, 1.0)]]}[dim]  # fmt: skip
+    out = np.zeros((n, dim, dim + len(rot)))
+    for i in range(dim):
+        out[:, i, i] = 1.0
+    for m, terms in enumerate(rot):
+        for comp, coord, sign in terms:  # u_comp = sign · r_coord: ω × r for ω along one axis
+            out[:, comp, dim + m] = sign * r[:, coord]
+    return out
+
+
 class _KrylovSolve:
     """J_ff dq = b by preconditioned BiCGSTAB or CG on A = −J_ff (block-Jacobi preconditioner).
 
@@ -184,11 +261,15 @@ class _KrylovSolve:
     blocks : (n, k, k) diagonal blocks of J; free : free DOF indices.
     """
 
-    def __init__(self, apply, blocks, free, method: str, max_iter: int):
+    def __init__(self, apply, blocks, free, method: str, max_iter: int, coarse=None):
         n, k = blocks.shape[0], blocks.shape[1]
         self.shape = (free.size, free.size)
-        a = _Restricted(apply, n * k, free, free, sign=-1.0)
-        self._a = spla.LinearOperator(self.shape, matvec=a.__matmul__, dtype=float)
+        if sp.issparse(apply):  # −J_ff assembled
+            self._a = apply
+        else:
+            a = _Restricted(apply, n * k, free, free, sign=-1.0)
+            self._a = spla.LinearOperator(self.shape, matvec=a.__matmul__, dtype=float)
+        self._coarse = coarse
         blocks = -blocks
         fixed = np.ones(n * k, dtype=bool)
         fixed[free] = False
@@ -211,9 +292,12 @@ class _KrylovSolve:
         self.iterations: list[int] = []
 
     def _precondition(self, v):
-        self._full[self._free] = np.ravel(v)
-        y = np.einsum("aij,aj->ai", self._binv, self._full.reshape(self._n, self._k))
-        return y.reshape(-1)[self._free]
+        v = np.ravel(v)
+        self._full[self._free] = v
+        y = np.einsum("aij,aj->ai", self._binv, self._full.reshape(self._n, self._k)).reshape(-1)[self._free]
+        if self._coarse is not None:
+            y += self._coarse.correct(v)
+        return y
 
     def solve(self, b, eta: float):
         """dq with ‖J_ff dq − b‖ ≤ η ‖b‖; raises ConvergenceError if the Krylov method does not get there."""
@@ -235,6 +319,7 @@ class _KrylovSolve:
 
 TANGENTS = ("auto", "analytic", "fd")
 LINEAR_SOLVERS = ("direct", "bicgstab", "cg")
+PRECONDITIONERS = ("jacobi", "two_level")
 
 
 @dataclass
@@ -262,11 +347,14 @@ class StaticSolver:
     tangent : "auto" (analytic if the model has ``tangent(q)``), "analytic" or "fd" (module docstring)
     linear_solver : "direct" (SuperLU), "bicgstab" or "cg" (block-Jacobi preconditioned Krylov)
     krylov_max_iter : iteration limit of one Krylov solve
+    preconditioner : "jacobi" (block Jacobi, matrix-free if the model allows) or "two_level" (block Jacobi plus
+        the rigid-body modes of particle aggregates, :class:`CoarseSpace`; needs the assembled tangent)
+    aggregate_size : aggregate edge of the two-level coarse space [particle spacings]
     """
 
     def __init__(self, model, boundary: Boundary, *, rtol: float = 1e-8, atol: float = 0.0, max_iter: int = 40,
                  slow_rate: float = 0.25, tangent: str = "auto", linear_solver: str = "direct",
-                 krylov_max_iter: int = 20_000):  # fmt: skip
+                 krylov_max_iter: int = 20_000, preconditioner: str = "jacobi", aggregate_size: int = 4):  # fmt: skip
         if boundary.n * boundary.k != model.n_dof:
             raise ModelInputError(f"boundary has {boundary.n}×{boundary.k} DOFs, model {model.n_dof}")
         if not rtol > 0:
@@ -277,6 +365,15 @@ class StaticSolver:
             raise ModelInputError(f"linear_solver = {linear_solver!r}: expected one of {list(LINEAR_SOLVERS)}")
         if not krylov_max_iter >= 1:
             raise ModelInputError(f"krylov_max_iter must be ≥ 1, got {krylov_max_iter!r}")
+        if preconditioner not in PRECONDITIONERS:
+            raise ModelInputError(f"preconditioner = {preconditioner!r}: expected one of {list(PRECONDITIONERS)}")
+        if preconditioner == "two_level":
+            if linear_solver == "direct":
+                raise ModelInputError("preconditioner = 'two_level' needs linear_solver = 'bicgstab' or 'cg'")
+            if getattr(model, "x_ref", None) is None or getattr(model, "spacing", None) is None:
+                raise ModelInputError(f"preconditioner = 'two_level': {type(model).__name__} has no x_ref/spacing")
+            if not (isinstance(aggregate_size, int) and aggregate_size >= 1):
+                raise ModelInputError(f"aggregate_size must be an integer ≥ 1 (particles), got {aggregate_size!r}")
         has_tangent = callable(getattr(model, "tangent", None))
         if tangent == "analytic" and not has_tangent:
             raise ModelInputError(f"tangent = 'analytic': {type(model).__name__} has no tangent(q); use 'fd'")
@@ -286,6 +383,7 @@ class StaticSolver:
         self.tangent = "analytic" if (tangent == "auto" and has_tangent) else ("fd" if tangent == "auto" else tangent)
         self.jacobian = AnalyticJacobian(model) if self.tangent == "analytic" else FDJacobian(model)
         self.linear_solver, self.krylov_max_iter = linear_solver, int(krylov_max_iter)
+        self.preconditioner, self.aggregate_size = preconditioner, aggregate_size
         self._lu = None
         self._jfc = None
         self.total_factorisations = 0
@@ -299,6 +397,14 @@ class StaticSolver:
             rows = jac[free]
             self._jfc = rows[:, fixed].tocsr()
             self._lu = _DirectSolve(rows[:, free])
+        elif self.preconditioner == "two_level":  # needs the assembled J_ff for the coarse matrix Pᵀ A P
+            jac = self.jacobian(q).tocsr()
+            rows = jac[free]
+            self._jfc = rows[:, fixed].tocsr()
+            a = (-rows[:, free]).tocsr()
+            coarse = CoarseSpace(a, model.x_ref, model.spacing, free, self.aggregate_size)
+            blocks = block_diagonal(jac, model.dofs_per_node)
+            self._lu = _KrylovSolve(a, blocks, free, self.linear_solver, self.krylov_max_iter, coarse)
         else:
             if self.tangent == "analytic" and callable(getattr(model, "tangent_operator", None)):
                 op = model.tangent_operator(q)  # matrix-free: a product costs about one residual evaluation

@@ -95,3 +95,20 @@ def test_matrix_free_operator_is_the_assembled_tangent(lattice, sigma_y):
     # the operator holds its own copy of the state: a later evaluation elsewhere does not change it
     body.evaluate(np.zeros((body.n, 3)))
     assert _rel_diff(jac @ v, op.matvec(v)) < 1e-13
+
+
+def test_tangent_annihilates_rigid_body_modes(lattice):
+    # a free body: translations and (at u = 0, small strain) infinitesimal rotations cost no energy, so J maps
+    # each of the 6 rigid modes to zero — to round-off, as corrected gradients are exact for linear fields
+    from rebcosim.models.sph.solvers.static import _rigid_modes
+
+    dx = 0.1
+    x = lattice([5, 4, 4], dx)
+    body = TLSPHSolid(x, dx, _material(np.inf), stress="linear")
+    jac = body.tangent(np.zeros(body.n_dof))
+    modes = _rigid_modes(x - x.mean(axis=0)).reshape(body.n_dof, 6)
+    scale = np.abs(jac).max() * dx  # |J| times a unit rotation's displacement
+    assert np.abs(jac @ modes).max() < 1e-12 * scale  # sums of ~400 terms of size |J| dx: round-off ~1e-14
+    # a strain mode is not annihilated: the check has teeth
+    stretch = (x * [1.0, 0.0, 0.0]).reshape(-1)
+    assert np.abs(jac @ stretch).max() > 1e-3 * scale

@@ -90,8 +90,9 @@ def test_analytic_and_finite_difference_tangents_reach_the_same_equilibrium(latt
     assert ra.converged and rf.converged and ra.iterations <= rf.iterations
 
 
-@pytest.mark.parametrize("linear_solver", ["bicgstab", "cg"])
-def test_krylov_solvers_agree_with_the_direct_factorisation_in_3d(lattice, linear_solver):
+@pytest.mark.parametrize("linear_solver,preconditioner", [("bicgstab", "jacobi"), ("cg", "jacobi"),
+                                                           ("bicgstab", "two_level")])  # fmt: skip
+def test_krylov_solvers_agree_with_the_direct_factorisation_in_3d(lattice, linear_solver, preconditioner):
     # a clamped 3-D block under an end shear load; the Krylov solves are inexact Newton steps to the same
     # tolerance (‖R‖ ≤ 1e-9 ‖F‖), so the solutions agree to ~1e-9 cond(K) ≲ 1e-6 of the deflection
     def block():
@@ -107,7 +108,8 @@ def test_krylov_solvers_agree_with_the_direct_factorisation_in_3d(lattice, linea
     a, bc = block()
     StaticSolver(a, bc, rtol=1e-9).solve()
     b, bc = block()
-    solver = StaticSolver(b, bc, rtol=1e-9, linear_solver=linear_solver)
+    solver = StaticSolver(b, bc, rtol=1e-9, linear_solver=linear_solver, preconditioner=preconditioner,
+                          aggregate_size=2)  # fmt: skip
     res = solver.solve()
     assert res.converged and solver.krylov_iterations and max(solver.krylov_iterations) < 1000
     assert np.allclose(b.u, a.u, rtol=0, atol=1e-6 * np.abs(a.u).max())
@@ -119,6 +121,10 @@ def test_bad_solver_options(lattice):
         StaticSolver(a, bc, tangent="secant")
     with pytest.raises(ModelInputError, match="linear_solver"):
         StaticSolver(a, bc, linear_solver="gmres")
+    with pytest.raises(ModelInputError, match="preconditioner"):
+        StaticSolver(a, bc, linear_solver="direct", preconditioner="two_level")
+    with pytest.raises(ModelInputError, match="aggregate_size"):
+        StaticSolver(a, bc, linear_solver="cg", preconditioner="two_level", aggregate_size=0)
     with pytest.raises(ModelInputError, match="krylov_max_iter"):
         StaticSolver(a, bc, linear_solver="cg", krylov_max_iter=0)
     with pytest.raises(ConvergenceError, match="bicgstab did not reach"):

@@ -86,8 +86,10 @@ def _layer_rotation(x, u, layer, k):
 def _torsion(lattice, n_t, n_free, linear_solver, stress="linear"):
     twist_rate = 2.0  # θ′ [rad/m]: shear strain θ′t ~ 1e-4, far inside the linear range
     body, bc, layer, left, right = _twisted_bar(lattice, n_t, n_free, twist_rate, stress)
-    # rtol 1e-6 of the reaction forces (sph_solid.md §2.4): the torque to ~1e-6, far below the 5 % asserted
-    res = StaticSolver(body, bc, rtol=1e-6, linear_solver=linear_solver).solve()
+    # rtol 1e-6 of the reaction forces (sph_solid.md §2.4): the torque to ~1e-6, far below the 5 % asserted.
+    # BiCGSTAB with the two-level preconditioner: 51 iterations at n_t = 16 (block Jacobi alone: 168)
+    solver = StaticSolver(body, bc, rtol=1e-6, linear_solver=linear_solver, preconditioner="two_level")
+    res = solver.solve()
     r = res.reactions.reshape(-1, 3)
     xc = body.positions()
     torque = {g: np.sum(xc[m, 1] * r[m, 2] - xc[m, 2] * r[m, 1]) for g, m in (("left", left), ("right", right))}
