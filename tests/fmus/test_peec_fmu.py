@@ -233,6 +233,22 @@ def test_bad_instance_can_be_freed_after_the_error(peec_fmu_10x45, peec_paramete
     unit.fmu.freeInstance()
 
 
+def test_master_unit_reports_the_error_and_terminates_cleanly(peec_fmu_10x45, peec_parameters):
+    """Through the master's Unit: fmi2Error (not fatal), so terminate/free run, and the process carries on."""
+    from rebcosim.master.errors import UnitError
+    from rebcosim.master.units import Unit
+
+    unit = Unit("bad", peec_fmu_10x45, dict(peec_parameters, dt_min=5.0, dt_max=1.0))
+    with pytest.raises(UnitError, match=r"fmi2ExitInitializationMode returned fmi2Error \(3\)"):
+        unit.instantiate(0.0, 10.0)
+    assert not unit._fatal
+    unit.terminate()  # fmi2Terminate + fmi2FreeInstance on the failed instance: must not crash
+    good = Unit("good", peec_fmu_10x45, peec_parameters)
+    good.instantiate(0.0, 10.0)
+    good.step(0.0, H)
+    good.terminate()
+
+
 def test_interpolated_input_hold_matches_the_model(peec_fmu_10x45, peec_parameters):
     """input_hold = interpolate: θ set before doStep(t, H) is θ(t + H), reached linearly (DESIGN.md §3)."""
     # substeps of at most 0.25 s resolve the θ ramp inside the step; a low constant Kc puts the currents in the
