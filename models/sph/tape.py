@@ -147,6 +147,16 @@ def strip_shell(length, width, thickness, material: TapeMaterial, config: ShellC
     return disc, shape
 
 
+def _director_rotation(d0, d1):
+    """Unit axes (n, 3) and angles (n,) [rad] of the smallest rotations taking the directions of d0 to d1 (n, 3)."""
+    axis = np.cross(d0, d1)
+    sin = np.linalg.norm(axis, axis=1) / (np.linalg.norm(d0, axis=1) * np.linalg.norm(d1, axis=1))
+    cos = np.einsum("ni,ni->n", d0, d1) / (np.linalg.norm(d0, axis=1) * np.linalg.norm(d1, axis=1))
+    norm = np.linalg.norm(axis, axis=1)
+    unit = np.where(norm[:, None] > 0, axis / np.where(norm > 0, norm, 1.0)[:, None], 0.0)
+    return unit, np.arctan2(sin, cos)
+
+
 def _rotate(axis, angle, v):
     """Rodrigues rotation of the vectors v (n, 3) about the unit axes (n, 3) by the angles (n,) [rad]."""
     c, sn = np.cos(angle)[:, None], np.sin(angle)[:, None]
@@ -238,6 +248,7 @@ class ShellModel:
         self._scalars = np.zeros(4)  # t, external work [J], plastic dissipation [J], strain energy [J]
         self._prev = np.zeros((3, n, 3))  # last increment: Δu, Δw, Δf (the secant predictor of the next one)
         self._snapshots = []
+        self._rotation = None  # second-order rotation correction (built on first use)
 
     # ----------------------------------------------------------------------------------------------- state
     def get_state(self) -> dict:
@@ -366,12 +377,7 @@ class ShellModel:
                 max_steps=c.relax_max_steps, t=t, dt=dt,
             )  # fmt: skip
         sig, ep_new, dep, _ = pts
-        # energies of the increment: trapezoidal work of the applied forces; spring work (exact for θ linear)
-        du = x - self._u
-        work = float(np.sum(0.5 * (self._f + f_new) * du))
-        if extra is not None:
-            th0, th1 = self.angles.theta(self._u, self._w), self.angles.theta(x, d)
-            work -= float(np.sum(kmag * (0.5 * (th0 + th1) - theta_ref) * (th1 - th0)))
+        work = self._increment_work(x, d)
         vol = self.disc.area[:, None] * 0.5 * self.geometry.thickness * self.disc.wq[None, :]
         self._scalars[1] += work
         self._scalars[2] += float(np.sum(self.material.yield_stress * dep * vol))
@@ -387,6 +393,43 @@ class ShellModel:
         report["chord_iterations"] += stats.chord_iterations
         for key in ("time_assemble", "time_factorise", "time_solve", "time_residual"):
             report[key] += getattr(stats, key)
+
+    def _increment_work(self, x, d):
+        """Work [J] of the external loads (cell forces and the kmag spring) over the increment to (x, d).
+
+        The static increment follows the equilibrium path of its load ramp, on which the loads equal the internal
+        forces f_int = ∂Π_n/∂(x, d) of the increment's incremental potential Π_n (stored energy + σ_y Δε̄_p from
+        the committed plastic state). Their work is therefore path-independent, W = ∫ f_int · dp between the two
+        end states along any path p(s), and is evaluated by Simpson's rule (one internal-force evaluation at the
+        midpoint) on a path that turns the particles' neighbourhoods instead of cutting across the rotation:
+        p(s) = p₀ + s Δp + 4 s (1 − s) C, where C moves the straight midpoint onto the rotated one (directors: the
+        great-circle midpoint; positions: −¼ of the second-order rotation correction of
+        :class:`.shell_solvers._RotationCorrection`). The straight path would stretch the membrane and shorten the
+        directors at its midpoint by O(Δθ²) and cross the yield surface there. For an elastic increment Π_n is a
+        quartic polynomial of the state, so Simpson's rule is exact; the trapezoidal rule on the applied forces,
+        ½ (f_old + f_new)·Δx, overestimates the work of a stiffening twisted tape by 38 % in one increment and
+        6 % in four (BENCHMARKS.md "Tape shell").
+        """
+        from .shell_solvers import _RotationCorrection
+
+        disc, ep = self.disc, self._ep
+        if self._rotation is None:
+            self._rotation = _RotationCorrection(disc)
+        d0 = self._w.copy()
+        d0[:, 2] += 1.0
+        d1 = d.copy()
+        d1[:, 2] += 1.0
+        axis, angle = _director_rotation(d0, d1)
+        mid_dir = _rotate(axis, 0.5 * angle, d0) * (0.5 * (np.linalg.norm(d0, axis=1) + np.linalg.norm(d1, axis=1))
+                                                    / np.linalg.norm(d0, axis=1))[:, None]  # fmt: skip
+        c_dir = mid_dir - 0.5 * (d0 + d1)
+        c_pos = -0.25 * self._rotation.field(self._u, axis * angle[:, None])
+        c = np.column_stack([c_pos, c_dir])
+        dp = np.column_stack([x - self._u, d - self._w])
+        r0 = disc.forces(self._u, self._w, ep)[0]
+        r_mid = disc.forces(0.5 * (self._u + x) + c_pos, 0.5 * (self._w + d) + c_dir, ep)[0]
+        r1 = disc.forces(x, d, ep)[0]
+        return float(np.sum(r0 * (dp + 4.0 * c) + 4.0 * r_mid * dp + r1 * (dp - 4.0 * c))) / 6.0
 
     def _predictor(self, f_new):
         """Guess of the increment from the last one, scaled by the projection s of the new load increment on the
@@ -407,14 +450,9 @@ class ShellModel:
             return None
         d = self._w.copy()
         d[:, 2] += 1.0
-        d_old = d - self._prev[1]
-        axis = np.cross(d_old, d)
-        sin = np.linalg.norm(axis, axis=1)
-        cos = np.einsum("ni,ni->n", d_old, d)
-        angle = s * np.arctan2(sin, cos)
-        unit = np.where(sin[:, None] > 0, axis / np.where(sin > 0, sin, 1.0)[:, None], 0.0)
-        du = _rotate(unit, angle, s * self._prev[0])
-        dw = _rotate(unit, angle, d) - d
+        unit, angle = _director_rotation(d - self._prev[1], d)
+        du = _rotate(unit, s * angle, s * self._prev[0])
+        dw = _rotate(unit, s * angle, d) - d
         return du, dw
 
     # ---------------------------------------------------------------------------------------------- output

@@ -203,10 +203,32 @@ def test_step_twists_the_tape_and_rolls_back_bit_identically():
     for key, value in after.items():
         assert np.array_equal(m.get_state()[key], value), key
     out = m.outputs()
-    # static equilibrium: the work of the forces, trapezoidal over the increments, equals the stored energy for a
-    # linear-elastic response up to the geometric nonlinearity (here θ ≈ 0.1 rad, so a few per cent)
-    assert out["strain_energy"] == pytest.approx(out["external_work"], rel=0.05)
+    # static equilibrium, elastic: the work of the loads along the path equals the stored energy (quadrature error
+    # ≈ 1e-6 at this θ, see the next test)
+    assert out["strain_energy"] == pytest.approx(out["external_work"], rel=1e-4)
     assert out["plastic_dissipation"] == 0.0
+
+
+def test_increment_work_is_fourth_order_where_the_trapezoid_is_second():
+    # one elastic increment of a twisting tape: the loads' work by Simpson's rule on the rotating path against
+    # the stored energy (the exact work: Π is the potential of the loads on the equilibrium path), and the plain
+    # trapezoid ½ f·Δx. Halving the load (θ ≈ 0.024 → 0.012 rad) divides the trapezoid's error by 4 (order 2;
+    # measured 3.8) and Simpson's by 16 (order 4; measured 14.7): asserted ≥ 3 and ≥ 10
+    grid = CouplingGrid(nw=4, nl=9, length=9e-3, width=2e-3)
+    geometry = TapeGeometry(length=9e-3, width=2e-3, thickness=50e-6, clip_length=2e-3)
+    errors = []
+    for q in (40.0, 20.0):
+        m = ShellModel(grid, geometry=geometry, config=ShellConfig(dx=0.25e-3, plasticity=False))
+        forces = _edge_forces(grid, q)
+        m.step(0.0, 1.0, forces)
+        out = m.outputs()
+        trapezoid = 0.5 * float(np.sum(m.angles.cells.spread(forces) * m.displacements))
+        energy = out["strain_energy"]
+        errors.append((abs(out["external_work"] / energy - 1), abs(trapezoid / energy - 1)))
+    (simpson_1, trap_1), (simpson_2, trap_2) = errors
+    assert trap_1 / trap_2 > 3.0
+    assert simpson_1 / simpson_2 > 10.0
+    assert simpson_1 < 1e-3 * trap_1
 
 
 def test_step_rejects_bad_inputs_and_keeps_state_on_failure():
