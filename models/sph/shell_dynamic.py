@@ -244,7 +244,7 @@ class ShellDynamics:
         out["v"][self.disc.fixed] = 0.0
         return out["u"], out["w"], out["v"], out["ep"]
 
-    def advance(self, u, w, v, ep, f_ext_old, f_ext_new, t_span, hold="interpolate", t=None):
+    def advance(self, u, w, v, ep, f_ext_old, f_ext_new, t_span, hold="interpolate", t=None, extra=None):
         """Integrate over a span of t_span [s]; returns (u, w, v, ep, depbar, stats) — new arrays, inputs untouched.
 
         u, w : (n, 3) displacements x − X [m] and director changes d − ẑ [-]
@@ -253,6 +253,9 @@ class ShellDynamics:
         f_ext_old, f_ext_new : (n, 3) forces [N] (or (n, 6) with director moments [N·m]) at the span's start and end
         hold : "interpolate" (linear ramp) or "zoh" (f_ext_new over the whole span)
         t : start time [s], only for error messages
+        extra : optional conservative term, called as ``extra(u, w, False) -> (r (n, 6) [N, N·m], _, energy [J])``
+            every step (the signature of the torsional spring of :class:`.tape.ShellModel`); r is added to the
+            internal forces and its energy to U
         depbar : (n, ng) equivalent plastic strain accumulated over the span [-]; stats : :class:`DynamicStats`.
         Raises ModelInputError on bad inputs, ConvergenceError if the return mapping fails (a step far too large).
         """
@@ -267,11 +270,11 @@ class ShellDynamics:
         if self.threads is not None:
             numba.set_num_threads(min(int(self.threads), numba.config.NUMBA_NUM_THREADS))
         try:
-            return self._advance(u, w, v, ep, f_old, f_new, t_span, hold, t)
+            return self._advance(u, w, v, ep, f_old, f_new, t_span, hold, t, extra)
         finally:
             numba.set_num_threads(saved_threads)
 
-    def _advance(self, u, w, v, ep, f_old, f_new, t_span, hold, t):
+    def _advance(self, u, w, v, ep, f_old, f_new, t_span, hold, t, extra):
         t0 = time.perf_counter()
         disc = self.disc
         nsteps = max(1, int(math.ceil(t_span / self.dt * (1.0 - 1e-12))))
@@ -280,8 +283,13 @@ class ShellDynamics:
         sig, ep_new, dep, dgam = disc.new_point_arrays()
 
         def forces(ep_old):
-            return shell_forces(*self._kernel_args, u, w, disc.xi, disc.wq, ep_old, disc.mat, disc.area, r, sig,
-                                ep_new, dep, dgam)  # fmt: skip
+            energy, status = shell_forces(*self._kernel_args, u, w, disc.xi, disc.wq, ep_old, disc.mat, disc.area, r,
+                                          sig, ep_new, dep, dgam)  # fmt: skip
+            if extra is not None:
+                r_extra, _, e_extra = extra(u, w, False)
+                r[:] += r_extra
+                energy += e_extra
+            return energy, status
 
         energy, status = forces(ep)
         if status != _OK:

@@ -202,12 +202,13 @@ def test_first_flexural_frequency_of_a_cantilever_strip():
 
     - The dynamic run's frequency (zero crossings over 2 periods) equals the discrete eigenfrequency of the same
       K and M to 0.3 % (velocity Verlet's period error (ωΔt)²/24 ≈ 1e-7; the released shape holds 2.5 % of
-      mode 2, which moves the zero crossings by < 0.2 %).
-    - Both are within 5 % of f₁ = (1.8751²/2π) √(D/(ρ t))/L² (measured −4.3 %: the shell's known first-order
+      mode 2, which moves the zero crossings by < 0.2 %; measured −0.16 %: 3880.0 vs 3886.3 Hz).
+    - Both are within 5 % of f₁ = (1.8751²/2π) √(D/(ρ t))/L² = 4060.6 Hz (measured −4.3 %: the shell's first-order
       stiffness error at L/dx = 36, cf. test_shell_physics' static cantilever; −2.5 % at dx = 0.125 mm).
-    - Rotary scaling: at the 'auto' s = 1.9 the eigenfrequency moves by < 0.1 % from s = 1, and at s = 50 by
-      the Rayleigh estimate Δf/f = −½ (s − 1) (t²/12) ∫φ′²/∫φ² within 15 % (the first mode's kinetic energy is
-      almost all translational, its rotary share being (s (k t)²/12 ≈ 1e-3 at s = 1.9).
+    - Rotary scaling: at the 'auto' s = 1.9 the eigenfrequency moves by < 0.1 % from s = 1 (measured −0.04 %),
+      and at s = 50 by the Rayleigh estimate Δf/f = −½ (s − 1) (t²/12) ∫φ′²/∫φ² within 15 % (measured −2.20 % vs
+      −2.37 %: the shell's mode is not exactly the Euler–Bernoulli shape). The first mode's kinetic energy is
+      almost all translational, its rotary share being s (k t)²/12 ≈ 1e-3 at s = 1.9.
     """
     t = 0.45e-3
     disc, end = _cantilever(0.25e-3, t)
@@ -250,8 +251,9 @@ def test_frequency_converges_with_resolution():
 @pytest.mark.ci
 def test_undamped_elastic_run_conserves_energy_over_periods():
     """(b) Three periods of free vibration of the released cantilever (dx = 0.5 mm, t = 0.2 mm, 80 particles,
-    8 500 steps): kinetic + strain energy stays within 1 % of the start (symplectic Verlet: no drift; the
-    oscillation is O((ω Δt)²) ≈ 1e-5 for the first mode), and the energy error of every span is below 1e-3."""
+    8 500 steps): kinetic + strain energy stays within 1 % of the start (issue 5's bound; symplectic Verlet has
+    no drift, its oscillation is O((ω Δt)²) ≈ 1e-5 for the first mode; measured 7e-7), and the energy error of
+    every span is below 1e-5 (measured 5e-7)."""
     t = 0.2e-3
     disc, end = _cantilever(0.5e-3, t)
     u, w = _released(disc, end, t)
@@ -261,7 +263,7 @@ def test_undamped_elastic_run_conserves_energy_over_periods():
     energy = np.array([st.kinetic_energy + st.strain_energy for st in stats])
     e0 = stats[0].kinetic_energy_start + stats[0].strain_energy_start
     assert np.abs(energy - e0).max() < 0.01 * e0
-    assert max(abs(st.energy_error) for st in stats) < 1e-3 * e0
+    assert max(abs(st.energy_error) for st in stats) < 1e-5 * e0
     assert tips.min() < -0.9 * tips.max()  # it swings through: an undamped oscillation of full amplitude
 
 
@@ -272,7 +274,7 @@ def _clamped_tape():
     model = ShellModel(grid, geometry=geometry, config=ShellConfig(dx=0.5e-3, plasticity=False))
     i, _ = grid.cell_ij(np.arange(grid.n_cells))
     forces = np.zeros((grid.n_cells, 3))
-    q = 2e3  # N/m edge line load: θ ≈ 6e-3 rad, deflection ≈ t/100 — mildly nonlinear
+    q = 2e3  # N/m edge line load: θ ≈ 0.03 rad at mid-span, deflection ≈ t/5 — mildly nonlinear
     forces[i == 0, 2] = -q * grid.hx
     forces[i == grid.nw - 1, 2] = q * grid.hx
     forces[:, 2] += 0.2 * q * grid.hx  # plus a uniform out-of-plane load: bending as well as twist
@@ -285,8 +287,9 @@ def test_slow_ramp_with_damping_reaches_the_static_equilibrium():
     """(c) The dynamic solver with a load ramp over 5 periods T₁ of the tape's first mode, mass-proportional
     damping c = ω₁ (ζ = ½ on mode 1; every underdamped mode then decays as e^(−ct/2)) and a hold of 5 T₁ ends at
     the static solution of ShellModel (Newton) on the same tape: the ramp's quasi-static lag 2ζ/(ω₁ T_ramp) ≈ 3 %
-    decays by e^(−5π) ≈ 1.5e-7 over the hold, so θ per cell and the cell deflections agree to 1e-4 (relative to
-    their maxima); the kinetic energy at the end is below 1e-8 of the strain energy."""
+    decays by e^(−5π) ≈ 1.5e-7 over the hold (to ≈ 5e-9), so θ per cell and the cell deflections agree to 1e-6
+    relative to their maxima (Newton stops at a residual of 1e-8; measured 7e-10 and 4e-9); the kinetic energy at
+    the end is below 1e-8 of the strain energy (measured 3e-17)."""
     model, forces = _clamped_tape()
     model.step(0.0, 1.0, forces)
     theta_s = model.theta()
@@ -306,10 +309,10 @@ def test_slow_ramp_with_damping_reaches_the_static_equilibrium():
     theta_d = model.angles.theta(u, w)
     defl_d = model.angles.cells.centroids(u)[:, 2]
     assert np.abs(theta_s).max() > 1e-3
-    assert np.abs(theta_d - theta_s).max() < 1e-4 * np.abs(theta_s).max()
-    assert np.abs(defl_d - defl_s).max() < 1e-4 * np.abs(defl_s).max()
+    assert np.abs(theta_d - theta_s).max() < 1e-6 * np.abs(theta_s).max()
+    assert np.abs(defl_d - defl_s).max() < 1e-6 * np.abs(defl_s).max()
     assert st_hold.kinetic_energy < 1e-8 * st_hold.strain_energy
-    # energy balance of the whole history: W = U + D_c (+ T) to the integrator's error
+    # energy balance of the whole history: W = U + D_c (+ T) to the integrator's error (measured 2e-7)
     work = st_ramp.external_work + st_hold.external_work
     lost = st_ramp.damping_dissipation + st_hold.damping_dissipation
     assert st_hold.strain_energy + st_hold.kinetic_energy + lost == pytest.approx(work, rel=1e-3)
@@ -335,3 +338,31 @@ def test_plastic_dynamic_run_commits_and_balances_energy():
     assert depbar.max() > 0 and np.abs(ep).max() > 0 and st.plastic_dissipation > 0
     total = st.kinetic_energy + st.strain_energy + st.damping_dissipation + st.plastic_dissipation
     assert total == pytest.approx(st.external_work, rel=0.01)
+
+
+@pytest.mark.slow
+def test_dynamic_with_the_torsional_spring_reaches_the_static_equilibrium():
+    """As the quasi-static test above, with ShellModel's linearised magnetic spring ½ Σ kmag (θ − θ_ref)² passed
+    as ``extra`` (the hook the FMU's `dynamic` mode uses): the damped dynamic end state is the Newton solution of
+    ``step(..., kmag=...)`` to 1e-6 of θ (same error budget), and the spring at least halves the twist (kmag
+    0.1 N·m/rad per 0.5 mm cell, 200 N·m/(rad·m), against the tape's G J (π/L)² ≈ 140 N·m/(rad·m))."""
+    model, forces = _clamped_tape()
+    model.step(0.0, 1.0, forces)
+    theta_free = model.theta()
+    model, _ = _clamped_tape()
+    kmag = np.full(model.grid.n_cells, 0.1)
+    model.step(0.0, 1.0, forces, kmag=kmag, theta_ref=np.zeros(model.grid.n_cells))
+    theta_s = model.theta()
+    assert np.abs(theta_s).max() < 0.5 * np.abs(theta_free).max()
+    mat, g, disc = model.material, model.geometry, model.disc
+    d_plate = mat.youngs_modulus * g.thickness**3 / (12 * (1 - mat.poisson_ratio**2))
+    omega1 = 4.730**2 * np.sqrt(d_plate / (mat.density * g.thickness)) / g.free_span**2
+    period = 2 * np.pi / omega1
+    dyn = ShellDynamics(disc, mat.density, damping=omega1)
+    f_part = model.angles.cells.spread(forces)
+    spring = model._spring(kmag, np.zeros(model.grid.n_cells))
+    u, w, v, ep = _zeros(disc)
+    u, w, v, ep, _, _ = dyn.advance(u, w, v, ep, np.zeros_like(f_part), f_part, 5 * period, extra=spring)
+    u, w, v, ep, _, st = dyn.advance(u, w, v, ep, f_part, f_part, 5 * period, hold="zoh", extra=spring)
+    theta_d = model.angles.theta(u, w)
+    assert np.abs(theta_d - theta_s).max() < 1e-6 * np.abs(theta_s).max()
