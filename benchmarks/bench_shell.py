@@ -2,9 +2,12 @@
 
 The load is the seed's pattern (opposite out-of-plane line loads q on the two edges, DESIGN.md §1) ramped in
 10 % increments to q_max (60 N/m: the onset of yield at the clips at 250 µm). Figures per resolution:
-average wall time per step, Newton iterations, factorisations, GMRES iterations and the time split; then
-`relax` (kinetic damping) against `static` on the same history on a short tape (9 mm, 500 µm): speed ratio and
-the differences in θ and von Mises. Run: ``python benchmarks/run.py shell`` (``--quick``: 250 µm, 3 increments).
+average wall time per step, linear solves (Newton + chord steps), factorisations, chord steps and the time
+split. The 250 µm history runs with 1 and 2 numba threads (the kernels are colour-parallel and give
+bit-identical results with any thread count); a baseline in the same run repeats 3 increments with a sparse
+LU (SuperLU) in place of the banded Cholesky. Then `relax` (kinetic damping) against `static` on the same
+history on a short tape (9 mm, 500 µm): speed ratio and the differences in θ and von Mises.
+Run: ``python benchmarks/run.py shell`` (``--quick``: 250 µm, 3 increments).
 """
 
 from __future__ import annotations
@@ -48,24 +51,48 @@ def _summary(rows):
 
 
 def run(quick: bool) -> dict:
+    import numba
+
+    from rebcosim.models.sph import shell_solvers
+
     grid_ci = CouplingGrid(nw=10, nl=45, length=45e-3, width=4e-3)
-    result = {"q_max_N_per_m": Q_MAX}
+    result = {"q_max_N_per_m": Q_MAX, "numba_threads_available": numba.config.NUMBA_NUM_THREADS}
     # warm the numba cache so compilation is not timed
     warm = CouplingGrid(nw=2, nl=9, length=45e-3, width=4e-3)
     ShellModel(warm, config=ShellConfig(dx=1e-3)).step(0.0, 1.0, _load(warm, 1.0))
     n_steps = 3 if quick else 10
-    cases = [("250um", 250e-6, grid_ci)]
+    threads_before = numba.get_num_threads()
+    cases = [("250um", 250e-6, grid_ci, n_steps, (1, 2), (False, True))]
     if not quick:
-        cases.append(("100um", 100e-6, CouplingGrid(nw=20, nl=90, length=45e-3, width=4e-3)))
-    for name, dx, grid in cases:
-        for reuse in (False, True):
-            model, rows = _history(grid, dx, n_steps if name == "250um" else 3, reuse_factorisation=reuse)
-            entry = _summary(rows)
-            entry["n_particles"] = int(model.disc.n)
-            entry["n_dof"] = int(6 * model.disc.free_ids.size)
-            entry["theta_mid_rad"] = float(model.theta().max())
-            entry["max_von_mises_MPa"] = model.outputs()["max_von_mises"] / 1e6
-            result[f"static_{name}_{'reuse' if reuse else 'fresh'}"] = entry
+        cases.append(("100um", 100e-6, CouplingGrid(nw=20, nl=90, length=45e-3, width=4e-3), 3, (2,), (False,)))
+    try:
+        for name, dx, grid, steps, thread_counts, reuses in cases:
+            for threads in thread_counts:
+                numba.set_num_threads(min(threads, numba.config.NUMBA_NUM_THREADS))
+                for reuse in reuses:
+                    model, rows = _history(grid, dx, steps, reuse_factorisation=reuse)
+                    entry = _summary(rows)
+                    entry["n_particles"] = int(model.disc.n)
+                    entry["n_dof"] = int(6 * model.disc.free_ids.size)
+                    entry["numba_threads"] = numba.get_num_threads()
+                    entry["theta_mid_rad"] = float(model.theta().max())
+                    entry["max_von_mises_MPa"] = model.outputs()["max_von_mises"] / 1e6
+                    label = f"static_{name}_{'reuse' if reuse else 'fresh'}_{threads}thr"
+                    result[label] = entry
+        # baseline in the same run: the same Newton iterations on a sparse LU (SuperLU, fill-reducing order)
+        # instead of the banded Cholesky, 250 µm, 3 increments, 2 threads
+        numba.set_num_threads(min(2, numba.config.NUMBA_NUM_THREADS))
+        band = shell_solvers._factorise
+        shell_solvers._factorise = shell_solvers._SparseLU
+        try:
+            model, rows = _history(grid_ci, 250e-6, 3)
+        finally:
+            shell_solvers._factorise = band
+        result["baseline_sparse_lu_250um_3steps_2thr"] = _summary(rows)
+        model, rows = _history(grid_ci, 250e-6, 3)
+        result["band_cholesky_250um_3steps_2thr"] = _summary(rows)
+    finally:
+        numba.set_num_threads(threads_before)
     # relax against static on the same history, on a short tape (kinetic damping needs ~1e5 pseudo-steps per
     # increment even there: the shell's membrane/bending stiffness ratio sets its condition number)
     small = CouplingGrid(nw=4, nl=9, length=9e-3, width=2e-3)
