@@ -18,7 +18,10 @@ two). The Krylov solvers multiply with the model's matrix-free tangent (``model.
 has one and the tangent is analytic, else with the assembled J. A 3-D body resolved through its thickness
 couples ~360 particle blocks per row (the 2-ring of ~70 neighbours), so the fill of a direct factorisation
 grows like a dense front: on the torsion bar of tests/models/sph/test_torsion.py (10 752 DOFs) SuperLU took
-94 s, block-Jacobi BiCGSTAB 11 s (BENCHMARKS.md, "SPH mechanics").
+94 s, block-Jacobi BiCGSTAB 11 s (BENCHMARKS.md, "SPH mechanics"). ``preconditioner="two_level"`` adds a
+coarse correction on the rigid-body modes of particle aggregates (:class:`CoarseSpace`), built from the
+assembled tangent: on the same bar at 43 k DOFs it cut BiCGSTAB from 168 to 51 iterations and the solve
+from 108 s to 38 s (with the assembly).
 The factorisation (or the tangent behind the Krylov solve) is reused for later iterations and later load
 steps as long as the residual falls fast enough (modified Newton); a slow or failed iteration rebuilds it at
 the current state. Krylov solves stop at ‖J dq + R‖ ≤ η ‖R‖ with η = min(0.1, ½ tol/‖R‖) (an inexact Newton
@@ -37,6 +40,8 @@ References
 [CurtisPowellReid1974] A. R. Curtis, M. J. D. Powell, J. K. Reid, IMA J. Appl. Math. 13 (1974) 117–119.
 [vanderVorst1992] H. A. van der Vorst, SIAM J. Sci. Stat. Comput. 13 (1992) 631–644.
 [EisenstatWalker1996] S. C. Eisenstat, H. F. Walker, SIAM J. Sci. Comput. 17 (1996) 16–32.
+[Vanek1996] P. Vaněk, J. Mandel, M. Brezina, Computing 56 (1996) 179–196 (aggregation, rigid-body modes).
+[ToselliWidlund2005] A. Toselli, O. Widlund, *Domain Decomposition Methods*, Springer (2005) ch. 2–3.
 """
 
 from __future__ import annotations
@@ -183,7 +188,7 @@ class CoarseSpace:
     Particles are grouped into cubic aggregates of ``size`` particle spacings; each aggregate contributes its
     rigid-body modes (translations and rotations about its centroid, restricted to the free DOFs and
     orthonormalised, rank-deficient ones dropped) as coarse basis vectors, the near-null space of elasticity
-    that block Jacobi cannot reach [Vanek1996 (unsmoothed); Toselli & Widlund 2005 §3]. A_c = Pᵀ A P is
+    that block Jacobi cannot reach [Vanek1996 (here unsmoothed); ToselliWidlund2005]. A_c = Pᵀ A P is
     factorised with SuperLU.
 
     a : (n_free × n_free) assembled operator A = −J_ff; x_ref : (N, dim) reference positions [m];

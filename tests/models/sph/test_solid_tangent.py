@@ -112,3 +112,26 @@ def test_tangent_annihilates_rigid_body_modes(lattice):
     # a strain mode is not annihilated: the check has teeth
     stretch = (x * [1.0, 0.0, 0.0]).reshape(-1)
     assert np.abs(jac @ stretch).max() > 1e-3 * scale
+
+
+@pytest.mark.slow
+def test_threaded_tangent_is_bit_identical_to_the_serial_one(lattice, monkeypatch):
+    # each block row is written by one loop iteration in the same order whatever the row blocks (STYLE.md:
+    # parallel only where the result does not depend on the thread count)
+    import numba
+
+    from rebcosim.models.sph import solid
+
+    if numba.config.NUMBA_NUM_THREADS < 2:
+        pytest.skip("needs NUMBA_NUM_THREADS ≥ 2")
+    body, u = _deformed(lattice, 3, "strain", "svk", 2e6)
+    v = np.random.default_rng(5).normal(size=u.size)
+    serial = body.tangent(u)
+    op = body.tangent_operator(u)
+    jv, diag = op.matvec(v), op.block_diagonal()
+    monkeypatch.setattr(solid, "PARALLEL_MIN_PAIRS", 0)  # force the threaded row kernels on this small body
+    numba.set_num_threads(2)
+    threaded = body.tangent(u)
+    op = body.tangent_operator(u)
+    assert np.array_equal(threaded.data, serial.data) and np.array_equal(threaded.indices, serial.indices)
+    assert np.array_equal(op.matvec(v), jv) and np.array_equal(op.block_diagonal(), diag)
