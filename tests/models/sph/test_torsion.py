@@ -117,3 +117,14 @@ def test_st_venant_torsion_of_a_b_over_t_4_bar_within_5_percent(lattice):
     _, _, coarse = _torsion(lattice, n_t=8, n_free=8, linear_solver="bicgstab")
     order = np.log((1 - coarse) / (1 - stiffness_ratio)) / np.log(2.0)
     assert coarse < stiffness_ratio < 1.0 and 1.5 < order < 2.5
+
+
+@pytest.mark.slow
+@pytest.mark.ci
+def test_st_venant_kirchhoff_gives_the_small_strain_torque_at_small_twist(lattice):
+    # SVK with exactly rotated grips (Newton on its geometric + material tangent) vs the small-strain law with
+    # linearised grips. The torque is odd in the twist, so the geometric terms enter at O(θ²) ~ 1e-8 (θ′L ≈
+    # 6e-5 rad); what remains is the solvers' tolerance (‖R‖ ≤ 1e-6 of the reactions): band 1e-5 (measured 5e-7)
+    _, rate_svk, svk = _torsion(lattice, n_t=8, n_free=8, linear_solver="bicgstab", stress="svk")
+    _, rate_lin, lin = _torsion(lattice, n_t=8, n_free=8, linear_solver="bicgstab", stress="linear")
+    assert svk == pytest.approx(lin, rel=1e-5) and rate_svk == pytest.approx(rate_lin, abs=1e-5)
