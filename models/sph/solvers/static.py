@@ -507,6 +507,9 @@ class StaticSolver:
         except ConvergenceError:
             model.set_state(saved)  # a singular tangent or a failed Krylov solve inside the iteration
             raise
+        except ModelInputError as exc:  # the tangent at an iterate met an invalid state (e.g. det F ≤ 0)
+            model.set_state(saved)
+            raise ConvergenceError(f"static solve: tangent state invalid: {exc}") from exc
         model.q = q
         model.internal_forces(q)
         model.commit()
