@@ -1,5 +1,6 @@
 """FMU costs: moving 1000 scalars in and out of a unit, a doStep's FMI overhead beside the model's own step,
-state get/set/serialise, and instantiation with a warm numba cache (issue 6, DESIGN.md §6).
+state get/set/serialise, instantiation with a warm numba cache (alone, and both FMUs in one process), and the
+status shim's cost per FMI call against pythonfmu's own binary (issue 6, DESIGN.md §6).
 
     python benchmarks/run.py fmus            # both grids (10x45, 20x90)
     python benchmarks/run.py fmus --quick    # 10x45 only, fewer repetitions
@@ -197,6 +198,74 @@ def warm_instantiation(path, params) -> dict:
     return {"first": runs[0], "warm": runs[1]}
 
 
+def _call_costs(unit, repeat: int) -> tuple[float, float]:
+    """Median [s] of a rejected doStep (the C++ → Python round trip) and of a one-scalar fmi2GetReal."""
+    c, raw = unit.fmu.component, unit._raw
+    vr, value = (ctypes.c_uint * 1)(unit.variables["B"].valueReference), (ctypes.c_double * 1)()
+    floor = _best(lambda: raw["fmi2DoStep"](c, ctypes.c_double(-1.0), ctypes.c_double(H), 0), repeat)
+    return floor, _best(lambda: raw["fmi2GetReal"](c, vr, 1, value), repeat)
+
+
+def shim_overhead(path, params, repeat: int, rounds: int = 5) -> dict:
+    """The status shim's cost per FMI call (fmus/shim.py): the call floor (a rejected doStep) and a one-scalar
+    fmi2GetReal through the shim and — baseline, same process, alternating rounds (the box is loaded) — through
+    pythonfmu's own binary; the best round's medians [s]."""
+    import tempfile
+    from pathlib import Path
+
+    from rebcosim.fmus.shim import without_shim
+
+    with tempfile.TemporaryDirectory() as tmp:
+        stock = without_shim(path, Path(tmp) / "stock.fmu", "RebcosimPeec")
+        units = {
+            "shim": FmuInstance(path, "bench_shim", params),
+            "pythonfmu": FmuInstance(stock, "bench_stock", params),
+        }
+        try:
+            for unit in units.values():
+                unit.initialize(0.0)
+            samples = {label: [] for label in units}
+            for _ in range(rounds):
+                for label, unit in units.items():
+                    samples[label].append(_call_costs(unit, repeat))
+        finally:
+            for unit in units.values():
+                unit.close()
+    return {
+        label: {"call_floor_s": min(f for f, _ in rows), "get_one_s": min(g for _, g in rows)}
+        for label, rows in samples.items()
+    }
+
+
+_PAIR = """
+import json, sys, time
+from rebcosim.fmus.host import FmuInstance
+peec, sph, params = sys.argv[1], sys.argv[2], json.loads(sys.argv[3])
+t0 = time.perf_counter()
+a = FmuInstance(peec, "peec", params)
+a.initialize(0.0)
+t1 = time.perf_counter()
+b = FmuInstance(sph, "sph", {})
+b.initialize(0.0)
+t2 = time.perf_counter()
+print(json.dumps({"peec_s": t1 - t0, "second_fmu_sph_s": t2 - t1}))
+"""
+
+
+def pair_instantiation(peec, sph, params) -> dict:
+    """Both FMUs instantiated + initialised in one fresh process, PEEC first: the second FMU must also import its
+    code from the stable folder (warm numba cache), not from its extraction folder [s]; twice, the second warm."""
+    runs = []
+    for _ in range(2):
+        proc = subprocess.run([sys.executable, "-c", _PAIR, str(peec), str(sph), json.dumps(params)],
+                              capture_output=True, text=True, check=False)  # fmt: skip
+        lines = proc.stdout.strip().splitlines()
+        if not lines:
+            raise RuntimeError(f"pair instantiation failed:\n{proc.stderr[-2000:]}")
+        runs.append(json.loads(lines[-1]))  # the process may crash at exit (FMUs not freed): the line is out
+    return {"first": runs[0], "warm": runs[1]}
+
+
 def run(quick: bool) -> dict:
     grids = ["10x45"] if quick else ["10x45", "20x90"]
     repeat = 50 if quick else 500
@@ -238,6 +307,8 @@ def run(quick: bool) -> dict:
         if grid == "10x45":
             entry["peec_instantiation"] = warm_instantiation(peec, PEEC_PARAMETERS)
             entry["sph_instantiation"] = warm_instantiation(sph, {})
+            entry["pair_instantiation"] = pair_instantiation(peec, sph, PEEC_PARAMETERS)
+            entry["status_shim"] = shim_overhead(peec, PEEC_PARAMETERS, 4 * repeat)
         out[grid] = entry
     return out
 

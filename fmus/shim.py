@@ -81,3 +81,20 @@ def install_shim(fmu_path: str | Path, model_identifier: str) -> None:
                 else:
                     dst.writestr(item, data)
         shutil.move(str(rewritten), fmu_path)
+
+
+def without_shim(fmu_path: str | Path, target: str | Path, model_identifier: str) -> Path:
+    """Write to ``target`` a copy of the ``.fmu`` whose linux64 model binary is pythonfmu's wrapper again, as
+    pythonfmu builds it (the baseline of tests and benchmarks); returns ``target``."""
+    binary, wrapped = shim_binary_name(model_identifier), f"binaries/linux64/{WRAPPED}"
+    with zipfile.ZipFile(fmu_path) as src, zipfile.ZipFile(target, "w", zipfile.ZIP_DEFLATED) as dst:
+        if wrapped not in src.namelist():
+            raise ShimBuildError(f"{Path(fmu_path).name} has no status shim ({wrapped} is missing)")
+        for item in src.infolist():
+            if item.filename == binary:
+                continue
+            data = src.read(item.filename)
+            if item.filename == wrapped:
+                item.filename = binary
+            dst.writestr(item, data)
+    return Path(target)

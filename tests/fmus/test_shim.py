@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 from rebcosim.fmus.host import FmuInstance
-from rebcosim.fmus.shim import WRAPPED, shim_binary_name
+from rebcosim.fmus.shim import WRAPPED, shim_binary_name, without_shim
 
 pytestmark = pytest.mark.skipif(sys.platform != "linux", reason="the status shim is built for linux64 only")
 
@@ -26,16 +26,7 @@ H = 1.0
 
 def _without_shim(fmu, target):
     """A copy of ``fmu`` whose linux64 model binary is pythonfmu's wrapper again (as pythonfmu builds it)."""
-    binary, wrapped = shim_binary_name("RebcosimPeec"), f"binaries/linux64/{WRAPPED}"
-    with zipfile.ZipFile(fmu) as src, zipfile.ZipFile(target, "w", zipfile.ZIP_DEFLATED) as dst:
-        for item in src.infolist():
-            if item.filename == binary:
-                continue
-            data = src.read(item.filename)
-            if item.filename == wrapped:
-                item.filename = binary
-            dst.writestr(item, data)
-    return target
+    return without_shim(fmu, target, "RebcosimPeec")
 
 
 def _exit_status(path, params, name):
