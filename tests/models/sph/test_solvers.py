@@ -90,9 +90,13 @@ def test_analytic_and_finite_difference_tangents_reach_the_same_equilibrium(latt
     assert ra.converged and rf.converged and ra.iterations <= rf.iterations
 
 
-@pytest.mark.parametrize("linear_solver,preconditioner", [("bicgstab", "jacobi"), ("cg", "jacobi"),
-                                                           ("bicgstab", "two_level")])  # fmt: skip
-def test_krylov_solvers_agree_with_the_direct_factorisation_in_3d(lattice, linear_solver, preconditioner):
+@pytest.mark.parametrize("linear_solver,preconditioner,tangent", [
+    ("bicgstab", "jacobi", "analytic"),  # matrix-free products
+    ("cg", "jacobi", "analytic"),
+    ("bicgstab", "two_level", "analytic"),  # assembled tangent + coarse space
+    ("bicgstab", "jacobi", "fd"),  # assembled finite-difference tangent
+])  # fmt: skip
+def test_krylov_solvers_agree_with_the_direct_factorisation_in_3d(lattice, linear_solver, preconditioner, tangent):
     # a clamped 3-D block under an end shear load; the Krylov solves are inexact Newton steps to the same
     # tolerance (‖R‖ ≤ 1e-9 ‖F‖), so the solutions agree to ~1e-9 cond(K) ≲ 1e-6 of the deflection
     def block():
@@ -109,7 +113,7 @@ def test_krylov_solvers_agree_with_the_direct_factorisation_in_3d(lattice, linea
     StaticSolver(a, bc, rtol=1e-9).solve()
     b, bc = block()
     solver = StaticSolver(b, bc, rtol=1e-9, linear_solver=linear_solver, preconditioner=preconditioner,
-                          aggregate_size=2)  # fmt: skip
+                          aggregate_size=2, tangent=tangent)  # fmt: skip
     res = solver.solve()
     assert res.converged and solver.krylov_iterations and max(solver.krylov_iterations) < 1000
     assert np.allclose(b.u, a.u, rtol=0, atol=1e-6 * np.abs(a.u).max())
