@@ -115,7 +115,8 @@ class CoSimulation:
     ----------
     units : dict[str, Unit] — the units by instance name (not yet instantiated).
     connections : list[Connection] — output → input wiring; every scalar input is fed at most once.
-    scheme : SchemeConfig — Jacobi/Gauss–Seidel, hold, iteration, convergence, acceleration, power bonds.
+    scheme : SchemeConfig — Jacobi/Gauss–Seidel, hold, iteration, convergence, acceleration, power bonds, and the
+        read order of feedthrough outputs (``read_order``: ours, or libcosim's and ecos's; see master/schemes.py).
     step : StepConfig — fixed or adaptive macro-step [s].
     observers : list[Observer] — told on start, after every accepted step, and on end.
     """
