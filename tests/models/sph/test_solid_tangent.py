@@ -43,6 +43,9 @@ def test_elastic_tangent_matches_finite_differences(lattice, dim, plane, stress)
         assert _rel_diff(jac, fd) < 1e-5
     # the stress part is symmetric (the Hessian of Σ V ψ); only the hourglass term (α_hg = 0.1) breaks it
     assert _rel_diff(jac, jac.T) < 1e-2
+    no_hg = TLSPHSolid(body.x_ref, body.spacing, body.material, stress=stress, plane=plane, hourglass=0.0)
+    jac0 = no_hg.tangent(u).toarray()
+    assert _rel_diff(jac0, jac0.T) < 1e-13  # a Hessian: symmetric to round-off
 
 
 @pytest.mark.parametrize("dim,plane", [(2, "stress"), (3, "strain")])
