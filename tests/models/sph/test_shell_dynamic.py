@@ -320,9 +320,10 @@ def test_slow_ramp_with_damping_reaches_the_static_equilibrium():
 
 @pytest.mark.slow
 def test_plastic_dynamic_run_commits_and_balances_energy():
-    """A ramped edge load into the plastic range (σ_y lowered to 200 MPa: yield at the clamps): the plastic state
-    is committed per step (ε̄_p > 0 at the end, ep returned), and W = T + U + D_c + D_p holds to 1 % of W — the
-    backward-Euler return mapping dissipates σ_y Δε̄_p per step, which the balance counts."""
+    """A ramped edge load well into the plastic range (σ_y lowered to 200 MPa; 36 % of the points yield, ε̄_p up to
+    0.4 %): the plastic state is committed per step (ε̄_p > 0 at the end, ep returned), and W = T + U + D_c + D_p
+    holds to 1e-5 of W — the backward-Euler return mapping dissipates σ_y Δε̄_p per step, which the balance counts
+    (D_p is 55 % of W here, so a missed or doubled commit would show at that size; measured 4e-8)."""
     geometry = TapeGeometry(length=9e-3, width=2e-3, thickness=0.2e-3, clip_length=2e-3)
     grid = CouplingGrid(nw=4, nl=18, length=geometry.length, width=geometry.width)
     mat = TapeMaterial(yield_stress=200e6)
@@ -337,7 +338,8 @@ def test_plastic_dynamic_run_commits_and_balances_energy():
     u, w, v, ep, depbar, st = dyn.advance(u, w, v, ep, np.zeros_like(f_part), f_part, 10 * 2 * np.pi / omega1)
     assert depbar.max() > 0 and np.abs(ep).max() > 0 and st.plastic_dissipation > 0
     total = st.kinetic_energy + st.strain_energy + st.damping_dissipation + st.plastic_dissipation
-    assert total == pytest.approx(st.external_work, rel=0.01)
+    assert st.plastic_dissipation > 0.1 * st.external_work
+    assert total == pytest.approx(st.external_work, rel=1e-5)
 
 
 @pytest.mark.slow
