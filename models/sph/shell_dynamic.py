@@ -44,7 +44,14 @@ director and zero velocity.
 Load history over a span [t₀, t₀ + T]: ``hold="interpolate"`` ramps f_ext linearly from ``f_ext_old`` to
 ``f_ext_new``; ``hold="zoh"`` holds ``f_ext_new`` (FMI zero-order hold, DESIGN.md §3). Energies per span: kinetic
 T, stored strain energy U (elastic with hourglass terms), external work W (trapezoidal rule per step), damping
-and plastic dissipation; ``stats.energy_error`` = (T + U + D_c + D_p)_end − (T + U)_start − W.
+and plastic dissipation; ``stats.energy_error`` = (T + U + D_c + D_p)_end − (T + U)_start − W. An optional
+conservative ``extra`` term (the torsional spring of :class:`.tape.ShellModel`) is added to the forces and to U.
+
+Verified (tests/models/sph/test_shell_dynamic.py; figures in BENCHMARKS.md, "Tape shell"): the step estimate
+against the exact 2/ω_max of (K, M); the first cantilever frequency against the discrete eigenfrequency (−0.16 %)
+and Euler–Bernoulli (−4.3 % at L/dx = 36, first-order convergence); energy conservation (7e-7 over 3 periods);
+the damped slow ramp against the Newton solution of :class:`.tape.ShellModel` (θ to 7e-10); the plastic energy
+balance (4e-8 with 55 % of the work dissipated).
 
 References
 ----------

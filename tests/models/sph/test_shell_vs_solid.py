@@ -18,7 +18,9 @@ n_t = 8), with a second-order error (tests/models/sph/test_cantilever.py, test_t
 dx → 0 is the Richardson extrapolation r∞ = r₁₂ + (r₁₂ − r₈)·8²/(12² − 8²).
 
 Shell: the same columns, linear solve on its tangent at the reference state. Its error is first order (the clamp
-line's O(dx) position, test_shell_physics' cantilever), extrapolated as r∞ = r₁₂ + 2 (r₁₂ − r₈). At dx < t the
+line's O(dx) position, test_shell_physics' cantilever; on a L = 5t version of this strip with α_b = 1e-3 the
+deflection ratio moved by −0.0235 from t/8 to t/12 and by −0.0124 from t/12 to t/16, the 2 : 1 of first order),
+extrapolated as r∞ = r₁₂ + 2 (r₁₂ − r₈). At dx < t the
 shell's out-of-plane hourglass penalty (∝ D/dx², shell.py) outgrows the transverse shear stiffness κ_s G t it
 competes with and locks the shear: with the default α_b = 0.1 the twist at dx = t/8 is 11 % stiffer than with
 α_b → 0. α_b = 0.1 (dx/t)² keeps the penalty at ≈ 3 % of the shear stiffness at any dx (the default gives 0.1 %
