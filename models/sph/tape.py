@@ -39,7 +39,7 @@ from .shell import ShellDiscretisation
 from .shell_solvers import NewtonSolver, kinetic_relaxation
 from .transfer import CellMap
 
-SOLVERS = ("static", "relax")
+SOLVERS = ("static", "relax", "dynamic")
 HOLDS = ("zoh", "interpolate")
 
 
@@ -55,7 +55,8 @@ class ShellConfig:
     dx : float — particle spacing [m] (250 µm CI, 100 µm production); every coupling cell must hold a particle
         centre, so dx ≤ the cell size (250 µm suits the 10 × 45 grid, 100 µm the 20 × 90 grid)
     n_thickness_points : int — Gauss–Lobatto points through the thickness (≥ 5; the ends are the surfaces)
-    solver : str — "static" (Newton, default) or "relax" (kinetic-damping dynamic relaxation)
+    solver : str — "static" (Newton, default), "relax" (kinetic-damping dynamic relaxation) or "dynamic"
+        (explicit velocity Verlet in time, :mod:`.shell_dynamic`: the tape's inertia with scaled rotary inertia)
     plasticity : bool — J2 elastic–perfectly-plastic (else linear elastic)
     h_factor : float — smoothing length h = h_factor·dx [-] (0.98: the Wendland support 1.96 dx holds the 8
         nearest lattice neighbours, so the tangent couples particles ≤ 2 columns apart; BENCHMARKS.md)
@@ -66,6 +67,10 @@ class ShellConfig:
     max_load_cuts : int — halvings of a load increment Newton may try before it gives up
     relax_rtol : float — residual tolerance of `relax` [-]
     relax_max_steps : int — pseudo-time steps of `relax` per increment
+    rotary_scale : float or "auto" — `dynamic`: rotary-inertia scale s ≥ 1 of the directors (:mod:`.shell_dynamic`;
+        "auto" lifts the director modes to the membrane step)
+    damping : float — `dynamic`: mass-proportional damping c [1/s]
+    cfl : float — `dynamic`: step as a fraction of the stability estimate [-]
     reuse_factorisation : bool — start each step with chord steps on the factorisation the previous step left
         (faster on smooth load histories; a step repeated after :meth:`ShellModel.set_state` then agrees with the
         first run to the solver tolerance, not bit for bit). False factorises at the start of every step.
@@ -85,6 +90,9 @@ class ShellConfig:
     relax_rtol: float = 1e-6
     relax_max_steps: int = 200_000
     reuse_factorisation: bool = False
+    rotary_scale: object = "auto"
+    damping: float = 0.0
+    cfl: float = 0.8
 
     def __post_init__(self):
         problems = []
@@ -106,6 +114,14 @@ class ShellConfig:
         for name in ("max_iter", "max_load_cuts", "relax_max_steps"):
             if int(getattr(self, name)) != getattr(self, name) or getattr(self, name) < 0:
                 problems.append(f"{name} = {getattr(self, name)!r}: expected a non-negative integer")
+        if not (
+            self.rotary_scale == "auto" or (isinstance(self.rotary_scale, (int, float)) and self.rotary_scale >= 1)
+        ):
+            problems.append(f"rotary_scale = {self.rotary_scale!r}: expected 'auto' or a number ≥ 1")
+        if not (np.isfinite(self.damping) and self.damping >= 0):
+            problems.append(f"damping = {self.damping!r} 1/s: expected a value ≥ 0")
+        if not 0.0 < self.cfl <= 1.0:
+            problems.append(f"cfl = {self.cfl!r}: expected a value in (0, 1]")
         get_kernel(self.kernel)
         if problems:
             raise ModelInputError("ShellConfig: " + "; ".join(problems))
@@ -237,6 +253,11 @@ class ShellModel:
         )  # fmt: skip
         self.angles = CellAngles(grid, X, area, hy)
         self.newton = NewtonSolver(self.disc, rtol=c.rtol, max_iter=c.max_iter)
+        self.dynamics = None
+        if c.solver == "dynamic":
+            from .shell_dynamic import ShellDynamics
+
+            self.dynamics = ShellDynamics(self.disc, m.density, c.rotary_scale, c.damping, c.cfl)
         self.X = X
         n, ng = X.shape[0], c.n_thickness_points
         self._u = np.zeros((n, 3))  # displacements u = x − X [m]
@@ -245,7 +266,8 @@ class ShellModel:
         self._epbar = np.zeros((n, ng))
         self._sig = np.zeros((n, ng, 6))
         self._f = np.zeros((n, 3))
-        self._scalars = np.zeros(4)  # t, external work [J], plastic dissipation [J], strain energy [J]
+        self._scalars = np.zeros(5)  # t, external work, plastic dissipation, strain energy, kinetic energy [J]
+        self._v = np.zeros((n, 6))  # velocities of the `dynamic` solver (ẋ [m/s], ḋ [1/s])
         self._prev = np.zeros((3, n, 3))  # last increment: Δu, Δw, Δf (the secant predictor of the next one)
         self._snapshots = []
         self._rotation = None  # second-order rotation correction (built on first use)
@@ -262,6 +284,7 @@ class ShellModel:
             "f": self._f.copy(),
             "scalars": self._scalars.copy(),
             "prev": self._prev.copy(),
+            "v": self._v.copy(),
         }
 
     def set_state(self, state: dict) -> None:
@@ -278,6 +301,9 @@ class ShellModel:
         self._f = np.array(state["f"], dtype=float)
         self._scalars = np.array(state["scalars"], dtype=float)
         self._prev = np.array(state["prev"], dtype=float)
+        self._v = np.array(state["v"], dtype=float) if "v" in state else np.zeros_like(self._v)
+        if self._scalars.shape != (5,):  # a state saved before the kinetic energy was kept
+            self._scalars = np.concatenate([self._scalars, np.zeros(5 - self._scalars.size)])
         self.newton.reset()
 
     # ---------------------------------------------------------------------------------------------- inputs
@@ -346,13 +372,31 @@ class ShellModel:
             report[key] = 0.0
         saved = self.get_state()
         try:
-            self._advance(self._f, f_new, extra, kmag, theta_ref, t, dt, self.config.max_load_cuts, report)
+            if self.dynamics is not None:
+                self._advance_dynamic(f_new, extra, t, dt, hold, report)
+            else:
+                self._advance(self._f, f_new, extra, kmag, theta_ref, t, dt, self.config.max_load_cuts, report)
         except ConvergenceError:
             self.set_state(saved)
             raise
         self._scalars[0] = t + dt
         report["time_total"] = time.perf_counter() - t0
         return report
+
+    def _advance_dynamic(self, f_new, extra, t, dt, hold, report):
+        """`dynamic`: integrate the tape's motion over [t, t + dt] (:class:`.shell_dynamic.ShellDynamics`)."""
+        u, w, v, ep, depbar, st = self.dynamics.advance(
+            self._u, self._w, self._v, self._ep, self._f, f_new, dt, hold=hold, t=t, extra=extra
+        )
+        self._scalars[1] += st.external_work
+        self._scalars[2] += st.plastic_dissipation
+        self._scalars[3] = st.strain_energy
+        self._scalars[4] = st.kinetic_energy
+        self._u, self._w, self._v, self._ep, self._sig = u, w, v, ep, st.sig
+        self._epbar = self._epbar + depbar
+        self._f = f_new.copy()
+        report["increments"] += st.steps
+        report["iterations"] += st.steps
 
     def _advance(self, f_old, f_new, extra, kmag, theta_ref, t, dt, cuts, report):
         try:
@@ -498,7 +542,7 @@ class ShellModel:
             "max_plastic_strain": float(self._epbar.max()),
             "strain_energy": float(self._scalars[3]),
             "plastic_dissipation": float(self._scalars[2]),
-            "kinetic_energy": 0.0,
+            "kinetic_energy": float(self._scalars[4]),
             "external_work": float(self._scalars[1]),
         }
 
