@@ -6,8 +6,8 @@ Both find (x, d) of the free particles with R(x, d) = f_int(x, d; ε_p,n) + f_sp
 - :class:`NewtonSolver` (`static`): Newton on the consistent tangent of :mod:`.shell` (plus a term's own
   tangent, e.g. the magnetic torsional spring), factorised by a banded Cholesky (LAPACK dpbtrf: the particles are
   numbered along the tape, so the tangent is a narrow band) and reused for chord steps while they contract the
-  residual fast; a sparse LU (SuperLU) where the tangent is not positive definite. Backtracking line search on
-  the residual norm and the incremental potential.
+  residual fast; a banded LU with partial pivoting (dgbtrf) where the tangent is not positive definite.
+  Backtracking line search on the residual norm and the incremental potential.
 - :func:`kinetic_relaxation` (`relax`): explicit pseudo-time integration with fictitious masses from the
   Gershgorin bound of the tangent (so Δt = 1 is stable), velocities zeroed at each kinetic-energy peak
   [Cundall1976; Barnes1999; sph_solid.md §2.2]. A cross-check of the Newton solver.
@@ -319,9 +319,14 @@ def _update_directors(w, free, dw):
 
 
 def _factorise(k):
-    """Banded Cholesky of the scaled tangent; sparse LU where the tangent is not positive definite."""
+    """Banded Cholesky of the scaled tangent; banded LU with partial pivoting where the tangent is not positive
+    definite (a buckling or softening state); sparse LU if even that fails (a singular band)."""
     try:
         return _BandCholesky(k)
+    except np.linalg.LinAlgError:
+        pass
+    try:
+        return _BandLU(k)
     except np.linalg.LinAlgError:
         return _SparseLU(k)
 
@@ -395,6 +400,60 @@ class _BandCholesky:
         sol, info = lapack.dpbtrs(self.factor, self.scale * rhs, lower=1)
         if info != 0:
             raise np.linalg.LinAlgError(f"dpbtrs info = {info}")
+        return self.scale * sol
+
+
+@njit(cache=True)
+def _gband_from_bsr(indptr, indices, data, scale, kd, ab):
+    """General band (LAPACK dgbtrf storage with kl = ku = kd: ab[2 kd + i − j, j] = s_i K_ij s_j) of a BSR matrix."""
+    bs = data.shape[1]
+    for brow in range(indptr.size - 1):
+        for p in range(indptr[brow], indptr[brow + 1]):
+            bcol = indices[p]
+            for i in range(bs):
+                gi = brow * bs + i
+                for j in range(bs):
+                    gj = bcol * bs + j
+                    if abs(gi - gj) <= kd:
+                        ab[2 * kd + gi - gj, gj] += scale[gi] * data[p, i, j] * scale[gj]
+
+
+@njit(cache=True)
+def _gband_from_csr(indptr, indices, data, scale, kd, ab):
+    """As :func:`_gband_from_bsr` for a CSR matrix."""
+    for i in range(indptr.size - 1):
+        for p in range(indptr[i], indptr[i + 1]):
+            j = indices[p]
+            if abs(i - j) <= kd:
+                ab[2 * kd + i - j, j] += scale[i] * data[p] * scale[j]
+
+
+class _BandLU:
+    """LU with partial pivoting (LAPACK dgbtrf) of the scaled tangent in general band storage: the fallback for
+    tangents that are not positive definite. About twice the band Cholesky's cost and storage (kl = ku = kd
+    plus kd rows of pivoting fill)."""
+
+    def __init__(self, k):
+        diag = np.abs(k.diagonal())
+        diag[diag == 0] = 1.0
+        self.scale = 1.0 / np.sqrt(diag)
+        self.shape = k.shape
+        kd = _bandwidth(k)
+        self.kd = kd
+        ab = np.zeros((3 * kd + 1, k.shape[0]), order="F")
+        if sp.isspmatrix_bsr(k) or isinstance(k, sp.bsr_array):
+            _gband_from_bsr(k.indptr, k.indices, np.ascontiguousarray(k.data), self.scale, kd, ab)
+        else:
+            k = k.tocsr()
+            _gband_from_csr(k.indptr, k.indices, k.data, self.scale, kd, ab)
+        self.lu, self.piv, info = lapack.dgbtrf(ab, kd, kd, overwrite_ab=1)
+        if info != 0:
+            raise np.linalg.LinAlgError(f"tangent singular (dgbtrf info = {info})")
+
+    def solve(self, rhs):
+        sol, info = lapack.dgbtrs(self.lu, self.kd, self.kd, self.scale * rhs, self.piv)
+        if info != 0:
+            raise np.linalg.LinAlgError(f"dgbtrs info = {info}")
         return self.scale * sol
 
 

@@ -8,7 +8,7 @@ import scipy.sparse.linalg as sla
 from rebcosim.models.common import TapeMaterial
 from rebcosim.models.sph import ShellConfig
 from rebcosim.models.sph.shell import stencil_colours
-from rebcosim.models.sph.shell_solvers import _BandCholesky, _factorise, _RotationCorrection, _SparseLU
+from rebcosim.models.sph.shell_solvers import _BandCholesky, _BandLU, _factorise, _RotationCorrection, _SparseLU
 from rebcosim.models.sph.tape import _rotate, strip_shell
 
 TAPE = TapeMaterial()
@@ -39,7 +39,7 @@ def test_band_cholesky_solves_the_tangent_like_a_sparse_lu(strip):
     assert isinstance(_factorise(k), _BandCholesky)
 
 
-def test_indefinite_tangent_falls_back_to_the_sparse_lu(strip):
+def test_indefinite_tangent_falls_back_to_the_band_lu(strip):
     # the random state compresses some bonds far past buckling: its tangent is indefinite
     disc, u, w = strip
     ep = np.zeros((disc.n, disc.n_points, 3))
@@ -47,9 +47,11 @@ def test_indefinite_tangent_falls_back_to_the_sparse_lu(strip):
     with pytest.raises(np.linalg.LinAlgError):
         _BandCholesky(k)
     factor = _factorise(k)
-    assert isinstance(factor, _SparseLU)
+    assert isinstance(factor, _BandLU)
     rhs = np.ones(k.shape[0])
-    assert np.linalg.norm(k @ factor.solve(rhs) - rhs) <= 1e-8 * np.linalg.norm(rhs)
+    # both pivoting LUs solve it to the conditioning (≈ 1e6 after scaling) times double precision
+    for solver in (factor, _SparseLU(k)):
+        assert np.linalg.norm(k @ solver.solve(rhs) - rhs) <= 1e-8 * np.linalg.norm(rhs)
 
 
 def test_rotation_correction_is_the_second_order_term_of_a_rigid_rotation():
