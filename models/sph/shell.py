@@ -576,6 +576,71 @@ def shell_tangent(
     return energy, status
 
 
+@njit(cache=True)
+def shell_forces_serial(
+    col_ptr, col_ids, ptr, idx, coef, xba, wab, x, d, xi, wq, ep_old, mat, area, r, sig, ep_new, dep, dgam
+):
+    """:func:`shell_forces` on one thread (small shells: no per-colour synchronisation); the same sums in the
+    same order, so bit-identical to the parallel version."""
+    r[:, :] = 0.0
+    energy = 0.0
+    status = OK
+    for t in range(col_ids.size):
+        ea, st = _forces_one(
+            col_ids[t], ptr, idx, coef, xba, wab, x, d, xi, wq, ep_old, mat, area, r, sig, ep_new, dep, dgam
+        )
+        energy += ea
+        if st != OK:
+            status = st
+    return energy, status
+
+
+@njit(cache=True)
+def shell_tangent_serial(
+    col_ptr,
+    col_ids,
+    ptr,
+    idx,
+    coef,
+    xba,
+    wab,
+    x,
+    d,
+    xi,
+    wq,
+    ep_old,
+    mat,
+    area,
+    bm_ptr,
+    bm_idx,
+    kdata,
+    r,
+    sig,
+    ep_new,
+    dep,
+    dgam,
+):
+    """:func:`shell_tangent` on one thread (bit-identical to it, see :func:`shell_forces_serial`)."""
+    r[:, :] = 0.0
+    kdata[:, :, :] = 0.0
+    energy = 0.0
+    status = OK
+    for t in range(col_ids.size):
+        ea, st = _tangent_one(
+            col_ids[t], ptr, idx, coef, xba, wab, x, d, xi, wq, ep_old, mat, area, bm_ptr, bm_idx, kdata, r, sig,
+            ep_new, dep, dgam,
+        )  # fmt: skip
+        energy += ea
+        if st != OK:
+            status = st
+    return energy, status
+
+
+# below this many active particles the colour-parallel kernels cost more in synchronisation than they gain
+# (measured: 2 threads 1.5× slower than 1 on 72 particles, 7 % faster on 2 880; shell_dynamic.py)
+PARALLEL_MIN_PARTICLES = 2000
+
+
 def stencil_colours(ptr, idx, members):
     """Greedy colouring of ``members`` so that no two particles of one colour share a stencil member.
 
@@ -766,7 +831,8 @@ class ShellDiscretisation:
         """
         r = np.empty((self.n, 6)) if out is None else out
         sig, ep_new, dep, dgam = self.new_point_arrays()
-        energy, status = shell_forces(
+        kernel = shell_forces if self.col_ids.size >= PARALLEL_MIN_PARTICLES else shell_forces_serial
+        energy, status = kernel(
             self.col_ptr, self.col_ids, self.ptr, self.idx, self.coef, self.xba, self.wab, u, w, self.xi, self.wq,
             ep_old, self.mat, self.area, r, sig, ep_new, dep, dgam,
         )  # fmt: skip
@@ -779,7 +845,8 @@ class ShellDiscretisation:
         r = np.empty((self.n, 6))
         sig, ep_new, dep, dgam = self.new_point_arrays()
         kdata = np.empty((self.n_blocks, 6, 6))
-        energy, status = shell_tangent(
+        kernel = shell_tangent if self.col_ids.size >= PARALLEL_MIN_PARTICLES else shell_tangent_serial
+        energy, status = kernel(
             self.col_ptr, self.col_ids, self.ptr, self.idx, self.coef, self.xba, self.wab, u, w, self.xi, self.wq,
             ep_old, self.mat, self.area, self.bm_ptr, self.bm_idx, kdata, r, sig, ep_new, dep, dgam,
         )  # fmt: skip

@@ -109,12 +109,17 @@ def test_stencil_colours_never_share_a_stencil_member(strip):
 
 
 @pytest.mark.skipif(numba.config.NUMBA_NUM_THREADS < 2, reason="needs two numba threads")
-def test_forces_and_tangent_are_bit_identical_with_one_and_two_threads(strip):
+def test_forces_and_tangent_are_bit_identical_with_one_and_two_threads_and_serially(strip, monkeypatch):
+    # colours run in order and the particles of a colour touch disjoint entries, so every sum is formed in the
+    # same order: the parallel kernels on 1 or 2 threads and the serial ones (small shells) agree bit for bit
+    from rebcosim.models.sph import shell
+
     disc, u, w = strip
     ep = np.zeros((disc.n, disc.n_points, 3))
     before = numba.get_num_threads()
+    out = {}
     try:
-        out = {}
+        monkeypatch.setattr(shell, "PARALLEL_MIN_PARTICLES", 0)
         for nt in (1, 2):
             numba.set_num_threads(nt)
             r, energy, status, _, k = disc.tangent(u, w, ep)
@@ -122,5 +127,10 @@ def test_forces_and_tangent_are_bit_identical_with_one_and_two_threads(strip):
             out[nt] = (r.copy(), energy, k.data.copy(), rf.copy(), energy_f)
     finally:
         numba.set_num_threads(before)
-    for a, b in zip(out[1], out[2], strict=True):
+    monkeypatch.setattr(shell, "PARALLEL_MIN_PARTICLES", 10**9)
+    r, energy, status, _, k = disc.tangent(u, w, ep)
+    rf, energy_f, _, _ = disc.forces(u, w, ep)
+    out["serial"] = (r, energy, k.data, rf, energy_f)
+    for a, b, c in zip(out[1], out[2], out["serial"], strict=True):
         assert np.array_equal(a, b)
+        assert np.array_equal(a, c)
