@@ -318,17 +318,30 @@ def _update_directors(w, free, dw):
     return out
 
 
+_BLAS = None  # threadpoolctl controller (the scan of the loaded BLAS libraries is done once)
+
+
 def _factorise(k):
     """Banded Cholesky of the scaled tangent; banded LU with partial pivoting where the tangent is not positive
-    definite (a buckling or softening state); sparse LU if even that fails (a singular band)."""
-    try:
-        return _BandCholesky(k)
-    except np.linalg.LinAlgError:
-        pass
-    try:
-        return _BandLU(k)
-    except np.linalg.LinAlgError:
-        return _SparseLU(k)
+    definite (a buckling or softening state); sparse LU if even that fails (a singular band).
+
+    On one BLAS thread: a band of half-width ~200 gains nothing from a second thread (measured 0.048 s against
+    0.037 s at 250 µm) and loses several times over on a loaded machine.
+    """
+    global _BLAS
+    from threadpoolctl import ThreadpoolController
+
+    if _BLAS is None:
+        _BLAS = ThreadpoolController()
+    with _BLAS.limit(limits=1, user_api="blas"):
+        try:
+            return _BandCholesky(k)
+        except np.linalg.LinAlgError:
+            pass
+        try:
+            return _BandLU(k)
+        except np.linalg.LinAlgError:
+            return _SparseLU(k)
 
 
 @njit(cache=True)
