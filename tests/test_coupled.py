@@ -69,7 +69,7 @@ def test_torque_reverses_on_the_downramp_later_than_for_a_tape_held_still(quick_
     drop = field[peak] - b_zero
     # em_peec.md §7: for a tape held still the moment reverses ≈ ln3·B_d/sin α ≈ 0.32 T below the peak. The
     # coupled tape unwinds as the field falls (θ decreases, α − θ grows), which slows the fall of the field
-    # it screens, B⊥ = B sin(α − θ): the reversal comes later. Measured on quick_kmag.toml: 0.52 T below the
+    # it screens, B⊥ = B sin(α − θ): the reversal comes later. Measured on quick_kmag.toml: 0.49 T below the
     # 1 T peak. Asserted: later than the held-still estimate, and before the field is back to zero.
     assert 0.32 <= drop < field[peak]
 
@@ -101,7 +101,7 @@ def test_the_cycle_ends_with_plastic_strain_and_a_residual_twist(quick_run):
     out = quick_run["outputs"]
     # at B = 0 the Lorentz forces vanish (PEEC torque −2e-9 N·m at the end), so an elastic tape would be back at
     # θ = 0 to the shell's tolerance (rtol 1e-6: ~1e-6 rad); the plastic strain left next to the clips keeps it
-    # twisted (measured 7.6e-3 rad = 0.44° at mid-span; asserted > 1e-3 rad)
+    # twisted (measured 4.7e-3 rad = 0.27° at mid-span; asserted > 1e-3 rad)
     assert abs(out["peec.torque"][-1]) < 1e-6 * np.abs(out["peec.torque"]).max()
     assert out["sph.plastic_fraction"][-1] > 0.0
     assert out["sph.max_plastic_strain"][-1] > 0.0
