@@ -94,14 +94,17 @@ def state_costs(path, params, repeat: int) -> dict:
         unit.close()
 
 
-def step_overhead(kind: str, path, grid: str, steps: int) -> dict:
-    """FMI call floor, adapter work per step, and doStep beside the bare model's step [s]."""
+def step_overhead(kind: str, path, grid: str, steps: int, sph_parameters: dict | None = None) -> dict:
+    """FMI call floor, adapter work per step, and doStep beside the bare model's step [s].
+
+    sph_parameters : the SPH FMU's build parameters (e.g. {"dx": 1e-4} at 20 × 90), also given to the bare model.
+    """
     from rebcosim.models.common import CouplingGrid
 
     nw, nl = (int(v) for v in grid.split("x"))
     cells = CouplingGrid(nw=nw, nl=nl, length=45e-3, width=4e-3)
     n = cells.n_cells
-    params = PEEC_PARAMETERS if kind == "peec" else {}
+    params = PEEC_PARAMETERS if kind == "peec" else dict(sph_parameters or {})
     unit = FmuInstance(path, "bench", params)
     unit.initialize(0.0)
     try:
@@ -118,9 +121,9 @@ def step_overhead(kind: str, path, grid: str, steps: int) -> dict:
                 model.step(t, H, theta)
                 model.cell_forces(theta)
         else:
-            from rebcosim.models.sph.tape import ShellModel
+            from rebcosim.models.sph.tape import ShellConfig, ShellModel
 
-            model = ShellModel(cells)
+            model = ShellModel(cells, config=ShellConfig(dx=float(params.get("dx", 250e-6))))
             forces = np.zeros((n, 3))
             i, _ = cells.cell_ij(np.arange(n))
             free = (cells.centroids()[:, 0] > 10e-3) & (cells.centroids()[:, 0] < 35e-3)
@@ -266,6 +269,9 @@ def pair_instantiation(peec, sph, params) -> dict:
     return {"first": runs[0], "warm": runs[1]}
 
 
+SPH_PRODUCTION = {"dx": 1e-4}  # the SPH FMU's spacing at the 20 × 90 grid [m]
+
+
 def run(quick: bool) -> dict:
     grids = ["10x45"] if quick else ["10x45", "20x90"]
     repeat = 50 if quick else 500
@@ -274,9 +280,11 @@ def run(quick: bool) -> dict:
         peec = build_cached("peec", grid)
         n = int(grid.split("x")[0]) * int(grid.split("x")[1])
         if grid != "10x45":
-            # the shell at the CI spacing (250 µm) leaves 20 × 90 cells (0.2 mm wide) without particles; at the
-            # production 100 µm one step takes minutes on this machine, so only PEEC is measured at 20 × 90
+            # the shell at the CI spacing (250 µm) leaves 20 × 90 cells (0.2 mm wide) without particles: the SPH
+            # FMU runs at the production 100 µm there (60 000 DOFs; a few seconds per small load step)
+            sph = build_cached("sph", grid, SPH_PRODUCTION)
             out[grid] = {
+                "sph_step": step_overhead("sph", sph, grid, 3, SPH_PRODUCTION),  # median skips the first (warm-up)
                 "peec_transfer": transfer_1000(
                     peec,
                     PEEC_PARAMETERS,
