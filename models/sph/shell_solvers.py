@@ -87,6 +87,13 @@ class NewtonSolver:
         free = disc.free_ids
         self._dof_scale = np.tile(np.r_[np.ones(3), np.full(3, 1.0 / disc.thickness)], free.size)
 
+    @property
+    def rotation(self):
+        """The second-order rotation correction of this discretisation (:class:`_RotationCorrection`, built once)."""
+        if self._rotation is None:
+            self._rotation = _RotationCorrection(self.disc)
+        return self._rotation
+
     def reset(self):
         """Forget the stored factorisation."""
         self._factor = None
@@ -239,9 +246,7 @@ class NewtonSolver:
         xt = x.copy()
         xt[free] += alpha * du[:, :3]
         if not sliced:
-            if self._rotation is None:
-                self._rotation = _RotationCorrection(self.disc)
-            xt += self._rotation(x, d, alpha * du)
+            xt += self.rotation(x, d, alpha * du)
         dt_ = _update_directors(d, free, alpha * du[:, 3:])
         if sliced:
             keep = ~unk.reshape(-1, 6)[:, 3:]

@@ -270,7 +270,6 @@ class ShellModel:
         self._v = np.zeros((n, 6))  # velocities of the `dynamic` solver (ẋ [m/s], ḋ [1/s])
         self._prev = np.zeros((3, n, 3))  # last increment: Δu, Δw, Δf (the secant predictor of the next one)
         self._snapshots = []
-        self._rotation = None  # second-order rotation correction (built on first use)
 
     # ----------------------------------------------------------------------------------------------- state
     def get_state(self) -> dict:
@@ -448,17 +447,13 @@ class ShellModel:
         midpoint) on a path that turns the particles' neighbourhoods instead of cutting across the rotation:
         p(s) = p₀ + s Δp + 4 s (1 − s) C, where C moves the straight midpoint onto the rotated one (directors: the
         great-circle midpoint; positions: −¼ of the second-order rotation correction of
-        :class:`.shell_solvers._RotationCorrection`). The straight path would stretch the membrane and shorten the
-        directors at its midpoint by O(Δθ²) and cross the yield surface there. For an elastic increment Π_n is a
-        quartic polynomial of the state, so Simpson's rule is exact; the trapezoidal rule on the applied forces,
-        ½ (f_old + f_new)·Δx, overestimates the work of a stiffening twisted tape by 38 % in one increment and
-        6 % in four (BENCHMARKS.md "Tape shell").
+        :class:`.shell_solvers._RotationCorrection`, shared with the solver). The straight path would stretch the
+        membrane and shorten the directors at its midpoint by O(Δθ²) and cross the yield surface there. For an
+        elastic increment Π_n is a quartic polynomial of the state, so Simpson's rule is exact; the trapezoidal
+        rule on the applied forces, ½ (f_old + f_new)·Δx, overestimates the work of a stiffening twisted tape by
+        38 % in one increment and 6 % in four (BENCHMARKS.md "Tape shell").
         """
-        from .shell_solvers import _RotationCorrection
-
         disc, ep = self.disc, self._ep
-        if self._rotation is None:
-            self._rotation = _RotationCorrection(disc)
         d0 = self._w.copy()
         d0[:, 2] += 1.0
         d1 = d.copy()
@@ -467,7 +462,7 @@ class ShellModel:
         mid_dir = _rotate(axis, 0.5 * angle, d0) * (0.5 * (np.linalg.norm(d0, axis=1) + np.linalg.norm(d1, axis=1))
                                                     / np.linalg.norm(d0, axis=1))[:, None]  # fmt: skip
         c_dir = mid_dir - 0.5 * (d0 + d1)
-        c_pos = -0.25 * self._rotation.field(self._u, axis * angle[:, None])
+        c_pos = -0.25 * self.newton.rotation.field(self._u, axis * angle[:, None])
         c = np.column_stack([c_pos, c_dir])
         dp = np.column_stack([x - self._u, d - self._w])
         r0 = disc.forces(self._u, self._w, ep)[0]
