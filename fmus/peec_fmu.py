@@ -4,8 +4,9 @@ Variables (k = 1 … N, cell k = j·nw + i + 1, DESIGN.md §3):
 
 - inputs: ``theta[k]`` — rotation of cell k's cross-section about x [rad];
 - feedthrough outputs, computed in the getter from the θ set last: ``Fx[k]``, ``Fy[k]``, ``Fz[k]`` — Lorentz
-  force on cell k, global frame [N]; ``kmag[k]`` — −∂τ_k/∂θ_k [N·m/rad]; ``torque`` [N·m]; ``mx``, ``my``,
-  ``mz`` — magnetic moment [A·m²];
+  force on cell k, global frame [N]; ``kmag[k]`` — −∂τ_k/∂θ_k [N·m/rad]; ``theta_ref[k]`` — the θ those were
+  evaluated at (an echo of the input, for ``sph.theta_ref`` when the kmag interface is iterated);
+  ``torque`` [N·m]; ``mx``, ``my``, ``mz`` — magnetic moment [A·m²];
 - state outputs: ``I[k]`` — loop currents [A]; ``B`` — applied field [T]; ``loss_power`` [W];
   ``magnetic_energy``, ``dissipated_energy``, ``source_work``, ``numerical_dissipation`` [J];
   ``max_k_over_kc`` [-]; ``substeps``, ``newton_iterations`` of the last step [-].
@@ -178,6 +179,9 @@ class PeecFmu(CouplingSlave):
         for axis in "xyz":
             self.add_vector(f"F{axis}", n, OUT, f"Lorentz force on the cell, {axis} component, global frame [N]")
         self.add_vector("kmag", n, OUT, "magnetic torsional stiffness −∂τ_k/∂θ_k [N·m/rad]")
+        self.add_vector(
+            "theta_ref", n, OUT, "the θ at which F and kmag were evaluated (= the θ input) [rad]; feeds sph.theta_ref"
+        )
         self.add_scalar("torque", OUT, "total Lorentz torque about the tape axis x [N·m]")
         for axis in "xyz":
             self.add_scalar(f"m{axis}", OUT, f"magnetic moment of the screening currents, {axis} component [A·m²]")
@@ -196,6 +200,7 @@ class PeecFmu(CouplingSlave):
     def output_dependencies(self):
         stencil = self._stencil()
         deps = {name: ("theta", stencil) for name in ("Fx", "Fy", "Fz", "kmag")}
+        deps["theta_ref"] = ("theta", "elementwise")
         deps.update({name: ("theta", "all") for name in ("torque", "mx", "my", "mz")})
         return deps
 
@@ -283,6 +288,7 @@ class PeecFmu(CouplingSlave):
     def compute_outputs(self) -> None:
         model, theta = self.model, self.view("theta").copy()
         forces = model.cell_forces(theta)
+        self.view("theta_ref")[:] = theta
         self.view("Fx")[:] = forces[:, 0]
         self.view("Fy")[:] = forces[:, 1]
         self.view("Fz")[:] = forces[:, 2]

@@ -7,7 +7,8 @@ Variables (k = 1 … N, cell k = j·nw + i + 1, DESIGN.md §3):
   at which the forces were evaluated [rad], read only when ``kmag_reference = input``;
 - state outputs (no feedthrough, ``initial="exact"``: the undeformed tape): ``theta[k]`` — rotation of the
   cell's cross-section about x [rad]; ``ux[k]``, ``uy[k]``, ``uz[k]`` — displacement of the cell's material
-  centroid [m]; ``max_von_mises`` [Pa]; ``plastic_fraction`` [-]; ``max_plastic_strain`` [-];
+  centroid [m]; ``von_mises[k]`` [Pa], ``plastic_strain[k]`` [-] — the largest over the cell's particles and
+  thickness points; ``max_von_mises`` [Pa]; ``plastic_fraction`` [-]; ``max_plastic_strain`` [-];
   ``strain_energy``, ``plastic_dissipation``, ``kinetic_energy``, ``external_work`` [J]; ``iterations`` of
   the last step [-].
 
@@ -105,6 +106,8 @@ class SphFmu(CouplingSlave):
         self.add_vector("theta", n, OUT, "rotation of the cell's cross-section about x [rad]", **EXACT)
         for axis in "xyz":
             self.add_vector(f"u{axis}", n, OUT, f"displacement of the cell's centroid, {axis} component [m]", **EXACT)
+        self.add_vector("von_mises", n, OUT, "largest von Mises stress over the cell's points [Pa]", **EXACT)
+        self.add_vector("plastic_strain", n, OUT, "largest equivalent plastic strain over the cell's points [-]", **EXACT)
         self.add_scalar("max_von_mises", OUT, "largest von Mises stress over all points [Pa]", **EXACT)
         self.add_scalar("plastic_fraction", OUT, "fraction of free particles with plastic strain [-]", **EXACT)
         self.add_scalar("max_plastic_strain", OUT, "largest equivalent plastic strain [-]", **EXACT)
@@ -165,6 +168,8 @@ class SphFmu(CouplingSlave):
         u = model.cell_displacements()
         for i, axis in enumerate("xyz"):
             self.view(f"u{axis}")[:] = u[:, i]
+        self.view("von_mises")[:] = model.cell_von_mises()
+        self.view("plastic_strain")[:] = model.cell_plastic_strain()
         for name, value in model.outputs().items():
             self.view(name)[0] = value
 

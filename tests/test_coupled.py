@@ -1,17 +1,19 @@
-"""The coupled REBCO scenario end to end (scenarios/quick_kmag.toml: quick.toml's case with the kmag-linearised
-interface, one evaluation per step; the iterated quick.toml does not finish in reasonable time yet): PEEC FMU ↔
-shell FMU through the master.
+"""The coupled REBCO scenario end to end (scenarios/quick.toml: the seed case at the CI resolutions, Gauss–Seidel
+PEEC → shell with the kmag spring, iterated with IQN-ILS): PEEC FMU ↔ shell FMU through the master.
 
-Physical facts checked (em_peec.md §7; DESIGN.md §1):
+Physical and numerical facts checked (issue 8; em_peec.md §7; DESIGN.md §1):
 
 - during the ramp-up the screening currents' torque is positive and turns the tape toward the field: θ at
   mid-span grows from 0 toward the field angle α;
-- the torque reverses on the downramp, later than em_peec.md §7's estimate for a tape held still (ln 3·B_d/sin α
-  ≈ 0.32 T below the peak), because the tape unwinds as the field falls;
-- every macro-step is accepted with the scheme's evaluation count (one, without iteration), and logged;
-- the same scenario run twice gives bit-identical results (deterministic units, fresh FMU states).
+- the torque reverses on the downramp, later than em_peec.md §7's estimate for a tape held still;
+- the cycle ends with a residual twist and plastic strain, and the plastic strain appears first next to the clips;
+- energy: the work of the Lorentz forces on the tape equals its strain energy plus plastic dissipation within 2 %;
+- every macro-step converged to the scenario's coupling tolerance, with the iterations logged;
+- halving the macro-step changes mid-span θ(t) by less than the accuracy the scenario states (0.1°), and a
+  converged Jacobi-iterated run agrees with the Gauss–Seidel one within it;
+- the same scenario twice gives identical results; a resumed run equals an uninterrupted one.
 
-All slow: one quick run costs minutes on the 2-core machine. The module's fixture runs it once.
+All slow: the module's fixture runs the whole cycle once (≈ 45 s warm on the 2-core machine).
 """
 
 from pathlib import Path
@@ -19,27 +21,43 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from rebcosim.master.checkpoint import checkpoints
+from rebcosim.master.progress import ProgressBar
 from rebcosim.master.recorder import read_results
-from rebcosim.master.runner import run_scenario
+from rebcosim.master.runner import resume_run, run_scenario
 from rebcosim.master.scenario import SCENARIO_DIR, load_scenario
+from rebcosim.models import tape_report
 
-QUICK = SCENARIO_DIR / "quick_kmag.toml"  # the iterated quick.toml does not finish yet (scenario header)
-pytestmark = [pytest.mark.slow, pytest.mark.ci]  # ~20 s warm: the end-to-end check CI runs
+QUICK = SCENARIO_DIR / "quick.toml"
+NW, NL = 10, 45  # scenarios/quick.toml grid
+CLIP_CELLS = 10  # 10 mm clips (TapeGeometry default) over 1 mm cells: columns 0–9 and 35–44 are clipped
+THETA_ACCURACY = np.deg2rad(0.1)  # the accuracy scenarios/quick.toml states for mid-span θ(t) [rad]
+pytestmark = [pytest.mark.slow, pytest.mark.ci]
 
 
-def _mid_theta(results: dict, nw: int = 10, nl: int = 45) -> np.ndarray:
+def _mid_theta(results: dict) -> np.ndarray:
     """Mean θ over the width of the mid-span column of cells [rad] at every recorded time."""
     theta = results["outputs"]["sph.theta"]
-    return theta.reshape(len(results["time"]), nl, nw)[:, nl // 2, :].mean(axis=1)
+    return theta.reshape(len(results["time"]), NL, NW)[:, NL // 2, :].mean(axis=1)
+
+
+def _run(out: Path, overrides=()) -> dict:
+    run_scenario(load_scenario(QUICK, list(overrides)), out_dir=out, quiet=True)
+    results = read_results(out / "results.h5")
+    results["dir"] = out
+    return results
+
+
+def _at(results: dict, times) -> np.ndarray:
+    """Mid-span θ at the given times (which must be communication points of the run) [rad]."""
+    index = [int(np.argmin(np.abs(results["time"] - t))) for t in times]
+    assert np.allclose(results["time"][index], times, atol=1e-9)
+    return _mid_theta(results)[index]
 
 
 @pytest.fixture(scope="module")
 def quick_run(tmp_path_factory) -> dict:
-    out = tmp_path_factory.mktemp("quick")
-    run_scenario(load_scenario(QUICK), out_dir=out, quiet=True)
-    results = read_results(Path(out) / "results.h5")
-    results["dir"] = out
-    return results
+    return _run(tmp_path_factory.mktemp("quick"))
 
 
 def test_ramp_up_turns_the_tape_toward_the_field(quick_run):
@@ -50,11 +68,11 @@ def test_ramp_up_turns_the_tape_toward_the_field(quick_run):
     theta = _mid_theta(quick_run)
     # positive torque while the field rises (em_peec.md §7: diamagnetic moment, torque toward the field)
     assert np.all(out["peec.torque"][rising] > 0)
-    # θ turns toward α: positive, and it does not overshoot α by more than the step-to-step wobble of
-    # the converged scheme (10 % of α: the tolerance of the coupling, 1e-3 relative, is far tighter)
-    assert np.all(theta[rising] > 0)
-    assert np.max(theta[rising]) < 1.1 * alpha
-    assert theta[rising][-1] > 0.5 * alpha
+    # θ turns toward α monotonically and does not pass it (an overshoot would need a torque away from the
+    # field: the screening currents' torque vanishes at θ = α); measured 17.92° at the 1 T peak
+    assert np.all(np.diff(theta[rising]) > 0)
+    assert np.max(theta[rising]) < alpha
+    assert theta[rising][-1] > 0.9 * alpha
 
 
 def test_torque_reverses_on_the_downramp_later_than_for_a_tape_held_still(quick_run):
@@ -69,40 +87,97 @@ def test_torque_reverses_on_the_downramp_later_than_for_a_tape_held_still(quick_
     drop = field[peak] - b_zero
     # em_peec.md §7: for a tape held still the moment reverses ≈ ln3·B_d/sin α ≈ 0.32 T below the peak. The
     # coupled tape unwinds as the field falls (θ decreases, α − θ grows), which slows the fall of the field
-    # it screens, B⊥ = B sin(α − θ): the reversal comes later. Measured on quick_kmag.toml: 0.49 T below the
-    # 1 T peak. Asserted: later than the held-still estimate, and before the field is back to zero.
+    # it screens, B⊥ = B sin(α − θ): the reversal comes later (measured 0.51 T below the 1 T peak). Asserted:
+    # later than the held-still estimate, and before the field is back to zero.
     assert 0.32 <= drop < field[peak]
 
 
 def test_every_step_converged_and_iterations_are_logged(quick_run):
     steps = quick_run["steps"]
     scheme = quick_run["scenario"]["scheme"]
-    assert np.all(steps["iterations"] >= 1)
-    if scheme["iteration"] == "none":  # one evaluation of each unit per step (the kmag-linearised interface)
-        assert np.all(steps["iterations"] == 1)
-    else:
-        assert np.all(steps["iterations"] <= scheme["max_iterations"])
+    assert np.all(steps["rejected"] == 0)
+    assert np.all((steps["iterations"] >= 2) & (steps["iterations"] <= scheme["max_iterations"]))
+    assert np.all(steps["residual"] <= 1.0)  # the WRMS norm of the θ residual, scaled by abs + rel·|θ|: ≤ 1 converged
     log = (Path(quick_run["dir"]) / "iterations.log").read_text().splitlines()
-    assert len([line for line in log if not line.startswith("#")]) == len(steps["t"]) + 1  # header + one per step
-
-
-def test_same_scenario_twice_is_identical(quick_run, tmp_path):
-    # two macro-steps are enough to see any nondeterminism (threading, uninitialised state, cache order)
-    resolved = load_scenario(QUICK, ["experiment.stop=24"])
-    runs = []
-    for name in ("a", "b"):
-        run_scenario(resolved, out_dir=tmp_path / name, quiet=True)
-        runs.append(read_results(tmp_path / name / "results.h5"))
-    for key in ("sph.theta", "peec.Fz", "peec.I"):
-        np.testing.assert_array_equal(runs[0]["outputs"][key], runs[1]["outputs"][key])
+    rows = [line.split() for line in log if not line.startswith("#")][1:]  # the header line, then one per step
+    assert [int(row[3]) for row in rows] == steps["iterations"].astype(int).tolist()
 
 
 def test_the_cycle_ends_with_plastic_strain_and_a_residual_twist(quick_run):
     out = quick_run["outputs"]
-    # at B = 0 the Lorentz forces vanish (PEEC torque −2e-9 N·m at the end), so an elastic tape would be back at
-    # θ = 0 to the shell's tolerance (rtol 1e-6: ~1e-6 rad); the plastic strain left next to the clips keeps it
-    # twisted (measured 4.7e-3 rad = 0.27° at mid-span; asserted > 1e-3 rad)
+    # at B = 0 the Lorentz forces vanish, so an elastic tape would be back at θ = 0 to the shell's tolerance
+    # (rtol 1e-6: ~1e-6 rad); the plastic strain left next to the clips keeps it twisted (measured 4.0e-3 rad
+    # = 0.23° at mid-span; asserted > 1e-3 rad)
     assert abs(out["peec.torque"][-1]) < 1e-6 * np.abs(out["peec.torque"]).max()
     assert out["sph.plastic_fraction"][-1] > 0.0
     assert out["sph.max_plastic_strain"][-1] > 0.0
     assert _mid_theta(quick_run)[-1] > 1e-3
+
+
+def test_plastic_strain_appears_first_next_to_the_clips(quick_run):
+    # DESIGN.md §1 / the seed: the twist is largest in bending where the clips stop it, so the tape yields there
+    # first. Measured: first plastic cells at 36 s in columns 10 and 34, the free columns touching the clips.
+    strain = quick_run["outputs"]["sph.plastic_strain"].reshape(len(quick_run["time"]), NL, NW).max(axis=2)
+    first = int(np.argmax(strain.max(axis=1) > 0))
+    assert first > 0, "no plastic strain anywhere in the cycle"
+    columns = np.flatnonzero(strain[first] > 0)
+    distance = np.minimum(np.abs(columns - (CLIP_CELLS - 1)), np.abs(columns - (NL - CLIP_CELLS)))
+    assert np.all(distance <= 1), columns  # within one cell (1 mm) of a clip end
+    # and the clipped columns themselves stay elastic (position and director fixed: no strain increment)
+    assert not np.any(strain[:, : CLIP_CELLS - 1] > 0) and not np.any(strain[:, NL - CLIP_CELLS + 1 :] > 0)
+
+
+def test_work_of_the_lorentz_forces_is_strain_energy_plus_dissipation(quick_run):
+    balance = tape_report.energy_balance(quick_run)
+    assert balance is not None
+    # issue 8: W (the Lorentz forces' work on the shell, incl. the kmag spring, which exerts nothing at the
+    # converged θ_ref = θ) = U + D_p within 2 %; mismatch = (W − U − D_p)/max|W| (models/tape_report.py).
+    # Measured 0.14 % throughout (the increment work is Simpson's rule on the rotating path, BENCHMARKS.md).
+    assert np.all(np.abs(balance["mismatch"]) < 0.02), balance["mismatch"]
+
+
+def test_halving_the_macro_step_changes_theta_by_less_than_the_stated_accuracy(quick_run, tmp_path):
+    fine = _run(tmp_path / "half", ["experiment.step=6 s"])
+    times = quick_run["time"]
+    # measured 0.048° (at 48 s) against the stated 0.1°
+    assert np.max(np.abs(_at(fine, times) - _mid_theta(quick_run))) < THETA_ACCURACY
+
+
+def test_a_converged_jacobi_run_agrees_with_gauss_seidel(quick_run, tmp_path):
+    jacobi = _run(tmp_path / "jacobi", ["scheme.kind=jacobi", "experiment.stop=60 s"])
+    # the same fixed point per step up to the coupling tolerance (1e-4 rad + 1e-3 rel), far inside 0.1°
+    times = jacobi["time"]
+    assert np.max(np.abs(_mid_theta(jacobi) - _at(quick_run, times))) < THETA_ACCURACY
+
+
+def test_same_scenario_twice_is_identical(tmp_path):
+    # two macro-steps are enough to see any nondeterminism (threading, uninitialised state, cache order)
+    runs = [_run(tmp_path / name, ["experiment.stop=24 s"]) for name in ("a", "b")]
+    for key in ("sph.theta", "sph.plastic_strain", "peec.Fz", "peec.I", "peec.kmag"):
+        np.testing.assert_array_equal(runs[0]["outputs"][key], runs[1]["outputs"][key])
+    np.testing.assert_array_equal(runs[0]["steps"]["iterations"], runs[1]["steps"]["iterations"])
+
+
+def test_a_resumed_run_equals_the_uninterrupted_one(quick_run, tmp_path, monkeypatch):
+    original = ProgressBar.on_step
+
+    def interrupt(self, sim, record):  # Ctrl-C after step 3: the newest checkpoint is the one of step 2
+        original(self, sim, record)
+        if sim.step_index == 3:
+            raise KeyboardInterrupt
+
+    monkeypatch.setattr(ProgressBar, "on_step", interrupt)
+    resolved = load_scenario(QUICK, ["experiment.stop=48 s", "output.checkpoint_every=2"])
+    with pytest.raises(KeyboardInterrupt):
+        run_scenario(resolved, out_dir=tmp_path / "cut", quiet=True)
+    monkeypatch.setattr(ProgressBar, "on_step", original)
+    assert [p.name for p in checkpoints(tmp_path / "cut")] == ["step_000000002.pkl"]
+    resume_run(tmp_path / "cut", quiet=True)
+    resumed = read_results(tmp_path / "cut" / "results.h5")
+    n = len(resumed["time"])
+    assert n == 5  # t = 0, 12, 24, 36, 48 s
+    # bit-identical to the first four steps of the uninterrupted cycle: the IQN-ILS columns reused from past
+    # steps, the units' states and the recorder all come back from the checkpoint
+    for key in ("sph.theta", "sph.plastic_strain", "peec.I", "peec.Fz", "peec.kmag"):
+        np.testing.assert_array_equal(resumed["outputs"][key], quick_run["outputs"][key][:n], err_msg=key)
+    np.testing.assert_array_equal(resumed["steps"]["iterations"], quick_run["steps"]["iterations"][: n - 1])

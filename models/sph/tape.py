@@ -527,6 +527,22 @@ class ShellModel:
         """(n, ng) equivalent plastic strain at every point [-]."""
         return self._epbar.copy()
 
+    def _cell_max(self, values) -> np.ndarray:
+        """(N,) max over each coupling cell's particles (and thickness points) of a (n, ng) field."""
+        cells = self.angles.cells
+        out = np.zeros(cells.n_cells)
+        inside = cells.cell_of >= 0
+        np.maximum.at(out, cells.cell_of[inside], np.asarray(values).max(axis=1)[inside])
+        return out
+
+    def cell_von_mises(self) -> np.ndarray:
+        """(N,) largest von Mises stress over each cell's particles and thickness points [Pa]."""
+        return self._cell_max(self.von_mises())
+
+    def cell_plastic_strain(self) -> np.ndarray:
+        """(N,) largest equivalent plastic strain over each cell's particles and thickness points [-]."""
+        return self._cell_max(self._epbar)
+
     def outputs(self) -> dict:
         """Scalar outputs: max von Mises [Pa], plastic fraction [-], max ε̄_p [-], energies [J]."""
         free = ~self.disc.fixed
