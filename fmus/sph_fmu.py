@@ -107,7 +107,7 @@ class SphFmu(CouplingSlave):
         for axis in "xyz":
             self.add_vector(f"u{axis}", n, OUT, f"displacement of the cell's centroid, {axis} component [m]", **EXACT)
         self.add_vector("von_mises", n, OUT, "largest von Mises stress over the cell's points [Pa]", **EXACT)
-        self.add_vector("plastic_strain", n, OUT, "largest equivalent plastic strain over the cell's points [-]", **EXACT)
+        self.add_vector("plastic_strain", n, OUT, "largest equivalent plastic strain of the cell's points [-]", **EXACT)
         self.add_scalar("max_von_mises", OUT, "largest von Mises stress over all points [Pa]", **EXACT)
         self.add_scalar("plastic_fraction", OUT, "fraction of free particles with plastic strain [-]", **EXACT)
         self.add_scalar("max_plastic_strain", OUT, "largest equivalent plastic strain [-]", **EXACT)
