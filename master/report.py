@@ -9,8 +9,14 @@ Generic figures, for any scenario (the master knows nothing about the units it r
 
 Units that provide their own figures add them through :data:`FIGURE_PROVIDERS` (module paths of functions
 ``figures(results, out_dir) -> list[(title, file name, caption)]``); the REBCO tape's are in
-:mod:`rebcosim.models.tape_report`. A provider that does not recognise the run returns an empty list.
-The page ``report.md`` lists the run's facts (scenario, steps, iterations, wall times) and every figure.
+:mod:`rebcosim.models.tape_report`. A provider that does not recognise the run returns an empty list; a
+figure it cannot draw (e.g. no snapshots) comes with file name None and its caption says why.
+The page ``report.md`` lists the run's facts (scenario, steps, iterations, wall times), the units' snapshot
+series (``output.snapshots``: ParaView ``.pvd`` files, other snapshot files counted) and every figure.
+
+Two runs of one scenario (``rebcosim report DIR --compare OTHER [--labels a,b]``, e.g. plastic vs elastic):
+the report of DIR gets a comparison section from each provider's ``compare(a, b, labels, out_dir)``, after
+:func:`check_comparable` has checked that the runs share their time axis and vector shapes.
 
 >>> _finite([1.0, float("nan"), 3.0]).tolist()
 [1.0, 3.0]
@@ -25,6 +31,7 @@ import numpy as np
 
 from .quantities import parse_quantity
 from .recorder import RESULTS, read_results
+from .runner import SNAPSHOT_DIR
 
 #: modules with a ``figures(results, out_dir)`` function adding unit-specific figures to the report
 FIGURE_PROVIDERS = ("rebcosim.models.tape_report",)
@@ -114,6 +121,43 @@ def iteration_figures(results: dict, out_dir: Path) -> list[tuple[str, str, str]
     return made
 
 
+def snapshot_dirs(run_dir: Path, scenario: dict) -> dict[str, Path]:
+    """Unit → folder of its snapshots: ``snapshot_dir`` of its parameters, else ``run_dir/snapshots/<unit>``.
+
+    Only folders that exist are returned.
+    """
+    found = {}
+    for unit, spec in (scenario.get("units") or {}).items():
+        own = (spec.get("parameters") or {}).get("snapshot_dir")
+        folder = Path(own) if own else run_dir / SNAPSHOT_DIR / unit
+        if folder.is_dir():
+            found[unit] = folder
+    return found
+
+
+def _snapshot_lines(run_dir: Path, folders: dict[str, Path]) -> list[str]:
+    if not folders:
+        return [
+            "No snapshots: the run wrote no field snapshots (set `output.snapshots`, e.g. "
+            '`--set output.snapshots="12 s"`, for the ParaView series).'
+        ]
+    lines = []
+    for unit, folder in sorted(folders.items()):
+        shown = folder.relative_to(run_dir) if folder.is_relative_to(run_dir) else folder
+        pvds = sorted(folder.glob("*.pvd"))
+        for pvd in pvds:
+            count = pvd.read_text(encoding="utf-8").count("<DataSet")
+            where = pvd.relative_to(run_dir) if pvd.is_relative_to(run_dir) else pvd
+            lines.append(f"- `{unit}`: ParaView series `{where}` ({count} time steps; open it in ParaView)")
+        others = [p for p in folder.iterdir() if p.is_file() and p.suffix not in (".pvd", ".vtu")]
+        if others:
+            kinds = ", ".join(sorted({p.suffix or p.name for p in others}))
+            lines.append(f"- `{unit}`: {len(others)} snapshot files ({kinds}) in `{shown}`")
+        if not pvds and not others:
+            lines.append(f"- `{unit}`: `{shown}` is empty")
+    return lines
+
+
 def _facts(results: dict) -> list[str]:
     steps, scenario = results["steps"], results["scenario"]
     lines = [f"- scenario: `{scenario.get('name', '?')}` — {scenario.get('description', '')}"]
@@ -149,46 +193,120 @@ def _parameters_to_si(scenario: dict) -> None:
                     pass  # a string parameter (a file name, a choice), not a quantity
 
 
-def make_report(run_dir: str | Path, out_dir: str | Path | None = None) -> Path:
-    """Write the figures and ``report.md`` for the run in ``run_dir`` (default into ``run_dir/report``).
-
-    Returns the path of ``report.md``. Raises FileNotFoundError when ``run_dir`` has no results.h5.
-    """
+def load_run(run_dir: str | Path) -> dict:
+    """The results of a run folder for the figures: :func:`read_results` plus ``run_dir``, ``snapshot_dirs`` and
+    the unit parameters in SI. Raises FileNotFoundError when ``run_dir`` has no results.h5."""
     run_dir = Path(run_dir)
     path = run_dir / RESULTS
     if not path.is_file():
         raise FileNotFoundError(f"no {RESULTS} in {run_dir} (run a scenario there first: rebcosim run ... --out DIR)")
-    out = Path(out_dir) if out_dir is not None else run_dir / "report"
-    out.mkdir(parents=True, exist_ok=True)
     results = read_results(path)
     results["run_dir"] = run_dir
+    results["snapshot_dirs"] = snapshot_dirs(run_dir, results["scenario"])
     _parameters_to_si(results["scenario"])
-    figures = timeseries_figures(results, out) + iteration_figures(results, out)
+    return results
+
+
+def check_comparable(a: dict, b: dict, labels: tuple[str, str]) -> None:
+    """ValueError unless two runs share their time axis [s] and the shapes of the vector outputs they both have."""
+    problems = []
+    ta, tb = np.asarray(a["time"]), np.asarray(b["time"])
+    if ta.shape != tb.shape:
+        problems.append(f"{len(ta)} and {len(tb)} recorded times")
+    elif not np.allclose(ta, tb, rtol=0.0, atol=1e-9 * max(1.0, float(np.max(np.abs(ta))) if ta.size else 1.0)):
+        k = int(np.argmax(np.abs(ta - tb)))
+        problems.append(f"time axes differ (row {k}: t = {ta[k]:.6g} s and {tb[k]:.6g} s)")
+    for key in sorted(set(a["outputs"]) & set(b["outputs"])):
+        sa, sb = np.shape(a["outputs"][key])[1:], np.shape(b["outputs"][key])[1:]
+        if sa != sb:
+            problems.append(f"{key} has {sa} and {sb} values per row (different grids)")
+            break
+    if problems:
+        raise ValueError(f"runs {labels[0]!r} and {labels[1]!r} cannot be compared: " + "; ".join(problems))
+
+
+def _providers():
     for module in FIGURE_PROVIDERS:
         try:
-            provider = importlib.import_module(module)
+            yield importlib.import_module(module)
         except ImportError:
             continue
+
+
+def _section(title: str, name: str | None, caption: str, level: str = "##") -> list[str]:
+    image = [f"![{title}]({name})", ""] if name else []
+    return [f"{level} {title}", "", *image, caption, ""]
+
+
+def make_report(
+    run_dir: str | Path,
+    out_dir: str | Path | None = None,
+    compare: str | Path | None = None,
+    labels: tuple[str, str] | None = None,
+) -> Path:
+    """Write the figures and ``report.md`` for the run in ``run_dir`` (default into ``run_dir/report``).
+
+    compare : path | None — a second run folder of the same scenario on the same time axis (e.g. the elastic
+        run beside the plastic one): the page gets a section with both runs side by side
+    labels : (str, str) | None — names of the two runs in the comparison (default: the folder names)
+
+    Returns the path of ``report.md``. Raises FileNotFoundError when a folder has no results.h5, ValueError
+    when the two runs cannot be compared (:func:`check_comparable`).
+    """
+    run_dir = Path(run_dir)
+    results = load_run(run_dir)
+    other = None
+    if compare is not None:
+        other = load_run(compare)
+        labels = tuple(labels) if labels else (run_dir.resolve().name, Path(compare).resolve().name)
+        if len(labels) != 2 or labels[0] == labels[1]:
+            raise ValueError(f"labels = {labels!r}: expected two different names, e.g. plastic,elastic")
+        check_comparable(results, other, labels)
+    out = Path(out_dir) if out_dir is not None else run_dir / "report"
+    out.mkdir(parents=True, exist_ok=True)
+    figures = timeseries_figures(results, out) + iteration_figures(results, out)
+    compared = []
+    for provider in _providers():
         figures += provider.figures(results, out)
+        if other is not None and hasattr(provider, "compare_figures"):
+            compared += provider.compare_figures(results, other, labels, out)
     lines = [f"# Run report: {results['scenario'].get('name', run_dir.name)}", "", *_facts(results), ""]
+    lines += ["## Snapshots", "", *_snapshot_lines(run_dir, results["snapshot_dirs"]), ""]
     for title, name, caption in figures:
-        lines += [f"## {title}", "", f"![{title}]({name})", "", caption, ""]
+        lines += _section(title, name, caption)
+    if other is not None:
+        lines += [f"## Comparison: {labels[0]} vs {labels[1]}", ""]
+        lines += [f"- {labels[0]}: `{run_dir}`", f"- {labels[1]}: `{Path(compare)}`", ""]
+        if not compared:
+            lines += ["No unit-specific comparison figures for these runs.", ""]
+        for title, name, caption in compared:
+            lines += _section(title, name, caption, level="###")
     page = out / "report.md"
     page.write_text("\n".join(lines), encoding="utf-8")
     return page
 
 
 def main(argv: list[str] | None = None) -> int:
-    """``rebcosim report DIR [--out FOLDER]``: write the figures and report.md; returns the exit status."""
+    """``rebcosim report DIR [--out FOLDER] [--compare OTHER [--labels A,B]]``: write the figures and report.md;
+    returns the exit status (1 with one message on stderr when a run is missing or the runs cannot be compared)."""
     import argparse
     import sys
 
     parser = argparse.ArgumentParser(prog="rebcosim report", description="figures and a summary page of a run")
     parser.add_argument("run_dir", metavar="DIR", help="the run folder of `rebcosim run` (holds results.h5)")
     parser.add_argument("--out", metavar="FOLDER", help="where the figures go (default DIR/report)")
+    parser.add_argument(
+        "--compare", metavar="OTHER", help="a second run folder of the same scenario to set beside DIR (same time axis)"
+    )
+    parser.add_argument(
+        "--labels", metavar="A,B", help="names of DIR and OTHER in the comparison (default: the folder names)"
+    )
     args = parser.parse_args(argv)
+    if args.labels and not args.compare:
+        parser.error("--labels needs --compare OTHER")
+    labels = tuple(v.strip() for v in args.labels.split(",")) if args.labels else None
     try:
-        page = make_report(args.run_dir, args.out)
+        page = make_report(args.run_dir, args.out, compare=args.compare, labels=labels)
     except (FileNotFoundError, OSError, KeyError, ValueError) as exc:
         print(f"rebcosim report: error: {exc}", file=sys.stderr)
         return 1

@@ -8,7 +8,9 @@ This is what ``rebcosim run`` and ``rebcosim resume`` do, as functions scripts a
     resume_run("out/osc")   # after a kill: continue from the newest checkpoint
 
 A run folder holds ``scenario.toml`` (the resolved scenario: SI values, defaults filled in, FMU paths made
-absolute), ``results.h5``, ``iterations.log`` and, with checkpoints on, ``checkpoints/step_<n>.pkl``.
+absolute), ``results.h5``, ``iterations.log``, with checkpoints on ``checkpoints/step_<n>.pkl`` and with
+``output.snapshots`` set ``snapshots/<unit>/`` (:func:`snapshot_parameters`: each unit that has the parameters
+``snapshot_dir`` and ``snapshot_interval`` writes its field snapshots there, e.g. the shell's ParaView series).
 :func:`resume_run` reads that folder back, restores the newest checkpoint and continues; for deterministic
 units the finished results equal those of an uninterrupted run bit for bit.
 """
@@ -23,11 +25,14 @@ from pathlib import Path
 from .checkpoint import CHECKPOINT_DIR, Checkpointer, CheckpointError, latest_checkpoint
 from .cosim import CoSimulation
 from .progress import ProgressBar
+from .quantities import UNITS, from_si
 from .recorder import RESULTS, Recorder
 from .scenario import ResolvedScenario, load_scenario
 from .units import Unit
 
 SCENARIO_COPY = "scenario.toml"
+#: folder of a run folder where the units' field snapshots go (one sub-folder per unit)
+SNAPSHOT_DIR = "snapshots"
 
 
 @dataclass
@@ -47,10 +52,49 @@ def default_out_dir(resolved: ResolvedScenario) -> Path:
     return Path(resolved.model.output.dir) if resolved.model.output.dir else Path("results") / resolved.name
 
 
-def build_simulation(resolved: ResolvedScenario, observers=()) -> CoSimulation:
-    """The driver for a resolved scenario: one :class:`Unit` per ``[units.<name>]``, its connections and configs."""
+def _snapshot_ports(model_description) -> tuple | None:
+    """The (snapshot_dir, snapshot_interval) variables of a unit when it has both as settable parameters."""
+    variables = {v.name: v for v in model_description.modelVariables}
+    folder, interval = variables.get("snapshot_dir"), variables.get("snapshot_interval")
+    if folder is None or interval is None or folder.type != "String" or interval.type != "Real":
+        return None
+    if any(v.causality != "parameter" or v.variability == "constant" for v in (folder, interval)):
+        return None
+    return folder, interval
+
+
+def snapshot_parameters(resolved: ResolvedScenario, out_dir) -> dict[str, dict]:
+    """The snapshot parameters ``output.snapshots`` gives each unit, by unit name ({} when it is not set).
+
+    A unit that has the String parameter ``snapshot_dir`` and the Real parameter ``snapshot_interval`` gets
+    ``snapshot_dir = <out_dir>/snapshots/<unit>`` (absolute) and ``snapshot_interval = output.snapshots`` (in the
+    unit the FMU declares); a unit without them gets nothing, and a unit whose scenario sets ``snapshot_dir``
+    itself keeps its own settings.
+    """
+    interval = resolved.model.output.snapshots
+    if interval is None:
+        return {}
+    wired = {}
+    for name in resolved.model.units:
+        ports = _snapshot_ports(resolved.model_descriptions[name])
+        if ports is None or "snapshot_dir" in resolved.parameters.get(name, {}):
+            continue
+        declared = getattr(ports[1], "unit", None) or (ports[1].declaredType.unit if ports[1].declaredType else None)
+        value = from_si(interval, declared) if declared in UNITS and UNITS[declared][1] == "s" else float(interval)
+        folder = (Path(out_dir) / SNAPSHOT_DIR / name).resolve()
+        wired[name] = {"snapshot_dir": str(folder), "snapshot_interval": value}
+    return wired
+
+
+def build_simulation(resolved: ResolvedScenario, observers=(), out_dir=None) -> CoSimulation:
+    """The driver for a resolved scenario: one :class:`Unit` per ``[units.<name>]``, its connections and configs.
+
+    out_dir : path | None — the run folder; with ``output.snapshots`` set, the units that can write snapshots
+        write them under it (:func:`snapshot_parameters`); None: no snapshots are wired
+    """
+    wired = snapshot_parameters(resolved, out_dir) if out_dir is not None else {}
     units = {
-        name: Unit(name, resolved.fmu_paths[name], dict(resolved.parameters.get(name, {})))
+        name: Unit(name, resolved.fmu_paths[name], {**resolved.parameters.get(name, {}), **wired.get(name, {})})
         for name in resolved.model.units
     }
     return CoSimulation(units, resolved.connections, resolved.scheme, resolved.step, observers)
@@ -73,7 +117,7 @@ def _execute(resolved, out_dir: Path, quiet: bool, checkpoint_every: int, resume
     if checkpoint_every:
         checkpointer = Checkpointer(out_dir, checkpoint_every, recorder)
         observers.append(checkpointer)
-    sim = build_simulation(resolved, observers)
+    sim = build_simulation(resolved, observers, out_dir)
     start = time.perf_counter()
     try:
         sim.initialize(exp.start, exp.stop)
@@ -102,13 +146,16 @@ def run_scenario(
     Parameters
     ----------
     resolved : ResolvedScenario — from :func:`~rebcosim.master.scenario.load_scenario`
-    out_dir : path | None — the run folder (default :func:`default_out_dir`); old results there are replaced
+    out_dir : path | None — the run folder (default :func:`default_out_dir`); old results (and, with
+        ``output.snapshots``, old snapshots) there are replaced
     quiet : bool — no progress bar
     checkpoint_every : int | None — checkpoint every n accepted steps (default ``output.checkpoint_every``; 0: off)
     """
     out_dir = Path(out_dir) if out_dir is not None else default_out_dir(resolved)
     out_dir.mkdir(parents=True, exist_ok=True)
     shutil.rmtree(out_dir / CHECKPOINT_DIR, ignore_errors=True)
+    if resolved.model.output.snapshots is not None:  # a new run's series must not mix with an old run's files
+        shutil.rmtree(out_dir / SNAPSHOT_DIR, ignore_errors=True)
     (out_dir / SCENARIO_COPY).write_text(resolved.to_toml(), encoding="utf-8")
     every = resolved.model.output.checkpoint_every if checkpoint_every is None else int(checkpoint_every)
     return _execute(resolved, out_dir, quiet, every, resume=None)

@@ -268,6 +268,13 @@ class Output(Section):
         0, ge=0, description="write a checkpoint every n accepted macro-steps (0: never); the CLI's --checkpoint-every"
     )
     progress: bool = Field(True, description="show a progress bar with ETA (the CLI's --quiet turns it off)")
+    snapshots: Time | None = Field(
+        None,
+        ge=0,
+        description="simulated time [s] between field snapshots (0: after every step; default: none). Every unit "
+        "with the parameters `snapshot_dir` and `snapshot_interval` writes them to `<run folder>/snapshots/<unit>` "
+        "(a `snapshot_dir` set in the unit's parameters wins)",
+    )
 
 
 class ScenarioModel(Section):

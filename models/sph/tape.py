@@ -284,6 +284,9 @@ class ShellModel:
             "scalars": self._scalars.copy(),
             "prev": self._prev.copy(),
             "v": self._v.copy(),
+            # the ParaView series written so far: a rollback or a resumed run continues it instead of restarting it
+            "snapshot_times": np.array([t for t, _ in self._snapshots], dtype=float),
+            "snapshot_files": np.array([name for _, name in self._snapshots], dtype=str),
         }
 
     def set_state(self, state: dict) -> None:
@@ -301,6 +304,9 @@ class ShellModel:
         self._scalars = np.array(state["scalars"], dtype=float)
         self._prev = np.array(state["prev"], dtype=float)
         self._v = np.array(state["v"], dtype=float) if "v" in state else np.zeros_like(self._v)
+        if "snapshot_times" in state:
+            times, files = np.asarray(state["snapshot_times"]), np.asarray(state["snapshot_files"])
+            self._snapshots = [(float(t), str(name)) for t, name in zip(times, files, strict=True)]
         if self._scalars.shape != (5,):  # a state saved before the kinetic energy was kept
             self._scalars = np.concatenate([self._scalars, np.zeros(5 - self._scalars.size)])
         self.newton.reset()
