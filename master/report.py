@@ -213,8 +213,8 @@ def check_comparable(a: dict, b: dict, labels: tuple[str, str]) -> None:
     ta, tb = np.asarray(a["time"]), np.asarray(b["time"])
     if ta.shape != tb.shape:
         problems.append(f"{len(ta)} and {len(tb)} recorded times")
-    elif not np.allclose(ta, tb, rtol=0.0, atol=1e-9 * max(1.0, float(np.max(np.abs(ta))) if ta.size else 1.0)):
-        k = int(np.argmax(np.abs(ta - tb)))
+    elif ta.size and not np.allclose(ta, tb, rtol=0.0, atol=1e-9 * max(1.0, float(np.max(np.abs(ta))))):
+        k = int(np.argmax(~np.isclose(ta, tb, rtol=0.0, atol=1e-9 * max(1.0, float(np.max(np.abs(ta)))))))  # first
         problems.append(f"time axes differ (row {k}: t = {ta[k]:.6g} s and {tb[k]:.6g} s)")
     for key in sorted(set(a["outputs"]) & set(b["outputs"])):
         sa, sb = np.shape(a["outputs"][key])[1:], np.shape(b["outputs"][key])[1:]

@@ -502,10 +502,12 @@ def compare_figures(a: dict, b: dict, labels: tuple[str, str], out_dir: Path) ->
     a, b : results dicts (:func:`rebcosim.master.recorder.read_results`, with ``snapshot_dirs`` when known) on
     the same coupling grid and time axis; labels : their names in the legends. Figures: θ(t) at mid-span and next
     to a clip, the mid-span cross-sections at chosen times, the stress near the clips and the plastic strain vs t,
-    the top-surface σ_vM maps (when both runs wrote snapshots). Raises ValueError when either is not a tape run
-    or the two differ in grid.
+    the top-surface σ_vM maps (when both runs wrote snapshots). [] when neither is a tape run; ValueError when
+    only one is, or the two differ in grid.
     """
     units = [tape_units(r) for r in (a, b)]
+    if units == [None, None]:
+        return []
     for label, u in zip(labels, units, strict=True):
         if u is None:
             raise ValueError(f"run {label!r} is not a coupled tape run (no PEEC and shell outputs)")
