@@ -253,3 +253,58 @@ def test_compare_of_two_generic_runs_has_a_comparison_section(oscillator_run, tm
     page = (out / "report.md").read_text()
     assert "## Comparison: one vs two" in page and "No unit-specific comparison figures" in page
     assert "## Snapshots" in page and "No snapshots" in page
+
+
+# ------------------------------------------------------------------------------------------ coupled runs (slow)
+
+
+@pytest.fixture(scope="module")
+def tape_pair(tmp_path_factory):
+    """quick_kmag.toml to t = 30 s (0.5 T, five macro-steps) with snapshots every step, plastic and elastic."""
+    base = tmp_path_factory.mktemp("tape_pair")
+    common = [str(SCENARIO_DIR / "quick_kmag.toml"), "--set", "experiment.stop=30", "--set", "output.snapshots=6 s"]
+    assert main(["run", *common, "--out", str(base / "plastic"), "--quiet"]) == 0
+    elastic = ["--set", "units.sph.parameters.plasticity=false", "--out", str(base / "elastic"), "--quiet"]
+    assert main(["run", *common, *elastic]) == 0
+    return base / "plastic", base / "elastic"
+
+
+@pytest.mark.slow
+@pytest.mark.ci
+def test_report_of_a_coupled_run_with_snapshots(tape_pair):
+    plastic, _ = tape_pair
+    assert main(["report", str(plastic)]) == 0
+    page = (plastic / "report" / "report.md").read_text()
+    # snapshots at t = 0, 6, …, 30 s (output.snapshots = 6 s = H): six entries in the shell's series
+    assert "ParaView series `snapshots/sph/shell.pvd` (6 time steps" in page
+    assert "`peec`: 6 snapshot files (.npz)" in page  # the PEEC unit has the parameters too (fmus/slave.py)
+    assert (plastic / "report" / "von_mises_surfaces.png").stat().st_size > 10_000
+    assert "(von_mises_surfaces.png)" in page
+
+
+@pytest.mark.slow
+@pytest.mark.ci
+def test_plastic_and_elastic_runs_side_by_side(tape_pair, tmp_path):
+    plastic, elastic = tape_pair
+    out = tmp_path / "cmp"
+    assert (
+        main(["report", str(plastic), "--compare", str(elastic), "--labels", "plastic,elastic", "--out", str(out)]) == 0
+    )
+    page = (out / "report.md").read_text()
+    for name in ("compare_theta", "compare_cross_sections", "compare_clip_stress", "compare_von_mises"):
+        assert (out / f"{name}.png").stat().st_size > 10_000 and f"({name}.png)" in page
+    runs = {label: read_results(d / "results.h5") for label, d in (("plastic", plastic), ("elastic", elastic))}
+    # the elastic shell never yields (plasticity = false: no return mapping, ε̄_p stays exactly 0); the plastic one
+    # has yielded by 0.5 T (σ_vM reaches 800 MPa at 0.4 T in quick_kmag.toml's measured cycle)
+    assert np.all(runs["elastic"]["outputs"]["sph.max_plastic_strain"] == 0.0)
+    assert runs["plastic"]["outputs"]["sph.max_plastic_strain"][-1] > 0.0
+    # the return mapping caps σ_vM at σ_y = 800 MPa (to round-off); the elastic run's stress passes it
+    assert runs["plastic"]["outputs"]["sph.max_von_mises"].max() <= 800e6 * (1 + 1e-9)
+    assert runs["elastic"]["outputs"]["sph.max_von_mises"][-1] > 800e6
+    # where the plastic strain is at the end: next to the clips (DESIGN.md §1, issue 8: it appears there first)
+    (t_end, last), *_ = reversed(tape_report.read_series(plastic / "snapshots" / "sph" / "shell.pvd"))
+    assert t_end == pytest.approx(30.0)
+    smap = tape_report.read_surface_map(last, t_end)
+    plastic_columns = np.any((smap.plastic_top > 0) | (smap.plastic_bottom > 0), axis=1)
+    distance = np.minimum(np.abs(smap.x - 10e-3), np.abs(smap.x - 35e-3))
+    assert plastic_columns.any() and distance[plastic_columns].max() < tape_report.NEAR_CLIP
