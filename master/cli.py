@@ -29,7 +29,7 @@ def _parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
 
-    run = sub.add_parser("run", help="run a scenario (default: scenarios/oscillator.toml)")
+    run = sub.add_parser("run", help="run a scenario (default: scenarios/quick.toml)")
     run.add_argument("scenario", nargs="?", help="scenario TOML file")
     run.add_argument(
         "--set",

@@ -46,7 +46,7 @@ except ModuleNotFoundError:  # pragma: no cover - Python 3.10
 
 #: The scenario a bare ``rebcosim run`` runs.
 SCENARIO_DIR = Path(__file__).resolve().parents[1] / "scenarios"
-DEFAULT_SCENARIO = SCENARIO_DIR / "oscillator.toml"
+DEFAULT_SCENARIO = SCENARIO_DIR / "quick.toml"
 
 
 class ScenarioError(ValueError):

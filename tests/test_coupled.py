@@ -144,8 +144,10 @@ def test_halving_the_macro_step_changes_theta_by_less_than_the_stated_accuracy(q
 
 
 def test_a_converged_jacobi_run_agrees_with_gauss_seidel(quick_run, tmp_path):
-    jacobi = _run(tmp_path / "jacobi", ["scheme.kind=jacobi", "experiment.stop=60 s"])
-    # the same fixed point per step up to the coupling tolerance (1e-4 rad + 1e-3 rel), far inside 0.1°
+    jacobi = _run(tmp_path / "jacobi", ["scheme.kind=jacobi", "experiment.stop=24 s"])
+    # the same fixed point per step up to the coupling tolerance (1e-4 rad + 1e-3 rel on every coupled variable,
+    # forces included), inside 0.1° (measured 0.040° at 12 s, 0.002° at 24 s; two steps: Jacobi needs 9–12
+    # evaluations a step against Gauss–Seidel's 4, so the check stops at 24 s)
     times = jacobi["time"]
     assert np.max(np.abs(_mid_theta(jacobi) - _at(quick_run, times))) < THETA_ACCURACY
 

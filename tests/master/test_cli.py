@@ -10,15 +10,24 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from rebcosim.master import scenario as scenario_module
 from rebcosim.master.cli import EXIT_FAILED, EXIT_OK, EXIT_USAGE, main
 
 ROOT = Path(__file__).resolve().parents[2]
-SHORT = ["--set", "experiment.stop=0.02", "--quiet"]  # 20 macro-steps of the default oscillator
+OSCILLATOR = str(ROOT / "scenarios" / "oscillator.toml")
+SHORT = [OSCILLATOR, "--set", "experiment.stop=0.02", "--quiet"]  # 20 macro-steps of the oscillator
+
+
+def test_the_default_scenario_is_quick():
+    # README: `rebcosim run` runs the REBCO tape at the CI resolutions (issue 8); running it here would build FMUs
+    assert scenario_module.DEFAULT_SCENARIO == ROOT / "scenarios" / "quick.toml"
+    assert scenario_module.DEFAULT_SCENARIO.is_file()
 
 
 def test_run_without_a_scenario_runs_the_default(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
-    assert main(["run", *SHORT]) == EXIT_OK
+    monkeypatch.setattr(scenario_module, "DEFAULT_SCENARIO", Path(OSCILLATOR))  # a cheap stand-in for quick.toml
+    assert main(["run", *SHORT[1:]]) == EXIT_OK
     with h5py.File(tmp_path / "results" / "oscillator" / "results.h5", "r") as f:
         assert f["time"].shape == (21,)  # t0 and 20 steps of H = 1 ms (scenarios/oscillator.toml)
         assert f["outputs/s1/x"][0] == 1.0  # x0 = 1 in the scenario
@@ -26,9 +35,7 @@ def test_run_without_a_scenario_runs_the_default(tmp_path, monkeypatch):
 
 def test_run_options_reach_the_run(tmp_path):
     out = tmp_path / "run"
-    code = main(
-        ["run", str(ROOT / "scenarios" / "oscillator.toml"), *SHORT, "--out", str(out), "--checkpoint-every", "5"]
-    )
+    code = main(["run", *SHORT, "--out", str(out), "--checkpoint-every", "5"])
     assert code == EXIT_OK
     assert sorted(p.name for p in (out / "checkpoints").iterdir()) == ["step_000000015.pkl", "step_000000020.pkl"]
     assert main(["resume", str(out), "--quiet"]) == EXIT_OK
@@ -111,7 +118,7 @@ _values = st.one_of(
 @given(sets=st.lists(st.tuples(_keys, _values), min_size=1, max_size=3))
 def test_random_overrides_never_escape_as_exceptions(tmp_path_factory, capsys, sets):
     out = tmp_path_factory.mktemp("hyp")
-    argv = ["run", "--quiet", "--out", str(out)]
+    argv = ["run", OSCILLATOR, "--quiet", "--out", str(out)]
     for key, value in sets:
         argv += ["--set", f"{key}={value}"]
     argv += ["--set", "experiment.stop=0.005"]  # keep every accepted run to a few steps
