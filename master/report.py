@@ -75,6 +75,7 @@ def timeseries_figures(results: dict, out_dir: Path) -> list[tuple[str, str, str
             ax.set_visible(False)
         for ax in axes[-cols:]:
             ax.set_xlabel("t [s]", fontsize=8)
+        fig.suptitle(f"scalar outputs of unit {unit}", fontsize=10)
         name = _save(fig, out_dir, f"timeseries_{unit}.png")
         made.append((f"Scalar outputs of {unit}", name, f"every recorded scalar output of unit `{unit}` against time"))
     return made
@@ -106,7 +107,18 @@ def iteration_figures(results: dict, out_dir: Path) -> list[tuple[str, str, str]
         ax.set_xlabel("t [s]")
     for ax in (a, b, c, d):
         ax.grid(alpha=0.3)
-    made.append(("Coupling iterations", _save(fig, out_dir, "iterations.png"), "evaluations, residuals and H per step"))
+    a.set_title("coupling evaluations per macro-step", fontsize=10)
+    b.set_title("residual at the end of each step", fontsize=10)
+    c.set_title("residual history of each iterated step", fontsize=10)
+    d.set_title("macro-step", fontsize=10)
+    made.append(
+        (
+            "Coupling iterations",
+            _save(fig, out_dir, "iterations.png"),
+            "evaluations, last residual, residual history and H per accepted step; look for steps that need many "
+            "evaluations, residuals that stall, and step cuts.",
+        )
+    )
     energy = {k: v for k, v in steps.items() if k.startswith("energy.")}
     if energy:
         fig = _figure(7.0, 3.5)
@@ -117,7 +129,15 @@ def iteration_figures(results: dict, out_dir: Path) -> list[tuple[str, str, str]
         ax.set_ylabel("accumulated energy residual [J]")
         ax.legend(fontsize="small")
         ax.grid(alpha=0.3)
-        made.append(("Energy residuals", _save(fig, out_dir, "energy_residual.png"), "per power bond, accumulated"))
+        ax.set_title("energy residual of each power bond (Sadjina et al. 2017), accumulated", fontsize=10)
+        made.append(
+            (
+                "Energy residuals",
+                _save(fig, out_dir, "energy_residual.png"),
+                "the energy the coupling creates or destroys at each bond, summed over the steps; it should stay "
+                "small against the energy the bond carries.",
+            )
+        )
     return made
 
 

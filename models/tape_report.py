@@ -129,9 +129,17 @@ def figures(results: dict, out_dir: Path) -> list[tuple[str, str, str]]:
     ax2.set_ylabel("B [T]", color="0.5")
     ax.set_xlabel("t [s]")
     ax.set_ylabel("θ [deg] (mean over the width)")
+    ax.set_title("rotation of the cross-section at several x (grey: applied field B, right axis)", fontsize=10)
     ax.legend(fontsize="small")
     ax.grid(alpha=0.3)
-    made.append(("Rotation θ(t) along the span", _name(fig, out_dir, "theta_x.png"), "θ of the cross-section at x"))
+    made.append(
+        (
+            "Rotation θ(t) along the span",
+            _name(fig, out_dir, "theta_x.png"),
+            "θ of the cross-section (mean over the width) at four x along the free span; look for θ → α at mid-span "
+            "on the ramp-up, less rotation toward the clips, and the twist left at the end.",
+        )
+    )
 
     fig = _figure(10.0, 4.0)
     a, b = fig.subplots(1, 2)
@@ -146,11 +154,18 @@ def figures(results: dict, out_dir: Path) -> list[tuple[str, str, str]]:
             b.plot(field, out[key], label=f"m{axis}")
     b.set_xlabel("B [T]")
     b.set_ylabel("moment [A·m²]")
+    a.set_title("Lorentz torque on the tape vs applied field", fontsize=10)
+    b.set_title("magnetic moment of the screening currents vs applied field", fontsize=10)
     b.legend(fontsize="small")
     for axx in (a, b):
         axx.grid(alpha=0.3)
     made.append(
-        ("Torque and magnetisation vs field", _name(fig, out_dir, "torque_magnetisation.png"), "the hysteresis loops")
+        (
+            "Torque and magnetisation vs field",
+            _name(fig, out_dir, "torque_magnetisation.png"),
+            "the hysteresis loops over the field cycle; look for the positive torque on the ramp-up (it turns the "
+            "tape toward the field) and its reversal soon after the field starts to fall.",
+        )
     )
 
     balance = energy_balance(results)
@@ -168,7 +183,12 @@ def figures(results: dict, out_dir: Path) -> list[tuple[str, str, str]]:
             axx.grid(alpha=0.3)
         worst = float(np.max(np.abs(balance["mismatch"])))
         made.append(
-            ("Energy balance of the tape", _name(fig, out_dir, "energy_balance.png"), f"worst mismatch {worst:.2%}")
+            (
+                "Energy balance of the tape",
+                _name(fig, out_dir, "energy_balance.png"),
+                f"work of the Lorentz forces vs strain energy + plastic dissipation; the curves should lie on top of "
+                f"each other (worst mismatch {worst:.2%} of max |W|: the energy error of the coupled solution).",
+            )
         )
 
     rows = _times(time)
@@ -176,7 +196,14 @@ def figures(results: dict, out_dir: Path) -> list[tuple[str, str, str]]:
     system = SimpleNamespace(grid=grid, bars=bars, incidence=bars.incidence(grid.n_cells))
     snaps = [{"t": float(time[r]), "loop_currents": out[f"{em}.I"][r]} for r in rows]
     fig = plot_current_distribution(system, snaps)
-    made.append(("Current distribution", _name(fig, out_dir, "current_distribution.png"), "|K| and stream lines"))
+    made.append(
+        (
+            "Current distribution",
+            _name(fig, out_dir, "current_distribution.png"),
+            "sheet-current magnitude and current stream lines at four times; look for the screening currents at "
+            "the edges, their penetration toward the middle and the reversed currents on the downramp.",
+        )
+    )
 
     centroids = grid.centroids()
     j = nl // 2
@@ -198,7 +225,14 @@ def figures(results: dict, out_dir: Path) -> list[tuple[str, str, str]]:
     ax.set_ylabel("z [mm]")
     ax.legend(fontsize="small")
     ax.set_title(f"cross-section at x = {centroids[cells[0], 0] * 1e3:.1f} mm (cell centroids, force arrows)")
-    made.append(("Mid-span cross-sections", _name(fig, out_dir, "cross_sections.png"), "deformed shape and forces"))
+    made.append(
+        (
+            "Mid-span cross-sections",
+            _name(fig, out_dir, "cross_sections.png"),
+            "the deformed mid-span cross-section (cell centroids) with the Lorentz-force arrows at four times; look "
+            "for the twist toward the field angle and the opposite out-of-plane forces on the two edges.",
+        )
+    )
     made.append(von_mises_figure(results, out_dir, em, mech))
     return made
 

@@ -280,6 +280,14 @@ def test_report_of_a_coupled_run_with_snapshots(tape_pair):
     assert "`peec`: 6 snapshot files (.npz)" in page  # the PEEC unit has the parameters too (fmus/slave.py)
     assert (plastic / "report" / "von_mises_surfaces.png").stat().st_size > 10_000
     assert "(von_mises_surfaces.png)" in page
+    # each snapshot is the accepted state of its step: its largest surface σ_vM is the recorded max_von_mises
+    # (bending and twist put the largest stress on a surface point; both are read from the same state)
+    results = read_results(plastic / "results.h5")
+    for t, path in tape_report.read_series(plastic / "snapshots" / "sph" / "shell.pvd"):
+        smap = tape_report.read_surface_map(path, t)
+        row = int(np.argmin(np.abs(results["time"] - t)))
+        recorded = results["outputs"]["sph.max_von_mises"][row]
+        assert max(smap.von_mises_top.max(), smap.von_mises_bottom.max()) == pytest.approx(recorded, rel=1e-12)
 
 
 @pytest.mark.slow
