@@ -316,3 +316,35 @@ def test_plastic_and_elastic_runs_side_by_side(tape_pair, tmp_path):
     plastic_columns = np.any((smap.plastic_top > 0) | (smap.plastic_bottom > 0), axis=1)
     distance = np.minimum(np.abs(smap.x - 10e-3), np.abs(smap.x - 35e-3))
     assert plastic_columns.any() and distance[plastic_columns].max() < tape_report.NEAR_CLIP
+
+
+@pytest.mark.slow
+def test_a_resumed_tape_run_writes_the_same_snapshot_series(tape_pair, tmp_path, monkeypatch):
+    # quick_kmag to 30 s as in tape_pair, checkpointed every 2 steps and interrupted after step 3: the resumed run
+    # continues the series from the checkpoint of step 2, and every file equals the uninterrupted run's byte for
+    # byte (the shell and PEEC units are deterministic; test_checkpoint.py shows the same for the results)
+    from rebcosim.master.progress import ProgressBar
+    from rebcosim.master.runner import resume_run, run_scenario
+    from rebcosim.master.scenario import load_scenario
+
+    plastic, _ = tape_pair
+    resolved = load_scenario(SCENARIO_DIR / "quick_kmag.toml", ["experiment.stop=30", "output.snapshots=6 s"])
+    original = ProgressBar.on_step
+
+    def interrupt(self, sim, record):
+        original(self, sim, record)
+        if sim.step_index == 3:
+            raise KeyboardInterrupt
+
+    monkeypatch.setattr(ProgressBar, "on_step", interrupt)
+    with pytest.raises(KeyboardInterrupt):
+        run_scenario(resolved, out_dir=tmp_path / "cut", quiet=True, checkpoint_every=2)
+    monkeypatch.setattr(ProgressBar, "on_step", original)
+    resume_run(tmp_path / "cut", quiet=True)
+    for unit in ("sph", "peec"):
+        reference = sorted(p.name for p in (plastic / "snapshots" / unit).iterdir())
+        resumed = sorted(p.name for p in (tmp_path / "cut" / "snapshots" / unit).iterdir())
+        assert resumed == reference and len(reference) >= 6
+        for name in reference:
+            a, b = plastic / "snapshots" / unit / name, tmp_path / "cut" / "snapshots" / unit / name
+            assert a.read_bytes() == b.read_bytes(), f"{unit}/{name}"
