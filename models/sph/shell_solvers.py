@@ -35,14 +35,20 @@ from scipy.linalg import lapack
 
 from ..common.errors import ConvergenceError
 
+LINE_SEARCHES = ("residual", "energy")
+CHORD_POLICIES = ("rate", "cost")
+
 
 @dataclasses.dataclass
 class SolveStats:
-    """What one equilibrium solve did: linear solves (Newton + chord), factorisations, chord steps, times [s]."""
+    """What one equilibrium solve did: linear solves (Newton + chord), factorisations, chord steps, tangent and
+    residual evaluations, times [s]."""
 
     iterations: int = 0
     factorisations: int = 0
     chord_iterations: int = 0
+    tangents: int = 0
+    residuals: int = 0
     residual: float = 0.0
     time_assemble: float = 0.0
     time_factorise: float = 0.0
@@ -50,6 +56,8 @@ class SolveStats:
     time_residual: float = 0.0
     history: list = dataclasses.field(default_factory=list)
     residual_vector: np.ndarray = None
+    internal_forces: np.ndarray = None  # (n, 6) internal forces at the solution [N, N·m]
+    energy: float = 0.0  # incremental potential Π_n of the internal forces at the solution [J]
 
 
 class NewtonSolver:
@@ -72,8 +80,31 @@ class NewtonSolver:
     chord_rate : float — contraction ‖R_new‖/‖R_old‖ below which a chord step keeps its factorisation [-]
     """
 
-    def __init__(self, disc, rtol=1e-8, atol=None, max_iter=40, chord_rate=0.25):
+    def __init__(
+        self,
+        disc,
+        rtol=1e-8,
+        atol=None,
+        max_iter=40,
+        chord_rate=0.25,
+        line_search="residual",
+        energy_eta=0.5,
+        energy_max_evals=6,
+        corotate=False,
+        chord_policy="rate",
+    ):
         self.disc = disc
+        if line_search not in LINE_SEARCHES:
+            raise ValueError(f"line_search = {line_search!r}: expected one of {LINE_SEARCHES}")
+        if not 0.0 < energy_eta < 1.0:
+            raise ValueError(f"energy_eta = {energy_eta!r}: expected a fraction in (0, 1)")
+        self.line_search = line_search
+        self.corotate = bool(corotate)
+        if chord_policy not in CHORD_POLICIES:
+            raise ValueError(f"chord_policy = {chord_policy!r}: expected one of {CHORD_POLICIES}")
+        self.chord_policy = chord_policy
+        self.energy_eta = float(energy_eta)
+        self.energy_max_evals = int(energy_max_evals)
         self.rtol = float(rtol)
         mat = disc.mat
         # default absolute floor: a force of 1e-12 of E·t·dx (round-off level of the internal forces)
@@ -99,12 +130,14 @@ class NewtonSolver:
         self._factor = None
 
     def _norm(self, vec):
-        return float(np.linalg.norm(vec * self._dof_scale))
+        return _norm2(vec * self._dof_scale)
 
     def _norm_sub(self, vec, unk):
-        return float(np.linalg.norm(vec * self._dof_scale[unk]))
+        return _norm2(vec * self._dof_scale[unk])
 
-    def solve(self, x, d, ep_old, f_ext, extra=None, held=None, refactorise=True, predictor=None, t=None, dt=None):
+    def solve(
+        self, x, d, ep_old, f_ext, extra=None, held=None, refactorise=True, predictor=None, t=None, dt=None, start=None
+    ):
         """Equilibrium from the start (x, d) (n, 3) under f_ext (n, 3) [N]; returns (x, d, point_state, stats).
 
         held : optional bool mask over the free DOFs (6 per free particle: x, y, z, d_x, d_y, d_z) whose values
@@ -114,7 +147,9 @@ class NewtonSolver:
         extra : optional callable (x, d, want_tangent) → (r (n, 6), K over the free DOFs or None, energy [J]): an
         added conservative term (e.g. the torsional spring), in the residual, the tangent and the line search.
         predictor : optional (du, dw) (n, 3) each, a guess of the increment (e.g. the previous one, scaled); used
-        when it lowers the starting residual
+        when it lowers the starting incremental potential
+        start : optional (internal forces (n, 6), energy [J]) of ``disc.forces`` at the given (x, d) (saves an
+        evaluation the caller has made anyway)
         refactorise : start from a tangent at the given state (the result is then a function of the inputs alone,
         which makes a repeated step bit-identical); False starts with chord steps on the factorisation an earlier
         solve left (faster on a smooth load history).
@@ -141,11 +176,14 @@ class NewtonSolver:
             if want_tangent:
                 r, energy, status, pts, k = disc.tangent(xc, dc, ep_old)
                 stats.time_assemble += time.perf_counter() - t0
+                stats.tangents += 1
             else:
                 r, energy, status, pts = disc.forces(xc, dc, ep_old)
                 k = None
                 stats.time_residual += time.perf_counter() - t0
+                stats.residuals += 1
             fint = self._norm(r[free].ravel())
+            internal = (r, energy)
             r = r - fx
             merit = energy - float(np.sum(fx[:, :3] * xc))
             if extra is not None:
@@ -156,18 +194,21 @@ class NewtonSolver:
                     k = k.tocsr() + ke
             if k is not None and sliced:
                 k = k.tocsr()[unk][:, unk]
-            return r[free].ravel(), status, pts, k, fint, merit
+            return r[free].ravel(), status, pts, k, fint, merit, internal
 
         if predictor is not None:
-            # start from the predicted state if its residual is smaller than that of the given one
+            # start from the predicted state if its incremental potential is lower than that of the given one
             xp, dp = x + predictor[0], d + predictor[1]
-            *_, merit0 = residual(x, d, False)
-            _, stp, *_, merit_p = residual(xp, dp, False)
+            if start is not None and extra is None:
+                merit0 = start[1] - float(np.sum(fx[:, :3] * x))
+            else:
+                merit0 = residual(x, d, False)[5]
+            _, stp, *_, merit_p, _ = residual(xp, dp, False)
             if stp == 0 and merit_p < merit0:
                 x, d = xp, dp
                 stats.history.append(("predictor", 1.0))
         factor = self._factor if (self._factor is not None and self._factor.shape[0] == int(unk.sum())) else None
-        res, status, pts, k, fint, merit = residual(x, d, factor is None)
+        res, status, pts, k, fint, merit, internal = residual(x, d, factor is None)
         free_passes = 2
         for _ in range(self.max_iter + 1):
             stats.residual_vector = res
@@ -180,30 +221,39 @@ class NewtonSolver:
                 break
             if rnorm <= tol:
                 self._factor = factor
+                stats.internal_forces, stats.energy = internal
                 return x, d, pts, stats
             if stats.iterations == self.max_iter:
                 break
             fresh = factor is None
             if fresh:
                 if k is None:
-                    res, status, pts, k, fint, merit = residual(x, d, True)
+                    res, status, pts, k, fint, merit, internal = residual(x, d, True)
                 t1 = time.perf_counter()
                 factor = _factorise(k)
+                factor.frame = _unit_directors(d[free]) if self.corotate and not sliced else None
                 k = None
                 stats.factorisations += 1
                 stats.time_factorise += time.perf_counter() - t1
             stats.iterations += 1
             t2 = time.perf_counter()
             du = np.zeros(unk.size)
-            du[unk] = -factor.solve(res_u)
+            du[unk] = -self._linear_solve(factor, res_u, d, fresh, sliced)
             stats.time_solve += time.perf_counter() - t2
-            slope = float(np.dot(res_u, du[unk]))
+            slope = float(np.sum(res_u * du[unk]))
             du = du.reshape(-1, 6)
+            path = self._path(x, d, du, unk, sliced)
             alpha = 1.0
             accepted = False
-            for _ls in range(10 if fresh else 1):
-                xt, dt_ = self._trial(x, d, du, alpha, unk, sliced)
-                res_t, status_t, pts_t, _, fint_t, merit_t = residual(xt, dt_, False)
+            if fresh and self.line_search == "energy" and slope < 0:
+                found = self._energy_search(path, residual, slope, merit, unk, sliced)
+                if found is not None:
+                    accepted = True
+                    alpha, (xt, dt_), (res_t, status_t, pts_t, _, fint_t, merit_t, internal_t) = found
+                    rn_t = self._norm_sub(res_t[unk], unk)
+            for _ls in range(0 if accepted else (10 if fresh else 1)):
+                xt, dt_ = path.at(alpha)
+                res_t, status_t, pts_t, _, fint_t, merit_t, internal_t = residual(xt, dt_, False)
                 rn_t = self._norm_sub(res_t[unk], unk)
                 ok = status_t == 0 and np.isfinite(rn_t)
                 if not fresh:
@@ -230,10 +280,10 @@ class NewtonSolver:
             else:
                 stats.chord_iterations += 1
                 stats.history.append(("chord", rn_t / rnorm))
-                if rn_t > self.chord_rate * rnorm:
+                if self._refresh(rn_t / rnorm, rn_t / tol, factor):
                     factor = None  # contracting too slowly: refresh the tangent at the new iterate
             x, d = xt, dt_
-            res, status, pts, fint, merit = res_t, status_t, pts_t, fint_t, merit_t
+            res, status, pts, fint, merit, internal = res_t, status_t, pts_t, fint_t, merit_t, internal_t
         raise ConvergenceError(
             f"shell static solve did not converge: |R| = {stats.residual:.3e} after {stats.iterations} linear "
             f"solves ({stats.factorisations} factorisations; tolerance {self.rtol:g} relative)",
@@ -241,17 +291,135 @@ class NewtonSolver:
             dt=dt,
         )
 
-    def _trial(self, x, d, du, alpha, unk, sliced):
-        free = self.disc.free_ids
-        xt = x.copy()
+    def _refresh(self, rate, remaining, factor):
+        """Whether a chord step that contracted the residual by ``rate`` should be followed by a new tangent.
+
+        "rate": when rate > ``chord_rate``. "cost": also keep the factorisation while the chord steps still
+        needed at this rate, ln F / ln(1/rate) (F = ‖R‖/tol, the reduction still to go), cost less than a new
+        tangent and factorisation (``_refresh_cost`` chord steps, from the band width) plus the chord steps after
+        it at the rate ``chord_rate``. A deterministic rule (no timings): a repeated solve makes the same choices.
+        """
+        if rate <= self.chord_rate:
+            return False
+        if self.chord_policy == "rate" or remaining <= 1.0:
+            return True
+        chords = np.log(remaining) / np.log(1.0 / rate)
+        renewed = _refresh_cost(factor) + np.log(remaining) / np.log(1.0 / self.chord_rate)
+        return bool(chords > renewed)
+
+    def _linear_solve(self, factor, res, d, fresh, sliced):
+        """K₀⁻¹ res; for a chord step on a corotated factorisation Qᵀ K₀⁻¹ Q res (Q: see :func:`_corotation`)."""
+        frame = getattr(factor, "frame", None)
+        if fresh or frame is None or sliced:
+            return factor.solve(res)
+        axis, angle = _corotation(_unit_directors(d[self.disc.free_ids]), frame)
+        back = _rotate_blocks(res.reshape(-1, 6), axis, angle)
+        return _rotate_blocks(factor.solve(back.ravel()).reshape(-1, 6), axis, -angle).ravel()
+
+    def _energy_search(self, path, residual, slope, merit, unk, sliced):
+        """Step length along a descent direction at a stationary point of the incremental potential Π(α).
+
+        The full step is taken when Π still decreases there (dΠ/dα(1) ≤ η |dΠ/dα(0)|); otherwise the root of dΠ/dα
+        in the bracket (0, 1) is found by the Illinois variant of regula falsi to |dΠ/dα| ≤ η |dΠ/dα(0)|
+        (η = ``energy_eta``) [Crisfield1991, §9.3]. A hardening response (the trapeze effect of a twisting strip)
+        makes the full linear step overshoot many times over; the stationary point along the rotation-consistent
+        path is the best that direction offers. Returns (α, (x, d), residual tuple), or None when no α with a lower
+        potential was found (the caller then backtracks on the residual).
+        """
+        eta = self.energy_eta
+        lo, g_lo = 0.0, slope
+        hi = 1.0
+        side = 0
+        for _ in range(10):
+            xt, dt_ = path.at(hi)
+            out = residual(xt, dt_, False)
+            if out[1] == 0 and np.isfinite(out[5]):
+                break
+            hi *= 0.5  # a plastic point failed or the state is invalid: shorten until it is not
+        else:
+            return None
+        g_hi = path.slope(out[0] if not sliced else np.where(unk, out[0], 0.0), hi)
+        alpha, best = hi, ((xt, dt_), out)
+        g = g_hi
+        for _ in range(self.energy_max_evals):
+            if g <= eta * abs(slope):
+                break
+            # dΠ/dα changes sign in (lo, hi): regula falsi, halving the weight of a side kept twice (Illinois)
+            alpha = lo - g_lo * (hi - lo) / (g_hi - g_lo)
+            xt, dt_ = path.at(alpha)
+            out = residual(xt, dt_, False)
+            if out[1] != 0 or not np.isfinite(out[5]):
+                hi = alpha  # an invalid state inside the bracket: the stationary point lies below it
+                continue
+            g = path.slope(out[0] if not sliced else np.where(unk, out[0], 0.0), alpha)
+            best = (xt, dt_), out
+            if abs(g) <= eta * abs(slope):
+                break
+            if g < 0:
+                lo, g_lo = alpha, g
+                if side == -1:
+                    g_hi *= 0.5
+                side = -1
+            else:
+                hi, g_hi = alpha, g
+                if side == 1:
+                    g_lo *= 0.5
+                side = 1
+        state, out = best
+        if out[1] != 0 or not out[5] < merit:
+            return None
+        return alpha, state, out
+
+    def _path(self, x, d, du, unk, sliced):
+        """The update path α ↦ (x, d)(α) of the direction du (:class:`_UpdatePath`)."""
+        return _UpdatePath(self, x, d, du, unk, sliced)
+
+
+class _UpdatePath:
+    """The rotation-consistent update of a direction du as a function of the step length α.
+
+    Positions x(α) = x + α Δx + α² c (c: the second-order rotation correction of the full step,
+    :class:`_RotationCorrection`; it is quadratic in the rotation, so computed once per direction), directors
+    d(α) = d + α Δd − α² q d (:func:`_update_directors`). ``slope(res, α)`` is dΠ/dα = R · dp/dα over the
+    unknown DOFs, the derivative of the incremental potential along the path.
+    """
+
+    def __init__(self, solver, x, d, du, unk, sliced):
+        free = solver.disc.free_ids
+        self.free, self.x, self.d, self.du, self.unk, self.sliced = free, x, d, du, unk, sliced
+        self.corr = None if sliced else solver.rotation(x, d, du)
+        dvec = d[free].copy()
+        dvec[:, 2] += 1.0
+        dw = du[:, 3:]
+        d2 = np.einsum("ni,ni->n", dvec, dvec)
+        perp = dw - (np.einsum("ni,ni->n", dw, dvec) / d2)[:, None] * dvec
+        self.q = 0.5 * np.einsum("ni,ni->n", perp, perp) / d2
+        self.dvec = dvec
+        self.keep = ~unk.reshape(-1, 6)[:, 3:] if sliced else None
+
+    def at(self, alpha):
+        """(x, d)(α) (n, 3) each."""
+        free, du = self.free, self.du
+        xt = self.x.copy()
         xt[free] += alpha * du[:, :3]
-        if not sliced:
-            xt += self.rotation(x, d, alpha * du)
-        dt_ = _update_directors(d, free, alpha * du[:, 3:])
-        if sliced:
-            keep = ~unk.reshape(-1, 6)[:, 3:]
-            dt_[free] = np.where(keep, d[free], dt_[free])
+        if self.corr is not None:
+            xt += self.corr if alpha == 1.0 else (alpha * alpha) * self.corr
+        dt_ = self.d.copy()
+        dt_[free] += alpha * du[:, 3:] - ((alpha * alpha) * self.q)[:, None] * self.dvec
+        if self.sliced:
+            dt_[free] = np.where(self.keep, self.d[free], dt_[free])
         return xt, dt_
+
+    def slope(self, res, alpha):
+        """dΠ/dα at α from the residual res (6 n_free,) there [J]."""
+        der = self.du.copy()
+        if self.corr is not None:
+            der[:, :3] += 2.0 * alpha * self.corr[self.free]
+        der[:, 3:] -= (2.0 * alpha * self.q)[:, None] * self.dvec
+        der = der.ravel()
+        if self.sliced:
+            der[~self.unk] = 0.0
+        return float(np.sum(res * der))
 
 
 class _RotationCorrection:
@@ -294,16 +462,69 @@ class _RotationCorrection:
 
     def field(self, u, omega):
         """Correction (n, 3) [m] for the rotation vectors omega (n, 3) [rad] at displacements u (n, 3) [m]."""
-        a, b = self.a, self.b
-        bond = u[b] - u[a]
-        bond[:, :2] += self.X[b] - self.X[a]
-        om = 0.5 * (omega[a] + omega[b])
-        s = 0.5 * np.cross(om, np.cross(om, bond))
         rhs = np.zeros((u.shape[0], 3))
-        np.add.at(rhs, a, -self.w[:, None] * s)
+        _rotation_rhs(self.a, self.b, self.w, self.X, np.ascontiguousarray(u), np.ascontiguousarray(omega), rhs)
         out = np.zeros_like(rhs)
         out[self.free] = self.lu.solve(np.ascontiguousarray(rhs[self.free]))
         return out
+
+
+@njit(cache=True)
+def _rotation_rhs(a, b, w, X, u, omega, rhs):
+    """rhs_a −= Σ_b w_ab s_ab, s_ab = ½ ω̄ × (ω̄ × (x_b − x_a)), ω̄ = ½(ω_a + ω_b) (pairs in the given order)."""
+    bond = np.empty(3)
+    om = np.empty(3)
+    for p in range(a.size):
+        i, j = a[p], b[p]
+        for k in range(3):
+            bond[k] = u[j, k] - u[i, k]
+            om[k] = 0.5 * (omega[i, k] + omega[j, k])
+        bond[0] += X[j, 0] - X[i, 0]
+        bond[1] += X[j, 1] - X[i, 1]
+        # ω × (ω × v) = ω (ω·v) − v |ω|²
+        ov = om[0] * bond[0] + om[1] * bond[1] + om[2] * bond[2]
+        oo = om[0] * om[0] + om[1] * om[1] + om[2] * om[2]
+        for k in range(3):
+            rhs[i, k] -= w[p] * 0.5 * (om[k] * ov - bond[k] * oo)
+
+
+def _norm2(v):
+    """Euclidean norm by numpy's pairwise sum (not BLAS: its threads cost milliseconds on a loaded machine)."""
+    return float(np.sqrt(np.sum(v * v)))
+
+
+def _unit_directors(w):
+    """Unit directors (n, 3) of the director changes w = d − ẑ (n, 3)."""
+    d = w.copy()
+    d[:, 2] += 1.0
+    return d / np.linalg.norm(d, axis=1)[:, None]
+
+
+def _corotation(d, d0):
+    """Unit axes (n, 3) and angles (n,) [rad] of the smallest rotations Q_a taking the unit directors d to d0.
+
+    A chord step solves with the tangent K₀ of an earlier iterate. Where the particles' neighbourhoods have turned
+    since, K₀'s stiff directions (the membrane and the director stretch, ~12 (dx/t)² × the bending stiffness)
+    no longer line up with the current ones, and a residual along a current stiff direction comes back amplified
+    along a soft one. For a rigid rotation the tangent of the turned state is Q_aᵀ K₀ Q_a blockwise, so the chord
+    step is taken as Qᵀ K₀⁻¹ Q R, each particle's six residual components (force, director moment) turned back into
+    the frame of K₀, solved, and turned forward again.
+    """
+    axis = np.cross(d, d0)
+    sin = np.linalg.norm(axis, axis=1)
+    cos = np.einsum("ni,ni->n", d, d0)
+    unit = np.where(sin[:, None] > 0, axis / np.where(sin > 0, sin, 1.0)[:, None], 0.0)
+    return unit, np.arctan2(sin, cos)
+
+
+def _rotate_blocks(v, axis, angle):
+    """Rodrigues rotation of both 3-vectors of each row of v (n, 6) about axis (n, 3) by angle (n,) [rad]."""
+    c, sn = np.cos(angle)[:, None], np.sin(angle)[:, None]
+    out = np.empty_like(v)
+    for lo in (0, 3):
+        b = v[:, lo : lo + 3]
+        out[:, lo : lo + 3] = b * c + np.cross(axis, b) * sn + axis * np.einsum("ni,ni->n", axis, b)[:, None] * (1 - c)
+    return out
 
 
 def _update_directors(w, free, dw):
@@ -321,6 +542,16 @@ def _update_directors(w, free, dw):
     perp = dw - along[:, None] * d
     out[free] += dw - (0.5 * np.einsum("ni,ni->n", perp, perp) / d2)[:, None] * d
     return out
+
+
+def _refresh_cost(factor):
+    """A new tangent and factorisation in units of chord steps (residual + two triangular solves) [-].
+
+    Measured on the seed tape (BENCHMARKS.md "Tape shell"): 3.7 at 250 µm (half-band 209: tangent 40 ms +
+    Cholesky 30 ms against 19 ms a chord step), ≈ 10 at 100 µm (half-band 497): the band Cholesky grows as
+    n·kd², a chord step as n·kd; kd/55 fits both.
+    """
+    return max(2.0, getattr(factor, "kd", 110) / 55.0)
 
 
 _BLAS = None  # threadpoolctl controller (the scan of the loaded BLAS libraries is done once)
@@ -404,6 +635,7 @@ class _BandCholesky:
         self.scale = 1.0 / np.sqrt(diag)
         self.shape = k.shape
         kd = _bandwidth(k)
+        self.kd = kd
         ab = np.zeros((kd + 1, k.shape[0]), order="F")
         if sp.isspmatrix_bsr(k) or isinstance(k, sp.bsr_array):
             _band_from_bsr(k.indptr, k.indices, np.ascontiguousarray(k.data), self.scale, ab)

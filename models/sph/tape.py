@@ -36,7 +36,7 @@ import scipy.sparse as sp
 from ..common import ConvergenceError, CouplingGrid, ModelInputError, TapeGeometry, TapeMaterial
 from .kernels import get_kernel
 from .shell import ShellDiscretisation
-from .shell_solvers import NewtonSolver, kinetic_relaxation
+from .shell_solvers import CHORD_POLICIES, LINE_SEARCHES, NewtonSolver, kinetic_relaxation
 from .transfer import CellMap
 
 SOLVERS = ("static", "relax", "dynamic")
@@ -74,6 +74,13 @@ class ShellConfig:
     reuse_factorisation : bool — start each step with chord steps on the factorisation the previous step left
         (faster on smooth load histories; a step repeated after :meth:`ShellModel.set_state` then agrees with the
         first run to the solver tolerance, not bit for bit). False factorises at the start of every step.
+    corotate : bool — chord steps turn each particle's residual into the frame of the factorised tangent and the
+        update back (:func:`.shell_solvers._corotation`; fewer factorisations on a twisting tape)
+    chord_policy : str — when a slowly contracting chord iteration gets a new tangent: "rate" (contraction above
+        0.25) or "cost" (when the chord steps still needed cost more than a new factorisation;
+        :meth:`.shell_solvers.NewtonSolver._refresh`)
+    line_search : str — Newton steps: "residual" (backtracking on the residual and the potential) or "energy"
+        (the stationary point of the incremental potential along the step; :meth:`.NewtonSolver._energy_search`)
     """
 
     dx: float = 250e-6
@@ -90,6 +97,9 @@ class ShellConfig:
     relax_rtol: float = 1e-6
     relax_max_steps: int = 200_000
     reuse_factorisation: bool = False
+    corotate: bool = False
+    chord_policy: str = "rate"
+    line_search: str = "residual"
     rotary_scale: object = "auto"
     damping: float = 0.0
     cfl: float = 0.8
@@ -122,6 +132,10 @@ class ShellConfig:
             problems.append(f"damping = {self.damping!r} 1/s: expected a value ≥ 0")
         if not 0.0 < self.cfl <= 1.0:
             problems.append(f"cfl = {self.cfl!r}: expected a value in (0, 1]")
+        if self.chord_policy not in CHORD_POLICIES:
+            problems.append(f"chord_policy = {self.chord_policy!r}: expected one of {CHORD_POLICIES}")
+        if self.line_search not in LINE_SEARCHES:
+            problems.append(f"line_search = {self.line_search!r}: expected one of {LINE_SEARCHES}")
         get_kernel(self.kernel)
         if problems:
             raise ModelInputError("ShellConfig: " + "; ".join(problems))
@@ -252,7 +266,10 @@ class ShellModel:
             c.plasticity,
         )  # fmt: skip
         self.angles = CellAngles(grid, X, area, hy)
-        self.newton = NewtonSolver(self.disc, rtol=c.rtol, max_iter=c.max_iter)
+        self.newton = NewtonSolver(
+            self.disc, rtol=c.rtol, max_iter=c.max_iter, corotate=c.corotate, chord_policy=c.chord_policy,
+            line_search=c.line_search,
+        )  # fmt: skip
         self.dynamics = None
         if c.solver == "dynamic":
             from .shell_dynamic import ShellDynamics
@@ -372,7 +389,8 @@ class ShellModel:
         if theta_ref is None:
             theta_ref = theta0
         extra = self._spring(kmag, theta_ref) if kmag is not None and np.any(kmag != 0) else None
-        report = {"iterations": 0, "factorisations": 0, "chord_iterations": 0, "increments": 0}
+        report = {"iterations": 0, "factorisations": 0, "chord_iterations": 0, "tangents": 0, "residuals": 0}
+        report["increments"] = 0
         for key in ("time_assemble", "time_factorise", "time_solve", "time_residual"):
             report[key] = 0.0
         saved = self.get_state()
@@ -415,10 +433,11 @@ class ShellModel:
 
     def _solve_increment(self, f_new, extra, kmag, theta_ref, t, dt, report):
         c = self.config
+        r0, e0, _, _ = self.disc.forces(self._u, self._w, self._ep)
         if c.solver == "static":
             x, d, pts, stats = self.newton.solve(
                 self._u, self._w, self._ep, f_new, extra=extra, refactorise=not c.reuse_factorisation,
-                predictor=self._predictor(f_new), t=t, dt=dt,
+                predictor=self._predictor(f_new), t=t, dt=dt, start=(r0, e0),
             )  # fmt: skip
         else:
             x, d, pts, stats = kinetic_relaxation(
@@ -426,24 +445,34 @@ class ShellModel:
                 max_steps=c.relax_max_steps, t=t, dt=dt,
             )  # fmt: skip
         sig, ep_new, dep, _ = pts
-        work = self._increment_work(x, d)
+        r1 = stats.internal_forces
+        if r1 is None:
+            r1, e1, _, _ = self.disc.forces(x, d, self._ep)
+        else:
+            e1 = stats.energy
+        work = self._increment_work(x, d, r0, r1)
+        report["residuals"] += 2  # r0 and the work's midpoint
         vol = self.disc.area[:, None] * 0.5 * self.geometry.thickness * self.disc.wq[None, :]
+        dissipated = float(np.sum(self.material.yield_stress * dep * vol))
         self._scalars[1] += work
-        self._scalars[2] += float(np.sum(self.material.yield_stress * dep * vol))
+        self._scalars[2] += dissipated
         self._prev = np.stack([x - self._u, d - self._w, f_new - self._f])
         self._u, self._w, self._ep, self._sig = x, d, ep_new, sig
         self._epbar = self._epbar + dep
         self._f = f_new.copy()
-        _, energy, _, _ = self.disc.forces(x, d, ep_new)
-        self._scalars[3] = energy
+        # stored energy: the incremental potential at the solution less the increment's dissipation σ_y Δε̄_p
+        # (the elastic energy of the trial state is that of the committed one: the same strains and ε_p)
+        self._scalars[3] = e1 - dissipated
         report["increments"] += 1
         report["iterations"] += stats.iterations
         report["factorisations"] += stats.factorisations
         report["chord_iterations"] += stats.chord_iterations
+        report["tangents"] += stats.tangents
+        report["residuals"] += stats.residuals
         for key in ("time_assemble", "time_factorise", "time_solve", "time_residual"):
             report[key] += getattr(stats, key)
 
-    def _increment_work(self, x, d):
+    def _increment_work(self, x, d, r0=None, r1=None):
         """Work [J] of the external loads (cell forces and the kmag spring) over the increment to (x, d).
 
         The static increment follows the equilibrium path of its load ramp, on which the loads equal the internal
@@ -471,9 +500,11 @@ class ShellModel:
         c_pos = -0.25 * self.newton.rotation.field(self._u, axis * angle[:, None])
         c = np.column_stack([c_pos, c_dir])
         dp = np.column_stack([x - self._u, d - self._w])
-        r0 = disc.forces(self._u, self._w, ep)[0]
+        if r0 is None:
+            r0 = disc.forces(self._u, self._w, ep)[0]
         r_mid = disc.forces(0.5 * (self._u + x) + c_pos, 0.5 * (self._w + d) + c_dir, ep)[0]
-        r1 = disc.forces(x, d, ep)[0]
+        if r1 is None:
+            r1 = disc.forces(x, d, ep)[0]
         return float(np.sum(r0 * (dp + 4.0 * c) + 4.0 * r_mid * dp + r1 * (dp - 4.0 * c))) / 6.0
 
     def _predictor(self, f_new):

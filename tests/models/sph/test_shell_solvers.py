@@ -3,12 +3,22 @@
 import numba
 import numpy as np
 import pytest
+import scipy.sparse as sp
 import scipy.sparse.linalg as sla
 
 from rebcosim.models.common import TapeMaterial
 from rebcosim.models.sph import ShellConfig
 from rebcosim.models.sph.shell import stencil_colours
-from rebcosim.models.sph.shell_solvers import _BandCholesky, _BandLU, _factorise, _RotationCorrection, _SparseLU
+from rebcosim.models.sph.shell_solvers import (
+    NewtonSolver,
+    _BandCholesky,
+    _BandLU,
+    _factorise,
+    _RotationCorrection,
+    _SparseLU,
+    _unit_directors,
+    _update_directors,
+)
 from rebcosim.models.sph.tape import _rotate, strip_shell
 
 TAPE = TapeMaterial()
@@ -134,3 +144,116 @@ def test_forces_and_tangent_are_bit_identical_with_one_and_two_threads_and_seria
     for a, b, c in zip(out[1], out[2], out["serial"], strict=True):
         assert np.array_equal(a, b)
         assert np.array_equal(a, c)
+
+
+def _rot_x(theta):
+    c, s = np.cos(theta), np.sin(theta)
+    return np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
+
+
+def test_corotated_chord_solve_is_the_solve_with_the_rigidly_rotated_tangent():
+    # objectivity: the tangent at a rigidly rotated state is Rb K Rbᵀ (Rb = R on each particle's force and director
+    # block). The corotated chord step Qᵀ K₀⁻¹ Q r on the factorisation K₀ of the unrotated state therefore solves
+    # with the rotated state's own tangent, while the plain chord step K₀⁻¹ r is off by O(1) (the membrane and
+    # director-stretch stiffness, ~12 (dx/t)² × the bending stiffness, lies along turned directions). State: a
+    # free strip under a uniform in-plane stretch (directors exactly ẑ, so the smallest rotation taking the turned
+    # directors back is Rᵀ itself), turned by 0.4 rad about x. The rigid modes of the free strip are removed by a
+    # blockwise isotropic regularisation ε I (invariant under the rotation).
+    cfg = ShellConfig(dx=0.5e-3, plasticity=False)
+    disc, _ = strip_shell(4e-3, 2e-3, 50e-6, TAPE, cfg)
+    nf = disc.free_ids.size
+    ep = np.zeros((disc.n, disc.n_points, 3))
+    u_a = np.zeros((disc.n, 3))
+    u_a[:, :2] = 1e-4 * disc.X  # 1e-4 uniform in-plane stretch: a membrane prestress (geometric stiffness)
+    w_a = np.zeros((disc.n, 3))
+    rot = _rot_x(0.4)
+    x_b = np.column_stack([disc.X, np.zeros(disc.n)]) + u_a
+    x_b = x_b @ rot.T
+    u_b = x_b.copy()
+    u_b[:, :2] -= disc.X
+    w_b = np.tile(rot[:, 2], (disc.n, 1)) - np.array([0.0, 0.0, 1.0])
+    k_a = disc.tangent(u_a, w_a, ep)[4].tocsr()
+    k_b = disc.tangent(u_b, w_b, ep)[4].tocsr()
+    rb = sp.block_diag([rot] * (2 * nf), format="csr")
+    assert sla.norm(k_b - rb @ k_a @ rb.T) <= 1e-9 * sla.norm(k_a)  # round-off of |K| ~ E t
+    diag = np.abs(k_a.diagonal()).reshape(-1, 6)
+    eps = 1e-3 * np.repeat(diag.mean(axis=0).reshape(2, 3).mean(axis=1), 3)  # per position / director triple
+    reg = sp.diags(np.tile(eps, nf))
+    factor = _factorise(k_a + reg)
+    factor.frame = _unit_directors(w_a[disc.free_ids])
+    solver = NewtonSolver(disc, corotate=True)
+    rhs = np.random.default_rng(3).standard_normal(6 * nf)
+    ref = sla.spsolve((k_b + reg).tocsc(), rhs)
+    corotated = solver._linear_solve(factor, rhs, w_b, fresh=False, sliced=False)
+    plain = factor.solve(rhs)
+    # agreement to the conditioning of the regularised tangent (~1e7) times double precision
+    assert np.linalg.norm(corotated - ref) <= 1e-7 * np.linalg.norm(ref)
+    assert np.linalg.norm(plain - ref) >= 0.1 * np.linalg.norm(ref)
+
+
+def test_update_path_slope_is_the_derivative_of_the_potential(strip):
+    # dΠ/dα along the rotation-consistent path (positions x + α Δx + α² c, directors d + α Δd − α² q d) from the
+    # residual R · dp/dα, against a central difference of Π (elastic, so Π is smooth): O(h²) = 1e-8 relative
+    disc, u, w = strip
+    ep = np.zeros((disc.n, disc.n_points, 3))
+    cfg_disc, _ = strip_shell(
+        6e-3, 3e-3, 50e-6, TAPE, ShellConfig(dx=0.5e-3, plasticity=False), fixed=lambda X: X[:, 0] < 1e-3
+    )
+    u0, w0 = 0.05 * u, 0.05 * w
+    solver = NewtonSolver(cfg_disc)
+    free = cfg_disc.free_ids
+    du = np.zeros((free.size, 6))
+    rng = np.random.default_rng(5)
+    du[:, :3] = 1e-7 * rng.standard_normal((free.size, 3))
+    du[:, 3:] = 1e-3 * rng.standard_normal((free.size, 3))
+    unk = np.ones(6 * free.size, dtype=bool)
+    path = solver._path(u0, w0, du, unk, False)
+
+    def potential(alpha):
+        xa, da = path.at(alpha)
+        return cfg_disc.forces(xa, da, ep)[1]
+
+    for alpha in (0.0, 0.6, 1.0):
+        xa, da = path.at(alpha)
+        res = cfg_disc.forces(xa, da, ep)[0][free].ravel()
+        h = 1e-4
+        fd = (potential(alpha + h) - potential(alpha - h)) / (2 * h)
+        assert path.slope(res, alpha) == pytest.approx(fd, rel=1e-6)
+    # at α = 1 the path is the full linear step with its rotation correction and director-stretch removal
+    x1, d1 = path.at(1.0)
+    xt = u0.copy()
+    xt[free] += du[:, :3]
+    xt += solver.rotation(u0, w0, du)
+    assert np.array_equal(x1, xt)
+    assert np.allclose(d1, _update_directors(w0, free, du[:, 3:]), rtol=0, atol=1e-15)
+
+
+@pytest.mark.parametrize(
+    ("rate", "remaining", "kd", "refresh"),
+    [
+        # chord steps still needed ln F / ln(1/rate) against a new tangent (kd/55 chord steps) plus ln F / ln 4
+        (0.2, 1e4, 209, False),  # below chord_rate = 0.25: always kept
+        (0.5, 1e4, 497, False),  # 13.3 chord steps against 9.0 + 6.6
+        (0.5, 1e4, 209, True),  # 13.3 against 3.8 + 6.6
+        (0.6, 1e4, 497, True),  # 18.0 against 15.7
+    ],
+)
+def test_cost_rule_keeps_a_slowly_contracting_factorisation_while_it_is_cheaper(rate, remaining, kd, refresh, strip):
+    disc, _, _ = strip
+    solver = NewtonSolver(disc, chord_policy="cost")
+
+    class Factor:
+        pass
+
+    factor = Factor()
+    factor.kd = kd
+    assert solver._refresh(rate, remaining, factor) is refresh
+    assert NewtonSolver(disc)._refresh(rate, remaining, factor) is (rate > 0.25)  # the plain rate rule
+
+
+def test_solver_options_are_checked(strip):
+    disc, _, _ = strip
+    for kwargs, name in (({"line_search": "exact"}, "line_search"), ({"chord_policy": "x"}, "chord_policy"),
+                         ({"energy_eta": 1.5}, "energy_eta"), ({"chord_rate": 1.0}, "chord_rate")):  # fmt: skip
+        with pytest.raises(ValueError, match=name):
+            NewtonSolver(disc, **kwargs)
