@@ -391,14 +391,14 @@ def plot_surface(ax, surface: np.ndarray, plastic: np.ndarray, smap: SurfaceMap,
     return mesh
 
 
-def _surface_legend(ax):
+def _surface_legend(fig):
     from matplotlib.patches import Patch
 
     handles = [
         Patch(facecolor="none", edgecolor="r", hatch="////", label="plastic (ε̄_p > 0)"),
         Patch(facecolor="0.85", edgecolor="0.4", hatch="xx", label="clip (fixed)"),
     ]
-    ax.legend(handles=handles, fontsize="x-small", loc="upper center", ncols=2, framealpha=0.9)
+    fig.legend(handles=handles, fontsize="small", loc="outside upper center", ncols=2)
 
 
 def von_mises_figure(results: dict, out_dir: Path, em: str, mech: str) -> tuple[str, str | None, str]:
@@ -431,7 +431,7 @@ def von_mises_figure(results: dict, out_dir: Path, em: str, mech: str) -> tuple[
             ax = axes[2 * row + k]
             mesh = plot_surface(ax, vm, ep, smap, facts, norm)
             ax.set_title(f"{name} surface, t = {t:.0f} s, B = {_field_at(results, em, t):.2f} T", fontsize=9)
-    _surface_legend(axes[0])
+    _surface_legend(fig)
     fig.colorbar(mesh, ax=list(axes), label="σ_vM [MPa] (top of the scale: yield)", shrink=0.8)
     name = _name(fig, out_dir, "von_mises_surfaces.png")
     caption = (
@@ -653,7 +653,7 @@ def compare_figures(a: dict, b: dict, labels: tuple[str, str], out_dir: Path) ->
                 ax = axes[2 * row + k]
                 mesh = plot_surface(ax, smap.von_mises_top, smap.plastic_top, smap, facts, norm)
                 ax.set_title(f"{label}: top surface, t = {t:.0f} s, B = {_field_at(a, em, t):.2f} T", fontsize=9)
-        _surface_legend(axes[0])
+        _surface_legend(fig)
         fig.colorbar(mesh, ax=list(axes), label="σ_vM [MPa]", shrink=0.8)
         made.append(
             (
