@@ -114,6 +114,7 @@ class NewtonSolver:
             raise ValueError(f"chord_rate = {chord_rate!r}: expected a contraction factor in (0, 1)")
         self.chord_rate = float(chord_rate)
         self._factor = None
+        self._workspace = {}
         self._rotation = None
         free = disc.free_ids
         self._dof_scale = np.tile(np.r_[np.ones(3), np.full(3, 1.0 / disc.thickness)], free.size)
@@ -230,7 +231,7 @@ class NewtonSolver:
                 if k is None:
                     res, status, pts, k, fint, merit, internal = residual(x, d, True)
                 t1 = time.perf_counter()
-                factor = _factorise(k)
+                factor = _factorise(k, self._workspace)
                 factor.frame = _unit_directors(d[free]) if self.corotate and not sliced else None
                 k = None
                 stats.factorisations += 1
@@ -557,12 +558,14 @@ def _refresh_cost(factor):
 _BLAS = None  # threadpoolctl controller (the scan of the loaded BLAS libraries is done once)
 
 
-def _factorise(k):
+def _factorise(k, workspace=None):
     """Banded Cholesky of the scaled tangent; banded LU with partial pivoting where the tangent is not positive
     definite (a buckling or softening state); sparse LU if even that fails (a singular band).
 
     On one BLAS thread: a band of half-width ~200 gains nothing from a second thread (measured 0.048 s against
-    0.037 s at 250 µm) and loses several times over on a loaded machine.
+    0.037 s at 250 µm) and loses several times over on a loaded machine. ``workspace``: a dict in which the band
+    storage is kept and reused by the next factorisation (which overwrites this one's factor: for a caller that
+    keeps one factorisation alive at a time; 240 MB at 100 µm, whose fresh allocation costs page faults).
     """
     global _BLAS
     from threadpoolctl import ThreadpoolController
@@ -571,7 +574,7 @@ def _factorise(k):
         _BLAS = ThreadpoolController()
     with _BLAS.limit(limits=1, user_api="blas"):
         try:
-            return _BandCholesky(k)
+            return _BandCholesky(k, workspace)
         except np.linalg.LinAlgError:
             pass
         try:
@@ -582,7 +585,10 @@ def _factorise(k):
 
 @njit(cache=True)
 def _band_from_bsr(indptr, indices, data, scale, ab):
-    """Lower band (LAPACK 'L' storage, ab[i − j, j] = s_i K_ij s_j for i ≥ j) of a BSR matrix with b × b blocks."""
+    """Lower band (LAPACK 'L' storage, ab[i − j, j] = s_i K_ij s_j for i ≥ j) of a BSR matrix with b × b blocks.
+
+    The inner loop runs down a column of ``ab`` (Fortran order: contiguous), so a block touches b columns.
+    """
     bs = data.shape[1]
     kd = ab.shape[0] - 1
     for brow in range(indptr.size - 1):
@@ -590,12 +596,13 @@ def _band_from_bsr(indptr, indices, data, scale, ab):
             bcol = indices[p]
             if bcol > brow:
                 continue
-            for i in range(bs):
-                gi = brow * bs + i
-                for j in range(bs):
-                    gj = bcol * bs + j
+            for j in range(bs):
+                gj = bcol * bs + j
+                sj = scale[gj]
+                for i in range(bs):
+                    gi = brow * bs + i
                     if gj <= gi and gi - gj <= kd:
-                        ab[gi - gj, gj] += scale[gi] * data[p, i, j] * scale[gj]
+                        ab[gi - gj, gj] += scale[gi] * data[p, i, j] * sj
 
 
 @njit(cache=True)
@@ -629,14 +636,20 @@ class _BandCholesky:
     numpy.linalg.LinAlgError where S K S is not positive definite (a buckling or softening state).
     """
 
-    def __init__(self, k):
+    def __init__(self, k, workspace=None):
         diag = np.abs(k.diagonal())
         diag[diag == 0] = 1.0
         self.scale = 1.0 / np.sqrt(diag)
         self.shape = k.shape
         kd = _bandwidth(k)
         self.kd = kd
-        ab = np.zeros((kd + 1, k.shape[0]), order="F")
+        ab = None if workspace is None else workspace.get("band")
+        if ab is not None and ab.shape == (kd + 1, k.shape[0]):
+            ab[...] = 0.0
+        else:
+            ab = np.zeros((kd + 1, k.shape[0]), order="F")
+            if workspace is not None:
+                workspace["band"] = ab
         if sp.isspmatrix_bsr(k) or isinstance(k, sp.bsr_array):
             _band_from_bsr(k.indptr, k.indices, np.ascontiguousarray(k.data), self.scale, ab)
         else:
@@ -660,12 +673,13 @@ def _gband_from_bsr(indptr, indices, data, scale, kd, ab):
     for brow in range(indptr.size - 1):
         for p in range(indptr[brow], indptr[brow + 1]):
             bcol = indices[p]
-            for i in range(bs):
-                gi = brow * bs + i
-                for j in range(bs):
-                    gj = bcol * bs + j
+            for j in range(bs):
+                gj = bcol * bs + j
+                sj = scale[gj]
+                for i in range(bs):
+                    gi = brow * bs + i
                     if abs(gi - gj) <= kd:
-                        ab[2 * kd + gi - gj, gj] += scale[gi] * data[p, i, j] * scale[gj]
+                        ab[2 * kd + gi - gj, gj] += scale[gi] * data[p, i, j] * sj
 
 
 @njit(cache=True)
