@@ -97,9 +97,9 @@ class ShellConfig:
     relax_rtol: float = 1e-6
     relax_max_steps: int = 200_000
     reuse_factorisation: bool = False
-    corotate: bool = False
-    chord_policy: str = "rate"
-    line_search: str = "residual"
+    corotate: bool = True
+    chord_policy: str = "cost"
+    line_search: str = "energy"
     rotary_scale: object = "auto"
     damping: float = 0.0
     cfl: float = 0.8
