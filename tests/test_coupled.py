@@ -160,7 +160,9 @@ def test_same_scenario_twice_is_identical(tmp_path):
     np.testing.assert_array_equal(runs[0]["steps"]["iterations"], runs[1]["steps"]["iterations"])
 
 
-def test_a_resumed_run_equals_the_uninterrupted_one(quick_run, tmp_path, monkeypatch):
+def test_a_resumed_run_equals_the_uninterrupted_one(tmp_path, monkeypatch):
+    short = ["experiment.stop=36 s", "output.checkpoint_every=2"]
+    reference = _run(tmp_path / "whole", short)  # same code, same process: compared bit for bit
     original = ProgressBar.on_step
 
     def interrupt(self, sim, record):  # Ctrl-C after step 3: the newest checkpoint is the one of step 2
@@ -169,17 +171,15 @@ def test_a_resumed_run_equals_the_uninterrupted_one(quick_run, tmp_path, monkeyp
             raise KeyboardInterrupt
 
     monkeypatch.setattr(ProgressBar, "on_step", interrupt)
-    resolved = load_scenario(QUICK, ["experiment.stop=48 s", "output.checkpoint_every=2"])
     with pytest.raises(KeyboardInterrupt):
-        run_scenario(resolved, out_dir=tmp_path / "cut", quiet=True)
+        run_scenario(load_scenario(QUICK, short), out_dir=tmp_path / "cut", quiet=True)
     monkeypatch.setattr(ProgressBar, "on_step", original)
     assert [p.name for p in checkpoints(tmp_path / "cut")] == ["step_000000002.pkl"]
     resume_run(tmp_path / "cut", quiet=True)
     resumed = read_results(tmp_path / "cut" / "results.h5")
-    n = len(resumed["time"])
-    assert n == 5  # t = 0, 12, 24, 36, 48 s
-    # bit-identical to the first four steps of the uninterrupted cycle: the IQN-ILS columns reused from past
-    # steps, the units' states and the recorder all come back from the checkpoint
+    assert len(resumed["time"]) == 4  # t = 0, 12, 24, 36 s
+    # bit-identical: the IQN-ILS columns reused from past steps, the units' states (plastic strain, currents)
+    # and the recorder all come back from the checkpoint of step 2
     for key in ("sph.theta", "sph.plastic_strain", "peec.I", "peec.Fz", "peec.kmag"):
-        np.testing.assert_array_equal(resumed["outputs"][key], quick_run["outputs"][key][:n], err_msg=key)
-    np.testing.assert_array_equal(resumed["steps"]["iterations"], quick_run["steps"]["iterations"][: n - 1])
+        np.testing.assert_array_equal(resumed["outputs"][key], reference["outputs"][key], err_msg=key)
+    np.testing.assert_array_equal(resumed["steps"]["iterations"], reference["steps"]["iterations"])
