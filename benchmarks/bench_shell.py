@@ -2,11 +2,15 @@
 
 The load is the seed's pattern (opposite out-of-plane line loads q on the two edges, DESIGN.md §1) ramped in
 10 % increments to q_max (60 N/m: the onset of yield at the clips at 250 µm). Figures per resolution:
-average wall time per step, linear solves (Newton + chord steps), factorisations, chord steps and the time
-split. The 250 µm history runs with 1 and 2 numba threads (the kernels are colour-parallel and give
-bit-identical results with any thread count); a baseline in the same run repeats 3 increments with a sparse
-LU (SuperLU) in place of the banded Cholesky. Then `relax` (kinetic damping) against `static` on the same
-history on a short tape (9 mm, 500 µm): speed ratio and the differences in θ and von Mises.
+average wall time per step, linear solves (Newton + chord steps), factorisations, tangent and residual
+evaluations, chord steps and the time split. Because the machine is shared, each case also gets a *modelled*
+time: its operation counts times the median cost of each operation (tangent, residual, band Cholesky,
+triangular solves) measured in the same run. Baseline in the same run: the solver as it was before the
+corotated chord steps (``corotate=False, chord_policy="rate", line_search="residual"``) on the same history.
+The 250 µm history runs with 1 and 2 numba threads (the kernels are colour-parallel and give bit-identical
+results with any thread count); 3 increments are repeated with a sparse LU (SuperLU) in place of the banded
+Cholesky. Then `relax` (kinetic damping) against `static` on the same history on a short tape (9 mm,
+500 µm): speed ratio and the differences in θ and von Mises.
 Run: ``python benchmarks/run.py shell`` (``--quick``: 250 µm, 3 increments).
 """
 
@@ -20,6 +24,7 @@ from rebcosim.models.common import CouplingGrid, TapeGeometry
 from rebcosim.models.sph import ShellConfig, ShellModel
 
 Q_MAX = 60.0  # N/m per edge
+BEFORE = {"corotate": False, "chord_policy": "rate", "line_search": "residual"}  # the solver of ef717bb
 
 
 def _load(grid, q):
@@ -41,13 +46,52 @@ def _history(grid, dx, n_steps, **cfg):
     return model, rows
 
 
-def _summary(rows):
-    keys = ("iterations", "factorisations", "chord_iterations", "increments")
+def _summary(rows, costs=None):
+    keys = ("iterations", "factorisations", "tangents", "residuals", "chord_iterations", "increments")
     out = {f"{k}_per_step": float(np.mean([r[k] for r in rows])) for k in keys}
     out["time_per_step_s"] = float(np.mean([r["wall"] for r in rows]))
     for k in ("time_assemble", "time_factorise", "time_solve", "time_residual"):
         out[f"{k}_per_step_s"] = float(np.mean([r[k] for r in rows]))
+    if costs is not None:
+        out["modelled_s_per_step"] = (
+            out["tangents_per_step"] * costs["tangent_s"]
+            + out["factorisations_per_step"] * costs["factorise_s"]
+            + out["residuals_per_step"] * costs["residual_s"]
+            + out["iterations_per_step"] * costs["solve_s"]
+        )
     return out
+
+
+def _operation_costs(grid, dx, repeats=5):
+    """Median cost [s] of one tangent, residual, band Cholesky and solve pair at a mildly deformed state."""
+    from rebcosim.models.sph import shell_solvers
+
+    model = ShellModel(grid, config=ShellConfig(dx=dx))
+    disc = model.disc
+    rng = np.random.default_rng(0)
+    u = 1e-10 * rng.standard_normal((disc.n, 3))
+    w = 1e-7 * rng.standard_normal((disc.n, 3))
+    u[disc.fixed] = 0.0
+    w[disc.fixed] = 0.0
+    k = disc.tangent(u, w, model._ep)[4]
+    factor = shell_solvers._factorise(k)
+    rhs = np.ones(k.shape[0])
+
+    def median(fn, n=repeats):
+        times = []
+        for _ in range(n):
+            t0 = time.perf_counter()
+            fn()
+            times.append(time.perf_counter() - t0)
+        return float(np.median(times))
+
+    return {
+        "tangent_s": median(lambda: disc.tangent(u, w, model._ep)),
+        "residual_s": median(lambda: disc.forces(u, w, model._ep)),
+        "factorise_s": median(lambda: shell_solvers._factorise(k), 3),
+        "solve_s": median(lambda: factor.solve(rhs)),
+        "half_band": int(getattr(factor, "kd", -1)),
+    }
 
 
 def run(quick: bool) -> dict:
@@ -62,28 +106,49 @@ def run(quick: bool) -> dict:
     ShellModel(warm, config=ShellConfig(dx=1e-3)).step(0.0, 1.0, _load(warm, 1.0))
     n_steps = 3 if quick else 10
     threads_before = numba.get_num_threads()
-    cases = [("250um", 250e-6, grid_ci, n_steps, (1, 2), (False, True))]
+    grid_prod = CouplingGrid(nw=20, nl=90, length=45e-3, width=4e-3)
+    # (label, dx, grid, increments, numba threads, config overrides)
+    cases = [
+        ("250um_before_1thr", 250e-6, grid_ci, n_steps, 1, BEFORE),
+        ("250um_1thr", 250e-6, grid_ci, n_steps, 1, {}),
+        ("250um_2thr", 250e-6, grid_ci, n_steps, 2, {}),
+        ("250um_reuse_1thr", 250e-6, grid_ci, n_steps, 1, {"reuse_factorisation": True}),
+    ]
     if not quick:
-        cases.append(("100um", 100e-6, CouplingGrid(nw=20, nl=90, length=45e-3, width=4e-3), 3, (2,), (False,)))
+        cases += [
+            ("100um_before_2thr_3steps", 100e-6, grid_prod, 3, 2, BEFORE),
+            ("100um_2thr", 100e-6, grid_prod, 10, 2, {}),
+        ]
     try:
-        for name, dx, grid, steps, thread_counts, reuses in cases:
-            for threads in thread_counts:
-                numba.set_num_threads(min(threads, numba.config.NUMBA_NUM_THREADS))
-                for reuse in reuses:
-                    model, rows = _history(grid, dx, steps, reuse_factorisation=reuse)
-                    entry = _summary(rows)
-                    entry["n_particles"] = int(model.disc.n)
-                    entry["n_dof"] = int(6 * model.disc.free_ids.size)
-                    entry["numba_threads"] = numba.get_num_threads()
-                    entry["theta_mid_rad"] = float(model.theta().max())
-                    entry["max_von_mises_MPa"] = model.outputs()["max_von_mises"] / 1e6
-                    label = f"static_{name}_{'reuse' if reuse else 'fresh'}_{threads}thr"
-                    result[label] = entry
-        # baseline in the same run: the same Newton iterations on a sparse LU (SuperLU, fill-reducing order)
-        # instead of the banded Cholesky, 250 µm, 3 increments, 2 threads
+        numba.set_num_threads(min(2, numba.config.NUMBA_NUM_THREADS))
+        costs = {"250um": _operation_costs(grid_ci, 250e-6)}
+        if not quick:
+            costs["100um"] = _operation_costs(grid_prod, 100e-6, repeats=3)
+        result["operation_costs"] = costs
+        for label, dx, grid, steps, threads, overrides in cases:
+            numba.set_num_threads(min(threads, numba.config.NUMBA_NUM_THREADS))
+            model, rows = _history(grid, dx, steps, **overrides)
+            res_cost = costs[label.split("_")[0]]
+            entry = _summary(rows, res_cost)
+            if steps > 3:
+                entry["first_3_steps"] = _summary(rows[:3], res_cost)
+            entry["n_particles"] = int(model.disc.n)
+            entry["n_dof"] = int(6 * model.disc.free_ids.size)
+            entry["numba_threads"] = numba.get_num_threads()
+            entry["theta_mid_rad"] = float(model.theta().max())
+            entry["max_von_mises_MPa"] = model.outputs()["max_von_mises"] / 1e6
+            result[f"static_{label}"] = entry
+        # the same Newton iterations on a sparse LU (SuperLU, fill-reducing order) instead of the banded
+        # Cholesky, 250 µm, 3 increments, 2 threads
         numba.set_num_threads(min(2, numba.config.NUMBA_NUM_THREADS))
         band = shell_solvers._factorise
-        shell_solvers._factorise = shell_solvers._SparseLU
+
+        def sparse_lu(k, workspace=None):
+            factor = shell_solvers._SparseLU(k)
+            factor.kd = shell_solvers._bandwidth(k)  # the band's cost figure, so the chord decisions are the same
+            return factor
+
+        shell_solvers._factorise = sparse_lu
         try:
             model, rows = _history(grid_ci, 250e-6, 3)
         finally:

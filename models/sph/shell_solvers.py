@@ -5,9 +5,14 @@ Both find (x, d) of the free particles with R(x, d) = f_int(x, d; ε_p,n) + f_sp
 
 - :class:`NewtonSolver` (`static`): Newton on the consistent tangent of :mod:`.shell` (plus a term's own
   tangent, e.g. the magnetic torsional spring), factorised by a banded Cholesky (LAPACK dpbtrf: the particles are
-  numbered along the tape, so the tangent is a narrow band) and reused for chord steps while they contract the
-  residual fast; a banded LU with partial pivoting (dgbtrf) where the tangent is not positive definite.
-  Backtracking line search on the residual norm and the incremental potential.
+  numbered along the tape, so the tangent is a narrow band) and reused for chord steps while they cost less than
+  a new one; the chord steps are corotated (each particle's residual turned into the frame of the factorised
+  tangent, :func:`_corotation`). A banded LU with partial pivoting (dgbtrf) where the tangent is not positive
+  definite. Line search: to the stationary point of the incremental potential along the rotation-consistent
+  path [Crisfield1991], or backtracking on the residual norm and the potential.
+  There is no fill-reducing sparse Cholesky: on the tape's lattice (40 particles across at 100 µm, 6 DOFs each,
+  2-ring tangent) METIS and AMD orderings give as many non-zeros in L as the band (2.8e7 and 2.7e7 against
+  3.0e7, CHOLMOD 5.12), and CHOLMOD's supernodal factorisation took 5× longer than dpbtrf (BENCHMARKS.md).
 - :func:`kinetic_relaxation` (`relax`): explicit pseudo-time integration with fictitious masses from the
   Gershgorin bound of the tangent (so Δt = 1 is stable), velocities zeroed at each kinetic-energy peak
   [Cundall1976; Barnes1999; sph_solid.md §2.2]. A cross-check of the Newton solver.
@@ -20,6 +25,8 @@ References
 [Cundall1976] P. A. Cundall, "Explicit finite difference methods in geomechanics", Proc. 2nd Int. Conf. Numer.
     Methods Geomech. (1976).
 [Barnes1999] M. R. Barnes, "Form finding and analysis of tension structures by dynamic relaxation", IJSS 14 (1999).
+[Crisfield1991] M. A. Crisfield, "Non-linear Finite Element Analysis of Solids and Structures", vol. 1, Wiley
+    (1991): line searches on the energy along the Newton direction.
 """
 
 from __future__ import annotations
@@ -64,7 +71,8 @@ class NewtonSolver:
     """Newton–Raphson with chord steps on a banded Cholesky factorisation (see module docstring).
 
     Each factorisation of the tangent K(x) is used for a full Newton step and then for chord steps
-    x ← x − K(x_0)⁻¹ R(x) while they contract the residual by at least ``chord_rate`` per step; a chord step that
+    x ← x − K(x_0)⁻¹ R(x) while they contract the residual by at least ``chord_rate`` per step (``chord_policy =
+    "cost"``: or while the chord steps still needed cost less than a new tangent); a chord step that
     contracts less triggers a new tangent at the current iterate, one that does not decrease the residual is
     discarded and replaced by a fresh Newton step. A chord step costs a residual and two triangular solves, about
     a sixth of a tangent assembly and factorisation, and it removes what a full step of a rotating shell leaves
@@ -78,6 +86,13 @@ class NewtonSolver:
     atol : float — absolute residual tolerance [N]
     max_iter : int — linear solves (Newton and chord steps) per equilibrium solve
     chord_rate : float — contraction ‖R_new‖/‖R_old‖ below which a chord step keeps its factorisation [-]
+    line_search : str — "residual" (backtracking on ‖R‖ and an Armijo test on the potential, two unconditional
+        full steps per solve) or "energy" (:meth:`_energy_search`)
+    energy_eta : float — the energy search stops at |dΠ/dα| ≤ η |dΠ/dα(0)| [-]
+    energy_max_evals : int — residual evaluations of the energy search beyond the full step
+    corotate : bool — corotated chord steps (:func:`_corotation`)
+    chord_policy : str — "rate" (a new tangent when a chord step contracts less than ``chord_rate``) or "cost"
+        (:meth:`_refresh`)
     """
 
     def __init__(
@@ -322,7 +337,7 @@ class NewtonSolver:
 
         The full step is taken when Π still decreases there (dΠ/dα(1) ≤ η |dΠ/dα(0)|); otherwise the root of dΠ/dα
         in the bracket (0, 1) is found by the Illinois variant of regula falsi to |dΠ/dα| ≤ η |dΠ/dα(0)|
-        (η = ``energy_eta``) [Crisfield1991, §9.3]. A hardening response (the trapeze effect of a twisting strip)
+        (η = ``energy_eta``) [Crisfield1991]. A hardening response (the trapeze effect of a twisting strip)
         makes the full linear step overshoot many times over; the stationary point along the rotation-consistent
         path is the best that direction offers. Returns (α, (x, d), residual tuple), or None when no α with a lower
         potential was found (the caller then backtracks on the residual).

@@ -257,3 +257,45 @@ def test_solver_options_are_checked(strip):
                          ({"energy_eta": 1.5}, "energy_eta"), ({"chord_rate": 1.0}, "chord_rate")):  # fmt: skip
         with pytest.raises(ValueError, match=name):
             NewtonSolver(disc, **kwargs)
+
+
+def test_solver_paths_reach_the_same_equilibrium_of_a_twisting_tape():
+    # the seed's edge-load pattern on the seed tape at 500 µm (45 × 4 mm, clips 10 mm), two 10 % increments: every
+    # combination of line search, chord policy and corotation converges to the same equilibrium. Two solutions with
+    # ‖R‖ ≤ 1e-8 ‖f‖ differ by at most that times the compliance of the softest (twist) mode over the stiffest
+    # (~1e3 here): 1e-5 relative in θ is the bound, measured ≤ 2e-10 (θ = 0.14 rad). The energy search shortens the
+    # first Newton step from the flat tape (the linear twist overshoots the trapeze-stiffened one: α = 0.26).
+    from rebcosim.models.common import CouplingGrid, TapeGeometry
+    from rebcosim.models.sph import ShellModel
+
+    grid = CouplingGrid(nw=4, nl=45, length=45e-3, width=4e-3)
+    geometry = TapeGeometry()
+    i, _ = grid.cell_ij(np.arange(grid.n_cells))
+    base = np.zeros((grid.n_cells, 3))
+    base[i == 0, 2] = -60.0 * grid.hx  # N: 60 N/m on each edge row (bench_shell.py)
+    base[i == grid.nw - 1, 2] = 60.0 * grid.hx
+    thetas = {}
+    for options in (
+        {"corotate": False, "chord_policy": "rate", "line_search": "residual"},
+        {"corotate": True, "chord_policy": "cost", "line_search": "energy"},
+        {"corotate": True, "chord_policy": "rate", "line_search": "residual"},
+    ):
+        model = ShellModel(grid, geometry=geometry, config=ShellConfig(dx=0.5e-3, **options))
+        alphas = []
+        solve = model.newton.solve
+
+        def recording(*args, _solve=solve, _alphas=alphas, **kwargs):
+            out = _solve(*args, **kwargs)
+            _alphas.append([a for tag, a in out[3].history if tag == "alpha"])
+            return out
+
+        model.newton.solve = recording
+        for s in (1, 2):
+            model.step(float(s - 1), 1.0, 0.1 * s * base)
+        thetas[options["line_search"], options["corotate"]] = model.theta()
+        if options["line_search"] == "energy":
+            assert alphas[0][0] < 1.0
+    ref = thetas["residual", False]
+    assert np.abs(ref).max() > 1e-3  # the tape twisted
+    for theta in thetas.values():
+        assert np.abs(theta - ref).max() <= 1e-5 * np.abs(ref).max()
