@@ -116,7 +116,7 @@ def run(quick: bool) -> dict:
     ]
     if not quick:
         cases += [
-            ("100um_before_2thr_3steps", 100e-6, grid_prod, 3, 2, BEFORE),
+            ("100um_before_2thr", 100e-6, grid_prod, 10, 2, BEFORE),
             ("100um_2thr", 100e-6, grid_prod, 10, 2, {}),
         ]
     try:
