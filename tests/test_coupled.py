@@ -68,10 +68,11 @@ def test_ramp_up_turns_the_tape_toward_the_field(quick_run):
     theta = _mid_theta(quick_run)
     # positive torque while the field rises (em_peec.md §7: diamagnetic moment, torque toward the field)
     assert np.all(out["peec.torque"][rising] > 0)
-    # θ turns toward α monotonically and does not pass it (an overshoot would need a torque away from the
-    # field: the screening currents' torque vanishes at θ = α); measured 17.92° at the 1 T peak
+    # θ turns toward α monotonically and settles there: measured 17.92° at the 1 T peak. The screening currents'
+    # torque falls to zero near θ = α; their hysteresis lets the tape pass α slightly (18.09° at 2 T in the 5 T
+    # cycle of paper.toml at the same resolution), so the bound is α + 5 %, not α
     assert np.all(np.diff(theta[rising]) > 0)
-    assert np.max(theta[rising]) < alpha
+    assert np.max(theta[rising]) < 1.05 * alpha
     assert theta[rising][-1] > 0.9 * alpha
 
 
