@@ -88,7 +88,7 @@ def test_torque_reverses_on_the_downramp_later_than_for_a_tape_held_still(quick_
     drop = field[peak] - b_zero
     # em_peec.md §7: for a tape held still the moment reverses ≈ ln3·B_d/sin α ≈ 0.32 T below the peak. The
     # coupled tape unwinds as the field falls (θ decreases, α − θ grows), which slows the fall of the field
-    # it screens, B⊥ = B sin(α − θ): the reversal comes later (measured 0.51 T below the 1 T peak). Asserted:
+    # it screens, B⊥ = B sin(α − θ): the reversal comes later (measured 0.56 T below the 1 T peak). Asserted:
     # later than the held-still estimate, and before the field is back to zero.
     assert 0.32 <= drop < field[peak]
 
