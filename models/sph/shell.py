@@ -73,6 +73,11 @@ def lobatto_rule(n: int):
     return xi, w
 
 
+# f-component → q-component maps of :func:`_particle_main` (module constants: no allocation per particle)
+_FIRST = (0, 1, 2, 3, 4, 5, 12, 13, 14)
+_SECOND = (6, 7, 8, 9, 10, 11, -1, -1, -1)
+
+
 @njit(cache=True)
 def _gather_q(a, ptr, idx, coef, u, w, q):
     """q = (G[:,0] − e₁, G[:,1] − e₂, H[:,0], H[:,1], d_a − e₃) of particle a (15,) [-].
@@ -101,15 +106,11 @@ def _point(q, zeta, ep_old, mat, f, e, s, ep_new):
     f : (3, 3) written, columns f₁, f₂, f₃ as rows f[0], f[1], f[2].
     Returns (Δε̄_p [-], Δγ [1/Pa], status).
     """
-    v = np.empty((3, 3))  # f_i − e_i, the displacement-gradient part
+    v = f  # first f_i − e_i, the displacement-gradient part (f itself: no allocation per point), then f
     for i in range(3):
         v[0, i] = q[i] + zeta * q[6 + i]
         v[1, i] = q[3 + i] + zeta * q[9 + i]
         v[2, i] = q[12 + i]
-    for j in range(3):
-        for i in range(3):
-            f[j, i] = v[j, i]
-        f[j, j] += 1.0
     # E_ij = ½(f_i·f_j − δ_ij) = ½(v_ij + v_ji + v_i·v_j), written without the cancellation of f·f − 1
     e[0] = v[0, 0] + 0.5 * (v[0, 0] ** 2 + v[0, 1] ** 2 + v[0, 2] ** 2)
     e[1] = v[1, 1] + 0.5 * (v[1, 0] ** 2 + v[1, 1] ** 2 + v[1, 2] ** 2)
@@ -117,6 +118,8 @@ def _point(q, zeta, ep_old, mat, f, e, s, ep_new):
     e[3] = v[0, 2] + v[2, 0] + v[0, 0] * v[2, 0] + v[0, 1] * v[2, 1] + v[0, 2] * v[2, 2]
     e[4] = v[1, 2] + v[2, 1] + v[1, 0] * v[2, 0] + v[1, 1] * v[2, 1] + v[1, 2] * v[2, 2]
     e[5] = v[2, 2] + 0.5 * (v[2, 0] ** 2 + v[2, 1] ** 2 + v[2, 2] ** 2)
+    for j in range(3):
+        f[j, j] += 1.0
     young, nu, sy = mat[M_E], mat[M_NU], mat[M_SY]
     dep, dgam, status = 0.0, 0.0, OK
     if mat[M_PLASTIC] > 0.0:
@@ -203,8 +206,9 @@ def _particle_main(a, q, xi, wq, ep_old, mat, area, want_hess, gq, hq, sig_out, 
     c6 = np.zeros((6, 6))
     hf = np.empty((9, 9))
     # f-component → q-component maps: f_i = q[first] + ζ q[second] (second = −1 for the director)
-    first = np.array([0, 1, 2, 3, 4, 5, 12, 13, 14])
-    second = np.array([6, 7, 8, 9, 10, 11, -1, -1, -1])
+    first = _FIRST
+    second = _SECOND
+    cm = np.empty((3, 3))
     half_t = 0.5 * mat[M_T]
     energy = 0.0
     status = OK
@@ -228,7 +232,6 @@ def _particle_main(a, q, xi, wq, ep_old, mat, area, want_hess, gq, hq, sig_out, 
             gq[9 + i] += wgt * zeta * df[1, i]
             gq[12 + i] += wgt * df[2, i]
         if want_hess:
-            cm = np.empty((3, 3))
             if mat[M_PLASTIC] > 0.0:
                 tangent_plane_stress(s[:3], dgam, mat[M_E], mat[M_NU], cm)
             else:
@@ -266,19 +269,23 @@ def _hg_inplane(a, m, ptr, idx, coef, xba, wab, x, q, k_m, want_hess, gq, hq, r,
     X0, X1 = xba[p, 0], xba[p, 1]
     r2 = X0 * X0 + X1 * X1
     k = k_m * wab[p]
-    g = np.empty(3)  # G_a X_ba
-    e = np.empty(3)  # u_ab − G_a X_ba, from displacements (no cancellation)
+    # g = G_a X_ba, e = u_ab − G_a X_ba (from displacements: no cancellation); scalars, no allocation per pair
+    dg0 = q[0] * X0 + q[3] * X1
+    dg1 = q[1] * X0 + q[4] * X1
+    dg2 = q[2] * X0 + q[5] * X1
+    e0 = x[b, 0] - x[a, 0] - dg0
+    e1 = x[b, 1] - x[a, 1] - dg1
+    e2 = x[b, 2] - x[a, 2] - dg2
+    g0 = dg0 + X0
+    g1 = dg1 + X1
+    g2 = dg2
+    delta = (e0 * g0 + e1 * g1 + e2 * g2) / r2
+    v0, v1, v2 = e0 - g0, e1 - g1, e2 - g2  # r2 · ∂δ/∂g = u − 2g
     for i in range(3):
-        dg = q[i] * X0 + q[3 + i] * X1
-        g[i] = dg
-        e[i] = x[b, i] - x[a, i] - dg
-    g[0] += X0
-    g[1] += X1
-    delta = (e[0] * g[0] + e[1] * g[1] + e[2] * g[2]) / r2
-    v = e - g  # r2 · ∂δ/∂g = u − 2g
-    for i in range(3):
-        du = k * delta * g[i] / r2
-        dg = k * delta * v[i] / r2
+        gi = g0 if i == 0 else (g1 if i == 1 else g2)
+        vi = v0 if i == 0 else (v1 if i == 1 else v2)
+        du = k * delta * gi / r2
+        dg = k * delta * vi / r2
         r[b, i] += du
         r[a, i] -= du
         gq[i] += dg * X0
@@ -286,10 +293,14 @@ def _hg_inplane(a, m, ptr, idx, coef, xba, wab, x, q, k_m, want_hess, gq, hq, r,
     if want_hess:
         inv = 1.0 / (r2 * r2)
         for i in range(3):
+            gi = g0 if i == 0 else (g1 if i == 1 else g2)
+            vi = v0 if i == 0 else (v1 if i == 1 else v2)
             for j in range(3):
-                huu[i, j] = k * g[i] * g[j] * inv
-                hug[i, j] = k * g[i] * v[j] * inv
-                hgg = k * (v[i] * v[j] * inv)
+                gj = g0 if j == 0 else (g1 if j == 1 else g2)
+                vj = v0 if j == 0 else (v1 if j == 1 else v2)
+                huu[i, j] = k * gi * gj * inv
+                hug[i, j] = k * gi * vj * inv
+                hgg = k * (vi * vj * inv)
                 if i == j:
                     hug[i, j] += k * delta / r2
                     hgg -= 2.0 * k * delta / r2
@@ -311,23 +322,25 @@ def _hg_normal(a, b, xba_p, wab_p, x, d, k_b, r, hpair, want_hess):
     """
     r2 = xba_p[0] ** 2 + xba_p[1] ** 2
     k = k_b * wab_p
-    u = np.empty(3)
-    sv = np.empty(3)
+    u0 = x[b, 0] - x[a, 0] + xba_p[0]
+    u1 = x[b, 1] - x[a, 1] + xba_p[1]
+    u2 = x[b, 2] - x[a, 2]
+    s0 = d[a, 0] + d[b, 0]
+    s1 = d[a, 1] + d[b, 1]
+    s2 = d[a, 2] + d[b, 2] + 2.0
+    kap = (u0 * s0 + u1 * s1 + u2 * s2) / r2
     for i in range(3):
-        u[i] = x[b, i] - x[a, i]
-        sv[i] = d[a, i] + d[b, i]
-    u[0] += xba_p[0]
-    u[1] += xba_p[1]
-    sv[2] += 2.0
-    kap = (u[0] * sv[0] + u[1] * sv[1] + u[2] * sv[2]) / r2
-    for i in range(3):
-        du = k * kap * sv[i] / r2
-        ds = k * kap * u[i] / r2
+        si = s0 if i == 0 else (s1 if i == 1 else s2)
+        ui = u0 if i == 0 else (u1 if i == 1 else u2)
+        du = k * kap * si / r2
+        ds = k * kap * ui / r2
         r[b, i] += du
         r[a, i] -= du
         r[a, 3 + i] += ds
         r[b, 3 + i] += ds
     if want_hess:
+        u = (u0, u1, u2)
+        sv = (s0, s1, s2)
         inv = 1.0 / (r2 * r2)
         # variables v = (u, s); ∂²e/∂v² = k (∇κ∇κᵀ + κ ∇²κ), ∇κ = (s, u)/r², ∇²κ = [[0, I], [I, 0]]/r²
         hv = np.empty((6, 6))
