@@ -157,9 +157,9 @@ def _df_from_stress(f, s, df):
 
 
 @njit(cache=True)
-def _hess_f(f, s, c6, hf):
+def _hess_f(f, s, c6, hf, bf):
     """∂²W/∂f² (9×9): Bᵀ C B + S_ij I (geometric stiffness); B = ∂e/∂f (6×9)."""
-    bf = np.zeros((6, 9))
+    bf[:, :] = 0.0  # (6, 9) work array
     for i in range(3):
         bf[0, i] = f[0, i]
         bf[1, 3 + i] = f[1, i]
@@ -209,6 +209,7 @@ def _particle_main(a, q, xi, wq, ep_old, mat, area, want_hess, gq, hq, sig_out, 
     first = _FIRST
     second = _SECOND
     cm = np.empty((3, 3))
+    bf = np.empty((6, 9))
     half_t = 0.5 * mat[M_T]
     energy = 0.0
     status = OK
@@ -240,7 +241,7 @@ def _particle_main(a, q, xi, wq, ep_old, mat, area, want_hess, gq, hq, sig_out, 
             c6[3, 3] = mat[M_KSG]
             c6[4, 4] = mat[M_KSG]
             c6[5, 5] = mat[M_E33]
-            _hess_f(f, s, c6, hf)
+            _hess_f(f, s, c6, hf, bf)
             for fi in range(9):
                 a1, a2 = first[fi], second[fi]
                 for fj in range(9):
@@ -312,13 +313,13 @@ def _hg_inplane(a, m, ptr, idx, coef, xba, wab, x, q, k_m, want_hess, gq, hq, r,
 
 
 @njit(cache=True)
-def _hg_normal(a, b, xba_p, wab_p, x, d, k_b, r, hpair, want_hess):
+def _hg_normal(a, b, xba_p, wab_p, x, d, k_b, r, hpair, hv, want_hess):
     """Out-of-plane hourglass term of pair (a, b): κ = u·(d_a + d_b)/|X|², energy ½ k κ² [J].
 
     x, d here are the displacements u and director changes d − ẑ.
 
     Adds the gradient to r (x rows 0:3, d rows 3:6); with want_hess writes the 12×12 Hessian over
-    (x_a, d_a, x_b, d_b) into hpair.
+    (x_a, d_a, x_b, d_b) into hpair (hv: a (6, 6) work array).
     """
     r2 = xba_p[0] ** 2 + xba_p[1] ** 2
     k = k_b * wab_p
@@ -343,8 +344,7 @@ def _hg_normal(a, b, xba_p, wab_p, x, d, k_b, r, hpair, want_hess):
         sv = (s0, s1, s2)
         inv = 1.0 / (r2 * r2)
         # variables v = (u, s); ∂²e/∂v² = k (∇κ∇κᵀ + κ ∇²κ), ∇κ = (s, u)/r², ∇²κ = [[0, I], [I, 0]]/r²
-        hv = np.empty((6, 6))
-        for i in range(3):
+        for i in range(3):  # hv: (6, 6) work array
             for j in range(3):
                 hv[i, j] = k * sv[i] * sv[j] * inv
                 hv[i, 3 + j] = k * sv[i] * u[j] * inv
@@ -394,7 +394,7 @@ def _forces_one(a, ptr, idx, coef, xba, wab, x, d, xi, wq, ep_old, mat, area, r,
     for m in range(1, ptr[a + 1] - ptr[a]):
         p = ptr[a] + m
         energy += _hg_inplane(a, m, ptr, idx, coef, xba, wab, x, q, k_m, False, gq, hq, r, dummy, dummy)
-        energy += _hg_normal(a, idx[p], xba[p], wab[p], x, d, k_b, r, hq, False)
+        energy += _hg_normal(a, idx[p], xba[p], wab[p], x, d, k_b, r, hq, hq, False)
     _scatter_gq(a, ptr, idx, coef, gq, r)
     return energy, status
 
@@ -487,6 +487,7 @@ def _tangent_one(
     hug = np.empty((3, 3))
     huu = np.empty((3, 3))
     hpair = np.empty((12, 12))
+    hv = np.empty((6, 6))
     _gather_q(a, ptr, idx, coef, x, d, q)
     energy, status = _particle_main(
         a, q, xi, wq, ep_old[a], mat, area[a], True, gq, hq, sig[a], ep_new[a], dep[a], dgam[a]
@@ -513,7 +514,7 @@ def _tangent_one(
                 kl[i, j] += huu[i, j]
                 kl[6 * m + i, j] -= huu[i, j]
                 kl[i, 6 * m + j] -= huu[i, j]
-        energy += _hg_normal(a, idx[p], xba[p], wab[p], x, d, k_b, r, hpair, True)
+        energy += _hg_normal(a, idx[p], xba[p], wab[p], x, d, k_b, r, hpair, hv, True)
         for i in range(6):
             for j in range(6):
                 kl[i, j] += hpair[i, j]
