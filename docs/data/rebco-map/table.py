@@ -16,7 +16,9 @@ ACCELERATION = {"none": "plain", "aitken": "Aitken", "iqn_ils": "IQN-ILS"}
 
 
 def scheme(row: dict) -> tuple[str, str, str]:
-    kind = "Jacobi" if row["scheme.kind"] == "jacobi" else "GS " + ORDERS.get(row["scheme.order"], "")
+    # an axis the study did not vary has no column: quick_reversal.toml's value (GS PEEC → shell) applies
+    order = row.get("scheme.order") or '["peec","sph"]'
+    kind = "Jacobi" if row.get("scheme.kind") == "jacobi" else "GS " + ORDERS.get(order, "")
     if row["scheme.iteration"] == "none":
         iteration = "explicit (one pass)"
     else:
