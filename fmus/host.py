@@ -19,6 +19,8 @@ import numpy as np
 from fmpy import extract, read_model_description
 from fmpy.fmi2 import FMU2Slave, defaultCallbacks, fmi2CallbackFunctions, fmi2CallbackLoggerTYPE, fmi2FMUstate
 
+from rebcosim.master.units import free_instance
+
 _INDEXED = re.compile(r"^(.*)\[(\d+)\]$")
 _DOUBLE_P = ctypes.POINTER(ctypes.c_double)
 
@@ -97,7 +99,7 @@ class FmuInstance:
         try:
             self.fmu.terminate()
         finally:
-            self.fmu.freeInstance()
+            free_instance(self.fmu)  # keeps the binary loaded (rebcosim.master.units.free_instance)
             if self._own_dir:
                 shutil.rmtree(self.unzip_dir, ignore_errors=True)
 

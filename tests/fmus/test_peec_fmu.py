@@ -14,6 +14,7 @@ from fmpy import read_model_description
 from fmpy.validation import validate_fmu, validate_model_description
 
 from rebcosim.fmus.host import FmuInstance
+from rebcosim.master.units import free_instance
 from rebcosim.models.common import CouplingGrid
 from rebcosim.models.peec import ConstantCriticalCurrent, FieldHistory, PeecConfig, PeecModel
 
@@ -230,7 +231,7 @@ def test_bad_instance_can_be_freed_after_the_error(peec_fmu_10x45, peec_paramete
     unit.fmu.enterInitializationMode()
     assert unit._raw["fmi2ExitInitializationMode"](unit.fmu.component) == 3
     assert any("kc_b0" in msg for s, _, msg in unit.messages if s == 3), unit.messages
-    unit.fmu.freeInstance()
+    free_instance(unit.fmu)
 
 
 def test_master_unit_reports_the_error_and_terminates_cleanly(peec_fmu_10x45, peec_parameters):

@@ -17,6 +17,7 @@ import pytest
 
 from rebcosim.fmus.host import FmuInstance
 from rebcosim.fmus.shim import WRAPPED, shim_binary_name, without_shim
+from rebcosim.master.units import free_instance
 
 pytestmark = pytest.mark.skipif(sys.platform != "linux", reason="the status shim is built for linux64 only")
 
@@ -62,7 +63,7 @@ def test_pythonfmu_alone_reports_an_invalid_parameter_as_fatal(peec_fmu_10x45, p
     unit, status = _exit_status(stock, dict(peec_parameters, **BAD), "stock")
     assert status == 4  # fmi2Fatal: pythonfmu 0.7 maps every Python exception to it
     assert any("dt_min" in msg for s, _, msg in unit.messages if s == 3), unit.messages  # same logged message
-    unit.fmu.freeInstance()
+    free_instance(unit.fmu)
 
 
 def test_shim_changes_no_other_status_or_value(peec_fmu_10x45, peec_parameters, tmp_path):

@@ -18,6 +18,7 @@ from fmpy.validation import validate_fmu, validate_model_description
 
 from rebcosim.fmus.host import FmuInstance
 from rebcosim.fmus.ports import state_from_bytes
+from rebcosim.master.units import free_instance
 from rebcosim.models.common import CouplingGrid
 from rebcosim.models.sph.tape import ShellModel
 
@@ -115,7 +116,7 @@ def test_invalid_parameter_fails_initialisation_with_fmi2error_and_names_it(sph_
     # fmi2Error (FMI 2.0 §2.1.3), through the status shim (fmus/shim.py; pythonfmu alone gives fmi2Fatal)
     assert unit._raw["fmi2ExitInitializationMode"](unit.fmu.component) == 3
     assert any("n_thickness_points" in msg for s, _, msg in unit.messages if s == 3), unit.messages
-    unit.fmu.freeInstance()
+    free_instance(unit.fmu)
 
 
 def _bundle_name(fmu) -> str:
@@ -138,7 +139,7 @@ def test_both_bundles_load_from_the_stable_code_folder(sph_fmu_10x45, peec_fmu_1
             assert source.parent.parent.name == "fmu-code" or "REBCOSIM_FMU_CODE_DIR" in os.environ, source
     finally:
         for unit in units:
-            unit.fmu.freeInstance()
+            free_instance(unit.fmu)
             shutil.rmtree(unit.unzip_dir, ignore_errors=True)
 
 
