@@ -34,19 +34,6 @@ _STRUCTURED = re.compile(r"^(?P<base>.+)\[(?P<index>\d+)\]$")
 
 
 @dataclass
-def free_instance(fmu: FMU2Slave) -> None:
-    """``fmi2FreeInstance`` of an fmpy ``FMU2Slave``, leaving its shared library loaded.
-
-    fmpy's ``FMU2Slave.freeInstance`` also unloads the binary (``dlclose``). A pythonfmu binary runs its slave in
-    this interpreter, and Python objects that the slave created can outlive the instance until a later garbage
-    collection; with the library unmapped, collecting them can crash the process in whatever code runs then
-    (CI once died with "Fatal Python error: Segmentation fault … Garbage-collecting" inside an unrelated test).
-    ctypes never unloads a library on its own, so the binary stays mapped until the process exits: one mapping
-    per extracted FMU, small beside the model's memory.
-    """
-    fmu.fmi2FreeInstance(fmu.component)
-
-
 class Port:
     """A vector of real variables of one unit, moved with one FMI call.
 
@@ -73,6 +60,19 @@ def group_structured(names: list[str]) -> dict[str, list[str]]:
         key, index = (match["base"], int(match["index"])) if match else (name, 0)
         groups.setdefault(key, []).append((index, name))
     return {key: [n for _, n in sorted(items)] for key, items in groups.items()}
+
+
+def free_instance(fmu: FMU2Slave) -> None:
+    """``fmi2FreeInstance`` of an fmpy ``FMU2Slave``, leaving its shared library loaded.
+
+    fmpy's ``FMU2Slave.freeInstance`` also unloads the binary (``dlclose``). A pythonfmu binary runs its slave in
+    this interpreter, and Python objects that the slave created can outlive the instance until a later garbage
+    collection; with the library unmapped, collecting them can crash the process in whatever code runs then
+    (CI once died with "Fatal Python error: Segmentation fault … Garbage-collecting" inside an unrelated test).
+    ctypes never unloads a library on its own, so the binary stays mapped until the process exits: one mapping
+    per extracted FMU, small beside the model's memory.
+    """
+    fmu.fmi2FreeInstance(fmu.component)
 
 
 class Unit:
