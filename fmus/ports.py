@@ -37,8 +37,19 @@ import numpy as np
 from pythonfmu import Boolean, Fmi2Causality, Fmi2Initial, Fmi2Slave, Fmi2Variability, Integer, Real, String
 from pythonfmu.enums import Fmi2Status
 
-#: Objects pythonfmu will release once too often after an exception (see module docstring); held forever.
-_KEEP_ALIVE: list = []
+#: ``Py_IncRef`` through a private prototype (``ctypes.pythonapi.Py_IncRef.argtypes`` is shared by every user).
+_PY_INCREF = ctypes.PYFUNCTYPE(None, ctypes.py_object)(("Py_IncRef", ctypes.pythonapi))
+
+
+def hold_forever(obj) -> None:
+    """Add one reference to ``obj`` that nothing ever releases, to balance one that pythonfmu releases too often.
+
+    A Python container (a module-level list) would not do: the interpreter clears module namespaces at exit, the
+    list would give its references back, and the over-released object would be freed while its owner still
+    points to it; the garbage collector then crashes the process at exit (exit status 139).
+    """
+    _PY_INCREF(obj)
+
 
 STATE_FORMAT = 1  # version of the serialised-state layout written by :func:`state_to_bytes`
 
@@ -131,7 +142,7 @@ class VectorSlave(Fmi2Slave):
         # crashes. One extra reference per instance (this constructor runs once per instantiation) balances it.
         module = sys.modules.get(type(self).__module__)
         if module is not None:
-            _KEEP_ALIVE.append(module.__dict__)
+            hold_forever(module.__dict__)
         self.real = np.zeros(0)
         self.ports: dict[str, Port] = {}
         self.causality: dict[str, Fmi2Causality] = {}
@@ -313,7 +324,8 @@ class VectorSlave(Fmi2Slave):
         """
         self.failed = True
         self.log(f"{where}: {exc}", Fmi2Status.error)
-        _KEEP_ALIVE.extend([self, self, self.log_queue, self.log_queue, type(self), type(self)])
+        for obj in (self, self, self.log_queue, self.log_queue, type(self), type(self)):
+            hold_forever(obj)
         if user_error:
             report_user_error(self.resources, type(self).__name__)
 

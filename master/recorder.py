@@ -44,6 +44,7 @@ from .checkpoint import CheckpointError
 from .errors import MasterError
 
 RESULTS = "results.h5"
+COMPLETE = "complete_rows"  # dataset (2,): rows of /time and of /steps that are wholly written
 LOG = "iterations.log"
 STEP_COLUMNS = ("t", "H", "iterations", "rejected", "residual", "relaxation", "energy_residual", "error", "wall_master")
 _INT_COLUMNS = ("iterations", "rejected")
@@ -159,6 +160,11 @@ class Recorder:
                 ds.resize(n + len(rows), axis=0)
                 ds[n:] = np.asarray(rows, dtype=ds.dtype).reshape((len(rows),) + ds.shape[1:])
                 rows.clear()
+        # the rows first, then the count that vouches for them: a run killed inside either flush leaves a file
+        # whose datasets may differ in length or end in a resized but unwritten row; read_results keeps only the
+        # counted rows, so every array it returns has whole rows only
+        self.file.flush()
+        self._complete[...] = (self.rows, self.steps)
         self.file.flush()
         if self._log is not None:
             self._log.flush()
@@ -225,6 +231,8 @@ class Recorder:
         for group, names in (("wall", list(resolved.model.units)), ("energy", ports_energy), ("extra", extra)):
             sub = steps.create_group(group)
             self._groups[group] = [(name, self._column(sub, name)) for name in names]
+        # rows of /time (and /outputs) and of /steps that are wholly on disk; written after them (see flush)
+        self._complete = f.create_dataset(COMPLETE, data=np.zeros(2, dtype="i8"))
         f.swmr_mode = True
         self.file = f
         self.rows = self.steps = 0
@@ -277,7 +285,7 @@ class Recorder:
                 raise CheckpointError(f"{old}: holds fewer rows than the checkpoint needs ({rows} rows, {steps} steps)")
 
             def copy(name, obj):
-                if isinstance(obj, h5py.Dataset):
+                if isinstance(obj, h5py.Dataset) and name != COMPLETE:
                     n = rows if name == "time" or name.startswith("outputs/") else steps
                     target = self.file[name]
                     target.resize(n, axis=0)
@@ -366,15 +374,17 @@ def read_results(path: str | Path) -> dict:
     """
     out = {"outputs": {}, "steps": {}}
     with h5py.File(path, "r", libver="latest", swmr=True) as f:
-        out["time"] = f["time"][:]
+        # a file written before the count existed: every row as stored
+        rows, steps = (int(n) for n in f[COMPLETE][:]) if COMPLETE in f else (None, None)
+        out["time"] = f["time"][:rows]
         for unit, group in f["outputs"].items():
             for name, ds in group.items():
-                out["outputs"][f"{unit}.{name}"] = ds[:]
+                out["outputs"][f"{unit}.{name}"] = ds[:rows]
 
-        def steps(name, obj):
+        def steps_of(name, obj):
             if isinstance(obj, h5py.Dataset):
-                out["steps"][name.replace("/", ".")] = obj[:]
+                out["steps"][name.replace("/", ".")] = obj[:steps]
 
-        f["steps"].visititems(steps)
+        f["steps"].visititems(steps_of)
         out["scenario"] = json.loads(f.attrs["scenario"])
     return out

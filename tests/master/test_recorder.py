@@ -162,6 +162,26 @@ def _wait_for_rows(path: Path, rows: int, proc, timeout: float = 120.0) -> None:
     pytest.fail("no results appeared")
 
 
+def test_a_row_cut_short_by_a_kill_is_not_read(tmp_path, io_fmus):
+    """A kill inside flush() can leave /time one row longer than /outputs, or a resized row never written (its
+    fill value, 0). read_results keeps the rows counted in /complete_rows, written after them."""
+    resolved = resolved_io(tmp_path, io_fmus)
+    sim = FakeSim()
+    recorder = Recorder(tmp_path / "run", resolved, flush_interval=0.0)
+    recorder.on_start(sim)
+    for _ in range(4):
+        recorder.on_step(sim, sim.step(0.1))
+    recorder.close()
+    with h5py.File(recorder.path, "a") as f:  # what the kill leaves: the next row begun in two datasets only
+        assert list(f["complete_rows"][:]) == [5, 4]
+        for name in ("time", "steps/t"):
+            f[name].resize(f[name].shape[0] + 1, axis=0)
+    data = read_results(recorder.path)
+    np.testing.assert_allclose(data["time"], 0.1 * np.arange(5), rtol=0, atol=1e-12)  # no 0.0 row appended
+    assert data["outputs"]["src.theta"].shape == (5, 4)
+    assert all(column.shape[0] == 4 for column in data["steps"].values())
+
+
 def test_results_are_readable_after_the_run_is_killed(tmp_path, io_fmus):
     # 20 000 steps: minutes of work, killed after 50 rows are on disk
     doc = io_doc(io_fmus, flush_interval=0.0)
