@@ -285,11 +285,30 @@ class Recorder:
                 raise CheckpointError(f"{old}: holds fewer rows than the checkpoint needs ({rows} rows, {steps} steps)")
 
             def copy(name, obj):
-                if isinstance(obj, h5py.Dataset) and name != COMPLETE:
-                    n = rows if name == "time" or name.startswith("outputs/") else steps
-                    target = self.file[name]
-                    target.resize(n, axis=0)
-                    target[...] = obj[:n]
+                if not isinstance(obj, h5py.Dataset) or name == COMPLETE:
+                    return
+                n = rows if name == "time" or name.startswith("outputs/") else steps
+                if name not in self.file:
+                    raise CheckpointError(
+                        f"{old}: has a dataset {name!r} that this scenario does not record; resume with the "
+                        "scenario the run was started with (output, units and connections unchanged)"
+                    )
+                target = self.file[name]
+                target.resize(n, axis=0)
+                if name == "steps/residuals" and obj.shape[1:] != target.shape[1:]:
+                    # scheme.max_iterations changed on resume: the residual history is as wide as it; keep the
+                    # columns both have, NaN beyond the old width (NaN is the column's "no such iteration")
+                    width = min(obj.shape[1], target.shape[1])
+                    block = np.full((n, target.shape[1]), np.nan)
+                    block[:, :width] = obj[:n, :width]
+                    target[...] = block
+                    return
+                if obj.shape[1:] != target.shape[1:]:
+                    raise CheckpointError(
+                        f"{old}: dataset {name!r} has rows of shape {obj.shape[1:]}, this scenario records "
+                        f"{target.shape[1:]}; resume with the grids and outputs the run was started with"
+                    )
+                target[...] = obj[:n]
 
             src.visititems(copy)
         self.rows, self.steps = rows, steps

@@ -144,3 +144,20 @@ def test_resume_needs_the_results_file(tmp_path, io_fmus):
     (tmp_path / "run" / "results.h5").unlink()
     with pytest.raises(CheckpointError, match="results.h5 is missing"):
         resume_run(tmp_path / "run")
+
+
+def test_resume_with_more_iterations_keeps_the_residual_history(tmp_path, io_fmus):
+    """Resuming with a larger scheme.max_iterations (e.g. to push a stalled run on) widens the residual history:
+    the rows before the checkpoint keep their residuals, NaN-padded (NaN: no such iteration)."""
+    path = scenario(tmp_path, io_fmus, stop=0.5, every=2)
+    run_scenario(load_scenario(path), out_dir=tmp_path / "run", quiet=True)
+    before = datasets(tmp_path / "run" / "results.h5")["steps/residuals"]
+    saved = tmp_path / "run" / "scenario.toml"
+    text = saved.read_text()
+    assert "max_iterations = 20" in text
+    saved.write_text(text.replace("max_iterations = 20", "max_iterations = 30"))
+    resume_run(tmp_path / "run")
+    after = datasets(tmp_path / "run" / "results.h5")["steps/residuals"]
+    assert before.shape == (5, 20) and after.shape == (5, 30)
+    np.testing.assert_array_equal(after[:, :20], before)  # same deterministic iterations, first 4 rows copied
+    assert np.isnan(after[:, 20:]).all()
