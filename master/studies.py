@@ -75,6 +75,7 @@ COLUMNS = (
     "steps",
     "t_end",
     "error",
+    "accurate",
     "max_residual",
     "iterations_mean",
     "iterations_max",
@@ -190,6 +191,8 @@ class Study:
     - ``compare``: outputs compared with the reference (empty: ``state``, or every output if that is empty);
     - ``stability``: ``rho`` (ρ̂ and divergence) or ``bound`` (divergence only: forced, nonlinear runs whose
       response grows for physical reasons); ``rho_tol``: ρ̂ above 1 + rho_tol is unstable;
+    - ``error_bound``: a stable run is ``accurate`` when its ``error`` is at most this (default inf: every stable
+      run). Bounded is not right: an explicit scheme can stay bounded and be wrong by 200 % (the REBCO map);
     - ``divergence_factor``: a state or the coupling defect beyond this × its scale stops the run;
     - ``window``: samples used by the fit (after the first two steps, which the start-up may perturb);
     - ``refine``: bisection runs per scheme at its stability boundary (only with ``experiment.step`` swept);
@@ -207,6 +210,7 @@ class Study:
     delays: int = 1
     compare: tuple[str, ...] = ()
     stability: str = "rho"
+    error_bound: float = math.inf
     rho_tol: float = 1e-9  # above the fit's round-off on exact linear data (|ρ̂ − ρ| ≤ 1e-13 on the oscillator)
     divergence_factor: float = 1e6
     window: int = 100
@@ -217,6 +221,8 @@ class Study:
     def __post_init__(self):
         if self.stability not in ("rho", "bound"):
             raise StudyError(f"stability = {self.stability!r}: must be 'rho' or 'bound'")
+        if not (self.error_bound > 0):
+            raise StudyError(f"error_bound = {self.error_bound!r}: must be > 0 (a relative error; inf: no bound)")
         if not (isinstance(self.delays, int) and self.delays >= 0):
             raise StudyError(f"delays = {self.delays!r}: must be an integer ≥ 0")
         if not (self.divergence_factor > 1):
@@ -496,7 +502,7 @@ def analytic_boundary(rho, timescale: float, rtol: float = 1e-9) -> float:
 
 def _row(spec: RunSpec, **values) -> dict:
     row = dict.fromkeys(COLUMNS, math.nan)
-    row.update(run=spec.run, group=spec.group, label=spec.label, reason="", fail_step=-1, steps=0)
+    row.update(run=spec.run, group=spec.group, label=spec.label, reason="", fail_step=-1, steps=0, accurate=False)
     row.update({k: v for k, v in spec.values})
     row.update(values)
     return row
@@ -614,6 +620,7 @@ def _execute_run(study: Study, spec: RunSpec, reference: dict | None) -> dict:
         }
     else:
         row["error"] = trajectory_error(monitor.times, values, reference["times"], reference["values"])
+    row["accurate"] = bool(row["verdict"] == "stable" and row["error"] <= study.error_bound)  # False for NaN
     row["wall"] = time.perf_counter() - start
     return row
 
@@ -845,6 +852,8 @@ def load_result(out_dir) -> StudyResult:
 
 
 def _parse_cell(text: str):
+    if text in ("True", "False"):
+        return text == "True"
     for kind in (int, float):
         try:
             return kind(text)
@@ -951,6 +960,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     parser.add_argument("--delays", type=int, default=1, help="delay-embedding depth of the M̂ fit")
     parser.add_argument("--compare", default="", metavar="VARS", help="outputs compared with the reference")
     parser.add_argument("--stability", choices=("rho", "bound"), default="rho", help="verdict from ρ̂ or bounds only")
+    parser.add_argument(
+        "--error-bound",
+        type=float,
+        default=math.inf,
+        metavar="REL",
+        help="a stable run is 'accurate' when its error against the reference is at most REL (default: no bound)",
+    )
     parser.add_argument("--divergence-factor", type=float, default=1e6, help="growth that counts as divergence")
     parser.add_argument("--no-plots", action="store_true", help="write the tables only")
     parser.add_argument("--keep-runs", action="store_true", help="each run's results.h5 in DIR/runs/<run>/")
@@ -972,6 +988,7 @@ def study_from_args(args: argparse.Namespace) -> Study:
         delays=args.delays,
         compare=_names(args.compare),
         stability=args.stability,
+        error_bound=args.error_bound,
         divergence_factor=args.divergence_factor,
         refine=args.refine,
         retries=args.retries,
@@ -1001,6 +1018,9 @@ def main(argv: list[str] | None = None) -> int:
     if not args.quiet:
         counts = {v: sum(r["verdict"] == v for r in result.rows) for v in VERDICTS}
         print(f"{len(result.rows)} runs: " + ", ".join(f"{n} {v}" for v, n in counts.items() if n))
+        if math.isfinite(study.error_bound):
+            accurate = sum(bool(r.get("accurate")) for r in result.rows)
+            print(f"  {accurate} of {counts['stable']} stable runs within the error bound {study.error_bound:g}")
         for b in result.boundaries:
             print(f"  {b['group']}: H* ≈ {b['H_star']:.6g} s (analytic {b['H_star_analytic']:.6g} s)")
         for o in result.orders:

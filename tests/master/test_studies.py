@@ -169,6 +169,29 @@ def test_adaptive_steps_are_judged_by_the_divergence_checks(tmp_path):
     assert r["t_end"] == pytest.approx(0.2) and math.isfinite(r["error"])  # ran to the end, compared
 
 
+def test_error_bound_marks_bounded_but_wrong_runs(tmp_path):
+    """``accurate`` = stable and error ≤ error_bound. GS-ZOH is first order (§2.2 (f)): against the H_ref = 0.002
+    reference the error goes as H − H_ref, a ratio (0.012 − 0.002)/(0.004 − 0.002) = 5 between the two runs (20 %:
+    the O(H²) terms at these H; measured 5.09). A bound at the geometric mean of the two errors splits them."""
+    common = dict(
+        scenario=OSCILLATOR,
+        axes=(parse_vary("scheme.kind=gauss_seidel"), parse_vary("experiment.step=0.004,0.012")),
+        reference=("experiment.step=0.002",),
+        base=("experiment.stop=0.5",),
+        stability="bound",
+    )
+    free = run_study(Study(**common), tmp_path / "free", workers=0, progress=False, plots=False)
+    small, large = (r for r in free.rows if r["group"] != "reference")
+    assert small["verdict"] == large["verdict"] == "stable" and small["accurate"] and large["accurate"]
+    assert large["error"] / small["error"] == pytest.approx(5, rel=0.2)
+    bound = math.sqrt(small["error"] * large["error"])
+    bounded = run_study(Study(**common, error_bound=bound), tmp_path / "bound", workers=0, progress=False, plots=False)
+    assert [r["accurate"] for r in bounded.rows if r["group"] != "reference"] == [True, False]
+    assert [r["accurate"] for r in read_table(tmp_path / "bound" / "results.csv")][1:] == [True, False]
+    with pytest.raises(StudyError, match="error_bound"):
+        Study(**common, error_bound=0.0)
+
+
 def test_table_columns_and_csv_round_trip(zoh_map):
     rows = read_table(zoh_map.out_dir / "results.csv")
     assert [r["run"] for r in rows] == [r["run"] for r in zoh_map.rows]
