@@ -181,6 +181,18 @@ def _snapshot_lines(run_dir: Path, folders: dict[str, Path]) -> list[str]:
 def _facts(results: dict) -> list[str]:
     steps, scenario = results["steps"], results["scenario"]
     lines = [f"- scenario: `{scenario.get('name', '?')}` — {scenario.get('description', '')}"]
+    units = scenario.get("units") or {}
+    if units:  # the grids as run (a --set override is not in the description)
+        described = []
+        for name, spec in units.items():
+            text = f"{name} {spec.get('grid') or spec.get('fmu') or '?'}"
+            dx = (spec.get("parameters") or {}).get("dx")
+            if isinstance(dx, (int, float)):
+                text += f" (dx {dx * 1e6:g} µm)"
+            elif dx is not None:
+                text += f" (dx {dx})"
+            described.append(text)
+        lines.append("- units as run: " + ", ".join(described))
     scheme = scenario.get("scheme", {})
     if scheme:
         acc = scheme.get("acceleration", {}) or {}
