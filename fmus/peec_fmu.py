@@ -117,8 +117,9 @@ PARAMETERS = COMMON_PARAMETERS + (
         "string",
         "cell",
         "-",
-        "kmag output: cell = −∂τ_k/∂θ_k; section = against rotating the whole cross-section",
-        choices=("cell", "section"),
+        "kmag output: cell = −∂τ_k/∂θ_k; section = against rotating the whole cross-section; dominant = "
+        "Σ_j |∂τ_k/∂θ_j| (absolute row sum: a spring that keeps the coupled iteration contracting)",
+        choices=("cell", "section", "dominant"),
     ),
     Parameter(
         "inductance_cache_dir",

@@ -69,6 +69,9 @@ def magnetisation(system: LoopSystem, current, theta) -> np.ndarray:
     return (np.asarray(current) * system.areas) @ n
 
 
+KMAG_MODES = ("cell", "section", "dominant")
+
+
 def kmag(system: LoopSystem, current, theta, b, angle, b_self_bar=None, mode: str = "cell") -> np.ndarray:
     """Magnetic torsional stiffness −∂τ_k/∂θ_k [N·m/rad], with the flux-conserving (inductive) current response.
 
@@ -84,10 +87,16 @@ def kmag(system: LoopSystem, current, theta, b, angle, b_self_bar=None, mode: st
     current : (N,) loop currents [A]; theta : (N,) [rad]; b : applied field magnitude [T]; angle : α [rad]
     b_self_bar : (nb,) normal self-field at the bars [T], or None (no self-field)
     mode : "cell" — the diagonal −∂τ_k/∂θ_k (DESIGN.md §3); "section" — −Σ_j ∂τ_k/∂θ_j over the cells j of k's
-        cross-section (the stiffness against turning a whole cross-section; ~230 N·m/(rad·m) at 5 T)
+        cross-section (the stiffness against turning a whole cross-section; ~230 N·m/(rad·m) at 5 T);
+        "dominant" — D_k = Σ_j |∂τ_k/∂θ_j| over all cells j, the absolute row sum of the stiffness matrix K
+        (Gershgorin). D − K is then diagonally dominant, so with a spring D in the shell the linearised coupled
+        iteration θ ← (K_s + D)⁻¹ (D − K) θ + … has its eigenvalues in [0, 1) for a symmetric K and K_s + K
+        positive definite. "section" row sums are negative beside the edges and miss the modes that distort a
+        cross-section: at 4 T the coupled Jacobian's spectral radius is 130 with "section" and 0.96 with
+        "dominant" (measured, docs/seed-comparison.md, "The 4 T wall")
     """
-    if mode not in ("cell", "section"):
-        raise ValueError(f"kmag mode must be 'cell' or 'section', got {mode!r}")
+    if mode not in KMAG_MODES:
+        raise ValueError(f"kmag mode must be one of {KMAG_MODES}, got {mode!r}")
     theta = np.asarray(theta, float)
     current = np.asarray(current, float)
     bars, grid = system.bars, system.grid
@@ -107,6 +116,8 @@ def kmag(system: LoopSystem, current, theta, b, angle, b_self_bar=None, mode: st
     linv = system.inverse_inductance
     if mode == "cell":
         inductive = np.asarray(ac.multiply(linv).sum(axis=1)).ravel() * dflux_dtheta
+    elif mode == "dominant":
+        inductive = np.asarray(ac @ linv) * dflux_dtheta[None, :]  # (N, N) ∂τ_k/∂θ_j, inductive part
     else:
         full = np.asarray(ac @ linv) * dflux_dtheta[None, :]
         per_section = full.reshape(n_cells, grid.nl, grid.nw).sum(axis=2)  # (N, nl): Σ over each section's cells
@@ -119,6 +130,11 @@ def kmag(system: LoopSystem, current, theta, b, angle, b_self_bar=None, mode: st
     # x-bars: ∂F_b/∂θ_b = −I_b l_b B_self,b n̂_b; (r_k × n̂_b)_x = y_k cos(θ_k − θ_b); ∂θ_b/∂θ_k = 1/(loops of b)
     dfn = np.where(bars.direction == 0, -ib * bars.length * b_self, 0.0)
     torque_of_dfn = weights * dfn[cols] * y[rows] * np.cos(theta[rows] - theta_bar[cols])
+    if mode == "dominant":  # the whole matrix: self-field term T_kb ∂θ_b/∂θ_j, lever arm on the diagonal
+        torque_per_bar = sparse.csr_matrix((torque_of_dfn, (rows, cols)), shape=(n_cells, bars.n_bars))
+        matrix = inductive + np.asarray((torque_per_bar @ system.bar_average).todense())
+        matrix[np.arange(n_cells), np.arange(n_cells)] += lever_turn
+        return np.abs(matrix).sum(axis=1)
     if mode == "cell":
         share = np.asarray(system.bar_average[cols, rows]).ravel()  # ∂θ_b/∂θ_k for the receiving cell k
     else:

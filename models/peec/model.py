@@ -456,7 +456,8 @@ class PeecModel:
     @_limited
     def kmag(self, theta=None, mode: str = "cell") -> np.ndarray:
         """(N,) magnetic torsional stiffness −∂τ_k/∂θ_k [N·m/rad] (see :func:`.forces.kmag`); ``mode="section"``
-        gives the stiffness against turning each cell's whole cross-section."""
+        gives the stiffness against turning each cell's whole cross-section, ``mode="dominant"`` the absolute row
+        sum Σ_j |∂τ_k/∂θ_j| (the spring that keeps the coupled iteration contracting)."""
         theta = self._check_theta(theta)
         b_self = self._self_field_bar(self._state["current"]) if self.config.self_field else None
         b = float(self.config.field.b(self.t))

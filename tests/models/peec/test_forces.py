@@ -59,6 +59,22 @@ def test_kmag_section_matches_finite_difference():
     assert kmag[cells].sum() > 0  # turning a section away from its Meissner state costs torque: a spring
 
 
+def test_kmag_dominant_is_the_absolute_row_sum_of_the_finite_difference_matrix():
+    model, theta = _meissner_state()
+    n = model.grid.n_cells
+    columns = []
+    for j in range(n):
+        d = np.zeros(n)
+        d[j] = 1.0
+        columns.append(_fd_torque_derivative(model, theta, d))
+    matrix = np.array(columns).T  # K_kj = −∂τ_k/∂θ_j by central differences
+    dominant = model.kmag(theta, mode="dominant")
+    # Σ_j |K_kj| (forces.kmag docstring); the FD matrix carries ~1e-5 of the scale per entry (the test above), so the
+    # row sums of n entries agree to n·1e-5 of the largest entry
+    assert dominant == pytest.approx(np.abs(matrix).sum(axis=1), abs=n * 1e-5 * np.abs(matrix).max())
+    assert np.all(dominant >= np.abs(model.kmag(theta)) * (1 - 1e-12))  # ≥ |diagonal| by construction
+
+
 def test_forces_are_lorentz_forces_on_edge_currents():
     model, theta = _meissner_state()
     f = model.bar_forces(theta)
