@@ -1,0 +1,58 @@
+"""scenarios/paper.toml at the CI resolutions past the "4 T wall" (docs/seed-comparison.md).
+
+Until session 4 the coupling iteration of this scenario needed step cuts from 3.8 T and stopped converging in the
+step 4.0 → 4.2 T, even at H = 1.5 s: the section kmag spring left the coupled map's Jacobian with eigenvalues down
+to −130. With ``kmag_mode = "dominant"`` (its spectral radius 0.96) every 12 s step converges. Checked on the ramp
+to 4.4 T (264 s, two steps past the old wall):
+
+- every macro-step converged at the full H = 12 s, none rejected, within the scenario's max_iterations;
+- the torque is positive while the field rises, and mid-span θ stays at the field angle once aligned;
+- the loads' work on the shell equals its strain energy plus plastic dissipation within 2 % (issue 8).
+
+Slow (≈ 1 min warm on the 2-core machine).
+"""
+
+import numpy as np
+import pytest
+
+from rebcosim.master.recorder import read_results
+from rebcosim.master.runner import run_scenario
+from rebcosim.master.scenario import SCENARIO_DIR, load_scenario
+from rebcosim.models import tape_report
+
+CI_RESOLUTIONS = ["units.peec.grid=10x45", "units.sph.grid=10x45", "units.sph.parameters.dx=250 um"]
+NW, NL = 10, 45
+pytestmark = [pytest.mark.slow, pytest.mark.ci]
+
+
+@pytest.fixture(scope="module")
+def paper_to_4_4_T(tmp_path_factory) -> dict:
+    out = tmp_path_factory.mktemp("paper")
+    resolved = load_scenario(SCENARIO_DIR / "paper.toml", [*CI_RESOLUTIONS, "experiment.stop=264"])
+    run_scenario(resolved, out_dir=out, quiet=True)
+    results = read_results(out / "results.h5")
+    results["max_iterations"] = resolved.model.scheme.max_iterations
+    return results
+
+
+def test_every_step_past_4_T_converges_at_the_full_macro_step(paper_to_4_4_T):
+    steps = paper_to_4_4_T["steps"]
+    assert steps["t"][-1] == pytest.approx(264.0)  # 4.4 T at 1 T/min: past the step 4.0 → 4.2 T that stopped
+    assert np.allclose(steps["H"], 12.0)  # scenarios/paper.toml experiment.step; a cut would show as H < 12 s
+    assert np.all(steps["rejected"] == 0)
+    assert np.all(steps["iterations"] <= paper_to_4_4_T["max_iterations"])
+
+
+def test_ramp_up_torque_positive_and_mid_span_aligned_with_the_field(paper_to_4_4_T):
+    time, out = paper_to_4_4_T["time"], paper_to_4_4_T["outputs"]
+    assert np.all(out["peec.torque"][time > 0] > 0)  # diamagnetic screening currents turn the tape to the field
+    theta = out["sph.theta"].reshape(len(time), NL, NW)[:, NL // 2, :].mean(axis=1)
+    alpha = np.deg2rad(18.0)  # scenarios/paper.toml field_angle
+    # aligned from 1 T on (docs/seed-comparison.md: 17.90–18.08° from 60 s); 0.1° = the accuracy paper.toml states
+    # for mid-span θ(t), plus the 0.08° by which the hysteretic tape passes α on the ramp (18.08° at 120 s)
+    assert np.all(np.abs(theta[time >= 60] - alpha) < np.deg2rad(0.1 + 0.08))
+
+
+def test_work_of_the_loads_is_strain_energy_plus_dissipation(paper_to_4_4_T):
+    balance = tape_report.energy_balance(paper_to_4_4_T)
+    assert np.max(np.abs(balance["mismatch"])) < 0.02  # issue 8's 2 %; measured 0.04 % over the whole cycle
