@@ -39,11 +39,17 @@ def default_cache_dir() -> Path:
 
 def fmu_file(path: str | Path, base_dir: Path) -> Path:
     """An FMU path from a scenario, resolved against the scenario's folder and checked to be an FMU archive."""
+    if "\0" in str(path):  # os calls reject it with a bare ValueError ("embedded null byte")
+        raise RegistryError(f"FMU path {str(path)!r} contains a null character")
     path = Path(path).expanduser()
     if not path.is_absolute():
         path = base_dir / path
-    path = path.resolve()
-    if not path.is_file():
+    try:
+        path = path.resolve()
+        found = path.is_file()
+    except (OSError, ValueError) as exc:  # e.g. a name too long for the file system
+        raise RegistryError(f"FMU path {str(path)!r} cannot be opened: {exc}") from None
+    if not found:
         raise RegistryError(f"no FMU file at {path}")
     if not zipfile.is_zipfile(path):
         raise RegistryError(f"{path} is not an FMU (an FMU is a zip archive with modelDescription.xml)")
