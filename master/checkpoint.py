@@ -37,11 +37,12 @@ class Checkpointer:
     keep : int — how many of the newest checkpoints to keep
     """
 
-    def __init__(self, run_dir, every: int, recorder=None, keep: int = 2):
+    def __init__(self, run_dir, every: int, recorder=None, keep: int = 2, parameters: dict | None = None):
         if int(every) < 1:
             raise ValueError(f"checkpoint every = {every!r}: must be an integer ≥ 1")
         self.dir = Path(run_dir) / CHECKPOINT_DIR
         self.every, self.recorder, self.keep = int(every), recorder, int(keep)
+        self.parameters = {unit: dict(values) for unit, values in (parameters or {}).items()}
         self.count = 0
 
     def on_start(self, sim) -> None:
@@ -56,7 +57,11 @@ class Checkpointer:
 
     def write(self, sim) -> Path:
         """Write a checkpoint of the current state now; returns its path."""
-        data = {"driver": sim.checkpoint(), "recorder": self.recorder.mark() if self.recorder else None}
+        data = {
+            "driver": sim.checkpoint(),
+            "recorder": self.recorder.mark() if self.recorder else None,
+            "parameters": self.parameters,  # the units' parameters: an FMU state carries them (see changed_parameters)
+        }
         path = self.dir / f"step_{sim.step_index:09d}.pkl"
         tmp = path.with_suffix(".tmp")
         with tmp.open("wb") as fh:
@@ -91,3 +96,29 @@ def latest_checkpoint(run_dir) -> tuple[Path, dict]:
         except (OSError, EOFError, pickle.UnpicklingError):
             continue  # a damaged file: fall back to the one before
     raise CheckpointError(f"{Path(run_dir)}: none of the {len(files)} checkpoint files can be read")
+
+
+def changed_parameters(checkpoint: dict, parameters: dict) -> list[str]:
+    """The unit parameters that differ between a checkpoint and a scenario about to resume from it.
+
+    A restored FMU state carries the parameters it was instantiated with, so a parameter edited in the run's
+    scenario.toml would silently keep its old value after the resume. Returns one line per difference (empty: none,
+    or a checkpoint written before parameters were stored).
+
+    >>> changed_parameters({"parameters": {"peec": {"kmag_mode": "section"}}}, {"peec": {"kmag_mode": "dominant"}})
+    ["units.peec.parameters.kmag_mode: 'section' at the checkpoint, 'dominant' in the scenario"]
+    """
+    saved = checkpoint.get("parameters")
+    if saved is None:
+        return []
+    lines = []
+    missing = object()
+    for unit in sorted(set(saved) | set(parameters)):
+        old, new = saved.get(unit, {}), parameters.get(unit, {})
+        for name in sorted(set(old) | set(new)):
+            a, b = old.get(name, missing), new.get(name, missing)
+            if a != b:
+                shown = ["(default)" if v is missing else repr(v) for v in (a, b)]
+                where = f"units.{unit}.parameters.{name}"
+                lines.append(f"{where}: {shown[0]} at the checkpoint, {shown[1]} in the scenario")
+    return lines

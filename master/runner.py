@@ -22,7 +22,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from .checkpoint import CHECKPOINT_DIR, Checkpointer, CheckpointError, latest_checkpoint
+from .checkpoint import CHECKPOINT_DIR, Checkpointer, CheckpointError, changed_parameters, latest_checkpoint
 from .cosim import CoSimulation
 from .progress import ProgressBar
 from .quantities import UNITS, from_si
@@ -115,7 +115,7 @@ def _execute(resolved, out_dir: Path, quiet: bool, checkpoint_every: int, resume
     observers = [recorder, progress]
     checkpointer = None
     if checkpoint_every:
-        checkpointer = Checkpointer(out_dir, checkpoint_every, recorder)
+        checkpointer = Checkpointer(out_dir, checkpoint_every, recorder, parameters=resolved.parameters)
         observers.append(checkpointer)
     sim = build_simulation(resolved, observers, out_dir)
     start = time.perf_counter()
@@ -164,12 +164,19 @@ def run_scenario(
 def resume_run(run_dir, quiet: bool = False) -> RunResult:
     """Continue a run from the newest checkpoint in its folder (same scenario, same FMUs) to its stop time.
 
-    Raises :class:`~rebcosim.master.checkpoint.CheckpointError` when the folder holds no usable checkpoint,
-    :class:`~rebcosim.master.scenario.ScenarioError` when its scenario copy no longer resolves.
+    Raises :class:`~rebcosim.master.checkpoint.CheckpointError` when the folder holds no usable checkpoint or when
+    a unit parameter in its scenario copy differs from the checkpoint's (the restored FMU state would keep the old
+    value), :class:`~rebcosim.master.scenario.ScenarioError` when its scenario copy no longer resolves.
     """
     run_dir = Path(run_dir)
     resolved = load_scenario(run_dir / SCENARIO_COPY)
-    _, data = latest_checkpoint(run_dir)
+    path, data = latest_checkpoint(run_dir)
+    changed = changed_parameters(data, resolved.parameters)
+    if changed:
+        raise CheckpointError(
+            f"{path}: the scenario's unit parameters changed since this checkpoint, and the FMU states it restores "
+            "keep the old values; start a new run for the new ones:\n  " + "\n  ".join(changed)
+        )
     if not (run_dir / RESULTS).is_file():
         raise CheckpointError(f"{run_dir}: {RESULTS} is missing; the rows before the checkpoint cannot be restored")
     every = resolved.model.output.checkpoint_every

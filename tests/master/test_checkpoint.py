@@ -161,3 +161,19 @@ def test_resume_with_more_iterations_keeps_the_residual_history(tmp_path, io_fmu
     assert before.shape == (5, 20) and after.shape == (5, 30)
     np.testing.assert_array_equal(after[:, :20], before)  # same deterministic iterations, first 4 rows copied
     assert np.isnan(after[:, 20:]).all()
+
+
+def test_resume_refuses_a_changed_unit_parameter(tmp_path, io_fmus):
+    """A restored FMU state carries the parameters it was instantiated with: resuming after editing one in the run's
+    scenario.toml would silently keep the old value, so resume refuses and names the parameter."""
+    path = scenario(tmp_path, io_fmus, stop=0.5, every=2)
+    run_scenario(load_scenario(path), out_dir=tmp_path / "run", quiet=True)
+    saved = tmp_path / "run" / "scenario.toml"
+    text = saved.read_text()
+    assert "[units.src.parameters]\n" in text
+    saved.write_text(text.replace("[units.src.parameters]\n", "[units.src.parameters]\ngain = 3.0\n", 1))
+    assert "gain = 3.0" in saved.read_text()
+    with pytest.raises(CheckpointError, match=r"units\.src\.parameters\.gain: \(default\) at the checkpoint, 3\.0"):
+        resume_run(tmp_path / "run")
+    saved.write_text(text)  # back as it was: resumes
+    resume_run(tmp_path / "run")
