@@ -152,5 +152,26 @@ def main(argv: list[str] | None = None) -> int:
         return EXIT_FAILED
 
 
+def console() -> None:
+    """The ``rebcosim`` console script: :func:`main`, then leave without the interpreter's teardown.
+
+    Everything a command writes is closed before :func:`main` returns. What is skipped is the teardown after it:
+    module clean-up, garbage collection and the C libraries' exit handlers. In a process that ran pythonfmu FMUs
+    (their slaves live in this interpreter), that teardown has crashed after correct runs: a segfault in the
+    final garbage collection (pythonfmu 0.7 releases references it does not own; fmus/ports.py) and a glibc heap
+    abort in OpenBLAS's thread shutdown, seen under ``PYTHONMALLOC=debug``. A successful run must not end with
+    exit status 134 or 139.
+    """
+    try:
+        status = main()
+    except SystemExit as exc:  # argparse: usage errors and --help
+        if exc.code is not None and not isinstance(exc.code, int):
+            raise
+        status = exc.code or 0
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(status)
+
+
 if __name__ == "__main__":  # pragma: no cover
-    sys.exit(main())
+    console()

@@ -44,7 +44,6 @@ from .checkpoint import CheckpointError
 from .errors import MasterError
 
 RESULTS = "results.h5"
-COMPLETE = "complete_rows"  # dataset (2,): rows of /time and of /steps that are wholly written
 LOG = "iterations.log"
 STEP_COLUMNS = ("t", "H", "iterations", "rejected", "residual", "relaxation", "energy_residual", "error", "wall_master")
 _INT_COLUMNS = ("iterations", "rejected")
@@ -160,11 +159,6 @@ class Recorder:
                 ds.resize(n + len(rows), axis=0)
                 ds[n:] = np.asarray(rows, dtype=ds.dtype).reshape((len(rows),) + ds.shape[1:])
                 rows.clear()
-        # the rows first, then the count that vouches for them: a run killed inside either flush leaves a file
-        # whose datasets may differ in length or end in a resized but unwritten row; read_results keeps only the
-        # counted rows, so every array it returns has whole rows only
-        self.file.flush()
-        self._complete[...] = (self.rows, self.steps)
         self.file.flush()
         if self._log is not None:
             self._log.flush()
@@ -231,8 +225,6 @@ class Recorder:
         for group, names in (("wall", list(resolved.model.units)), ("energy", ports_energy), ("extra", extra)):
             sub = steps.create_group(group)
             self._groups[group] = [(name, self._column(sub, name)) for name in names]
-        # rows of /time (and /outputs) and of /steps that are wholly on disk; written after them (see flush)
-        self._complete = f.create_dataset(COMPLETE, data=np.zeros(2, dtype="i8"))
         f.swmr_mode = True
         self.file = f
         self.rows = self.steps = 0
@@ -285,7 +277,7 @@ class Recorder:
                 raise CheckpointError(f"{old}: holds fewer rows than the checkpoint needs ({rows} rows, {steps} steps)")
 
             def copy(name, obj):
-                if not isinstance(obj, h5py.Dataset) or name == COMPLETE:
+                if not isinstance(obj, h5py.Dataset):
                     return
                 n = rows if name == "time" or name.startswith("outputs/") else steps
                 if name not in self.file:
@@ -385,6 +377,21 @@ def _version() -> str:
         return "unknown"
 
 
+def _complete_rows(lengths: list[int], time: np.ndarray | None = None) -> int:
+    """Rows every dataset of a group holds; with ``time``, also cut at the first time that does not increase.
+
+    A run killed inside :meth:`Recorder.flush` can leave the datasets of one row group at different lengths, or a
+    row resized but not yet written (its fill value, 0): a recorded time never decreases after row 0, so a 0 there
+    marks the unwritten row.
+    """
+    n = min(lengths) if lengths else 0
+    if time is not None and n > 1:
+        falls = np.flatnonzero(np.diff(time[:n]) < 0)
+        if falls.size:
+            n = int(falls[0]) + 1
+    return n
+
+
 def read_results(path: str | Path) -> dict:
     """Load a results file into plain numpy arrays (works on a file whose run was killed).
 
@@ -393,9 +400,13 @@ def read_results(path: str | Path) -> dict:
     """
     out = {"outputs": {}, "steps": {}}
     with h5py.File(path, "r", libver="latest", swmr=True) as f:
-        # a file written before the count existed: every row as stored
-        rows, steps = (int(n) for n in f[COMPLETE][:]) if COMPLETE in f else (None, None)
-        out["time"] = f["time"][:rows]
+        outputs = [ds for group in f["outputs"].values() for ds in group.values()]
+        step_columns = []
+        f["steps"].visititems(lambda _, obj: step_columns.append(obj) if isinstance(obj, h5py.Dataset) else None)
+        time_ = f["time"][:]
+        rows = _complete_rows([time_.shape[0]] + [ds.shape[0] for ds in outputs], time_)
+        steps = _complete_rows([ds.shape[0] for ds in step_columns], f["steps/t"][:] if "steps/t" in f else None)
+        out["time"] = time_[:rows]
         for unit, group in f["outputs"].items():
             for name, ds in group.items():
                 out["outputs"][f"{unit}.{name}"] = ds[:rows]

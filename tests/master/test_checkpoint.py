@@ -99,6 +99,8 @@ import sys
 from rebcosim.master.runner import run_scenario
 from rebcosim.master.scenario import load_scenario
 run_scenario(load_scenario(sys.argv[1]), out_dir=sys.argv[2], quiet=True)
+import os
+os._exit(0)  # as the rebcosim console script: no interpreter teardown after the run (rebcosim.master.cli.console)
 """
 
 

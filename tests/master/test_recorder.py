@@ -143,6 +143,8 @@ import sys
 from rebcosim.master.runner import run_scenario
 from rebcosim.master.scenario import load_scenario
 run_scenario(load_scenario(sys.argv[1]), out_dir=sys.argv[2], quiet=True)
+import os
+os._exit(0)  # as the rebcosim console script: no interpreter teardown after the run (rebcosim.master.cli.console)
 """
 
 
@@ -163,8 +165,9 @@ def _wait_for_rows(path: Path, rows: int, proc, timeout: float = 120.0) -> None:
 
 
 def test_a_row_cut_short_by_a_kill_is_not_read(tmp_path, io_fmus):
-    """A kill inside flush() can leave /time one row longer than /outputs, or a resized row never written (its
-    fill value, 0). read_results keeps the rows counted in /complete_rows, written after them."""
+    """A kill inside flush() can leave the datasets of a row group at different lengths, or /time resized but its
+    new row not yet written (the fill value 0, after a positive time). read_results keeps the rows every dataset
+    holds and cuts at a time that does not increase."""
     resolved = resolved_io(tmp_path, io_fmus)
     sim = FakeSim()
     recorder = Recorder(tmp_path / "run", resolved, flush_interval=0.0)
@@ -172,13 +175,13 @@ def test_a_row_cut_short_by_a_kill_is_not_read(tmp_path, io_fmus):
     for _ in range(4):
         recorder.on_step(sim, sim.step(0.1))
     recorder.close()
-    with h5py.File(recorder.path, "a") as f:  # what the kill leaves: the next row begun in two datasets only
-        assert list(f["complete_rows"][:]) == [5, 4]
-        for name in ("time", "steps/t"):
+    with h5py.File(recorder.path, "a") as f:  # what a kill leaves: the next row begun in some datasets only
+        for name in ("time", "outputs/src/theta", "steps/t"):
             f[name].resize(f[name].shape[0] + 1, axis=0)
+        assert f["time"][-1] == 0.0  # resized, never written: HDF5's fill value
     data = read_results(recorder.path)
-    np.testing.assert_allclose(data["time"], 0.1 * np.arange(5), rtol=0, atol=1e-12)  # no 0.0 row appended
-    assert data["outputs"]["src.theta"].shape == (5, 4)
+    np.testing.assert_allclose(data["time"], 0.1 * np.arange(5), rtol=0, atol=1e-12)
+    assert data["outputs"]["src.theta"].shape == (5, 4) and data["outputs"]["snk.F"].shape == (5, 4)
     assert all(column.shape[0] == 4 for column in data["steps"].values())
 
 
