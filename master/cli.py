@@ -156,11 +156,13 @@ def console() -> None:
     """The ``rebcosim`` console script: :func:`main`, then leave without the interpreter's teardown.
 
     Everything a command writes is closed before :func:`main` returns. What is skipped is the teardown after it:
-    module clean-up, garbage collection and the C libraries' exit handlers. In a process that ran pythonfmu FMUs
-    (their slaves live in this interpreter), that teardown has crashed after correct runs: a segfault in the
-    final garbage collection (pythonfmu 0.7 releases references it does not own; fmus/ports.py) and a glibc heap
-    abort in OpenBLAS's thread shutdown, seen under ``PYTHONMALLOC=debug``. A successful run must not end with
-    exit status 134 or 139.
+    module clean-up, garbage collection and the C libraries' exit handlers. In a process that loaded pythonfmu
+    FMUs that teardown can crash after a correct run. pythonfmu 0.7's library destructor
+    ``finalizePythonInterpreter`` resets its static ``std::shared_ptr<PyState>`` after the C++ static destructors
+    have already freed it. valgrind: "Invalid read … in finalizePythonInterpreter", a block "free'd by
+    __run_exit_handlers", "alloc'd by pythonfmu::createInstance", once per FMU binary loaded. The heap corrupted
+    there aborts a later free ("corrupted double-linked list", seen in OpenBLAS's thread shutdown), exit status 134.
+    A successful run must not end with 134.
     """
     try:
         status = main()
