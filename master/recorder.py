@@ -398,23 +398,21 @@ def read_results(path: str | Path) -> dict:
     Returns ``{"time": (n,), "outputs": {"unit.name": array}, "steps": {"t": …, "wall.<unit>": …},
     "scenario": dict}``.
     """
-    out = {"outputs": {}, "steps": {}}
+    out = {}
     with h5py.File(path, "r", libver="latest", swmr=True) as f:
-        outputs = [ds for group in f["outputs"].values() for ds in group.values()]
-        step_columns = []
-        f["steps"].visititems(lambda _, obj: step_columns.append(obj) if isinstance(obj, h5py.Dataset) else None)
-        time_ = f["time"][:]
-        rows = _complete_rows([time_.shape[0]] + [ds.shape[0] for ds in outputs], time_)
-        steps = _complete_rows([ds.shape[0] for ds in step_columns], f["steps/t"][:] if "steps/t" in f else None)
-        out["time"] = time_[:rows]
-        for unit, group in f["outputs"].items():
-            for name, ds in group.items():
-                out["outputs"][f"{unit}.{name}"] = ds[:rows]
+        outputs = {f"{unit}.{name}": ds for unit, group in f["outputs"].items() for name, ds in group.items()}
+        columns: dict = {}
 
-        def steps_of(name, obj):
+        def collect(name, obj):  # returns None: a value would stop visititems
             if isinstance(obj, h5py.Dataset):
-                out["steps"][name.replace("/", ".")] = obj[:steps]
+                columns[name] = obj
 
-        f["steps"].visititems(steps_of)
+        f["steps"].visititems(collect)
+        time_ = f["time"][:]
+        rows = _complete_rows([time_.shape[0]] + [ds.shape[0] for ds in outputs.values()], time_)
+        steps = _complete_rows([ds.shape[0] for ds in columns.values()], columns["t"][:] if "t" in columns else None)
+        out["time"] = time_[:rows]
+        out["outputs"] = {key: ds[:rows] for key, ds in outputs.items()}
+        out["steps"] = {name.replace("/", "."): ds[:steps] for name, ds in columns.items()}
         out["scenario"] = json.loads(f.attrs["scenario"])
     return out

@@ -125,13 +125,18 @@ def test_recorder_writes_what_it_was_given(tmp_path, io_fmus, every):
     assert len(log) == 2 + 7 and log[-1].split()[0] == "7"
 
 
-def test_buffered_rows_reach_the_file_on_flush(tmp_path, io_fmus):
-    resolved = resolved_io(tmp_path, io_fmus)
+def recorded(tmp_path, io_fmus, steps: int, flush_interval: float):
+    """A Recorder on the IO scenario that has seen ``steps`` steps of 0.1 s from FakeSim (not closed)."""
     sim = FakeSim()
-    recorder = Recorder(tmp_path / "run", resolved, flush_interval=3600.0)
+    recorder = Recorder(tmp_path / "run", resolved_io(tmp_path, io_fmus), flush_interval=flush_interval)
     recorder.on_start(sim)
-    for _ in range(5):
+    for _ in range(steps):
         recorder.on_step(sim, sim.step(0.1))
+    return recorder
+
+
+def test_buffered_rows_reach_the_file_on_flush(tmp_path, io_fmus):
+    recorder = recorded(tmp_path, io_fmus, 5, flush_interval=3600.0)
     assert read_results(recorder.path)["time"].shape == (1,)  # only the initial row is on disk yet
     assert recorder.mark()["rows"] == 6  # mark() flushes: what a checkpoint counts is on disk
     assert read_results(recorder.path)["time"].shape == (6,)
@@ -168,12 +173,7 @@ def test_a_row_cut_short_by_a_kill_is_not_read(tmp_path, io_fmus):
     """A kill inside flush() can leave the datasets of a row group at different lengths, or /time resized but its
     new row not yet written (the fill value 0, after a positive time). read_results keeps the rows every dataset
     holds and cuts at a time that does not increase."""
-    resolved = resolved_io(tmp_path, io_fmus)
-    sim = FakeSim()
-    recorder = Recorder(tmp_path / "run", resolved, flush_interval=0.0)
-    recorder.on_start(sim)
-    for _ in range(4):
-        recorder.on_step(sim, sim.step(0.1))
+    recorder = recorded(tmp_path, io_fmus, 4, flush_interval=0.0)
     recorder.close()
     with h5py.File(recorder.path, "a") as f:  # what a kill leaves: the next row begun in some datasets only
         for name in ("time", "outputs/src/theta", "steps/t"):
