@@ -8,8 +8,9 @@ An FMU holds, in ``resources/``:
   (``fmus/ports.py``, ``fmus/slave.py``, ``fmus/<kind>_fmu.py``) under a package name unique to this code version;
 - ``requirements.txt`` — what the host's Python needs (numpy, scipy, numba), for ``pythonfmu deploy``.
 
-On Linux the model binary ``binaries/linux64/<id>.so`` is the status shim (:mod:`.shim`) in front of pythonfmu's
-wrapper, so that an invalid parameter ends initialisation with fmi2Error rather than fmi2Fatal.
+On Linux the model binary ``binaries/linux64/<id>.so`` is rebcosim's own FMI wrapper of the Python slave
+(:mod:`.shim`, ``fmus/fmi2_python.c``): pythonfmu 0.7's binary has reference-counting faults that crash Python
+hosts, and cannot return fmi2Error for an invalid parameter.
 
 On its first import the entry script copies the bundled package to a stable per-version folder
 (``$REBCOSIM_FMU_CODE_DIR``, default ``~/.cache/rebcosim/fmu-code``) and imports it from there. numba keys its
@@ -100,7 +101,7 @@ def code_hash(kind: str) -> str:
     digest = hashlib.sha256(f"pythonfmu {pythonfmu.__version__}; stub {STUB_VERSION}".encode())
     for rel, path in bundled_files(kind).items():
         digest.update(rel.encode() + b"\0" + path.read_bytes() + b"\0")
-    digest.update(b"status shim\0" + SHIM_SOURCE.read_bytes())
+    digest.update(b"fmi2 wrapper\0" + SHIM_SOURCE.read_bytes())
     return digest.hexdigest()
 
 
@@ -249,7 +250,10 @@ def build_fmu(kind: str, grid, parameters: dict | None = None, out_dir: str | Pa
             try:
                 install_shim(built, spec["model_identifier"])
             except ShimBuildError as exc:
-                warnings.warn(f"{exc}; invalid parameters will end initialisation with fmi2Fatal", stacklevel=2)
+                warnings.warn(
+                    f"{exc}; the FMU keeps pythonfmu's binary (invalid parameters end initialisation with fmi2Fatal)",
+                    stacklevel=2,
+                )
         problems = validate_fmu(str(built))
         if problems:
             raise FmuBuildError(f"{kind} FMU {nw}x{nl} failed fmpy validation:\n" + "\n".join(problems))
@@ -298,7 +302,7 @@ def build_cached(kind: str, grid, parameters: dict | None = None, cache_dir: str
     )
     if proc.returncode != 0 or not target.exists():
         raise FmuBuildError(f"building the {kind} FMU {nw}x{nl} failed:\n{proc.stderr.strip()[-4000:]}")
-    for line in proc.stderr.splitlines():  # the child's warnings (e.g. no C compiler for the status shim)
+    for line in proc.stderr.splitlines():  # the child's warnings (e.g. no C compiler for the FMI wrapper)
         if "Warning:" in line:
             warnings.warn(f"building the {kind} FMU {nw}x{nl}: {line.strip()}", stacklevel=2)
     return target

@@ -15,14 +15,16 @@ What it fixes in pythonfmu 0.7 (research/cosim_master.md §3):
   and then reads F sees F(θ) of this instant, not of the last step.
 - **State.** :meth:`VectorSlave._get_fmu_state` returns copies of the whole internal state (the store and
   the model's arrays); serialisation is npz (no pickle, no JSON: JSON cannot hold arrays).
-- **Instances.** pythonfmu releases a borrowed reference to the entry module's globals on every
-  instantiation; :class:`VectorSlave` re-balances it, or the third instance in a process crashes.
-- **Errors.** pythonfmu turns any Python exception into fmi2Fatal and then drops its references to the
-  instance twice (once in the error path, once in ``fmi2FreeInstance`` or ``fmi2Reset``). :meth:`VectorSlave.fail`
-  logs the message with status error first and keeps the instance, its class and its log queue referenced, so
-  that a host which frees or resets the instance afterwards does not crash. For a user error (an invalid
-  parameter) it also tells the FMU's status shim (``fmus/shim.py``), which then returns fmi2Error instead of
-  fmi2Fatal from the initialisation call.
+- **pythonfmu's binary.** On linux64 the FMU's model binary is rebcosim's own FMI wrapper
+  (``fmus/fmi2_python.c``, :mod:`.shim`), which passes ``rebcosim_wrapper=2`` to the constructor (kept as
+  :attr:`VectorSlave.wrapper`). Under pythonfmu 0.7's binary instead (other platforms, an FMU built without a C
+  compiler) the slave balances that binary's reference faults: findClass releases a borrowed reference to the
+  entry module's globals on every instantiation (:class:`VectorSlave` adds one, or the third instance in a
+  process crashes), and after a Python exception the instance, its class and its log queue are released twice
+  (:meth:`VectorSlave.fail` keeps them referenced).
+- **Errors.** Every Python exception ends the FMI call with fmi2Fatal, except a user error (an invalid
+  parameter) in an initialisation call: :meth:`VectorSlave.fail` logs the message with status error and tells
+  the wrapper (:func:`report_user_error`), which then returns fmi2Error.
 """
 
 from __future__ import annotations
@@ -136,13 +138,18 @@ class VectorSlave(Fmi2Slave):
     """
 
     def __init__(self, **kwargs):
+        #: version of rebcosim's own model binary (fmus/fmi2_python.c) running this instance; None under
+        #: pythonfmu's binary (another platform, an FMU built without a C compiler) or outside an FMU
+        self.wrapper = kwargs.pop("rebcosim_wrapper", None)
         super().__init__(**kwargs)
-        # pythonfmu 0.7's findClass (PySlaveInstance.cpp) Py_DECREFs the entry module's __dict__, a borrowed
-        # reference, once per fmi2Instantiate: after two instances the module's globals are freed and the host
-        # crashes. One extra reference per instance (this constructor runs once per instantiation) balances it.
-        module = sys.modules.get(type(self).__module__)
-        if module is not None:
-            hold_forever(module.__dict__)
+        if self.wrapper is None and kwargs.get("resources"):
+            # pythonfmu 0.7's findClass (PySlaveInstance.cpp) Py_DECREFs the entry module's __dict__, a borrowed
+            # reference, once per fmi2Instantiate: after two instances the module's globals are freed and the
+            # host crashes. One extra reference per instance (this constructor runs once per instantiation)
+            # balances it. rebcosim's own binary has no such fault.
+            module = sys.modules.get(type(self).__module__)
+            if module is not None:
+                hold_forever(module.__dict__)
         self.real = np.zeros(0)
         self.ports: dict[str, Port] = {}
         self.causality: dict[str, Fmi2Causality] = {}
@@ -319,13 +326,14 @@ class VectorSlave(Fmi2Slave):
         """Log ``exc`` with status error and keep this instance alive through pythonfmu's error path.
 
         The caller re-raises; pythonfmu then returns fmi2Fatal from the FMI function ``where``, or, with
-        ``user_error`` (an invalid parameter) in an initialisation call of an FMU with the status shim, the
-        shim returns fmi2Error.
+        ``user_error`` (an invalid parameter) in an initialisation call of an FMU with rebcosim's wrapper, the
+        wrapper returns fmi2Error.
         """
         self.failed = True
         self.log(f"{where}: {exc}", Fmi2Status.error)
-        for obj in (self, self, self.log_queue, self.log_queue, type(self), type(self)):
-            hold_forever(obj)
+        if self.wrapper is None:  # pythonfmu's binary releases these twice after an exception
+            for obj in (self, self, self.log_queue, self.log_queue, type(self), type(self)):
+                hold_forever(obj)
         if user_error:
             report_user_error(self.resources, type(self).__name__)
 
@@ -381,13 +389,13 @@ class VectorSlave(Fmi2Slave):
 
 
 def report_user_error(resources: str | None, model_identifier: str) -> bool:
-    """Tell this FMU's status shim (``fmus/status_shim.c``) that the exception about to be raised on this thread
+    """Tell this FMU's wrapper (``fmus/fmi2_python.c``) that the exception about to be raised on this thread
     is a user error, so that the initialisation call returns fmi2Error instead of fmi2Fatal.
 
     resources : str — the instance's resources folder; the model binary is ``../binaries/linux64/<id>.so``
     model_identifier : str — the FMU's model identifier (pythonfmu: the slave's class name)
 
-    Returns False, doing nothing, where there is no shim (another platform, an FMU built without it, a slave
+    Returns False, doing nothing, where there is no such wrapper (another platform, an FMU built without it, a slave
     instantiated outside an FMU).
 
     >>> report_user_error(None, "RebcosimPeec")
@@ -404,7 +412,7 @@ def report_user_error(resources: str | None, model_identifier: str) -> bool:
         return False
     try:
         report = getattr(lib, "rebcosim_report_error", None)
-        if report is None:  # pythonfmu's own binary: no shim
+        if report is None:  # pythonfmu's own binary
             return False
         report()
         return True

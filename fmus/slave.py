@@ -136,7 +136,7 @@ class CouplingSlave(VectorSlave):
             self._snapshot_if_due(self.t)
         except Exception as exc:
             # invalid parameters raise ValueError naming them (Parameter.coerce, validate, the models' own checks;
-            # ModelInputError is a ValueError): a user error, fmi2Error through the status shim (fmus/shim.py)
+            # ModelInputError is a ValueError): a user error, fmi2Error through rebcosim's FMI wrapper (fmus/shim.py)
             self.fail(exc, "fmi2ExitInitializationMode", user_error=isinstance(exc, ValueError))
             raise
 

@@ -24,11 +24,12 @@ import zipfile
 from pathlib import Path
 from xml.etree import ElementTree
 
+from ...fmus.shim import install_shim_if_possible
 from ..errors import ConfigError
 
 TEMPLATE = Path(__file__).resolve().parent / "linear_slave.py"
 KINDS = ("mass", "coupled", "algebraic")
-_BUILD_VERSION = "1"  # bump when the post-processing changes
+_BUILD_VERSION = "2"  # bump when the post-processing changes (2: rebcosim's linux64 binary)
 
 
 def _spec(kind: str) -> dict:
@@ -75,6 +76,8 @@ def build_test_fmu(name: str, out_dir: str | Path, *, input_hold: bool = True, *
         built = Path(tmp) / "out" / target.name
         FmuBuilder.build_FMU(script, dest=built, canGetAndSetFMUstate=True, canSerializeFMUstate=True)
         _write_model_structure(built, spec)
+        # rebcosim's linux64 binary (fmus/shim.py): pythonfmu's own has reference-counting faults that crash hosts
+        install_shim_if_possible(built, class_name)
         partial = target.with_suffix(f".{os.getpid()}.part")
         shutil.copyfile(built, partial)
         os.replace(partial, target)  # atomic: a concurrent build never sees half a file

@@ -202,7 +202,7 @@ def test_nan_input_never_reaches_an_output(peec_fmu_10x45, peec_parameters):
 
 def test_invalid_parameter_fails_initialisation_with_fmi2error_and_names_it(peec_fmu_10x45, peec_parameters):
     """FMI 2.0 §2.1.3: a user error is fmi2Error (3) — this instance is unusable, may be reset or freed, the
-    others are unaffected — not fmi2Fatal (4). pythonfmu alone gives 4 (test_shim.py); the status shim gives 3."""
+    others are unaffected — not fmi2Fatal (4). pythonfmu's binary alone gives 4 (test_shim.py); ours gives 3."""
     unit = FmuInstance(peec_fmu_10x45, "bad", dict(peec_parameters, dt_min=5.0, dt_max=1.0))
     unit.fmu.setupExperiment(startTime=0.0)
     unit.fmu.enterInitializationMode()

@@ -1,12 +1,16 @@
-"""The status shim (fmus/shim.py, fmus/status_shim.c): what it fixes, and that it changes nothing else.
+"""rebcosim's linux64 model binary (fmus/shim.py, fmus/fmi2_python.c): what it fixes, and that it changes nothing else.
 
-Reference: pythonfmu 0.7.0's own wrapper, taken out of the same FMU. It returns fmi2Fatal for an invalid
-parameter (every Python exception becomes pythonfmu::fatal_error: PySlaveInstance.cpp handle_py_exception,
-lines 628–660 at NTNU-IHB/PythonFMU f301adc). If a pythonfmu release ever returns fmi2Error by itself,
-``test_pythonfmu_alone_reports_an_invalid_parameter_as_fatal`` fails and the shim can go.
+Reference: pythonfmu 0.7.0's own binary, taken out of the same FMU (``without_shim``). It returns fmi2Fatal for an
+invalid parameter (every Python exception becomes pythonfmu::fatal_error: PySlaveInstance.cpp
+handle_py_exception, lines 628–660 at NTNU-IHB/PythonFMU f301adc). If a pythonfmu release ever returns fmi2Error
+by itself, ``test_pythonfmu_alone_reports_an_invalid_parameter_as_fatal`` fails. The reference-count checks
+below hold for rebcosim's binary only: pythonfmu's findClass releases the entry module's globals once per
+instantiation, and after an exception releases the instance twice (the faults behind CI's garbage-collector
+crashes).
 """
 
 import ctypes
+import gc
 import shutil
 import subprocess
 import sys
@@ -19,7 +23,7 @@ from rebcosim.fmus.host import FmuInstance
 from rebcosim.fmus.shim import WRAPPED, shim_binary_name, without_shim
 from rebcosim.master.units import free_instance
 
-pytestmark = pytest.mark.skipif(sys.platform != "linux", reason="the status shim is built for linux64 only")
+pytestmark = pytest.mark.skipif(sys.platform != "linux", reason="rebcosim's binary is built for linux64 only")
 
 BAD = {"dt_min": 5.0, "dt_max": 1.0}  # dt_min > dt_max: PeecConfig rejects it, naming both
 H = 1.0
@@ -45,7 +49,7 @@ def _exported_fmi2(path) -> set[str]:
 
 @pytest.mark.skipif(shutil.which("nm") is None, reason="needs nm (binutils)")
 def test_shim_exports_every_fmi_function_of_pythonfmu(peec_fmu_10x45, tmp_path):
-    """A host resolves each FMI function in the model binary: the shim must export all of them."""
+    """A host resolves each FMI function in the model binary: ours must export all that pythonfmu's does."""
     with zipfile.ZipFile(peec_fmu_10x45) as fmu:
         fmu.extract(shim_binary_name("RebcosimPeec"), tmp_path)
         fmu.extract(f"binaries/linux64/{WRAPPED}", tmp_path)
@@ -54,7 +58,7 @@ def test_shim_exports_every_fmi_function_of_pythonfmu(peec_fmu_10x45, tmp_path):
     assert len(wrapped) == 34  # FMI 2.0 co-simulation API: 34 functions (fmi2Functions.h, CS + common)
     assert shim == wrapped
     lib = ctypes.CDLL(str(tmp_path / shim_binary_name("RebcosimPeec")))
-    assert lib.rebcosim_status_shim_version() == 1  # it loaded pythonfmu's wrapper beside it without error
+    assert lib.rebcosim_status_shim_version() == 2  # fmi2_python.c (1 was a shim forwarding to pythonfmu)
 
 
 def test_pythonfmu_alone_reports_an_invalid_parameter_as_fatal(peec_fmu_10x45, peec_parameters, tmp_path):
@@ -82,3 +86,47 @@ def test_shim_changes_no_other_status_or_value(peec_fmu_10x45, peec_parameters, 
             unit.close()
     assert np.abs(results[0]).max() > 0
     assert results[0].tobytes() == results[1].tobytes()
+
+
+def _slave_class(fmu):
+    """The Python class of the ``.fmu``'s slave: ``RebcosimPeec`` of the entry module its slavemodule.txt names."""
+    with zipfile.ZipFile(fmu) as archive:
+        module = archive.read("resources/slavemodule.txt").decode().strip()
+    return sys.modules[module].RebcosimPeec
+
+
+def test_instantiation_keeps_the_entry_module_and_class_references_balanced(peec_fmu_10x45, peec_parameters):
+    """Three instantiate/free cycles in one process leave the entry module's globals and the slave class with the
+    same reference counts as after the first (pythonfmu's binary: the globals lose one per instantiation)."""
+    counts = []
+    for k in range(3):
+        unit = FmuInstance(peec_fmu_10x45, f"cycle{k}", peec_parameters)
+        unit.initialize(0.0)
+        cls = _slave_class(peec_fmu_10x45)
+        module = sys.modules[cls.__module__]
+        unit.close()
+        del unit
+        gc.collect()
+        counts.append((sys.getrefcount(module.__dict__), sys.getrefcount(cls)))
+    assert counts[1] == counts[0] and counts[2] == counts[0], counts
+
+
+def test_a_failed_initialisation_releases_the_instance_exactly_once(peec_fmu_10x45, peec_parameters):
+    """fmi2Error from exit-initialisation, then fmi2FreeInstance: the slave object is freed (no extra
+    reference kept, none released twice), and the class's count returns to what it was."""
+    warm, status = _exit_status(peec_fmu_10x45, peec_parameters, "warm")
+    assert status == 0
+    cls = _slave_class(peec_fmu_10x45)
+    free_instance(warm.fmu)
+    del warm
+    gc.collect()
+    before = sys.getrefcount(cls)
+    alive_before = sum(isinstance(o, cls) for o in gc.get_objects())
+    unit, status = _exit_status(peec_fmu_10x45, dict(peec_parameters, **BAD), "bad")
+    assert status == 3
+    assert sum(isinstance(o, cls) for o in gc.get_objects()) == alive_before + 1
+    free_instance(unit.fmu)
+    del unit
+    gc.collect()
+    assert sum(isinstance(o, cls) for o in gc.get_objects()) == alive_before
+    assert sys.getrefcount(cls) == before

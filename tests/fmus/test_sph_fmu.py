@@ -113,7 +113,7 @@ def test_invalid_parameter_fails_initialisation_with_fmi2error_and_names_it(sph_
     unit = FmuInstance(sph_fmu_10x45, "bad", {"n_thickness_points": 3})
     unit.fmu.setupExperiment(startTime=0.0)
     unit.fmu.enterInitializationMode()
-    # fmi2Error (FMI 2.0 §2.1.3), through the status shim (fmus/shim.py; pythonfmu alone gives fmi2Fatal)
+    # fmi2Error (FMI 2.0 §2.1.3), through rebcosim's binary (fmus/shim.py; pythonfmu's alone gives fmi2Fatal)
     assert unit._raw["fmi2ExitInitializationMode"](unit.fmu.component) == 3
     assert any("n_thickness_points" in msg for s, _, msg in unit.messages if s == 3), unit.messages
     free_instance(unit.fmu)

@@ -48,6 +48,8 @@ def build_io_fmus(out_dir: Path) -> dict[str, Path]:
     """
     from pythonfmu.builder import FmuBuilder
 
+    from rebcosim.fmus.shim import install_shim_if_possible
+
     paths = {}
     for key, script in (("source", "io_vec_source.py"), ("sink", "io_vec_sink.py")):
         paths[key] = Path(
@@ -55,6 +57,8 @@ def build_io_fmus(out_dir: Path) -> dict[str, Path]:
         )
     set_dependencies(paths["source"], {})
     set_dependencies(paths["sink"], {f"F[{i}]": [f"theta[{i}]"] for i in range(1, 5)})
+    for key, identifier in (("source", "IoVecSource"), ("sink", "IoVecSink")):
+        install_shim_if_possible(paths[key], identifier)  # rebcosim's linux64 binary, as our own FMUs
     return paths
 
 

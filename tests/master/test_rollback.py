@@ -51,17 +51,22 @@ def test_serialised_state_restores_bit_identically(coupled):
 
 
 @pytest.mark.skipif(not STATM.exists(), reason="needs Linux /proc/self/statm")
-def test_fresh_get_free_pairs_do_not_grow_the_process(test_fmus):
-    """10 000 get/free pairs leave RSS flat (pitfall 2). The positive control reuses one handle, as libcosim's
-    overwrite path does, and must leak: each leaked state (a dict of three numpy arrays) holds ≳ 0.5 kB, so 10 000
-    of them are ≳ 5 MB, while the fresh pairs must stay below 2 MB (allocator noise). Measured in a fresh process
+def test_fresh_get_free_pairs_do_not_grow_the_process(test_fmus, tmp_path):
+    """10 000 get/free pairs leave RSS flat (pitfall 2), and so do 10 000 fmi2GetFMUstate calls into one reused
+    handle (libcosim's overwrite path), which rebcosim's linux64 binary updates in place (FMI 2.0 §2.1.8). The
+    positive control is the same FMU with pythonfmu's own binary, which allocates a new state on each reuse and
+    must leak: each leaked state (a dict of three numpy arrays) holds ≳ 0.5 kB, so 10 000 of them are ≳ 5 MB,
+    while the others must stay below 2 MB (allocator noise). Measured in fresh processes
     (master/testing/leaks.py): in a long session leaked states can fill pages freed by earlier tests."""
-    growth = call_isolated(
-        "rebcosim.master.testing.leaks",
-        "state_pair_growth",
-        str(test_fmus["coupled"]),
-        {"ck": 10.0, "d": 0.1, "x0": 0.5, "v0": -0.2},
-    )
-    print(f"RSS growth: fresh pairs {growth['fresh']:.2f} MB, reused handle {growth['reused']:.2f} MB")
-    assert growth["fresh"] < 2.0, f"fresh get/free pairs grew RSS by {growth['fresh']:.1f} MB"
-    assert growth["reused"] > 5.0, f"the reused handle did not leak ({growth['reused']:.1f} MB): the control is void"
+    from rebcosim.fmus.shim import without_shim
+
+    parameters = {"ck": 10.0, "d": 0.1, "x0": 0.5, "v0": -0.2}
+    ours = call_isolated("rebcosim.master.testing.leaks", "state_pair_growth", str(test_fmus["coupled"]), parameters)
+    stock = without_shim(test_fmus["coupled"], tmp_path / "stock.fmu", "RebcosimCoupled")
+    control = call_isolated("rebcosim.master.testing.leaks", "state_pair_growth", str(stock), parameters)
+    print(f"RSS growth [MB]: ours fresh {ours['fresh']:.2f} reused {ours['reused']:.2f}; pythonfmu's binary "
+          f"fresh {control['fresh']:.2f} reused {control['reused']:.2f}")
+    assert ours["fresh"] < 2.0, f"fresh get/free pairs grew RSS by {ours['fresh']:.1f} MB"
+    assert ours["reused"] < 2.0, f"a reused state handle grew RSS by {ours['reused']:.1f} MB"
+    assert control["fresh"] < 2.0, f"fresh get/free pairs (pythonfmu's binary) grew RSS by {control['fresh']:.1f} MB"
+    assert control["reused"] > 5.0, f"pythonfmu's reused handle did not leak ({control['reused']:.1f} MB): void"
