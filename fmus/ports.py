@@ -137,6 +137,10 @@ class VectorSlave(Fmi2Slave):
     store; ``self.view(name)`` is the ndarray view of one port.
     """
 
+    #: integer/boolean/string parameters that belong to this instance, not to the state it restores: a state
+    #: set into it (fmi2SetFMUstate, e.g. a resumed copy of a run) keeps this instance's values
+    INSTANCE_PARAMETERS: tuple[str, ...] = ()
+
     def __init__(self, **kwargs):
         #: version of rebcosim's own model binary (fmus/fmi2_python.c) running this instance; None under
         #: pythonfmu's binary (another platform, an FMU built without a C compiler) or outside an FMU
@@ -372,7 +376,7 @@ class VectorSlave(Fmi2Slave):
                     f"FMU state holds {state['real'].size} reals, this FMU has {self.real.size}: another build"
                 )
             self.real[:] = state["real"]
-            self.other.update(state["other"])
+            self.other.update({k: v for k, v in state["other"].items() if k not in self.INSTANCE_PARAMETERS})
             self.restore_state(_deep_copy(state["slave"]))
             self.dirty = bool(state["dirty"])  # the store holds outputs consistent with its inputs unless dirty
         except Exception as exc:

@@ -53,6 +53,7 @@ class CouplingSlave(VectorSlave):
     """Template of one coupled unit on an nw × nl coupling grid (cells k = 1 … N in FMI names)."""
 
     PARAMETERS: tuple[Parameter, ...] = COMMON_PARAMETERS
+    INSTANCE_PARAMETERS = ("snapshot_dir",)  # a restored state (a resumed copy of a run) writes where this one does
     GRID_SHAPE: tuple[int, int] = (10, 45)  # set by the generated entry script of each build
     BUILD_PARAMETERS: dict = {}  # start values baked in at build time (the entry script sets them)
 

@@ -284,3 +284,27 @@ def test_snapshots_follow_the_interval(peec_fmu_10x45, peec_parameters, tmp_path
     assert times == [0.0, 2.0, 4.0]  # at initialisation, then every 2 s of simulated time
     last = np.load(files[-1])
     assert last["loop_currents"].shape == (N,) and last["forces"].shape == (N, 3)
+
+
+def test_a_restored_state_writes_snapshots_where_the_new_instance_does(peec_fmu_10x45, peec_parameters, tmp_path):
+    """A resumed copy of a run: an instance with its own snapshot_dir restores another instance's state (which
+    carries that one's snapshot_dir) and writes its next snapshots into its own folder, not the original's."""
+    original, copy = tmp_path / "original", tmp_path / "copy"
+    first = _peec(peec_fmu_10x45, dict(peec_parameters, snapshot_dir=str(original), snapshot_interval=2.0))
+    try:
+        assert [first.step(H), first.step(H)] == [0, 0]
+        state = first.serialize()
+    finally:
+        first.close()
+    second = _peec(peec_fmu_10x45, dict(peec_parameters, snapshot_dir=str(copy), snapshot_interval=2.0), "copy")
+    try:
+        second.deserialize(state)
+        second.t = 2 * H  # the host's clock: the restored unit is at t = 2 s
+        assert [second.step(H), second.step(H)] == [0, 0]
+    finally:
+        second.close()
+    times = {
+        folder.name: [float(np.load(f)["t"]) for f in sorted(folder.glob("peec_*.npz"))] for folder in (original, copy)
+    }
+    assert times["original"] == [0.0, 2.0]  # the first instance's own snapshots, nothing added after the restore
+    assert times["copy"][-1] == 4.0 and 2.0 not in times["copy"]  # t = 4 s, written by the resumed instance
