@@ -130,3 +130,29 @@ def test_a_failed_initialisation_releases_the_instance_exactly_once(peec_fmu_10x
     gc.collect()
     assert sum(isinstance(o, cls) for o in gc.get_objects()) == alive_before
     assert sys.getrefcount(cls) == before
+
+
+def test_state_handles_follow_fmi_2_0(peec_fmu_10x45, peec_parameters):
+    """fmi2GetFMUstate into an existing state updates that state (the same handle, FMI 2.0 §2.1.8: pythonfmu's
+    binary allocates a new one and leaks the old); fmi2FreeFMUstate sets the handle to NULL; restoring the updated
+    handle gives the later outputs, bit for bit."""
+    unit = FmuInstance(peec_fmu_10x45, "states", peec_parameters)
+    unit.initialize(0.0)
+    get, set_, free = (unit._raw[f"fmi2{n}FMUstate"] for n in ("Get", "Set", "Free"))
+    c = unit.fmu.component
+    try:
+        handle = ctypes.c_void_p()
+        assert get(c, ctypes.byref(handle)) == 0 and handle.value is not None
+        first = handle.value
+        unit.set("theta", 0.01)
+        assert unit.step(H) == 0
+        later = unit.get("Fz").copy()
+        assert get(c, ctypes.byref(handle)) == 0
+        assert handle.value == first  # updated in place
+        assert unit.step(H) == 0
+        assert set_(c, handle) == 0
+        np.testing.assert_array_equal(unit.get("Fz"), later)
+        assert free(c, ctypes.byref(handle)) == 0
+        assert handle.value is None
+    finally:
+        unit.close()
