@@ -85,6 +85,7 @@ typedef struct {
     size_t ncategories;
     PyObject* cls;
     PyObject* slave;
+    PyObject* log_queue; /* the slave's _get_log_queue() list, taken once per slave object (as pythonfmu) */
     PyObject* strings; /* the str list of the last fmi2GetString: its UTF-8 buffers stay valid until the next */
     int visible;
     int wants_to_terminate;
@@ -133,11 +134,11 @@ static void host_log(const Instance* inst, fmi2Status status, const char* catego
  * pending Python exception, if any, is kept aside meanwhile. */
 static void drain_log(Instance* inst)
 {
-    if (inst->slave == NULL) return;
+    PyObject* queue = inst->log_queue;
+    if (queue == NULL || !PyList_Check(queue) || PyList_Size(queue) == 0) return;
     PyObject *type, *value, *traceback;
     PyErr_Fetch(&type, &value, &traceback);
-    PyObject* queue = PyObject_CallMethod(inst->slave, "_get_log_queue", NULL);
-    if (queue != NULL && PyList_Check(queue)) {
+    {
         Py_ssize_t n = PyList_Size(queue);
         for (Py_ssize_t i = 0; i < n; i++) {
             PyObject* item = PyList_GetItem(queue, i); /* borrowed */
@@ -157,7 +158,6 @@ static void drain_log(Instance* inst)
         }
         PyList_SetSlice(queue, 0, n, NULL);
     }
-    Py_XDECREF(queue);
     PyErr_Clear();
     PyErr_Restore(type, value, traceback);
 }
@@ -303,6 +303,14 @@ static PyObject* find_slave_class(const char* resources, char* error, size_t err
     return best;
 }
 
+/* The log queue of `slave` (new reference; NULL, with no exception pending, if it has none). */
+static PyObject* log_queue_of(PyObject* slave)
+{
+    PyObject* queue = PyObject_CallMethod(slave, "_get_log_queue", NULL);
+    if (queue == NULL) PyErr_Clear();
+    return queue;
+}
+
 /* A new slave object of inst->cls (new reference or NULL with a Python exception). */
 static PyObject* new_slave(Instance* inst)
 {
@@ -370,6 +378,7 @@ EXPORT fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, 
     PyErr_Clear();
     inst->cls = find_slave_class(inst->resources, error, sizeof error);
     if (inst->cls != NULL) inst->slave = new_slave(inst);
+    if (inst->slave != NULL) inst->log_queue = log_queue_of(inst->slave);
     if (inst->slave == NULL) {
         inst->logging = 1; /* a failed instantiation is always reported */
         if (PyErr_Occurred()) {
@@ -394,6 +403,7 @@ EXPORT void fmi2FreeInstance(fmi2Component c)
     PyGILState_STATE gil = PyGILState_Ensure();
     drain_log(inst);
     Py_XDECREF(inst->strings);
+    Py_XDECREF(inst->log_queue);
     Py_XDECREF(inst->slave);
     Py_XDECREF(inst->cls);
     PyGILState_Release(gil);
@@ -472,6 +482,8 @@ EXPORT fmi2Status fmi2Reset(fmi2Component c)
     } else {
         Py_XDECREF(inst->slave);
         inst->slave = fresh;
+        Py_XDECREF(inst->log_queue);
+        inst->log_queue = log_queue_of(fresh);
         inst->wants_to_terminate = 0;
         inst->last_successful_time = 0.0;
         drain_log(inst);
@@ -516,8 +528,11 @@ static PyObject* get_values(Instance* inst, const char* method, const fmi2ValueR
     PyObject* r = vrs ? PyObject_CallMethod(inst->slave, method, "(O)", vrs) : NULL;
     Py_XDECREF(vrs);
     if (r == NULL) return NULL;
-    PyObject* seq = PySequence_List(r);
-    Py_DECREF(r);
+    PyObject* seq = r;
+    if (!PyList_CheckExact(r)) { /* a list (what pythonfmu's slaves return) is used as it is */
+        seq = PySequence_List(r);
+        Py_DECREF(r);
+    }
     if (seq != NULL && PyList_Size(seq) != (Py_ssize_t)n) {
         PyErr_Format(PyExc_ValueError, "%s returned %zd values for %zu value references", method,
                      PyList_Size(seq), n);
