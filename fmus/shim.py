@@ -10,8 +10,9 @@ github.com/NTNU-IHB/PythonFMU, ``pythonfmu-export/src/pythonfmu``) crashes Pytho
 - its library destructor ``finalizePythonInterpreter`` resets a static ``std::shared_ptr`` that the C++ static
   destructors already freed, corrupting the heap at process exit (valgrind).
 
-The first two free objects that are still in use, and the garbage collector later crashes on them in whatever
-code runs then (CI: "Fatal Python error: Segmentation fault … Garbage-collecting"). pythonfmu also turns every
+The first two free objects that are still in use, and the garbage collector can later crash on them in whatever
+code runs then: the likeliest cause of CI's "Fatal Python error: Segmentation fault … Garbage-collecting" in
+sessions 3 and 4, never reproduced locally (session 5's closing note). pythonfmu also turns every
 Python exception into fmi2Fatal (``fmi2.cpp``), so an invalid parameter cannot end initialisation with fmi2Error.
 
 So each FMU's model binary ``binaries/linux64/<modelIdentifier>.so`` is this project's wrapper, compiled at
