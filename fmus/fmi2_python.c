@@ -657,6 +657,25 @@ EXPORT fmi2Status fmi2SetString(fmi2Component c, const fmi2ValueReference vr[], 
 
 /* ------------------------------------------------------------------ FMU states */
 
+/* Put `obj` (a new reference, stolen) into the state *state: a new one when NULL, else that one, updated in place
+ * (FMI 2.0 §2.1.8). */
+static fmi2Status store_state(fmi2FMUstate* state, PyObject* obj)
+{
+    State* s = *state;
+    if (s == NULL) {
+        s = calloc(1, sizeof *s);
+        if (s == NULL) {
+            Py_DECREF(obj);
+            return ERROR;
+        }
+        *state = s;
+    }
+    Py_XDECREF(s->obj);
+    s->obj = obj;
+    Py_CLEAR(s->bytes);
+    return OK;
+}
+
 EXPORT fmi2Status fmi2GetFMUstate(fmi2Component c, fmi2FMUstate* state)
 {
     Instance* inst = c;
@@ -668,19 +687,7 @@ EXPORT fmi2Status fmi2GetFMUstate(fmi2Component c, fmi2FMUstate* state)
     if (obj == NULL) {
         status = exception_status(inst, "fmi2GetFMUstate", FATAL);
     } else {
-        State* s = *state;
-        if (s == NULL) {
-            s = calloc(1, sizeof *s);
-            if (s == NULL) {
-                Py_DECREF(obj);
-                PyGILState_Release(gil);
-                return ERROR;
-            }
-            *state = s;
-        }
-        Py_XDECREF(s->obj);
-        s->obj = obj;
-        Py_CLEAR(s->bytes);
+        status = store_state(state, obj);
     }
     PyGILState_Release(gil);
     return status;
@@ -779,19 +786,7 @@ EXPORT fmi2Status fmi2DeSerializeFMUstate(fmi2Component c, const fmi2Byte bytes[
         drain_log(inst);
         status = exception_status(inst, "fmi2DeSerializeFMUstate", ERROR); /* bad bytes: this call fails only */
     } else {
-        State* s = *state;
-        if (s == NULL) {
-            s = calloc(1, sizeof *s);
-            if (s == NULL) {
-                Py_DECREF(obj);
-                PyGILState_Release(gil);
-                return ERROR;
-            }
-            *state = s;
-        }
-        Py_XDECREF(s->obj);
-        s->obj = obj;
-        Py_CLEAR(s->bytes);
+        status = store_state(state, obj);
     }
     PyGILState_Release(gil);
     return status;
