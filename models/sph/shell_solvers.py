@@ -34,6 +34,7 @@ from __future__ import annotations
 import dataclasses
 import time
 
+import numba
 import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as sla
@@ -41,6 +42,7 @@ from numba import njit
 from scipy.linalg import lapack
 
 from ..common.errors import ConvergenceError
+from .band import SplitBandCholesky, bandwidth
 
 LINE_SEARCHES = ("residual", "energy")
 CHORD_POLICIES = ("rate", "cost")
@@ -589,96 +591,13 @@ def _factorise(k, workspace=None):
         _BLAS = ThreadpoolController()
     with _BLAS.limit(limits=1, user_api="blas"):
         try:
-            return _BandCholesky(k, workspace)
+            return SplitBandCholesky(k, workspace, threads=numba.get_num_threads())
         except np.linalg.LinAlgError:
             pass
         try:
             return _BandLU(k)
         except np.linalg.LinAlgError:
             return _SparseLU(k)
-
-
-@njit(cache=True)
-def _band_from_bsr(indptr, indices, data, scale, ab):
-    """Lower band (LAPACK 'L' storage, ab[i − j, j] = s_i K_ij s_j for i ≥ j) of a BSR matrix with b × b blocks.
-
-    The inner loop runs down a column of ``ab`` (Fortran order: contiguous), so a block touches b columns.
-    """
-    bs = data.shape[1]
-    kd = ab.shape[0] - 1
-    for brow in range(indptr.size - 1):
-        for p in range(indptr[brow], indptr[brow + 1]):
-            bcol = indices[p]
-            if bcol > brow:
-                continue
-            for j in range(bs):
-                gj = bcol * bs + j
-                sj = scale[gj]
-                for i in range(bs):
-                    gi = brow * bs + i
-                    if gj <= gi and gi - gj <= kd:
-                        ab[gi - gj, gj] += scale[gi] * data[p, i, j] * sj
-
-
-@njit(cache=True)
-def _band_from_csr(indptr, indices, data, scale, ab):
-    """As :func:`_band_from_bsr` for a CSR matrix."""
-    kd = ab.shape[0] - 1
-    for i in range(indptr.size - 1):
-        for p in range(indptr[i], indptr[i + 1]):
-            j = indices[p]
-            if j <= i and i - j <= kd:
-                ab[i - j, j] += scale[i] * data[p] * scale[j]
-
-
-def _bandwidth(k):
-    """Lower bandwidth of a sparse matrix (BSR: from its block pattern)."""
-    if sp.isspmatrix_bsr(k) or isinstance(k, sp.bsr_array):
-        bs = k.blocksize[0]
-        rows = np.repeat(np.arange(k.indptr.size - 1), np.diff(k.indptr))
-        return int(bs * np.max(np.abs(rows - k.indices)) + bs - 1) if rows.size else 0
-    k = k.tocsr()
-    rows = np.repeat(np.arange(k.indptr.size - 1), np.diff(k.indptr))
-    return int(np.max(np.abs(rows - k.indices))) if rows.size else 0
-
-
-class _BandCholesky:
-    """Cholesky factor of the symmetrically scaled tangent S K S, S = diag(|K_ii|^-½), in LAPACK band storage.
-
-    The particles are numbered along the tape (p = i·ny + j), so the tangent of the 2-ring stencil is a band of
-    half-width ≈ (2 ny + 2)·6; the band Cholesky (LAPACK dpbtrf) has no fill outside it and runs at level-3 BLAS
-    speed. The scaling brings the position and director rows (1e7 N/m against 1e-6 N·m) to one level. Raises
-    numpy.linalg.LinAlgError where S K S is not positive definite (a buckling or softening state).
-    """
-
-    def __init__(self, k, workspace=None):
-        diag = np.abs(k.diagonal())
-        diag[diag == 0] = 1.0
-        self.scale = 1.0 / np.sqrt(diag)
-        self.shape = k.shape
-        kd = _bandwidth(k)
-        self.kd = kd
-        ab = None if workspace is None else workspace.get("band")
-        if ab is not None and ab.shape == (kd + 1, k.shape[0]):
-            ab[...] = 0.0
-        else:
-            ab = np.zeros((kd + 1, k.shape[0]), order="F")
-            if workspace is not None:
-                workspace["band"] = ab
-        if sp.isspmatrix_bsr(k) or isinstance(k, sp.bsr_array):
-            _band_from_bsr(k.indptr, k.indices, np.ascontiguousarray(k.data), self.scale, ab)
-        else:
-            k = k.tocsr()
-            _band_from_csr(k.indptr, k.indices, k.data, self.scale, ab)
-        self.factor, info = lapack.dpbtrf(ab, lower=1, overwrite_ab=1)
-        if info != 0:
-            raise np.linalg.LinAlgError(f"tangent not positive definite (dpbtrf info = {info})")
-
-    def solve(self, rhs):
-        sol, info = lapack.dpbtrs(self.factor, self.scale * rhs, lower=1)
-        if info != 0:
-            raise np.linalg.LinAlgError(f"dpbtrs info = {info}")
-        return self.scale * sol
 
 
 @njit(cache=True)
@@ -717,7 +636,7 @@ class _BandLU:
         diag[diag == 0] = 1.0
         self.scale = 1.0 / np.sqrt(diag)
         self.shape = k.shape
-        kd = _bandwidth(k)
+        kd = bandwidth(k)
         self.kd = kd
         ab = np.zeros((3 * kd + 1, k.shape[0]), order="F")
         if sp.isspmatrix_bsr(k) or isinstance(k, sp.bsr_array):

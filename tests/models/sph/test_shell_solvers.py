@@ -8,10 +8,10 @@ import scipy.sparse.linalg as sla
 
 from rebcosim.models.common import TapeMaterial
 from rebcosim.models.sph import ShellConfig
+from rebcosim.models.sph.band import SplitBandCholesky
 from rebcosim.models.sph.shell import stencil_colours
 from rebcosim.models.sph.shell_solvers import (
     NewtonSolver,
-    _BandCholesky,
     _BandLU,
     _factorise,
     _RotationCorrection,
@@ -43,10 +43,10 @@ def test_band_cholesky_solves_the_tangent_like_a_sparse_lu(strip):
     ep = np.zeros((disc.n, disc.n_points, 3))
     k = disc.tangent(0.01 * u, 0.01 * w, ep)[4]
     rhs = np.random.default_rng(1).standard_normal(k.shape[0])
-    band = _BandCholesky(k)
+    band = SplitBandCholesky(k)
     ref = sla.spsolve(k.tocsc(), rhs)
     assert np.linalg.norm(band.solve(rhs) - ref) <= 1e-8 * np.linalg.norm(ref)
-    assert isinstance(_factorise(k), _BandCholesky)
+    assert isinstance(_factorise(k), SplitBandCholesky)
 
 
 def test_indefinite_tangent_falls_back_to_the_band_lu(strip):
@@ -55,7 +55,7 @@ def test_indefinite_tangent_falls_back_to_the_band_lu(strip):
     ep = np.zeros((disc.n, disc.n_points, 3))
     k = disc.tangent(u, w, ep)[4]
     with pytest.raises(np.linalg.LinAlgError):
-        _BandCholesky(k)
+        SplitBandCholesky(k)
     factor = _factorise(k)
     assert isinstance(factor, _BandLU)
     rhs = np.ones(k.shape[0])
