@@ -67,7 +67,8 @@ def band_cholesky(ab):
         raise ValueError("band storage must be a Fortran-ordered float64 array")
     info = ctypes.c_int(0)
     kd = ab.shape[0] - 1
-    _lapack("dpbtrf")(b"L", _c_int(ab.shape[1]), _c_int(kd), ab.ctypes.data_as(_PTR), _c_int(kd + 1), ctypes.byref(info))
+    n = ab.shape[1]
+    _lapack("dpbtrf")(b"L", _c_int(n), _c_int(kd), ab.ctypes.data_as(_PTR), _c_int(kd + 1), ctypes.byref(info))
     return info.value
 
 

@@ -73,7 +73,7 @@ def test_the_factor_does_not_depend_on_the_thread_count(tangent):
     # the same operations in the same order on one thread or two: bit-identical factors and solutions
     rhs = np.random.default_rng(4).standard_normal(tangent.shape[0])
     one, two = SplitBandCholesky(tangent, threads=1), SplitBandCholesky(tangent, threads=2)
-    for a, b in zip(one.bands, two.bands):
+    for a, b in zip(one.bands, two.bands, strict=True):
         assert np.array_equal(a, b)
     assert np.array_equal(one.ls, two.ls)
     assert np.array_equal(one.solve(rhs), two.solve(rhs))
@@ -85,7 +85,7 @@ def test_a_reused_workspace_gives_the_same_factor(tangent):
     keep = [b.copy() for b in first.bands]
     second = SplitBandCholesky(tangent, ws)  # overwrites the first factor's storage in place
     assert second.bands[0] is ws["band1"]
-    for a, b in zip(keep, second.bands):
+    for a, b in zip(keep, second.bands, strict=True):
         assert np.array_equal(a, b)
 
 
