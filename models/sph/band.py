@@ -89,16 +89,26 @@ def band_triangular_solve(ab, b, transpose):
 
 
 def _both(fn, first, second, threads):
-    """fn(*first) and fn(*second), on two threads where ``threads`` ≥ 2; returns both results."""
+    """fn(*first) and fn(*second), on two threads where ``threads`` ≥ 2; returns both results (an exception on
+    the second thread is raised on the calling one)."""
     if threads < 2:
         return fn(*first), fn(*second)
-    out = [None]
-    worker = threading.Thread(target=lambda: out.__setitem__(0, fn(*second)))
+    out = [None, None]
+
+    def run():
+        try:
+            out[0] = fn(*second)
+        except BaseException as exc:  # noqa: BLE001 — handed to the calling thread
+            out[1] = exc
+
+    worker = threading.Thread(target=run)
     worker.start()
     try:
         a = fn(*first)
     finally:
         worker.join()
+    if out[1] is not None:
+        raise out[1]
     return a, out[0]
 
 
@@ -125,24 +135,35 @@ def _split_add(gi, gj, v, m, s, ab1, ab2, c, b1, b2):
         b2[li - (n2 - kd), gj - m] += v
 
 
-@njit(cache=True)
-def _split_from_bsr(indptr, indices, data, scale, m, s, ab1, ab2, c, b1, b2):
+@njit(cache=True, nogil=True)
+def _split_from_bsr(part, indptr, indices, data, scale, m, s, ab1, ab2, c, b1, b2):
     """Scaled lower band of a BSR matrix (b × b blocks; m and s multiples of b) into the split storage.
 
-    Each block is written along the storage's columns: down a column of ``ab1`` in the first half, and in the
-    reversed second half along a row of the block (a column of ``ab2``), so the 240 MB band at 100 µm is
-    filled at the speed of one contiguous pass; the separator's few blocks go through :func:`_split_add`.
+    ``part`` 0: zero ``ab1`` and fill it (the first half's blocks), 1: the same for ``ab2`` (the second half),
+    2: the separator's blocks into c, b1 and b2 (zeroed by the caller); parts 0 and 1 write disjoint arrays and
+    run on two threads (nogil). Each block is written along the storage's columns: down a column of ``ab1``, and
+    in the reversed second half along a row of the block (a column of ``ab2``), so the 240 MB band at 100 µm is
+    filled in one contiguous pass.
     """
     bs = data.shape[1]
     kd = ab1.shape[0] - 1
     off = m + s
     n2 = ab2.shape[1]
-    for brow in range(indptr.size - 1):
+    nb = indptr.size - 1
+    if part == 0:
+        ab1[:, :] = 0.0
+        lo, hi = 0, m // bs
+    elif part == 1:
+        ab2[:, :] = 0.0
+        lo, hi = off // bs, nb
+    else:
+        lo, hi = m // bs, nb
+    for brow in range(lo, hi):
         for p in range(indptr[brow], indptr[brow + 1]):
             bcol = indices[p]
             if bcol > brow:
                 continue
-            if brow * bs < m:  # first half
+            if part == 0:
                 for j in range(bs):
                     gj = bcol * bs + j
                     sj = scale[gj]
@@ -150,8 +171,10 @@ def _split_from_bsr(indptr, indices, data, scale, m, s, ab1, ab2, c, b1, b2):
                         gi = brow * bs + i
                         if gj <= gi and gi - gj <= kd:
                             ab1[gi - gj, gj] += scale[gi] * data[p, i, j] * sj
-            elif bcol * bs >= off:  # second half, reversed: column li of ab2 holds row gi of A
-                for i in range(bs):
+            elif part == 1:
+                if bcol * bs < off:
+                    continue
+                for i in range(bs):  # column li of ab2 holds row gi of A (reversed order)
                     gi = brow * bs + i
                     si = scale[gi]
                     li = n2 - 1 - (gi - off)
@@ -159,7 +182,7 @@ def _split_from_bsr(indptr, indices, data, scale, m, s, ab1, ab2, c, b1, b2):
                         gj = bcol * bs + j
                         if gj <= gi and gi - gj <= kd:
                             ab2[gi - gj, li] += si * data[p, i, j] * scale[gj]
-            else:
+            elif bcol * bs < off:  # a block of a separator row or column
                 for j in range(bs):
                     gj = bcol * bs + j
                     for i in range(bs):
@@ -168,15 +191,25 @@ def _split_from_bsr(indptr, indices, data, scale, m, s, ab1, ab2, c, b1, b2):
                             _split_add(gi, gj, scale[gi] * data[p, i, j] * scale[gj], m, s, ab1, ab2, c, b1, b2)
 
 
-@njit(cache=True)
-def _split_from_csr(indptr, indices, data, scale, m, s, ab1, ab2, c, b1, b2):
+@njit(cache=True, nogil=True)
+def _split_from_csr(part, indptr, indices, data, scale, m, s, ab1, ab2, c, b1, b2):
     """As :func:`_split_from_bsr` for a CSR matrix."""
     kd = ab1.shape[0] - 1
-    for i in range(indptr.size - 1):
+    off = m + s
+    if part == 0:
+        ab1[:, :] = 0.0
+        lo, hi = 0, m
+    elif part == 1:
+        ab2[:, :] = 0.0
+        lo, hi = off, indptr.size - 1
+    else:
+        lo, hi = m, indptr.size - 1
+    for i in range(lo, hi):
         for p in range(indptr[i], indptr[i + 1]):
             j = indices[p]
-            if j <= i and i - j <= kd:
-                _split_add(i, j, scale[i] * data[p] * scale[j], m, s, ab1, ab2, c, b1, b2)
+            if j > i or i - j > kd or (part == 1 and j < off) or (part == 2 and i >= off and j >= off):
+                continue
+            _split_add(i, j, scale[i] * data[p] * scale[j], m, s, ab1, ab2, c, b1, b2)
 
 
 @njit(cache=True)
@@ -202,12 +235,11 @@ def bandwidth(k):
 
 
 def _storage(workspace, key, shape):
-    """A zeroed Fortran-ordered array of ``shape``, reused from ``workspace[key]`` where it fits."""
+    """A Fortran-ordered array of ``shape`` (contents undefined), reused from ``workspace[key]`` where it fits."""
     arr = None if workspace is None else workspace.get(key)
     if arr is not None and arr.shape == shape:
-        arr[...] = 0.0
         return arr
-    arr = np.zeros(shape, order="F")
+    arr = np.empty(shape, order="F")
     if workspace is not None:
         workspace[key] = arr
     return arr
@@ -218,13 +250,13 @@ class SplitBandCholesky:
 
     ``k``: the tangent (scipy sparse, symmetric positive definite after scaling: the scaling brings the position
     and director rows, 1e7 N/m against 1e-6 N·m, to one level). ``threads``: 2 factorises and solves the halves
-    at once (1: one after the other, the same numbers). A band too short to split (n < 5 kd) is factorised
-    whole. ``workspace``: a dict whose band storage the next factorisation reuses and overwrites (for a caller
+    at once (1: one after the other, the same numbers). A band too short to split (n < 5 kd), or ``dissect``
+    False (the baseline of benchmarks/bench_shell.py), is factorised whole by dpbtrf. ``workspace``: a dict whose band storage the next factorisation reuses and overwrites (for a caller
     that keeps one factorisation alive at a time: 240 MB at 100 µm, whose fresh allocation costs page faults).
     Raises numpy.linalg.LinAlgError where S K S is not positive definite (a buckling or softening state).
     """
 
-    def __init__(self, k, workspace=None, threads=2):
+    def __init__(self, k, workspace=None, threads=2, dissect=True):
         diag = np.abs(k.diagonal())
         diag[diag == 0] = 1.0
         self.scale = 1.0 / np.sqrt(diag)
@@ -235,7 +267,7 @@ class SplitBandCholesky:
         self.kd = kd
         bsr = sp.isspmatrix_bsr(k) or isinstance(k, sp.bsr_array)
         bs = k.blocksize[0] if bsr else 1
-        split = kd > 0 and n >= 5 * kd
+        split = dissect and kd > 0 and n >= 5 * kd
         s = -(-kd // bs) * bs if split else 0  # the separator: ≥ kd unknowns, whole blocks
         m = (n - s) // 2 // bs * bs if split else n
         self.m, self.s = m, s
@@ -245,19 +277,26 @@ class SplitBandCholesky:
         b1 = np.zeros((kd if split else 0, s))
         b2 = np.zeros_like(b1)
         if bsr:
-            _split_from_bsr(k.indptr, k.indices, np.ascontiguousarray(k.data), self.scale, m, s, ab1, ab2, c, b1, b2)
+            fill, args = _split_from_bsr, (k.indptr, k.indices, np.ascontiguousarray(k.data))
         else:
             k = k.tocsr()
-            _split_from_csr(k.indptr, k.indices, k.data, self.scale, m, s, ab1, ab2, c, b1, b2)
+            fill, args = _split_from_csr, (k.indptr, k.indices, k.data)
+        args = args + (self.scale, m, s, ab1, ab2, c, b1, b2)
+
+        def half(part, ab):
+            fill(part, *args)
+            return band_cholesky(ab)
+
         if not split:
-            info = band_cholesky(ab1)
+            info = half(0, ab1)
             self.bands = (ab1,)
             if info != 0:
                 raise np.linalg.LinAlgError(f"tangent not positive definite (dpbtrf info = {info})")
             return
-        info1, info2 = _both(band_cholesky, (ab1,), (ab2,), self.threads)
+        info1, info2 = _both(half, (0, ab1), (1, ab2), self.threads)
         if info1 != 0 or info2 != 0:
             raise np.linalg.LinAlgError(f"tangent not positive definite (dpbtrf info = {info1}, {info2})")
+        fill(2, *args)
         self.bands = (ab1, ab2)
         self.w1 = sla.solve_triangular(_tail_block(ab1, kd), b1, lower=True, check_finite=False)
         self.w2 = sla.solve_triangular(_tail_block(ab2, kd), b2, lower=True, check_finite=False)

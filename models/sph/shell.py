@@ -44,6 +44,7 @@ References
 
 from __future__ import annotations
 
+import numba
 import numpy as np
 from numba import njit, prange
 
@@ -651,8 +652,15 @@ def shell_tangent_serial(
 
 
 # below this many active particles the colour-parallel kernels cost more in synchronisation than they gain
-# (measured: 2 threads 1.5× slower than 1 on 72 particles, 7 % faster on 2 880; shell_dynamic.py)
-PARALLEL_MIN_PARTICLES = 2000
+# (measured on 2 threads against 1, tbb layer, load < 1, 2026-12-13: the tangent 1.4× slower on 88 active
+# particles, 1.4× faster on 416, 1.5× on 1 632 (the seed tape at 250 µm); the forces 1.4× slower, 1.2× and 1.4×
+# faster). On one numba thread the serial kernels always run.
+PARALLEL_MIN_PARTICLES = 400
+
+
+def _parallel(n_active):
+    """Whether the colour-parallel kernels pay for a shell of ``n_active`` active particles."""
+    return n_active >= PARALLEL_MIN_PARTICLES and numba.get_num_threads() > 1
 
 
 def stencil_colours(ptr, idx, members):
@@ -845,7 +853,7 @@ class ShellDiscretisation:
         """
         r = np.empty((self.n, 6)) if out is None else out
         sig, ep_new, dep, dgam = self.new_point_arrays()
-        kernel = shell_forces if self.col_ids.size >= PARALLEL_MIN_PARTICLES else shell_forces_serial
+        kernel = shell_forces if _parallel(self.col_ids.size) else shell_forces_serial
         energy, status = kernel(
             self.col_ptr, self.col_ids, self.ptr, self.idx, self.coef, self.xba, self.wab, u, w, self.xi, self.wq,
             ep_old, self.mat, self.area, r, sig, ep_new, dep, dgam,
@@ -859,7 +867,7 @@ class ShellDiscretisation:
         r = np.empty((self.n, 6))
         sig, ep_new, dep, dgam = self.new_point_arrays()
         kdata = np.empty((self.n_blocks, 6, 6))
-        kernel = shell_tangent if self.col_ids.size >= PARALLEL_MIN_PARTICLES else shell_tangent_serial
+        kernel = shell_tangent if _parallel(self.col_ids.size) else shell_tangent_serial
         energy, status = kernel(
             self.col_ptr, self.col_ids, self.ptr, self.idx, self.coef, self.xba, self.wab, u, w, self.xi, self.wq,
             ep_old, self.mat, self.area, self.bm_ptr, self.bm_idx, kdata, r, sig, ep_new, dep, dgam,

@@ -113,3 +113,14 @@ def test_an_indefinite_matrix_is_refused_wherever_it_fails(where):
     a[i, i] = -2.5
     with pytest.raises(np.linalg.LinAlgError, match="not positive definite"):
         SplitBandCholesky(a.tocsr())
+
+
+def test_a_csr_tangent_is_split_and_solved_as_well(tangent):
+    # the CSR kernel (tangents with an added spring or held DOFs) splits at single unknowns, not 6-blocks:
+    # a different separator, the same solution to the conditioning (as in the BSR test above)
+    csr = tangent.tocsr()
+    f = SplitBandCholesky(csr)
+    assert len(f.bands) == 2 and f.s == f.kd
+    rhs = np.random.default_rng(6).standard_normal(csr.shape[0])
+    ref = _whole_band(csr)(rhs)
+    assert np.linalg.norm(f.solve(rhs) - ref) <= 1e-9 * np.linalg.norm(ref)

@@ -121,7 +121,8 @@ def test_stencil_colours_never_share_a_stencil_member(strip):
 @pytest.mark.skipif(numba.config.NUMBA_NUM_THREADS < 2, reason="needs two numba threads")
 def test_forces_and_tangent_are_bit_identical_with_one_and_two_threads_and_serially(strip, monkeypatch):
     # colours run in order and the particles of a colour touch disjoint entries, so every sum is formed in the
-    # same order: the parallel kernels on 1 or 2 threads and the serial ones (small shells) agree bit for bit
+    # same order: the parallel kernels on 2 threads and the serial ones (small shells, or one numba thread)
+    # agree bit for bit
     from rebcosim.models.sph import shell
 
     disc, u, w = strip
