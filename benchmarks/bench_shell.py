@@ -5,12 +5,13 @@ The load is the seed's pattern (opposite out-of-plane line loads q on the two ed
 average wall time per step, linear solves (Newton + chord steps), factorisations, tangent and residual
 evaluations, chord steps and the time split. Because the machine is shared, each case also gets a *modelled*
 time: its operation counts times the median cost of each operation (tangent, residual, band Cholesky,
-triangular solves) measured in the same run. Baseline in the same run: the solver as it was before the
-corotated chord steps (``corotate=False, chord_policy="rate", line_search="residual"``) on the same history.
-The 250 µm history runs with 1 and 2 numba threads (the kernels are colour-parallel and give bit-identical
-results with any thread count); 3 increments are repeated with a sparse LU (SuperLU) in place of the banded
-Cholesky. Then `relax` (kinetic damping) against `static` on the same history on a short tape (9 mm,
-500 µm): speed ratio and the differences in θ and von Mises.
+triangular solves) measured in the same run. Baselines in the same run, on the same histories: the band
+factorised whole by LAPACK dpbtrf (one core) in place of the two-way dissection of models/sph/band.py (two
+halves on two threads); the same code on one numba thread (serial kernels and halves: bit-identical results);
+at 250 µm the solver as it was before the corotated chord steps (``corotate=False, chord_policy="rate",
+line_search="residual"``); 3 increments with a sparse LU (SuperLU) in place of the banded Cholesky.
+Then `relax` (kinetic damping) against `static` on the same history on a short tape (9 mm, 500 µm): speed ratio
+and the differences in θ and von Mises.
 Run: ``python benchmarks/run.py shell`` (``--quick``: 250 µm, 3 increments).
 """
 
@@ -64,7 +65,10 @@ def _summary(rows, costs=None):
 
 def _operation_costs(grid, dx, repeats=5):
     """Median cost [s] of one tangent, residual, band Cholesky and solve pair at a mildly deformed state."""
+    from threadpoolctl import threadpool_limits
+
     from rebcosim.models.sph import shell_solvers
+    from rebcosim.models.sph.band import SplitBandCholesky
 
     model = ShellModel(grid, config=ShellConfig(dx=dx))
     disc = model.disc
@@ -74,8 +78,15 @@ def _operation_costs(grid, dx, repeats=5):
     u[disc.fixed] = 0.0
     w[disc.fixed] = 0.0
     k = disc.tangent(u, w, model._ep)[4]
+    workspace, workspace_whole = {}, {}
     factor = shell_solvers._factorise(k)
     rhs = np.ones(k.shape[0])
+
+    def whole_band():
+        with threadpool_limits(limits=1, user_api="blas"):
+            return SplitBandCholesky(k, workspace_whole, dissect=False)
+
+    whole = whole_band()
 
     def median(fn, n=repeats):
         times = []
@@ -88,46 +99,66 @@ def _operation_costs(grid, dx, repeats=5):
     return {
         "tangent_s": median(lambda: disc.tangent(u, w, model._ep)),
         "residual_s": median(lambda: disc.forces(u, w, model._ep)),
-        "factorise_s": median(lambda: shell_solvers._factorise(k), 3),
+        "factorise_s": median(lambda: shell_solvers._factorise(k, workspace), 3),
+        "factorise_whole_band_s": median(lambda: whole_band(), 3),
         "solve_s": median(lambda: factor.solve(rhs)),
+        "solve_whole_band_s": median(lambda: whole.solve(rhs)),
         "half_band": int(getattr(factor, "kd", -1)),
     }
 
 
 def run(quick: bool) -> dict:
     import numba
+    from threadpoolctl import threadpool_limits
 
-    from rebcosim.models.sph import shell_solvers
+    from rebcosim.models.sph import band, shell_solvers
 
     grid_ci = CouplingGrid(nw=10, nl=45, length=45e-3, width=4e-3)
     result = {"q_max_N_per_m": Q_MAX, "numba_threads_available": numba.config.NUMBA_NUM_THREADS}
-    # warm the numba cache so compilation is not timed
-    warm = CouplingGrid(nw=2, nl=9, length=45e-3, width=4e-3)
-    ShellModel(warm, config=ShellConfig(dx=1e-3)).step(0.0, 1.0, _load(warm, 1.0))
     n_steps = 3 if quick else 10
     threads_before = numba.get_num_threads()
     grid_prod = CouplingGrid(nw=20, nl=90, length=45e-3, width=4e-3)
-    # (label, dx, grid, increments, numba threads, config overrides)
+    # (label, dx, grid, increments, numba threads, config overrides, factorisation); "whole band": LAPACK
+    # dpbtrf of the whole band (the factorisation before the two-way dissection of models/sph/band.py)
     cases = [
-        ("250um_before_1thr", 250e-6, grid_ci, n_steps, 1, BEFORE),
-        ("250um_1thr", 250e-6, grid_ci, n_steps, 1, {}),
-        ("250um_2thr", 250e-6, grid_ci, n_steps, 2, {}),
-        ("250um_reuse_1thr", 250e-6, grid_ci, n_steps, 1, {"reuse_factorisation": True}),
+        ("250um_2thr", 250e-6, grid_ci, n_steps, 2, {}, "dissection"),
+        ("250um_1thr", 250e-6, grid_ci, n_steps, 1, {}, "dissection"),
+        ("250um_whole-band_2thr", 250e-6, grid_ci, n_steps, 2, {}, "whole band"),
+        ("250um_before_2thr", 250e-6, grid_ci, n_steps, 2, BEFORE, "dissection"),
+        ("250um_reuse_2thr", 250e-6, grid_ci, n_steps, 2, {"reuse_factorisation": True}, "dissection"),
     ]
     if not quick:
         cases += [
-            ("100um_before_2thr", 100e-6, grid_prod, 10, 2, BEFORE),
-            ("100um_2thr", 100e-6, grid_prod, 10, 2, {}),
+            ("100um_2thr", 100e-6, grid_prod, 10, 2, {}, "dissection"),
+            ("100um_whole-band_2thr", 100e-6, grid_prod, 10, 2, {}, "whole band"),
         ]
+    dissection = shell_solvers._factorise
+
+    def whole_band(k, workspace=None):
+        try:
+            with threadpool_limits(limits=1, user_api="blas"):
+                return band.SplitBandCholesky(k, workspace, dissect=False)
+        except np.linalg.LinAlgError:
+            return dissection(k, workspace)
+
     try:
+        # warm the numba caches (serial and colour-parallel kernels) so that compilation is not timed
+        for threads, nw, dx in ((1, 2, 1e-3), (2, 4, 500e-6)):  # 2 threads: 416 active particles, parallel
+            numba.set_num_threads(min(threads, numba.config.NUMBA_NUM_THREADS))
+            warm = CouplingGrid(nw=nw, nl=9, length=45e-3, width=4e-3)
+            ShellModel(warm, config=ShellConfig(dx=dx)).step(0.0, 1.0, _load(warm, 1.0))
         numba.set_num_threads(min(2, numba.config.NUMBA_NUM_THREADS))
         costs = {"250um": _operation_costs(grid_ci, 250e-6)}
         if not quick:
             costs["100um"] = _operation_costs(grid_prod, 100e-6, repeats=3)
         result["operation_costs"] = costs
-        for label, dx, grid, steps, threads, overrides in cases:
+        for label, dx, grid, steps, threads, overrides, factorisation in cases:
             numba.set_num_threads(min(threads, numba.config.NUMBA_NUM_THREADS))
-            model, rows = _history(grid, dx, steps, **overrides)
+            shell_solvers._factorise = whole_band if factorisation == "whole band" else dissection
+            try:
+                model, rows = _history(grid, dx, steps, **overrides)
+            finally:
+                shell_solvers._factorise = dissection
             res_cost = costs[label.split("_")[0]]
             entry = _summary(rows, res_cost)
             if steps > 3:
@@ -135,24 +166,25 @@ def run(quick: bool) -> dict:
             entry["n_particles"] = int(model.disc.n)
             entry["n_dof"] = int(6 * model.disc.free_ids.size)
             entry["numba_threads"] = numba.get_num_threads()
+            entry["factorisation"] = factorisation
             entry["theta_mid_rad"] = float(model.theta().max())
             entry["max_von_mises_MPa"] = model.outputs()["max_von_mises"] / 1e6
             result[f"static_{label}"] = entry
         # the same Newton iterations on a sparse LU (SuperLU, fill-reducing order) instead of the banded
         # Cholesky, 250 µm, 3 increments, 2 threads
         numba.set_num_threads(min(2, numba.config.NUMBA_NUM_THREADS))
-        band = shell_solvers._factorise
+        banded = shell_solvers._factorise
 
         def sparse_lu(k, workspace=None):
             factor = shell_solvers._SparseLU(k)
-            factor.kd = shell_solvers._bandwidth(k)  # the band's cost figure, so the chord decisions are the same
+            factor.kd = band.bandwidth(k)  # the band's cost figure, so the chord decisions are the same
             return factor
 
         shell_solvers._factorise = sparse_lu
         try:
             model, rows = _history(grid_ci, 250e-6, 3)
         finally:
-            shell_solvers._factorise = band
+            shell_solvers._factorise = banded
         result["baseline_sparse_lu_250um_3steps_2thr"] = _summary(rows)
         model, rows = _history(grid_ci, 250e-6, 3)
         result["band_cholesky_250um_3steps_2thr"] = _summary(rows)

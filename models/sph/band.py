@@ -27,7 +27,6 @@ References
 from __future__ import annotations
 
 import ctypes
-import threading
 
 import numpy as np
 import scipy.linalg as sla
@@ -88,28 +87,25 @@ def band_triangular_solve(ab, b, transpose):
     return info.value
 
 
+_WORKER = []  # one helper thread, started on first use (a thread per call cost ~0.1 ms: a 250 µm solve is 2 ms)
+_PARALLEL_SOLVE_MIN = 2_000_000  # m·kd of a half below which its triangular solves run on the calling thread
+
+
 def _both(fn, first, second, threads):
-    """fn(*first) and fn(*second), on two threads where ``threads`` ≥ 2; returns both results (an exception on
-    the second thread is raised on the calling one)."""
+    """fn(*first) and fn(*second), the second on a helper thread where ``threads`` ≥ 2; returns both results
+    (an exception on the helper is raised on the calling thread)."""
     if threads < 2:
         return fn(*first), fn(*second)
-    out = [None, None]
+    if not _WORKER:
+        from concurrent.futures import ThreadPoolExecutor
 
-    def run():
-        try:
-            out[0] = fn(*second)
-        except BaseException as exc:  # noqa: BLE001 — handed to the calling thread
-            out[1] = exc
-
-    worker = threading.Thread(target=run)
-    worker.start()
+        _WORKER.append(ThreadPoolExecutor(max_workers=1, thread_name_prefix="rebcosim-band"))
+    future = _WORKER[0].submit(fn, *second)
     try:
         a = fn(*first)
     finally:
-        worker.join()
-    if out[1] is not None:
-        raise out[1]
-    return a, out[0]
+        b = future.result()
+    return a, b
 
 
 @njit(cache=True)
@@ -249,9 +245,10 @@ class SplitBandCholesky:
     """Cholesky factor of the symmetrically scaled tangent S K S, S = diag(|K_ii|^-½), by two-way dissection.
 
     ``k``: the tangent (scipy sparse, symmetric positive definite after scaling: the scaling brings the position
-    and director rows, 1e7 N/m against 1e-6 N·m, to one level). ``threads``: 2 factorises and solves the halves
-    at once (1: one after the other, the same numbers). A band too short to split (n < 5 kd), or ``dissect``
-    False (the baseline of benchmarks/bench_shell.py), is factorised whole by dpbtrf. ``workspace``: a dict whose band storage the next factorisation reuses and overwrites (for a caller
+    and director rows, 1e7 N/m against 1e-6 N·m, to one level). ``threads``: 2 factorises (and, for halves of
+    m·kd ≥ 2e6, solves) the halves at once; 1 one after the other, with the same numbers. A band too short to
+    split (n < 5 kd), or ``dissect`` False (the baseline of benchmarks/bench_shell.py), is factorised whole by
+    dpbtrf. ``workspace``: a dict whose band storage the next factorisation reuses and overwrites (for a caller
     that keeps one factorisation alive at a time: 240 MB at 100 µm, whose fresh allocation costs page faults).
     Raises numpy.linalg.LinAlgError where S K S is not positive definite (a buckling or softening state).
     """
@@ -320,13 +317,14 @@ class SplitBandCholesky:
             m, s, kd = self.m, self.s, self.kd
             x1 = np.asfortranarray(b2d[:m])
             x2 = np.asfortranarray(b2d[m + s :][::-1])
-            infos = _both(band_triangular_solve, (self.bands[0], x1, False), (self.bands[1], x2, False), self.threads)
+            threads = self.threads if m * kd >= _PARALLEL_SOLVE_MIN else 1
+            infos = _both(band_triangular_solve, (self.bands[0], x1, False), (self.bands[1], x2, False), threads)
             rs = b2d[m : m + s] - self.w1.T @ x1[-kd:] - self.w2.T @ x2[-kd:]
             xs = sla.solve_triangular(self.ls, rs, lower=True, check_finite=False)
             xs = sla.solve_triangular(self.ls, xs, lower=True, trans="T", check_finite=False)
             x1[-kd:] -= self.w1 @ xs
             x2[-kd:] -= self.w2 @ xs
-            infos += _both(band_triangular_solve, (self.bands[0], x1, True), (self.bands[1], x2, True), self.threads)
+            infos += _both(band_triangular_solve, (self.bands[0], x1, True), (self.bands[1], x2, True), threads)
             if any(infos):
                 raise np.linalg.LinAlgError(f"dtbtrs info = {infos}")
             x = np.concatenate((x1, xs, x2[::-1]))
