@@ -27,6 +27,7 @@ References
 from __future__ import annotations
 
 import ctypes
+import os
 
 import numpy as np
 import scipy.linalg as sla
@@ -88,6 +89,7 @@ def band_triangular_solve(ab, b, transpose):
 
 
 _WORKER = []  # one helper thread, started on first use (a thread per call cost ~0.1 ms: a 250 µm solve is 2 ms)
+os.register_at_fork(after_in_child=_WORKER.clear)  # a forked child has no helper thread: it starts its own
 _PARALLEL_SOLVE_MIN = 2_000_000  # m·kd of a half below which its triangular solves run on the calling thread
 
 

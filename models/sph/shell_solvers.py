@@ -4,8 +4,9 @@ Both find (x, d) of the free particles with R(x, d) = f_int(x, d; ε_p,n) + f_sp
 ε_p,n held at its committed value (backward-Euler return mapping: the trial state is a pure function of x, d).
 
 - :class:`NewtonSolver` (`static`): Newton on the consistent tangent of :mod:`.shell` (plus a term's own
-  tangent, e.g. the magnetic torsional spring), factorised by a banded Cholesky (LAPACK dpbtrf: the particles are
-  numbered along the tape, so the tangent is a narrow band) and reused for chord steps while they cost less than
+  tangent, e.g. the magnetic torsional spring), factorised by a banded Cholesky (the particles are numbered along
+  the tape, so the tangent is a narrow band; two halves at once on two threads, :mod:`.band`, each by LAPACK
+  dpbtrf, whose band Cholesky does not parallelise by itself) and reused for chord steps while they cost less than
   a new one; the chord steps are corotated (each particle's residual turned into the frame of the factorised
   tangent, :func:`_corotation`). A banded LU with partial pivoting (dgbtrf) where the tangent is not positive
   definite. Line search: to the stationary point of the incremental potential along the rotation-consistent
@@ -579,8 +580,10 @@ def _factorise(k, workspace=None):
     """Banded Cholesky of the scaled tangent; banded LU with partial pivoting where the tangent is not positive
     definite (a buckling or softening state); sparse LU if even that fails (a singular band).
 
-    On one BLAS thread: a band of half-width ~200 gains nothing from a second thread (measured 0.048 s against
-    0.037 s at 250 µm) and loses several times over on a loaded machine. ``workspace``: a dict in which the band
+    The band Cholesky is the two-way dissection of :class:`.band.SplitBandCholesky` (its halves on two threads
+    where numba has ≥ 2), each half on one BLAS thread: LAPACK's dpbtrf gains nothing from a second BLAS thread
+    (measured: the same time and a bit-identical factor at 100 µm) and loses several times over on a loaded
+    machine. ``workspace``: a dict in which the band
     storage is kept and reused by the next factorisation (which overwrites this one's factor: for a caller that
     keeps one factorisation alive at a time; 240 MB at 100 µm, whose fresh allocation costs page faults).
     """

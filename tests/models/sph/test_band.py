@@ -1,5 +1,8 @@
 """Two-way dissection of the band Cholesky (models/sph/band.py) against LAPACK's whole-band factorisation."""
 
+import os
+import signal
+
 import numpy as np
 import pytest
 import scipy.sparse as sp
@@ -124,3 +127,19 @@ def test_a_csr_tangent_is_split_and_solved_as_well(tangent):
     rhs = np.random.default_rng(6).standard_normal(csr.shape[0])
     ref = _whole_band(csr)(rhs)
     assert np.linalg.norm(f.solve(rhs) - ref) <= 1e-9 * np.linalg.norm(ref)
+
+
+@pytest.mark.skipif(not hasattr(os, "fork"), reason="needs os.fork")
+def test_a_forked_child_factorises_on_its_own_helper_thread():
+    # the parent's helper thread does not exist in a fork: the child must start its own, not wait on a dead one
+    # (an alarm ends a hanging child; exit code 0 only if the child's solve is right to round-off)
+    n = 600
+    a = sp.diags([np.full(n - 1, -1.0), np.full(n, 2.5), np.full(n - 1, -1.0)], [-1, 0, 1]).tocsr()
+    SplitBandCholesky(a, threads=2).solve(np.ones(n))  # the parent's helper thread now exists
+    pid = os.fork()
+    if pid == 0:  # pragma: no cover - the child
+        signal.alarm(30)
+        x = SplitBandCholesky(a, threads=2).solve(np.ones(n))
+        os._exit(0 if np.abs(a @ x - 1.0).max() < 1e-12 else 1)
+    _, status = os.waitpid(pid, 0)
+    assert os.waitstatus_to_exitcode(status) == 0

@@ -147,6 +147,33 @@ def test_forces_and_tangent_are_bit_identical_with_one_and_two_threads_and_seria
         assert np.array_equal(a, c)
 
 
+@pytest.mark.skipif(numba.config.NUMBA_NUM_THREADS < 2, reason="needs two numba threads")
+def test_a_static_step_is_bit_identical_on_one_and_two_threads():
+    # the whole step: colour-parallel kernels (416 active particles ≥ PARALLEL_MIN_PARTICLES) against the serial
+    # ones, and the band's halves on two threads against one after the other (n = 2 400 DOFs ≥ 5 kd = 565: split)
+    from rebcosim.models.common import CouplingGrid
+    from rebcosim.models.sph import ShellModel
+
+    grid = CouplingGrid(nw=4, nl=9, length=45e-3, width=4e-3)
+    i, _ = grid.cell_ij(np.arange(grid.n_cells))
+    f = np.zeros((grid.n_cells, 3))
+    f[i == 0, 2], f[i == grid.nw - 1, 2] = -30.0 * grid.hx, 30.0 * grid.hx  # the seed's edge loads, 30 N/m
+    before = numba.get_num_threads()
+    out = {}
+    try:
+        for nt in (2, 1):
+            numba.set_num_threads(nt)
+            model = ShellModel(grid, config=ShellConfig(dx=500e-6))
+            rep = model.step(0.0, 1.0, f)
+            out[nt] = (model.theta(), model.von_mises(), rep["factorisations"])
+    finally:
+        numba.set_num_threads(before)
+    assert model.disc.col_ids.size >= 400
+    assert np.abs(out[1][0]).max() > 0.01  # a twisted tape, not a trivial state
+    for a, b in zip(out[1], out[2], strict=True):
+        assert np.array_equal(a, b)
+
+
 def _rot_x(theta):
     c, s = np.cos(theta), np.sin(theta)
     return np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
