@@ -5,7 +5,8 @@ The load is the seed's pattern (opposite out-of-plane line loads q on the two ed
 average wall time per step, linear solves (Newton + chord steps), factorisations, tangent and residual
 evaluations, chord steps and the time split. Because the machine is shared, each case also gets a *modelled*
 time: its operation counts times the median cost of each operation (tangent, residual, band Cholesky,
-triangular solves) measured in the same run. Baselines in the same run, on the same histories: the band
+triangular solves) measured in the same run, and the cases run interleaved in rounds (3 at 250 µm, 2 at 100 µm),
+each reporting its fastest round and all rounds' walls. Baselines in the same run, on the same histories: the band
 factorised whole by LAPACK dpbtrf (one core) in place of the two-way dissection of models/sph/band.py (two
 halves on two threads); the same code on one numba thread (serial kernels and halves: bit-identical results);
 at 250 µm the solver as it was before the corotated chord steps (``corotate=False, chord_policy="rate",
@@ -152,24 +153,36 @@ def run(quick: bool) -> dict:
         if not quick:
             costs["100um"] = _operation_costs(grid_prod, 100e-6, repeats=3)
         result["operation_costs"] = costs
-        for label, dx, grid, steps, threads, overrides, factorisation in cases:
-            numba.set_num_threads(min(threads, numba.config.NUMBA_NUM_THREADS))
-            shell_solvers._factorise = whole_band if factorisation == "whole band" else dissection
-            try:
-                model, rows = _history(grid, dx, steps, **overrides)
-            finally:
-                shell_solvers._factorise = dissection
-            res_cost = costs[label.split("_")[0]]
-            entry = _summary(rows, res_cost)
-            if steps > 3:
-                entry["first_3_steps"] = _summary(rows[:3], res_cost)
-            entry["n_particles"] = int(model.disc.n)
-            entry["n_dof"] = int(6 * model.disc.free_ids.size)
-            entry["numba_threads"] = numba.get_num_threads()
-            entry["factorisation"] = factorisation
-            entry["theta_mid_rad"] = float(model.theta().max())
-            entry["max_von_mises_MPa"] = model.outputs()["max_von_mises"] / 1e6
-            result[f"static_{label}"] = entry
+        # the cases interleaved in rounds (the machine's speed drifts by up to 2× within minutes): each case's wall
+        # is the fastest round's; the counts are the same in every round (deterministic solver)
+        rounds = 1 if quick else 3
+        for rnd in range(rounds):
+            for label, dx, grid, steps, threads, overrides, factorisation in cases:
+                if dx < 2e-4 and rnd >= 2:
+                    continue  # 100 µm: two rounds (~30 s a history)
+                numba.set_num_threads(min(threads, numba.config.NUMBA_NUM_THREADS))
+                shell_solvers._factorise = whole_band if factorisation == "whole band" else dissection
+                try:
+                    model, rows = _history(grid, dx, steps, **overrides)
+                finally:
+                    shell_solvers._factorise = dissection
+                res_cost = costs[label.split("_")[0]]
+                entry = _summary(rows, res_cost)
+                previous = result.get(f"static_{label}")
+                walls = (previous["time_per_step_rounds_s"] if previous else []) + [entry["time_per_step_s"]]
+                if previous and previous["time_per_step_s"] <= entry["time_per_step_s"]:
+                    previous["time_per_step_rounds_s"] = walls
+                    continue
+                if steps > 3:
+                    entry["first_3_steps"] = _summary(rows[:3], res_cost)
+                entry["time_per_step_rounds_s"] = walls
+                entry["n_particles"] = int(model.disc.n)
+                entry["n_dof"] = int(6 * model.disc.free_ids.size)
+                entry["numba_threads"] = numba.get_num_threads()
+                entry["factorisation"] = factorisation
+                entry["theta_mid_rad"] = float(model.theta().max())
+                entry["max_von_mises_MPa"] = model.outputs()["max_von_mises"] / 1e6
+                result[f"static_{label}"] = entry
         # the same Newton iterations on a sparse LU (SuperLU, fill-reducing order) instead of the banded
         # Cholesky, 250 µm, 3 increments, 2 threads
         numba.set_num_threads(min(2, numba.config.NUMBA_NUM_THREADS))
