@@ -90,7 +90,7 @@ def band_triangular_solve(ab, b, transpose):
 
 _WORKER = []  # one helper thread, started on first use (a thread per call cost ~0.1 ms: a 250 µm solve is 2 ms)
 os.register_at_fork(after_in_child=_WORKER.clear)  # a forked child has no helper thread: it starts its own
-_PARALLEL_SOLVE_MIN = 2_000_000  # m·kd of a half below which its triangular solves run on the calling thread
+_PARALLEL_SOLVE_MIN = 500_000  # m·kd of a half below which its triangular solves run on the calling thread
 
 
 def _both(fn, first, second, threads):
@@ -137,11 +137,11 @@ def _split_add(gi, gj, v, m, s, ab1, ab2, c, b1, b2):
 def _split_from_bsr(part, indptr, indices, data, scale, m, s, ab1, ab2, c, b1, b2):
     """Scaled lower band of a BSR matrix (b × b blocks; m and s multiples of b) into the split storage.
 
-    ``part`` 0: zero ``ab1`` and fill it (the first half's blocks), 1: the same for ``ab2`` (the second half),
-    2: the separator's blocks into c, b1 and b2 (zeroed by the caller); parts 0 and 1 write disjoint arrays and
-    run on two threads (nogil). Each block is written along the storage's columns: down a column of ``ab1``, and
-    in the reversed second half along a row of the block (a column of ``ab2``), so the 240 MB band at 100 µm is
-    filled in one contiguous pass.
+    ``part`` 0: the first half, ``ab1``, and its coupling to the separator, ``b1``; 1: the reversed second half,
+    ``ab2``, and ``b2``; 2: the separator's own block ``c``. Each part zeroes and writes only its own arrays, so
+    parts 0 and 1 run on two threads (nogil). A block is written along the storage's columns: down a column of
+    ``ab1``, and in the reversed second half along a row of the block (a column of ``ab2``), so the 240 MB band at
+    100 µm is filled in one contiguous pass.
     """
     bs = data.shape[1]
     kd = ab1.shape[0] - 1
@@ -150,18 +150,21 @@ def _split_from_bsr(part, indptr, indices, data, scale, m, s, ab1, ab2, c, b1, b
     nb = indptr.size - 1
     if part == 0:
         ab1[:, :] = 0.0
-        lo, hi = 0, m // bs
+        b1[:, :] = 0.0
+        lo, hi = 0, off // bs
     elif part == 1:
         ab2[:, :] = 0.0
+        b2[:, :] = 0.0
         lo, hi = off // bs, nb
     else:
-        lo, hi = m // bs, nb
+        c[:, :] = 0.0
+        lo, hi = m // bs, off // bs
     for brow in range(lo, hi):
         for p in range(indptr[brow], indptr[brow + 1]):
             bcol = indices[p]
             if bcol > brow:
                 continue
-            if part == 0:
+            if part == 0 and brow * bs < m:  # first half
                 for j in range(bs):
                     gj = bcol * bs + j
                     sj = scale[gj]
@@ -169,10 +172,8 @@ def _split_from_bsr(part, indptr, indices, data, scale, m, s, ab1, ab2, c, b1, b
                         gi = brow * bs + i
                         if gj <= gi and gi - gj <= kd:
                             ab1[gi - gj, gj] += scale[gi] * data[p, i, j] * sj
-            elif part == 1:
-                if bcol * bs < off:
-                    continue
-                for i in range(bs):  # column li of ab2 holds row gi of A (reversed order)
+            elif part == 1 and bcol * bs >= off:  # second half: column li of ab2 holds row gi of A (reversed)
+                for i in range(bs):
                     gi = brow * bs + i
                     si = scale[gi]
                     li = n2 - 1 - (gi - off)
@@ -180,7 +181,8 @@ def _split_from_bsr(part, indptr, indices, data, scale, m, s, ab1, ab2, c, b1, b
                         gj = bcol * bs + j
                         if gj <= gi and gi - gj <= kd:
                             ab2[gi - gj, li] += si * data[p, i, j] * scale[gj]
-            elif bcol * bs < off:  # a block of a separator row or column
+            elif (part == 0 and bcol * bs < m) or (part == 1 and bcol * bs >= m) or (part == 2 and bcol * bs >= m):
+                # b1 (separator row, first-half column), b2 (second-half row, separator column), c (both separator)
                 for j in range(bs):
                     gj = bcol * bs + j
                     for i in range(bs):
@@ -196,16 +198,19 @@ def _split_from_csr(part, indptr, indices, data, scale, m, s, ab1, ab2, c, b1, b
     off = m + s
     if part == 0:
         ab1[:, :] = 0.0
-        lo, hi = 0, m
+        b1[:, :] = 0.0
+        lo, hi = 0, off
     elif part == 1:
         ab2[:, :] = 0.0
+        b2[:, :] = 0.0
         lo, hi = off, indptr.size - 1
     else:
-        lo, hi = m, indptr.size - 1
+        c[:, :] = 0.0
+        lo, hi = m, off
     for i in range(lo, hi):
         for p in range(indptr[i], indptr[i + 1]):
             j = indices[p]
-            if j > i or i - j > kd or (part == 1 and j < off) or (part == 2 and i >= off and j >= off):
+            if j > i or i - j > kd or (part == 0 and j >= m) or (part != 0 and j < m):
                 continue
             _split_add(i, j, scale[i] * data[p] * scale[j], m, s, ab1, ab2, c, b1, b2)
 
@@ -248,7 +253,7 @@ class SplitBandCholesky:
 
     ``k``: the tangent (scipy sparse, symmetric positive definite after scaling: the scaling brings the position
     and director rows, 1e7 N/m against 1e-6 N·m, to one level). ``threads``: 2 factorises (and, for halves of
-    m·kd ≥ 2e6, solves) the halves at once; 1 one after the other, with the same numbers. A band too short to
+    m·kd ≥ 5e5, solves) the halves at once; 1 one after the other, with the same numbers. A band too short to
     split (n < 5 kd), or ``dissect`` False (the baseline of benchmarks/bench_shell.py), is factorised whole by
     dpbtrf. ``workspace``: a dict whose band storage the next factorisation reuses and overwrites (for a caller
     that keeps one factorisation alive at a time: 240 MB at 100 µm, whose fresh allocation costs page faults).
@@ -272,9 +277,9 @@ class SplitBandCholesky:
         self.m, self.s = m, s
         ab1 = _storage(workspace, "band1", (kd + 1, m))
         ab2 = _storage(workspace, "band2", (kd + 1, n - m - s))
-        c = np.zeros((s, s))
-        b1 = np.zeros((kd if split else 0, s))
-        b2 = np.zeros_like(b1)
+        c = np.empty((s, s))
+        b1 = np.empty((kd if split else 0, s))
+        b2 = np.empty_like(b1)
         if bsr:
             fill, args = _split_from_bsr, (k.indptr, k.indices, np.ascontiguousarray(k.data))
         else:
@@ -282,23 +287,25 @@ class SplitBandCholesky:
             fill, args = _split_from_csr, (k.indptr, k.indices, k.data)
         args = args + (self.scale, m, s, ab1, ab2, c, b1, b2)
 
-        def half(part, ab):
+        def half(part, ab, b):
+            """Fill, factorise and (split) W = L_tail⁻¹ B of one half; returns (dpbtrf info, W)."""
             fill(part, *args)
-            return band_cholesky(ab)
+            info = band_cholesky(ab)
+            if info != 0 or not split:
+                return info, None
+            return 0, sla.solve_triangular(_tail_block(ab, kd), b, lower=True, check_finite=False)
 
         if not split:
-            info = half(0, ab1)
+            info, _ = half(0, ab1, b1)
             self.bands = (ab1,)
             if info != 0:
                 raise np.linalg.LinAlgError(f"tangent not positive definite (dpbtrf info = {info})")
             return
-        info1, info2 = _both(half, (0, ab1), (1, ab2), self.threads)
+        (info1, self.w1), (info2, self.w2) = _both(half, (0, ab1, b1), (1, ab2, b2), self.threads)
         if info1 != 0 or info2 != 0:
             raise np.linalg.LinAlgError(f"tangent not positive definite (dpbtrf info = {info1}, {info2})")
         fill(2, *args)
         self.bands = (ab1, ab2)
-        self.w1 = sla.solve_triangular(_tail_block(ab1, kd), b1, lower=True, check_finite=False)
-        self.w2 = sla.solve_triangular(_tail_block(ab2, kd), b2, lower=True, check_finite=False)
         schur = np.tril(c) + np.tril(c, -1).T - self.w1.T @ self.w1 - self.w2.T @ self.w2
         try:
             self.ls = np.linalg.cholesky(schur)
