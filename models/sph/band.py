@@ -89,7 +89,8 @@ def band_triangular_solve(ab, b, transpose):
 
 
 _WORKER = []  # one helper thread, started on first use (a thread per call cost ~0.1 ms: a 250 µm solve is 2 ms)
-os.register_at_fork(after_in_child=_WORKER.clear)  # a forked child has no helper thread: it starts its own
+if hasattr(os, "register_at_fork"):  # POSIX: a forked child has no helper thread, so it starts its own
+    os.register_at_fork(after_in_child=_WORKER.clear)
 _PARALLEL_SOLVE_MIN = 500_000  # m·kd of a half below which its triangular solves run on the calling thread
 
 
