@@ -135,6 +135,20 @@ def _split_add(gi, gj, v, m, s, ab1, ab2, c, b1, b2):
 
 
 @njit(cache=True, nogil=True)
+def _zero(a):
+    """a[...] = 0 for a 2-D array in its memory order (numba's ``a[:, :] = 0`` walks a Fortran array across its
+    rows: 7× slower on the 250 µm band)."""
+    if a.strides[0] <= a.strides[1]:
+        for j in range(a.shape[1]):
+            for i in range(a.shape[0]):
+                a[i, j] = 0.0
+    else:
+        for i in range(a.shape[0]):
+            for j in range(a.shape[1]):
+                a[i, j] = 0.0
+
+
+@njit(cache=True, nogil=True)
 def _split_from_bsr(part, indptr, indices, data, scale, m, s, ab1, ab2, c, b1, b2):
     """Scaled lower band of a BSR matrix (b × b blocks; m and s multiples of b) into the split storage.
 
@@ -150,46 +164,66 @@ def _split_from_bsr(part, indptr, indices, data, scale, m, s, ab1, ab2, c, b1, b
     n2 = ab2.shape[1]
     nb = indptr.size - 1
     if part == 0:
-        ab1[:, :] = 0.0
-        b1[:, :] = 0.0
+        _zero(ab1)
+        _zero(b1)
         lo, hi = 0, off // bs
     elif part == 1:
-        ab2[:, :] = 0.0
-        b2[:, :] = 0.0
+        _zero(ab2)
+        _zero(b2)
         lo, hi = off // bs, nb
     else:
-        c[:, :] = 0.0
+        _zero(c)
         lo, hi = m // bs, off // bs
     for brow in range(lo, hi):
+        r0 = brow * bs
         for p in range(indptr[brow], indptr[brow + 1]):
             bcol = indices[p]
-            if bcol > brow:
+            c0 = bcol * bs
+            if bcol > brow or (part == 1 and c0 < m) or (part == 2 and c0 < m):
                 continue
-            if part == 0 and brow * bs < m:  # first half
+            if part == 0 and r0 >= m and c0 >= m:
+                continue  # the separator's own block: part 2
+            if part == 0 and r0 < m:  # first half: column gj of ab1
                 for j in range(bs):
-                    gj = bcol * bs + j
+                    gj = c0 + j
                     sj = scale[gj]
                     for i in range(bs):
-                        gi = brow * bs + i
+                        gi = r0 + i
                         if gj <= gi and gi - gj <= kd:
                             ab1[gi - gj, gj] += scale[gi] * data[p, i, j] * sj
-            elif part == 1 and bcol * bs >= off:  # second half: column li of ab2 holds row gi of A (reversed)
+            elif part == 0:  # separator row, first-half column: B₁[row in the last kd of A₁, separator column]
+                for j in range(bs):
+                    gj = c0 + j
+                    sj = scale[gj]
+                    for i in range(bs):
+                        gi = r0 + i
+                        if gi - gj <= kd:
+                            b1[gj - (m - kd), gi - m] += scale[gi] * data[p, i, j] * sj
+            elif part == 1 and c0 >= off:  # second half: column li of ab2 holds row gi of A (reversed)
                 for i in range(bs):
-                    gi = brow * bs + i
+                    gi = r0 + i
                     si = scale[gi]
                     li = n2 - 1 - (gi - off)
                     for j in range(bs):
-                        gj = bcol * bs + j
+                        gj = c0 + j
                         if gj <= gi and gi - gj <= kd:
                             ab2[gi - gj, li] += si * data[p, i, j] * scale[gj]
-            elif (part == 0 and bcol * bs < m) or (part == 1 and bcol * bs >= m) or (part == 2 and bcol * bs >= m):
-                # b1 (separator row, first-half column), b2 (second-half row, separator column), c (both separator)
+            elif part == 1:  # second-half row, separator column: B₂[row in the last kd of the reversed A₂, column]
+                for i in range(bs):
+                    gi = r0 + i
+                    si = scale[gi]
+                    row = n2 - 1 - (gi - off) - (n2 - kd)
+                    for j in range(bs):
+                        gj = c0 + j
+                        if gi - gj <= kd:
+                            b2[row, gj - m] += si * data[p, i, j] * scale[gj]
+            else:  # both in the separator (lower triangle)
                 for j in range(bs):
-                    gj = bcol * bs + j
+                    gj = c0 + j
                     for i in range(bs):
-                        gi = brow * bs + i
-                        if gj <= gi and gi - gj <= kd:
-                            _split_add(gi, gj, scale[gi] * data[p, i, j] * scale[gj], m, s, ab1, ab2, c, b1, b2)
+                        gi = r0 + i
+                        if gj <= gi:
+                            c[gi - m, gj - m] += scale[gi] * data[p, i, j] * scale[gj]
 
 
 @njit(cache=True, nogil=True)
@@ -198,15 +232,15 @@ def _split_from_csr(part, indptr, indices, data, scale, m, s, ab1, ab2, c, b1, b
     kd = ab1.shape[0] - 1
     off = m + s
     if part == 0:
-        ab1[:, :] = 0.0
-        b1[:, :] = 0.0
+        _zero(ab1)
+        _zero(b1)
         lo, hi = 0, off
     elif part == 1:
-        ab2[:, :] = 0.0
-        b2[:, :] = 0.0
+        _zero(ab2)
+        _zero(b2)
         lo, hi = off, indptr.size - 1
     else:
-        c[:, :] = 0.0
+        _zero(c)
         lo, hi = m, off
     for i in range(lo, hi):
         for p in range(indptr[i], indptr[i + 1]):
