@@ -149,57 +149,72 @@ def _zero(a):
 
 
 @njit(cache=True, nogil=True)
+def _find_block(indptr, indices, row, col):
+    """Position of block (row, col) in a BSR matrix with sorted indices, or −1 where it is not stored."""
+    lo, hi = indptr[row], indptr[row + 1]
+    end = hi
+    while lo < hi:
+        mid = (lo + hi) // 2
+        if indices[mid] < col:
+            lo = mid + 1
+        else:
+            hi = mid
+    return lo if lo < end and indices[lo] == col else -1
+
+
+@njit(cache=True, nogil=True)
 def _split_from_bsr(part, indptr, indices, data, scale, m, s, ab1, ab2, c, b1, b2):
-    """Scaled lower band of a BSR matrix (b × b blocks; m and s multiples of b) into the split storage.
+    """Scaled lower band of a BSR matrix (b × b blocks, sorted indices; m and s multiples of b) into the split
+    storage.
 
     ``part`` 0: the first half, ``ab1``, and its coupling to the separator, ``b1``; 1: the reversed second half,
     ``ab2``, and ``b2``; 2: the separator's own block ``c``. Each part zeroes and writes only its own arrays, so
-    parts 0 and 1 run on two threads (nogil). A block is written along the storage's columns: down a column of
-    ``ab1``, and in the reversed second half along a row of the block (a column of ``ab2``), so the 240 MB band at
-    100 µm is filled in one contiguous pass.
+    parts 0 and 1 run on two threads (nogil). The storage is written one block column of it at a time, zeroed and
+    filled while in cache (the band is 240 MB at 100 µm, 85 % of it fill-in zeros): the first half column gj from
+    the blocks (br, gj's block) of the rows below it, found by bisection; the reversed second half's column li
+    holds row gi of A, i.e. the lower blocks of one block row.
     """
     bs = data.shape[1]
     kd = ab1.shape[0] - 1
     off = m + s
     n2 = ab2.shape[1]
     nb = indptr.size - 1
+    reach = kd // bs + 1  # block rows below a block column that the band reaches
     if part == 0:
-        _zero(ab1)
         _zero(b1)
-        lo, hi = 0, off // bs
-    elif part == 1:
-        _zero(ab2)
-        _zero(b2)
-        lo, hi = off // bs, nb
-    else:
-        _zero(c)
-        lo, hi = m // bs, off // bs
-    for brow in range(lo, hi):
-        r0 = brow * bs
-        for p in range(indptr[brow], indptr[brow + 1]):
-            bcol = indices[p]
-            c0 = bcol * bs
-            if bcol > brow or (part == 1 and c0 < m) or (part == 2 and c0 < m):
-                continue
-            if part == 0 and r0 >= m and c0 >= m:
-                continue  # the separator's own block: part 2
-            if part == 0 and r0 < m:  # first half: column gj of ab1
+        for bc in range(m // bs):
+            c0 = bc * bs
+            for j in range(bs):
+                for r in range(kd + 1):
+                    ab1[r, c0 + j] = 0.0
+            for br in range(bc, min(bc + reach + 1, off // bs)):
+                q = _find_block(indptr, indices, br, bc)
+                if q < 0:
+                    continue
+                r0 = br * bs
                 for j in range(bs):
                     gj = c0 + j
                     sj = scale[gj]
                     for i in range(bs):
                         gi = r0 + i
                         if gj <= gi and gi - gj <= kd:
-                            ab1[gi - gj, gj] += scale[gi] * data[p, i, j] * sj
-            elif part == 0:  # separator row, first-half column: B₁[row in the last kd of A₁, separator column]
-                for j in range(bs):
-                    gj = c0 + j
-                    sj = scale[gj]
-                    for i in range(bs):
-                        gi = r0 + i
-                        if gi - gj <= kd:
-                            b1[gj - (m - kd), gi - m] += scale[gi] * data[p, i, j] * sj
-            elif part == 1 and c0 >= off:  # second half: column li of ab2 holds row gi of A (reversed)
+                            if gi < m:
+                                ab1[gi - gj, gj] += scale[gi] * data[q, i, j] * sj
+                            else:  # separator row: B₁[row in the last kd of A₁, separator column]
+                                b1[gj - (m - kd), gi - m] += scale[gi] * data[q, i, j] * sj
+    elif part == 1:
+        _zero(b2)
+        for brow in range(off // bs, nb):
+            r0 = brow * bs
+            for i in range(bs):
+                li = n2 - 1 - (r0 + i - off)
+                for r in range(kd + 1):
+                    ab2[r, li] = 0.0
+            for p in range(indptr[brow], indptr[brow + 1]):
+                bcol = indices[p]
+                c0 = bcol * bs
+                if bcol > brow or c0 < m:
+                    continue
                 for i in range(bs):
                     gi = r0 + i
                     si = scale[gi]
@@ -207,17 +222,19 @@ def _split_from_bsr(part, indptr, indices, data, scale, m, s, ab1, ab2, c, b1, b
                     for j in range(bs):
                         gj = c0 + j
                         if gj <= gi and gi - gj <= kd:
-                            ab2[gi - gj, li] += si * data[p, i, j] * scale[gj]
-            elif part == 1:  # second-half row, separator column: B₂[row in the last kd of the reversed A₂, column]
-                for i in range(bs):
-                    gi = r0 + i
-                    si = scale[gi]
-                    row = n2 - 1 - (gi - off) - (n2 - kd)
-                    for j in range(bs):
-                        gj = c0 + j
-                        if gi - gj <= kd:
-                            b2[row, gj - m] += si * data[p, i, j] * scale[gj]
-            else:  # both in the separator (lower triangle)
+                            if gj >= off:  # column li of ab2 holds row gi of A (reversed)
+                                ab2[gi - gj, li] += si * data[p, i, j] * scale[gj]
+                            else:  # separator column: B₂[row in the last kd of the reversed A₂, column]
+                                b2[li - (n2 - kd), gj - m] += si * data[p, i, j] * scale[gj]
+    else:
+        _zero(c)
+        for brow in range(m // bs, off // bs):
+            r0 = brow * bs
+            for p in range(indptr[brow], indptr[brow + 1]):
+                bcol = indices[p]
+                c0 = bcol * bs
+                if bcol > brow or c0 < m:
+                    continue
                 for j in range(bs):
                     gj = c0 + j
                     for i in range(bs):
@@ -316,6 +333,8 @@ class SplitBandCholesky:
         b1 = np.empty((kd if split else 0, s))
         b2 = np.empty_like(b1)
         if bsr:
+            if not k.has_sorted_indices:
+                k = k.sorted_indices()
             fill, args = _split_from_bsr, (k.indptr, k.indices, np.ascontiguousarray(k.data))
         else:
             k = k.tocsr()

@@ -165,8 +165,9 @@ class NewtonSolver:
 
         extra : optional callable (x, d, want_tangent) → (r (n, 6), K over the free DOFs or None, energy [J]): an
         added conservative term (e.g. the torsional spring), in the residual, the tangent and the line search.
-        predictor : optional (du, dw) (n, 3) each, a guess of the increment (e.g. the previous one, scaled); used
-        when it lowers the starting incremental potential
+        predictor : optional guess of the increment: a callable σ → (du, dw) (n, 3) each, the guess scaled by σ
+        along its path (e.g. the previous increment continued as a rotation), or the pair (du, dw) (scaled
+        linearly); the start is the point of lowest incremental potential found on it (:meth:`_predicted_start`)
         start : optional (internal forces (n, 6), energy [J]) of ``disc.forces`` at the given (x, d) (saves an
         evaluation the caller has made anyway)
         refactorise : start from a tangent at the given state (the result is then a function of the inputs alone,
@@ -216,16 +217,7 @@ class NewtonSolver:
             return r[free].ravel(), status, pts, k, fint, merit, internal
 
         if predictor is not None:
-            # start from the predicted state if its incremental potential is lower than that of the given one
-            xp, dp = x + predictor[0], d + predictor[1]
-            if start is not None and extra is None:
-                merit0 = start[1] - float(np.sum(fx[:, :3] * x))
-            else:
-                merit0 = residual(x, d, False)[5]
-            _, stp, *_, merit_p, _ = residual(xp, dp, False)
-            if stp == 0 and merit_p < merit0:
-                x, d = xp, dp
-                stats.history.append(("predictor", 1.0))
+            x, d = self._predicted_start(x, d, predictor, residual, start, fx, extra, stats)
         factor = self._factor if (self._factor is not None and self._factor.shape[0] == int(unk.sum())) else None
         res, status, pts, k, fint, merit, internal = residual(x, d, factor is None)
         free_passes = 2
@@ -310,6 +302,41 @@ class NewtonSolver:
             dt=dt,
         )
 
+    def _predicted_start(self, x, d, predictor, residual, start, fx, extra, stats):
+        """The start on the predictor's path σ ↦ (x, d) + p(σ) with the lowest incremental potential Π found.
+
+        Π is evaluated at σ = 1 and at the minimiser σ* of the quadratic through Π(0), dΠ/dσ(0) = R(x, d)·p(1) and
+        Π(1) (clipped to [0.05, 1.5]); the state with the lowest Π of the three is returned. A stiffening tape (the
+        trapeze effect) makes each increment shorter than the last, so the plain extrapolation σ = 1 overshoots:
+        BENCHMARKS.md "Tape shell", session 7, 20 factorisations against 22 over the 250 µm history.
+        ``predictor``: a callable σ → (du, dw) (n, 3) each, or the pair (du, dw) scaled linearly.
+        """
+        free = self.disc.free_ids
+        path = predictor if callable(predictor) else (lambda s: (s * predictor[0], s * predictor[1]))
+        if start is not None and extra is None:
+            merit0 = start[1] - float(np.sum(fx[:, :3] * x))
+            res0 = (start[0] - fx)[free].ravel()
+        else:
+            res0, *_, merit0, _ = residual(x, d, False)
+        best = (merit0, x, d, None)
+        du, dw = path(1.0)
+        _, status, *_, merit1, _ = residual(x + du, d + dw, False)
+        if status != 0 or not np.isfinite(merit1):
+            return x, d
+        if merit1 < merit0:
+            best = (merit1, x + du, d + dw, 1.0)
+        slope0 = float(np.sum(res0 * np.column_stack([du[free], dw[free]]).ravel()))
+        curvature = merit1 - merit0 - slope0
+        if slope0 < 0.0 and curvature > 0.0:
+            sigma = min(max(-slope0 / (2.0 * curvature), 0.05), 1.5)
+            du, dw = path(sigma)
+            _, status, *_, merit_s, _ = residual(x + du, d + dw, False)
+            if status == 0 and merit_s < best[0]:
+                best = (merit_s, x + du, d + dw, sigma)
+        if best[3] is not None:
+            stats.history.append(("predictor", best[3]))
+        return best[1], best[2]
+
     def _refresh(self, rate, remaining, factor):
         """Whether a chord step that contracted the residual by ``rate`` should be followed by a new tangent.
 
@@ -332,7 +359,7 @@ class NewtonSolver:
         if fresh or frame is None or sliced:
             return factor.solve(res)
         axis, angle = _corotation(_unit_directors(d[self.disc.free_ids]), frame)
-        back = _rotate_blocks(res.reshape(-1, 6), axis, angle)
+        back = _rotate_blocks(np.ascontiguousarray(res).reshape(-1, 6), axis, angle)
         return _rotate_blocks(factor.solve(back.ravel()).reshape(-1, 6), axis, -angle).ravel()
 
     def _energy_search(self, path, residual, slope, merit, unk, sliced):
@@ -476,7 +503,7 @@ class _RotationCorrection:
         d = w[free].copy()
         d[:, 2] += 1.0
         omega = np.zeros((u.shape[0], 3))
-        omega[free] = np.cross(d, du[:, 3:]) / np.einsum("ni,ni->n", d, d)[:, None]
+        omega[free] = _rotation_vectors(d, np.ascontiguousarray(du[:, 3:]))
         return self.field(u, omega)
 
     def field(self, u, omega):
@@ -519,6 +546,7 @@ def _unit_directors(w):
     return d / np.linalg.norm(d, axis=1)[:, None]
 
 
+@njit(cache=True)
 def _corotation(d, d0):
     """Unit axes (n, 3) and angles (n,) [rad] of the smallest rotations Q_a taking the unit directors d to d0.
 
@@ -529,20 +557,47 @@ def _corotation(d, d0):
     step is taken as Qᵀ K₀⁻¹ Q R, each particle's six residual components (force, director moment) turned back into
     the frame of K₀, solved, and turned forward again.
     """
-    axis = np.cross(d, d0)
-    sin = np.linalg.norm(axis, axis=1)
-    cos = np.einsum("ni,ni->n", d, d0)
-    unit = np.where(sin[:, None] > 0, axis / np.where(sin > 0, sin, 1.0)[:, None], 0.0)
-    return unit, np.arctan2(sin, cos)
+    n = d.shape[0]
+    unit = np.zeros((n, 3))
+    angle = np.empty(n)
+    for a in range(n):
+        x0 = d[a, 1] * d0[a, 2] - d[a, 2] * d0[a, 1]
+        x1 = d[a, 2] * d0[a, 0] - d[a, 0] * d0[a, 2]
+        x2 = d[a, 0] * d0[a, 1] - d[a, 1] * d0[a, 0]
+        sin = np.sqrt(x0 * x0 + x1 * x1 + x2 * x2)
+        cos = d[a, 0] * d0[a, 0] + d[a, 1] * d0[a, 1] + d[a, 2] * d0[a, 2]
+        if sin > 0.0:
+            unit[a, 0], unit[a, 1], unit[a, 2] = x0 / sin, x1 / sin, x2 / sin
+        angle[a] = np.arctan2(sin, cos)
+    return unit, angle
 
 
+@njit(cache=True)
 def _rotate_blocks(v, axis, angle):
-    """Rodrigues rotation of both 3-vectors of each row of v (n, 6) about axis (n, 3) by angle (n,) [rad]."""
-    c, sn = np.cos(angle)[:, None], np.sin(angle)[:, None]
+    """Rodrigues rotation of both 3-vectors of each row of v (n, 6) about the unit axes (n, 3) by angle (n,) [rad]:
+    b cos φ + (k × b) sin φ + k (k·b)(1 − cos φ)."""
     out = np.empty_like(v)
-    for lo in (0, 3):
-        b = v[:, lo : lo + 3]
-        out[:, lo : lo + 3] = b * c + np.cross(axis, b) * sn + axis * np.einsum("ni,ni->n", axis, b)[:, None] * (1 - c)
+    for a in range(v.shape[0]):
+        c, sn = np.cos(angle[a]), np.sin(angle[a])
+        k0, k1, k2 = axis[a, 0], axis[a, 1], axis[a, 2]
+        for lo in (0, 3):
+            b0, b1, b2 = v[a, lo], v[a, lo + 1], v[a, lo + 2]
+            kb = (k0 * b0 + k1 * b1 + k2 * b2) * (1.0 - c)
+            out[a, lo] = b0 * c + (k1 * b2 - k2 * b1) * sn + k0 * kb
+            out[a, lo + 1] = b1 * c + (k2 * b0 - k0 * b2) * sn + k1 * kb
+            out[a, lo + 2] = b2 * c + (k0 * b1 - k1 * b0) * sn + k2 * kb
+    return out
+
+
+@njit(cache=True)
+def _rotation_vectors(d, dw):
+    """ω = d × Δd / |d|² (n, 3) [rad]: the small rotations that turn the directors d (n, 3) by Δd (n, 3)."""
+    out = np.empty_like(d)
+    for a in range(d.shape[0]):
+        d2 = d[a, 0] * d[a, 0] + d[a, 1] * d[a, 1] + d[a, 2] * d[a, 2]
+        out[a, 0] = (d[a, 1] * dw[a, 2] - d[a, 2] * dw[a, 1]) / d2
+        out[a, 1] = (d[a, 2] * dw[a, 0] - d[a, 0] * dw[a, 2]) / d2
+        out[a, 2] = (d[a, 0] * dw[a, 1] - d[a, 1] * dw[a, 0]) / d2
     return out
 
 

@@ -193,6 +193,26 @@ def _rotate(axis, angle, v):
     return v * c + np.cross(axis, v) * sn + axis * np.einsum("ni,ni->n", axis, v)[:, None] * (1.0 - c)
 
 
+def _screw_path(last, d_old, d, s):
+    """σ ↦ (du, dw) (n, 3) each: the increment ``last`` (n, 3) [m] that turned the directors from ``d_old`` to ``d``
+    (n, 3), continued as a screw motion scaled by τ = σ s (:meth:`ShellModel._predictor`)."""
+    unit, angle = _director_rotation(d_old, d)
+    along = np.einsum("ni,ni->n", unit, last)[:, None] * unit
+    across = last - along
+    half = 0.5 * angle
+    sin_half = np.sin(half)
+    small = np.abs(sin_half) < 1e-12
+
+    def path(sigma):
+        tau = sigma * s
+        ratio = np.where(small, tau, np.sin(tau * half) / np.where(small, 1.0, sin_half))
+        du = _rotate(unit, (1.0 + tau) * half, ratio[:, None] * across) + tau * along
+        dw = _rotate(unit, tau * angle, d) - d
+        return du, dw
+
+    return path
+
+
 class CellAngles:
     """θ per coupling cell from mid-surface points and directors (module docstring) and its Jacobian."""
 
@@ -508,14 +528,21 @@ class ShellModel:
         return float(np.sum(r0 * (dp + 4.0 * c) + 4.0 * r_mid * dp + r1 * (dp - 4.0 * c))) / 6.0
 
     def _predictor(self, f_new):
-        """Guess of the increment from the last one, scaled by the projection s of the new load increment on the
-        last (clipped to [0, 2]), with the motion of each particle's neighbourhood continued as a rotation.
+        """Guess of the increment: the last one continued as a screw motion, as a function of its scale σ.
 
-        The last increment turned particle a's director by the rotation R_a (axis d_old × d, angle between them);
-        the guess turns it by R_a(s) again and moves the particle by R_a(s) s Δu_a, i.e. the last displacement
-        increment rotated with it. For cross-sections turning about a common axis this repeats the rotation exactly
-        (the plain extrapolation u + s Δu stretches every rotating bond at second order, which the stiff
-        membrane answers with a residual ~10⁴ × the load increment). None without a previous increment.
+        Each particle's last increment is read as a screw about the axis e_a of its director's rotation (the smallest
+        rotation taking d_old to d, angle φ_a): Δu = (R(φ) − I) r + Δu_∥ with r ⊥ e_a. Continuing it by τ = σ s
+        (s: the projection of the new load increment on the last, clipped to [0, 2]) turns the director by R(τφ)
+        and moves the particle by
+
+            du(τ) = R((1 + τ) φ/2) · sin(τφ/2)/sin(φ/2) · Δu_⊥ + τ Δu_∥,
+
+        which for cross-sections turning about a common axis is the exact rotation by τφ for every τ (τ = 1: the
+        last displacement increment turned by R(φ)). The plain extrapolation u + τ Δu stretches every rotating bond
+        at second order, which the stiff membrane answers with a residual ~10⁴ × the load increment; so does
+        scaling a rotated increment linearly, R(τφ) τ Δu, for τ ≠ 1. Returns a callable σ → (du, dw) (n, 3) each
+        (the solver searches σ, :meth:`.shell_solvers.NewtonSolver._predicted_start`), or None without a previous
+        increment.
         """
         df_prev = self._prev[2]
         norm2 = float(np.sum(df_prev * df_prev))
@@ -526,10 +553,7 @@ class ShellModel:
             return None
         d = self._w.copy()
         d[:, 2] += 1.0
-        unit, angle = _director_rotation(d - self._prev[1], d)
-        du = _rotate(unit, s * angle, s * self._prev[0])
-        dw = _rotate(unit, s * angle, d) - d
-        return du, dw
+        return _screw_path(self._prev[0], d - self._prev[1], d, s)
 
     # ---------------------------------------------------------------------------------------------- output
     @property

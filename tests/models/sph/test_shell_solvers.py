@@ -19,7 +19,7 @@ from rebcosim.models.sph.shell_solvers import (
     _unit_directors,
     _update_directors,
 )
-from rebcosim.models.sph.tape import _rotate, strip_shell
+from rebcosim.models.sph.tape import _rotate, _screw_path, strip_shell
 
 TAPE = TapeMaterial()
 
@@ -106,6 +106,34 @@ def test_rodrigues_rotation_preserves_length_and_matches_the_matrix():
     assert np.allclose(out[0], [0.0, 0.0, 1.0], atol=1e-15)  # about x by 90°: ŷ → ẑ
     assert np.linalg.norm(out[1]) == pytest.approx(np.linalg.norm(v[1]), rel=1e-14)
     assert np.dot(out[1], axis[1]) == pytest.approx(np.dot(v[1], axis[1]), rel=1e-14)
+
+
+@pytest.mark.parametrize("sigma", [0.0, 0.3, 1.0, 1.7])
+def test_predictor_continues_a_screw_motion_exactly_at_every_scale(sigma):
+    # points turned about an axis (direction e through c) by φ_k and shifted along it by t_k, directors turned with
+    # them; the predictor's path at scale τ = σ s must land on the screw by (1 + τ) φ_k, (1 + τ) t_k from the old
+    # points (round-off only: 1e-12 of the 1 mm lever arms), which the linearly scaled rotated increment
+    # R(τφ) τ Δu misses at second order in φ for τ ≠ 1
+    rng = np.random.default_rng(3)
+    n, s = 6, 0.8
+    e = np.array([[1.0, 0.0, 0.0]]).repeat(n, axis=0)
+    c = np.array([0.0, 0.3e-3, -0.2e-3])
+    p_old = rng.uniform(-1e-3, 1e-3, (n, 3))
+    phi = rng.uniform(0.05, 0.6, n)
+    shift = rng.uniform(-1e-5, 1e-5, n)
+    d_old = _rotate(e, rng.uniform(0.0, 0.3, n), np.array([[0.0, 0.0, 1.0]]).repeat(n, axis=0))
+
+    def screw(k):
+        return c + _rotate(e, k * phi, p_old - c) + (k * shift)[:, None] * e
+
+    p_now, d_now = screw(1.0), _rotate(e, phi, d_old)
+    du, dw = _screw_path(p_now - p_old, d_old, d_now, s)(sigma)
+    tau = sigma * s
+    assert np.abs(p_now + du - screw(1.0 + tau)).max() <= 1e-12 * 1e-3
+    assert np.abs(d_now + dw - _rotate(e, (1.0 + tau) * phi, d_old)).max() <= 1e-12
+    if 0.0 < tau != 1.0:
+        linear = _rotate(e, tau * phi, tau * (p_now - p_old))
+        assert np.abs(p_now + linear - screw(1.0 + tau)).max() > 1e-3 * np.abs(du).max()
 
 
 def test_stencil_colours_never_share_a_stencil_member(strip):
