@@ -8,8 +8,10 @@ Both find (x, d) of the free particles with R(x, d) = f_int(x, d; ε_p,n) + f_sp
   the tape, so the tangent is a narrow band; two halves at once on two threads, :mod:`.band`, each by LAPACK
   dpbtrf, whose band Cholesky does not parallelise by itself) and reused for chord steps while they cost less than
   a new one; the chord steps are corotated (each particle's residual turned into the frame of the factorised
-  tangent, :func:`_corotation`). A banded LU with partial pivoting (dgbtrf) where the tangent is not positive
-  definite. Line search: to the stationary point of the incremental potential along the rotation-consistent
+  tangent, :func:`_corotation`). An increment starts from the lowest potential found along its predictor,
+  with the membrane stretch of that state relaxed on the flat tape's membrane stiffness
+  (:meth:`NewtonSolver._predicted_start`). A banded LU with partial pivoting (dgbtrf) where the tangent is not
+  positive definite. Line search: to the stationary point of the incremental potential along the rotation-consistent
   path [Crisfield1991], or backtracking on the residual norm and the potential.
   There is no fill-reducing sparse Cholesky: on the tape's lattice (40 particles across at 100 µm, 6 DOFs each,
   2-ring tangent) METIS and AMD orderings give as many non-zeros in L as the band (2.8e7 and 2.7e7 against
@@ -47,6 +49,7 @@ from .band import SplitBandCholesky, bandwidth
 
 LINE_SEARCHES = ("residual", "energy")
 CHORD_POLICIES = ("rate", "cost")
+PREDICTORS = ("searched", "plain")
 
 
 @dataclasses.dataclass
@@ -96,6 +99,9 @@ class NewtonSolver:
     corotate : bool — corotated chord steps (:func:`_corotation`)
     chord_policy : str — "rate" (a new tangent when a chord step contracts less than ``chord_rate``) or "cost"
         (:meth:`_refresh`)
+    predictor : str — how a solve given a predictor starts (:meth:`_predicted_start`): "searched" (the lowest
+        potential on the predictor's path, then a membrane relaxation) or "plain" (the full predictor, if it lowers
+        the potential)
     """
 
     def __init__(
@@ -110,8 +116,13 @@ class NewtonSolver:
         energy_max_evals=6,
         corotate=False,
         chord_policy="rate",
+        predictor="searched",
     ):
         self.disc = disc
+        if predictor not in PREDICTORS:
+            raise ValueError(f"predictor = {predictor!r}: expected one of {PREDICTORS}")
+        self.predictor = predictor
+        self._membrane = None
         if line_search not in LINE_SEARCHES:
             raise ValueError(f"line_search = {line_search!r}: expected one of {LINE_SEARCHES}")
         if not 0.0 < energy_eta < 1.0:
@@ -217,7 +228,7 @@ class NewtonSolver:
             return r[free].ravel(), status, pts, k, fint, merit, internal
 
         if predictor is not None:
-            x, d = self._predicted_start(x, d, predictor, residual, start, fx, extra, stats)
+            x, d = self._predicted_start(x, d, predictor, residual, start, fx, extra, stats, sliced)
         factor = self._factor if (self._factor is not None and self._factor.shape[0] == int(unk.sum())) else None
         res, status, pts, k, fint, merit, internal = residual(x, d, factor is None)
         free_passes = 2
@@ -302,13 +313,15 @@ class NewtonSolver:
             dt=dt,
         )
 
-    def _predicted_start(self, x, d, predictor, residual, start, fx, extra, stats):
-        """The start on the predictor's path σ ↦ (x, d) + p(σ) with the lowest incremental potential Π found.
+    def _predicted_start(self, x, d, predictor, residual, start, fx, extra, stats, sliced):
+        """The start of an increment from its predictor: the point of lowest incremental potential Π found on the
+        predictor's path σ ↦ (x, d) + p(σ), its membrane then relaxed (``predictor = "searched"``).
 
         Π is evaluated at σ = 1 and at the minimiser σ* of the quadratic through Π(0), dΠ/dσ(0) = R(x, d)·p(1) and
-        Π(1) (clipped to [0.05, 1.5]); the state with the lowest Π of the three is returned. A stiffening tape (the
-        trapeze effect) makes each increment shorter than the last, so the plain extrapolation σ = 1 overshoots:
-        BENCHMARKS.md "Tape shell", session 7, 20 factorisations against 22 over the 250 µm history.
+        Π(1) (clipped to [0.05, 1.5]); the state of lowest Π of the three is kept. A stiffening tape (the trapeze
+        effect) makes each increment shorter than the last, so σ = 1 overshoots. The kept state's in-plane
+        residual is then relaxed by one step on the flat tape's membrane stiffness (:class:`_MembraneRelaxation`).
+        ``"plain"``: the state at σ = 1 where its Π is lower than at the start (the solver of sessions 3–6).
         ``predictor``: a callable σ → (du, dw) (n, 3) each, or the pair (du, dw) scaled linearly.
         """
         free = self.disc.free_ids
@@ -318,24 +331,34 @@ class NewtonSolver:
             res0 = (start[0] - fx)[free].ravel()
         else:
             res0, *_, merit0, _ = residual(x, d, False)
-        best = (merit0, x, d, None)
+        best = (merit0, x, d, None, None)
         du, dw = path(1.0)
-        _, status, *_, merit1, _ = residual(x + du, d + dw, False)
-        if status != 0 or not np.isfinite(merit1):
+        out = residual(x + du, d + dw, False)
+        if out[1] != 0 or not np.isfinite(out[5]):
             return x, d
-        if merit1 < merit0:
-            best = (merit1, x + du, d + dw, 1.0)
+        if out[5] < merit0:
+            best = (out[5], x + du, d + dw, 1.0, out)
         slope0 = float(np.sum(res0 * np.column_stack([du[free], dw[free]]).ravel()))
-        curvature = merit1 - merit0 - slope0
-        if slope0 < 0.0 and curvature > 0.0:
+        curvature = out[5] - merit0 - slope0
+        if self.predictor == "searched" and slope0 < 0.0 and curvature > 0.0:
             sigma = min(max(-slope0 / (2.0 * curvature), 0.05), 1.5)
             du, dw = path(sigma)
-            _, status, *_, merit_s, _ = residual(x + du, d + dw, False)
-            if status == 0 and merit_s < best[0]:
-                best = (merit_s, x + du, d + dw, sigma)
-        if best[3] is not None:
-            stats.history.append(("predictor", best[3]))
-        return best[1], best[2]
+            out = residual(x + du, d + dw, False)
+            if out[1] == 0 and out[5] < best[0]:
+                best = (out[5], x + du, d + dw, sigma, out)
+        merit, x, d, sigma, out = best
+        if sigma is None:
+            return x, d
+        stats.history.append(("predictor", sigma))
+        if self.predictor == "searched" and not sliced:
+            if self._membrane is None:
+                self._membrane = _MembraneRelaxation(self.disc)
+            xt = self._membrane.relax(x, out[0])
+            out = residual(xt, d, False)
+            if out[1] == 0 and out[5] < merit:
+                x = xt
+                stats.history.append(("membrane", 1.0))
+        return x, d
 
     def _refresh(self, rate, remaining, factor):
         """Whether a chord step that contracted the residual by ``rate`` should be followed by a new tangent.
@@ -419,6 +442,38 @@ class NewtonSolver:
     def _path(self, x, d, du, unk, sliced):
         """The update path α ↦ (x, d)(α) of the direction du (:class:`_UpdatePath`)."""
         return _UpdatePath(self, x, d, du, unk, sliced)
+
+
+class _MembraneRelaxation:
+    """One step on the in-plane (membrane) residual with the flat tape's membrane stiffness, out of plane held.
+
+    A predicted state of the twisting tape carries the trapeze effect's axial stretch of the edges without the
+    in-plane displacements that relieve it: its residual is ~90 % axial force in the edge rows (BENCHMARKS.md
+    "Tape shell", session 7). A Newton step from there linearises about an overstressed membrane, whose geometric
+    stiffness misleads the twist, and the chord steps after it contract at 0.1–0.9. The step
+    Δu_xy = −K_mm⁻¹ R_xy, K_mm the elastic in-plane stiffness of the flat tape over the free particles' x, y
+    (factorised once by SuperLU), relaxes that stretch at the cost of one residual; the solver keeps it where it
+    lowers the incremental potential. On the seed tape it saves 3 of 20 factorisations at 250 µm and 4 of 20 at
+    100 µm over the benchmark's history (the Newton step after it lowers the residual 30–100×, not 4–10×).
+    """
+
+    def __init__(self, disc):
+        _, ep, _, _ = disc.new_point_arrays()
+        zero = np.zeros((disc.n, 3))
+        k = disc.tangent(zero, zero, ep)[4].tocsr()
+        mask = np.zeros(k.shape[0], dtype=bool)
+        mask[0::6] = True
+        mask[1::6] = True
+        self.mask = mask
+        self.free = disc.free_ids
+        self.lu = sla.splu(k[mask][:, mask].tocsc())
+
+    def relax(self, x, res):
+        """Displacements x (n, 3) [m] moved in plane by −K_mm⁻¹ R_xy for the residual res (6 n_free,) [N]."""
+        step = -self.lu.solve(res[self.mask]).reshape(-1, 2)
+        out = x.copy()
+        out[self.free, :2] += step
+        return out
 
 
 class _UpdatePath:

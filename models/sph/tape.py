@@ -36,7 +36,7 @@ import scipy.sparse as sp
 from ..common import ConvergenceError, CouplingGrid, ModelInputError, TapeGeometry, TapeMaterial
 from .kernels import get_kernel
 from .shell import ShellDiscretisation
-from .shell_solvers import CHORD_POLICIES, LINE_SEARCHES, NewtonSolver, kinetic_relaxation
+from .shell_solvers import CHORD_POLICIES, LINE_SEARCHES, PREDICTORS, NewtonSolver, kinetic_relaxation
 from .transfer import CellMap
 
 SOLVERS = ("static", "relax", "dynamic")
@@ -81,6 +81,9 @@ class ShellConfig:
         :meth:`.shell_solvers.NewtonSolver._refresh`)
     line_search : str — Newton steps: "residual" (backtracking on the residual and the potential) or "energy"
         (the stationary point of the incremental potential along the step; :meth:`.NewtonSolver._energy_search`)
+    predictor : str — the start of an increment from the last one continued (:meth:`ShellModel._predictor`):
+        "searched" (the lowest potential along it, then its membrane relaxed;
+        :meth:`.NewtonSolver._predicted_start`) or "plain" (the full continuation where it lowers the potential)
     """
 
     dx: float = 250e-6
@@ -100,6 +103,7 @@ class ShellConfig:
     corotate: bool = True
     chord_policy: str = "cost"
     line_search: str = "energy"
+    predictor: str = "searched"
     rotary_scale: object = "auto"
     damping: float = 0.0
     cfl: float = 0.8
@@ -136,6 +140,8 @@ class ShellConfig:
             problems.append(f"chord_policy = {self.chord_policy!r}: expected one of {CHORD_POLICIES}")
         if self.line_search not in LINE_SEARCHES:
             problems.append(f"line_search = {self.line_search!r}: expected one of {LINE_SEARCHES}")
+        if self.predictor not in PREDICTORS:
+            problems.append(f"predictor = {self.predictor!r}: expected one of {PREDICTORS}")
         get_kernel(self.kernel)
         if problems:
             raise ModelInputError("ShellConfig: " + "; ".join(problems))
@@ -288,7 +294,7 @@ class ShellModel:
         self.angles = CellAngles(grid, X, area, hy)
         self.newton = NewtonSolver(
             self.disc, rtol=c.rtol, max_iter=c.max_iter, corotate=c.corotate, chord_policy=c.chord_policy,
-            line_search=c.line_search,
+            line_search=c.line_search, predictor=c.predictor,
         )  # fmt: skip
         self.dynamics = None
         if c.solver == "dynamic":

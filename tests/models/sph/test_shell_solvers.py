@@ -14,6 +14,7 @@ from rebcosim.models.sph.shell_solvers import (
     NewtonSolver,
     _BandLU,
     _factorise,
+    _MembraneRelaxation,
     _RotationCorrection,
     _SparseLU,
     _unit_directors,
@@ -134,6 +135,22 @@ def test_predictor_continues_a_screw_motion_exactly_at_every_scale(sigma):
     if 0.0 < tau != 1.0:
         linear = _rotate(e, tau * phi, tau * (p_now - p_old))
         assert np.abs(p_now + linear - screw(1.0 + tau)).max() > 1e-3 * np.abs(du).max()
+
+
+def test_membrane_relaxation_undoes_an_in_plane_displacement_of_the_flat_strip(strip):
+    # a small in-plane displacement δ of the free particles of the flat, stress-free strip: its residual is the
+    # membrane stiffness times δ up to terms of second order in the strain |δ|/dx (1e-10 m / 500 µm: 2e-7), so one
+    # relaxation step returns to the reference to that order; 1e-5 of |δ| allows 50× that
+    disc, _, _ = strip
+    rng = np.random.default_rng(5)
+    ep = np.zeros((disc.n, disc.n_points, 3))
+    zero = np.zeros((disc.n, 3))
+    u = np.zeros((disc.n, 3))
+    u[disc.free_ids, :2] = 1e-10 * rng.standard_normal((disc.free_ids.size, 2))
+    res = disc.forces(u, zero, ep)[0][disc.free_ids].ravel()
+    back = _MembraneRelaxation(disc).relax(u, res)
+    assert np.abs(back).max() <= 1e-5 * np.abs(u).max()
+    assert np.all(back[:, 2] == 0.0)  # out of plane untouched
 
 
 def test_stencil_colours_never_share_a_stencil_member(strip):
@@ -310,17 +327,19 @@ def test_cost_rule_keeps_a_slowly_contracting_factorisation_while_it_is_cheaper(
 def test_solver_options_are_checked(strip):
     disc, _, _ = strip
     for kwargs, name in (({"line_search": "exact"}, "line_search"), ({"chord_policy": "x"}, "chord_policy"),
-                         ({"energy_eta": 1.5}, "energy_eta"), ({"chord_rate": 1.0}, "chord_rate")):  # fmt: skip
+                         ({"energy_eta": 1.5}, "energy_eta"), ({"chord_rate": 1.0}, "chord_rate"),
+                         ({"predictor": "linear"}, "predictor")):  # fmt: skip
         with pytest.raises(ValueError, match=name):
             NewtonSolver(disc, **kwargs)
 
 
 def test_solver_paths_reach_the_same_equilibrium_of_a_twisting_tape():
     # the seed's edge-load pattern on the seed tape at 500 µm (45 × 4 mm, clips 10 mm), two 10 % increments: every
-    # combination of line search, chord policy and corotation converges to the same equilibrium. Two solutions with
-    # ‖R‖ ≤ 1e-8 ‖f‖ differ by at most that times the compliance of the softest (twist) mode over the stiffest
-    # (~1e3 here): 1e-5 relative in θ is the bound, measured ≤ 2e-10 (θ = 0.14 rad). The energy search shortens the
-    # first Newton step from the flat tape (the linear twist overshoots the trapeze-stiffened one: α = 0.26).
+    # combination of line search, chord policy, corotation and predictor converges to the same equilibrium. Two
+    # solutions with ‖R‖ ≤ 1e-8 ‖f‖ differ by at most that times the compliance of the softest (twist) mode over
+    # the stiffest (~1e3 here): 1e-5 relative in θ is the bound, measured ≤ 2e-10 (θ = 0.14 rad). The energy
+    # search shortens the first Newton step from the flat tape (the linear twist overshoots the trapeze-stiffened
+    # one: α = 0.26).
     from rebcosim.models.common import CouplingGrid, TapeGeometry
     from rebcosim.models.sph import ShellModel
 
@@ -335,6 +354,7 @@ def test_solver_paths_reach_the_same_equilibrium_of_a_twisting_tape():
         {"corotate": False, "chord_policy": "rate", "line_search": "residual"},
         {"corotate": True, "chord_policy": "cost", "line_search": "energy"},
         {"corotate": True, "chord_policy": "rate", "line_search": "residual"},
+        {"corotate": True, "chord_policy": "cost", "line_search": "energy", "predictor": "plain"},
     ):
         model = ShellModel(grid, geometry=geometry, config=ShellConfig(dx=0.5e-3, **options))
         alphas = []
@@ -348,10 +368,10 @@ def test_solver_paths_reach_the_same_equilibrium_of_a_twisting_tape():
         model.newton.solve = recording
         for s in (1, 2):
             model.step(float(s - 1), 1.0, 0.1 * s * base)
-        thetas[options["line_search"], options["corotate"]] = model.theta()
+        thetas[options["line_search"], options["corotate"], options.get("predictor")] = model.theta()
         if options["line_search"] == "energy":
             assert alphas[0][0] < 1.0
-    ref = thetas["residual", False]
+    ref = thetas["residual", False, None]
     assert np.abs(ref).max() > 1e-3  # the tape twisted
     for theta in thetas.values():
         assert np.abs(theta - ref).max() <= 1e-5 * np.abs(ref).max()
