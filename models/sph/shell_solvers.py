@@ -444,6 +444,20 @@ class NewtonSolver:
         return _UpdatePath(self, x, d, du, unk, sliced)
 
 
+def _spd_factor(a):
+    """A factorisation with ``solve`` of the sparse symmetric matrix ``a``: the band Cholesky where it is positive
+    definite (the particles are numbered along the tape: 1 ms a solve at 100 µm against SuperLU's 6 ms, and 10 ms
+    to factorise against 0.5 s), else SuperLU; None where ``a`` is singular (a strip without clamps)."""
+    try:
+        return SplitBandCholesky(a.tocsr(), threads=1)
+    except np.linalg.LinAlgError:
+        pass
+    try:
+        return sla.splu(a.tocsc())
+    except RuntimeError:
+        return None
+
+
 class _MembraneRelaxation:
     """One step on the in-plane (membrane) residual with the flat tape's membrane stiffness, out of plane held.
 
@@ -466,10 +480,12 @@ class _MembraneRelaxation:
         mask[1::6] = True
         self.mask = mask
         self.free = disc.free_ids
-        self.lu = sla.splu(k[mask][:, mask].tocsc())
+        self.lu = _spd_factor(k[mask][:, mask])
 
     def relax(self, x, res):
         """Displacements x (n, 3) [m] moved in plane by −K_mm⁻¹ R_xy for the residual res (6 n_free,) [N]."""
+        if self.lu is None:
+            return x
         step = -self.lu.solve(res[self.mask]).reshape(-1, 2)
         out = x.copy()
         out[self.free, :2] += step
@@ -550,7 +566,7 @@ class _RotationCorrection:
         lap = sp.diags(np.bincount(self.a, weights=self.w, minlength=n)) - adj.tocsr()
         self.free = disc.free_ids
         self.X = disc.X
-        self.lu = sla.splu(lap.tocsr()[self.free][:, self.free].tocsc())
+        self.lu = _spd_factor(lap.tocsr()[self.free][:, self.free])
 
     def __call__(self, u, w, du):
         """Correction (n, 3) [m] for the update du (n_free, 6) from displacements u and director changes w."""
@@ -566,7 +582,8 @@ class _RotationCorrection:
         rhs = np.zeros((u.shape[0], 3))
         _rotation_rhs(self.a, self.b, self.w, self.X, np.ascontiguousarray(u), np.ascontiguousarray(omega), rhs)
         out = np.zeros_like(rhs)
-        out[self.free] = self.lu.solve(np.ascontiguousarray(rhs[self.free]))
+        if self.lu is not None:  # None: a strip without clamps, whose Laplacian is singular (no correction)
+            out[self.free] = self.lu.solve(np.ascontiguousarray(rhs[self.free]))
         return out
 
 
