@@ -10,9 +10,9 @@ each reporting its fastest round and all rounds' walls. Baselines in the same ru
 factorised whole by LAPACK dpbtrf (one core) in place of the two-way dissection of models/sph/band.py (two
 halves on two threads); the same code on one numba thread (serial kernels and halves: bit-identical results);
 at 250 µm the solver as it was before the corotated chord steps (``corotate=False, chord_policy="rate",
-line_search="residual"``); the start of sessions 3–6 (``predictor="plain"``: the full continuation of the last
-increment, no search along it and no membrane relaxation); 3 increments with a sparse LU (SuperLU) in place of the
-banded Cholesky.
+line_search="residual"``); the solver of session 6 (``predictor="plain", relax_membrane=False``: the full
+continuation of the last increment, no search along it, no membrane relaxation of it or of the Newton steps);
+3 increments with a sparse LU (SuperLU) in place of the banded Cholesky.
 Then `relax` (kinetic damping) against `static` on the same history on a short tape (9 mm, 500 µm): speed ratio
 and the differences in θ and von Mises.
 Run: ``python benchmarks/run.py shell`` (``--quick``: 250 µm, 3 increments).
@@ -28,7 +28,15 @@ from rebcosim.models.common import CouplingGrid, TapeGeometry
 from rebcosim.models.sph import ShellConfig, ShellModel
 
 Q_MAX = 60.0  # N/m per edge
-BEFORE = {"corotate": False, "chord_policy": "rate", "line_search": "residual", "predictor": "plain"}  # ef717bb
+# the solver of ef717bb (session 2) and of session 6 (before the searched predictor and the membrane relaxation)
+BEFORE = {
+    "corotate": False,
+    "chord_policy": "rate",
+    "line_search": "residual",
+    "predictor": "plain",
+    "relax_membrane": False,
+}
+SESSION6 = {"predictor": "plain", "relax_membrane": False}
 
 
 def _load(grid, q):
@@ -129,13 +137,13 @@ def run(quick: bool) -> dict:
         ("250um_whole-band_2thr", 250e-6, grid_ci, n_steps, 2, {}, "whole band"),
         ("250um_before_2thr", 250e-6, grid_ci, n_steps, 2, BEFORE, "dissection"),
         ("250um_reuse_2thr", 250e-6, grid_ci, n_steps, 2, {"reuse_factorisation": True}, "dissection"),
-        ("250um_plain-predictor_2thr", 250e-6, grid_ci, n_steps, 2, {"predictor": "plain"}, "dissection"),
+        ("250um_session6-solver_2thr", 250e-6, grid_ci, n_steps, 2, SESSION6, "dissection"),
     ]
     if not quick:
         cases += [
             ("100um_2thr", 100e-6, grid_prod, 10, 2, {}, "dissection"),
             ("100um_whole-band_2thr", 100e-6, grid_prod, 10, 2, {}, "whole band"),
-            ("100um_plain-predictor_2thr", 100e-6, grid_prod, 10, 2, {"predictor": "plain"}, "dissection"),
+            ("100um_session6-solver_2thr", 100e-6, grid_prod, 10, 2, SESSION6, "dissection"),
         ]
     dissection = shell_solvers._factorise
 

@@ -10,9 +10,10 @@ Both find (x, d) of the free particles with R(x, d) = f_int(x, d; ε_p,n) + f_sp
   a new one; the chord steps are corotated (each particle's residual turned into the frame of the factorised
   tangent, :func:`_corotation`). An increment starts from the lowest potential found along its predictor,
   with the membrane stretch of that state relaxed on the flat tape's membrane stiffness
-  (:meth:`NewtonSolver._predicted_start`). A banded LU with partial pivoting (dgbtrf) where the tangent is not
-  positive definite. Line search: to the stationary point of the incremental potential along the rotation-consistent
-  path [Crisfield1991], or backtracking on the residual norm and the potential.
+  (:meth:`NewtonSolver._predicted_start`), and each Newton step follows a path whose membrane stretch is relaxed
+  the same way (:meth:`NewtonSolver._relax_path`). A banded LU with partial pivoting (dgbtrf) where the tangent is
+  not positive definite. Line search: to the stationary point of the incremental potential along the
+  rotation-consistent path [Crisfield1991], or backtracking on the residual norm and the potential.
   There is no fill-reducing sparse Cholesky: on the tape's lattice (40 particles across at 100 µm, 6 DOFs each,
   2-ring tangent) METIS and AMD orderings give as many non-zeros in L as the band (2.8e7 and 2.7e7 against
   3.0e7, CHOLMOD 5.12), and CHOLMOD's supernodal factorisation took 5× longer than dpbtrf (BENCHMARKS.md).
@@ -100,8 +101,9 @@ class NewtonSolver:
     chord_policy : str — "rate" (a new tangent when a chord step contracts less than ``chord_rate``) or "cost"
         (:meth:`_refresh`)
     predictor : str — how a solve given a predictor starts (:meth:`_predicted_start`): "searched" (the lowest
-        potential on the predictor's path, then a membrane relaxation) or "plain" (the full predictor, if it lowers
-        the potential)
+        potential found on the predictor's path) or "plain" (the full predictor, if it lowers the potential)
+    relax_membrane : bool — relax the in-plane stretch of the predicted start and along each Newton step's path
+        (:class:`_MembraneRelaxation`, :meth:`_relax_path`)
     """
 
     def __init__(
@@ -117,8 +119,10 @@ class NewtonSolver:
         corotate=False,
         chord_policy="rate",
         predictor="searched",
+        relax_membrane=True,
     ):
         self.disc = disc
+        self.relax_membrane = bool(relax_membrane)
         if predictor not in PREDICTORS:
             raise ValueError(f"predictor = {predictor!r}: expected one of {PREDICTORS}")
         self.predictor = predictor
@@ -265,6 +269,8 @@ class NewtonSolver:
             slope = float(np.sum(res_u * du[unk]))
             du = du.reshape(-1, 6)
             path = self._path(x, d, du, unk, sliced)
+            if fresh and self.relax_membrane and not sliced:
+                self._relax_path(path, residual)
             alpha = 1.0
             accepted = False
             if fresh and self.line_search == "energy" and slope < 0:
@@ -315,13 +321,14 @@ class NewtonSolver:
 
     def _predicted_start(self, x, d, predictor, residual, start, fx, extra, stats, sliced):
         """The start of an increment from its predictor: the point of lowest incremental potential Π found on the
-        predictor's path σ ↦ (x, d) + p(σ), its membrane then relaxed (``predictor = "searched"``).
+        predictor's path σ ↦ (x, d) + p(σ), its membrane stretch then relaxed (``relax_membrane``).
 
-        Π is evaluated at σ = 1 and at the minimiser σ* of the quadratic through Π(0), dΠ/dσ(0) = R(x, d)·p(1) and
-        Π(1) (clipped to [0.05, 1.5]); the state of lowest Π of the three is kept. A stiffening tape (the trapeze
-        effect) makes each increment shorter than the last, so σ = 1 overshoots. The kept state's in-plane
-        residual is then relaxed by one step on the flat tape's membrane stiffness (:class:`_MembraneRelaxation`).
-        ``"plain"``: the state at σ = 1 where its Π is lower than at the start (the solver of sessions 3–6).
+        ``predictor = "searched"``: Π is evaluated at σ = 1 and at the minimiser σ* of the quadratic through Π(0),
+        dΠ/dσ(0) = R(x, d)·p(1) and Π(1) (clipped to [0.05, 1.5]); the state of lowest Π of the three is kept. A
+        stiffening tape (the trapeze effect) makes each increment shorter than the last, so σ = 1 overshoots.
+        ``"plain"``: the state at σ = 1 where its Π is lower than at the start (the solver of sessions 3–6). The
+        kept state's in-plane residual is relaxed by one step on the flat tape's membrane stiffness
+        (:class:`_MembraneRelaxation`) where that lowers Π.
         ``predictor``: a callable σ → (du, dw) (n, 3) each, or the pair (du, dw) scaled linearly.
         """
         free = self.disc.free_ids
@@ -350,15 +357,39 @@ class NewtonSolver:
         if sigma is None:
             return x, d
         stats.history.append(("predictor", sigma))
-        if self.predictor == "searched" and not sliced:
-            if self._membrane is None:
-                self._membrane = _MembraneRelaxation(self.disc)
-            xt = self._membrane.relax(x, out[0])
+        if self.relax_membrane and not sliced:
+            xt = self.membrane.relax(x, out[0])
             out = residual(xt, d, False)
             if out[1] == 0 and out[5] < merit:
                 x = xt
                 stats.history.append(("membrane", 1.0))
         return x, d
+
+    @property
+    def membrane(self):
+        """The flat tape's membrane relaxation (:class:`_MembraneRelaxation`, built once)."""
+        if self._membrane is None:
+            self._membrane = _MembraneRelaxation(self.disc)
+        return self._membrane
+
+    def _relax_path(self, path, residual):
+        """Add to a Newton step's path the membrane relaxation of its full step, as a second-order term.
+
+        A Newton step of the flat or lightly twisted tape is a twist without the in-plane displacements that relieve
+        the edges' axial stretch ½ y² θ′² (the trapeze effect), so the incremental potential along it rises as θ′⁴
+        and the line search stops early: the first step of the seed tape stopped at θ = 0.026 rad against 0.094 at
+        equilibrium. That stretch is quadratic in the step length α, and so is its linear membrane response: the path
+        becomes x(α) = x + α Δx + α² (c_rot + c_m), c_m = −K_mm⁻¹ R_xy(x(1)) the relaxation of the full step's
+        in-plane residual (:class:`_MembraneRelaxation`; one residual and one membrane solve per Newton step). On
+        the membrane-relaxed path the same first step reaches θ = 0.073 rad; the seed's first increment takes 3
+        factorisations instead of 5 (BENCHMARKS.md "Tape shell", session 7).
+        """
+        xt, dt_ = path.at(1.0)
+        out = residual(xt, dt_, False)
+        if out[1] != 0 or not np.isfinite(out[5]):
+            return
+        extra = self.membrane.relax(xt, out[0]) - xt
+        path.corr = extra if path.corr is None else path.corr + extra
 
     def _refresh(self, rate, remaining, factor):
         """Whether a chord step that contracted the residual by ``rate`` should be followed by a new tangent.

@@ -82,8 +82,11 @@ class ShellConfig:
     line_search : str — Newton steps: "residual" (backtracking on the residual and the potential) or "energy"
         (the stationary point of the incremental potential along the step; :meth:`.NewtonSolver._energy_search`)
     predictor : str — the start of an increment from the last one continued (:meth:`ShellModel._predictor`):
-        "searched" (the lowest potential along it, then its membrane relaxed;
-        :meth:`.NewtonSolver._predicted_start`) or "plain" (the full continuation where it lowers the potential)
+        "searched" (the lowest potential along it; :meth:`.NewtonSolver._predicted_start`) or "plain" (the full
+        continuation where it lowers the potential)
+    relax_membrane : bool — relax the in-plane stretch of the predicted start and along each Newton step with the
+        flat tape's membrane stiffness (:class:`.shell_solvers._MembraneRelaxation`; fewer factorisations on a
+        twisting tape)
     """
 
     dx: float = 250e-6
@@ -104,6 +107,7 @@ class ShellConfig:
     chord_policy: str = "cost"
     line_search: str = "energy"
     predictor: str = "searched"
+    relax_membrane: bool = True
     rotary_scale: object = "auto"
     damping: float = 0.0
     cfl: float = 0.8
@@ -294,7 +298,7 @@ class ShellModel:
         self.angles = CellAngles(grid, X, area, hy)
         self.newton = NewtonSolver(
             self.disc, rtol=c.rtol, max_iter=c.max_iter, corotate=c.corotate, chord_policy=c.chord_policy,
-            line_search=c.line_search, predictor=c.predictor,
+            line_search=c.line_search, predictor=c.predictor, relax_membrane=c.relax_membrane,
         )  # fmt: skip
         self.dynamics = None
         if c.solver == "dynamic":

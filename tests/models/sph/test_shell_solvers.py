@@ -335,11 +335,11 @@ def test_solver_options_are_checked(strip):
 
 def test_solver_paths_reach_the_same_equilibrium_of_a_twisting_tape():
     # the seed's edge-load pattern on the seed tape at 500 µm (45 × 4 mm, clips 10 mm), two 10 % increments: every
-    # combination of line search, chord policy, corotation and predictor converges to the same equilibrium. Two
-    # solutions with ‖R‖ ≤ 1e-8 ‖f‖ differ by at most that times the compliance of the softest (twist) mode over
-    # the stiffest (~1e3 here): 1e-5 relative in θ is the bound, measured ≤ 2e-10 (θ = 0.14 rad). The energy
-    # search shortens the first Newton step from the flat tape (the linear twist overshoots the trapeze-stiffened
-    # one: α = 0.26).
+    # combination of line search, chord policy, corotation, predictor and membrane relaxation converges to the same
+    # equilibrium. Two solutions with ‖R‖ ≤ 1e-8 ‖f‖ differ by at most that times the compliance of the softest
+    # (twist) mode over the stiffest (~1e3 here): 1e-5 relative in θ is the bound, measured ≤ 2e-10
+    # (θ = 0.14 rad). The energy search shortens the first Newton step from the flat tape (the linear twist
+    # overshoots the trapeze-stiffened one).
     from rebcosim.models.common import CouplingGrid, TapeGeometry
     from rebcosim.models.sph import ShellModel
 
@@ -354,7 +354,13 @@ def test_solver_paths_reach_the_same_equilibrium_of_a_twisting_tape():
         {"corotate": False, "chord_policy": "rate", "line_search": "residual"},
         {"corotate": True, "chord_policy": "cost", "line_search": "energy"},
         {"corotate": True, "chord_policy": "rate", "line_search": "residual"},
-        {"corotate": True, "chord_policy": "cost", "line_search": "energy", "predictor": "plain"},
+        {
+            "corotate": True,
+            "chord_policy": "cost",
+            "line_search": "energy",
+            "predictor": "plain",
+            "relax_membrane": False,
+        },
     ):
         model = ShellModel(grid, geometry=geometry, config=ShellConfig(dx=0.5e-3, **options))
         alphas = []
@@ -368,10 +374,10 @@ def test_solver_paths_reach_the_same_equilibrium_of_a_twisting_tape():
         model.newton.solve = recording
         for s in (1, 2):
             model.step(float(s - 1), 1.0, 0.1 * s * base)
-        thetas[options["line_search"], options["corotate"], options.get("predictor")] = model.theta()
+        thetas[tuple(options.items())] = model.theta()
         if options["line_search"] == "energy":
             assert alphas[0][0] < 1.0
-    ref = thetas["residual", False, None]
+    ref = thetas[("corotate", False), ("chord_policy", "rate"), ("line_search", "residual")]
     assert np.abs(ref).max() > 1e-3  # the tape twisted
     for theta in thetas.values():
         assert np.abs(theta - ref).max() <= 1e-5 * np.abs(ref).max()
