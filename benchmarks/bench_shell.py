@@ -5,8 +5,9 @@ The load is the seed's pattern (opposite out-of-plane line loads q on the two ed
 average wall time per step, linear solves (Newton + chord steps), factorisations, tangent and residual
 evaluations, chord steps and the time split. Because the machine is shared, each case also gets a *modelled*
 time: its operation counts times the median cost of each operation (tangent, residual, band Cholesky,
-triangular solves) measured in the same run, and the cases run interleaved in rounds (3 at 250 µm, 2 at 100 µm),
-each reporting its fastest round and all rounds' walls. Baselines in the same run, on the same histories: the band
+triangular solves) measured in the same run, and the cases run interleaved in rounds (5 at 250 µm, 3 at 100 µm),
+each reporting its fastest round, all rounds' walls and the CPU time the hypervisor stole from the machine during
+each round (`steal`, /proc/stat: the share of the noise that is not this process's own). Baselines in the same run, on the same histories: the band
 factorised whole by LAPACK dpbtrf (one core) in place of the two-way dissection of models/sph/band.py (two
 halves on two threads); the same code on one numba thread (serial kernels and halves: bit-identical results);
 at 250 µm the solver as it was before the corotated chord steps (``corotate=False, chord_policy="rate",
@@ -47,13 +48,27 @@ def _load(grid, q):
     return f
 
 
+def _steal():
+    """CPU time the hypervisor has taken from this virtual machine so far [s] (Linux /proc/stat; None elsewhere)."""
+    import os
+
+    try:
+        with open("/proc/stat") as f:
+            fields = f.readline().split()
+        return int(fields[8]) / os.sysconf("SC_CLK_TCK")
+    except (OSError, IndexError, ValueError):
+        return None
+
+
 def _history(grid, dx, n_steps, **cfg):
     model = ShellModel(grid, config=ShellConfig(dx=dx, **cfg))
     rows = []
     for s in range(1, n_steps + 1):
-        t0 = time.perf_counter()
+        t0, s0 = time.perf_counter(), _steal()
         rep = model.step(float(s - 1), 1.0, _load(grid, Q_MAX * s / 10))
         rep["wall"] = time.perf_counter() - t0
+        s1 = _steal()
+        rep["steal"] = s1 - s0 if s0 is not None and s1 is not None else float("nan")
         rows.append(rep)
     return model, rows
 
@@ -62,6 +77,8 @@ def _summary(rows, costs=None):
     keys = ("iterations", "factorisations", "tangents", "residuals", "chord_iterations", "increments")
     out = {f"{k}_per_step": float(np.mean([r[k] for r in rows])) for k in keys}
     out["time_per_step_s"] = float(np.mean([r["wall"] for r in rows]))
+    # CPU time stolen by the hypervisor during the steps (both cores), per step: the machine's share of the noise
+    out["steal_per_step_s"] = float(np.mean([r.get("steal", float("nan")) for r in rows]))
     for k in ("time_assemble", "time_factorise", "time_solve", "time_residual"):
         out[f"{k}_per_step_s"] = float(np.mean([r[k] for r in rows]))
     if costs is not None:
@@ -167,11 +184,11 @@ def run(quick: bool) -> dict:
         result["operation_costs"] = costs
         # the cases interleaved in rounds (the machine's speed drifts by up to 2× within minutes): each case's wall
         # is the fastest round's; the counts are the same in every round (deterministic solver)
-        rounds = 1 if quick else 3
+        rounds = 1 if quick else 5
         for rnd in range(rounds):
             for label, dx, grid, steps, threads, overrides, factorisation in cases:
-                if dx < 2e-4 and rnd >= 2:
-                    continue  # 100 µm: two rounds (~30 s a history)
+                if dx < 2e-4 and rnd >= 3:
+                    continue  # 100 µm: three rounds (~20 s a history)
                 numba.set_num_threads(min(threads, numba.config.NUMBA_NUM_THREADS))
                 shell_solvers._factorise = whole_band if factorisation == "whole band" else dissection
                 try:
@@ -182,12 +199,15 @@ def run(quick: bool) -> dict:
                 entry = _summary(rows, res_cost)
                 previous = result.get(f"static_{label}")
                 walls = (previous["time_per_step_rounds_s"] if previous else []) + [entry["time_per_step_s"]]
+                steals = (previous["steal_per_step_rounds_s"] if previous else []) + [entry["steal_per_step_s"]]
                 if previous and previous["time_per_step_s"] <= entry["time_per_step_s"]:
                     previous["time_per_step_rounds_s"] = walls
+                    previous["steal_per_step_rounds_s"] = steals
                     continue
                 if steps > 3:
                     entry["first_3_steps"] = _summary(rows[:3], res_cost)
                 entry["time_per_step_rounds_s"] = walls
+                entry["steal_per_step_rounds_s"] = steals
                 entry["n_particles"] = int(model.disc.n)
                 entry["n_dof"] = int(6 * model.disc.free_ids.size)
                 entry["numba_threads"] = numba.get_num_threads()
@@ -221,6 +241,8 @@ def run(quick: bool) -> dict:
     geometry = TapeGeometry(length=9e-3, width=2e-3, thickness=50e-6, clip_length=2e-3)
     n_cmp = 1 if quick else 2
     runs = {}
+    # one untimed static step first: a solver's first use in a process loads its numba kernels from the cache
+    ShellModel(small, geometry=geometry, config=ShellConfig(dx=0.5e-3)).step(0.0, 1.0, _load(small, Q_MAX / 10))
     for solver in ("static", "relax"):
         model = ShellModel(small, geometry=geometry, config=ShellConfig(dx=0.5e-3, solver=solver, relax_rtol=1e-6))
         t0 = time.perf_counter()
