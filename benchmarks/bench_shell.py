@@ -7,13 +7,13 @@ evaluations, chord steps and the time split. Because the machine is shared, each
 time: its operation counts times the median cost of each operation (tangent, residual, band Cholesky,
 triangular solves) measured in the same run, and the cases run interleaved in rounds (5 at 250 µm, 3 at 100 µm),
 each reporting its fastest round, all rounds' walls and the CPU time the hypervisor stole from the machine during
-each round (`steal`, /proc/stat: the share of the noise that is not this process's own). Baselines in the same run, on the same histories: the band
-factorised whole by LAPACK dpbtrf (one core) in place of the two-way dissection of models/sph/band.py (two
-halves on two threads); the same code on one numba thread (serial kernels and halves: bit-identical results);
-at 250 µm the solver as it was before the corotated chord steps (``corotate=False, chord_policy="rate",
-line_search="residual"``); the solver of session 6 (``predictor="plain", relax_membrane=False``: the full
-continuation of the last increment, no search along it, no membrane relaxation of it or of the Newton steps);
-3 increments with a sparse LU (SuperLU) in place of the banded Cholesky.
+each round (`steal`, /proc/stat: the share of the noise that is not this process's own). Baselines in the same
+run, on the same histories: the band factorised whole by LAPACK dpbtrf (one core) in place of the two-way
+dissection of models/sph/band.py (two halves on two threads); the same code on one numba thread (serial kernels
+and halves: bit-identical results); at 250 µm the solver as it was before the corotated chord steps
+(``corotate=False, chord_policy="rate", line_search="residual"``); the solver of session 6 (``predictor="plain",
+relax_membrane=False``: the full continuation of the last increment, no search along it, no membrane relaxation of
+it or of the Newton steps); 3 increments with a sparse LU (SuperLU) in place of the banded Cholesky.
 Then `relax` (kinetic damping) against `static` on the same history on a short tape (9 mm, 500 µm): speed ratio
 and the differences in θ and von Mises.
 Run: ``python benchmarks/run.py shell`` (``--quick``: 250 µm, 3 increments).
