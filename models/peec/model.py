@@ -35,6 +35,7 @@ import numpy as np
 from ..common.errors import ConvergenceError, ModelInputError
 from ..common.grid import CouplingGrid
 from ..common.materials import MU0, PowerLaw
+from ..common.threads import blas_limit
 from . import forces as _forces
 from .critical_current import ConstantCriticalCurrent, KimCriticalCurrent, evaluate
 from .field import FieldHistory
@@ -44,17 +45,6 @@ from .loops import LoopSystem, loop_system
 HOLDS = ("zoh", "interpolate")
 SOLVERS = ("auto", "cholesky", "pcg")
 AUTO_PCG_CELLS = 200  # near-field PCG above: 2× (450 cells) to 3.7× (1800) faster than dense Cholesky (BENCHMARKS.md)
-_CONTROLLER = None
-
-
-def _blas_limit(threads: int):
-    """Context manager limiting the BLAS thread pools (threadpoolctl; the library scan is done once)."""
-    global _CONTROLLER
-    from threadpoolctl import ThreadpoolController
-
-    if _CONTROLLER is None:
-        _CONTROLLER = ThreadpoolController()
-    return _CONTROLLER.limit(limits=int(threads), user_api="blas")
 
 
 def _limited(method):
@@ -64,7 +54,7 @@ def _limited(method):
     def wrapper(self, *args, **kwargs):
         if self.config.blas_threads is None:
             return method(self, *args, **kwargs)
-        with _blas_limit(self.config.blas_threads):
+        with blas_limit(self.config.blas_threads):
             return method(self, *args, **kwargs)
 
     return wrapper

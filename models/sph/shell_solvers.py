@@ -46,6 +46,7 @@ from numba import njit
 from scipy.linalg import lapack
 
 from ..common.errors import ConvergenceError
+from ..common.threads import blas_limit
 from .band import SplitBandCholesky, bandwidth
 
 LINE_SEARCHES = ("residual", "energy")
@@ -731,9 +732,6 @@ def _refresh_cost(factor):
     return max(2.0, getattr(factor, "kd", 110) / 55.0)
 
 
-_BLAS = None  # threadpoolctl controller (the scan of the loaded BLAS libraries is done once)
-
-
 def _factorise(k, workspace=None):
     """Banded Cholesky of the scaled tangent; banded LU with partial pivoting where the tangent is not positive
     definite (a buckling or softening state); sparse LU if even that fails (a singular band).
@@ -745,12 +743,7 @@ def _factorise(k, workspace=None):
     storage is kept and reused by the next factorisation (which overwrites this one's factor: for a caller that
     keeps one factorisation alive at a time; 240 MB at 100 µm, whose fresh allocation costs page faults).
     """
-    global _BLAS
-    from threadpoolctl import ThreadpoolController
-
-    if _BLAS is None:
-        _BLAS = ThreadpoolController()
-    with _BLAS.limit(limits=1, user_api="blas"):
+    with blas_limit(1):
         try:
             return SplitBandCholesky(k, workspace, threads=numba.get_num_threads())
         except np.linalg.LinAlgError:

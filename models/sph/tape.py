@@ -34,6 +34,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from ..common import ConvergenceError, CouplingGrid, ModelInputError, TapeGeometry, TapeMaterial
+from ..common.threads import blas_limit
 from .kernels import get_kernel
 from .shell import ShellDiscretisation
 from .shell_solvers import CHORD_POLICIES, LINE_SEARCHES, PREDICTORS, NewtonSolver, kinetic_relaxation
@@ -87,6 +88,10 @@ class ShellConfig:
     relax_membrane : bool — relax the in-plane stretch of the predicted start and along each Newton step with the
         flat tape's membrane stiffness (:class:`.shell_solvers._MembraneRelaxation`; fewer factorisations on a
         twisting tape)
+    blas_threads : int or None — BLAS threads during a step (threadpoolctl): 1 by default, because the idle workers
+        of a multi-threaded OpenBLAS call spin and take a core from the parallel forces and tangent (on 2 cores
+        the tangent took 35 ms inside a step against 20 ms; BENCHMARKS.md "Tape shell", session 8); None leaves
+        the BLAS threads as they are
     """
 
     dx: float = 250e-6
@@ -108,6 +113,7 @@ class ShellConfig:
     line_search: str = "energy"
     predictor: str = "searched"
     relax_membrane: bool = True
+    blas_threads: int | None = 1
     rotary_scale: object = "auto"
     damping: float = 0.0
     cfl: float = 0.8
@@ -146,6 +152,10 @@ class ShellConfig:
             problems.append(f"line_search = {self.line_search!r}: expected one of {LINE_SEARCHES}")
         if self.predictor not in PREDICTORS:
             problems.append(f"predictor = {self.predictor!r}: expected one of {PREDICTORS}")
+        if self.blas_threads is not None and (
+            isinstance(self.blas_threads, bool) or int(self.blas_threads) != self.blas_threads or self.blas_threads < 1
+        ):
+            problems.append(f"blas_threads = {self.blas_threads!r}: expected None or a positive integer")
         get_kernel(self.kernel)
         if problems:
             raise ModelInputError("ShellConfig: " + "; ".join(problems))
@@ -413,6 +423,12 @@ class ShellModel:
         Raises ConvergenceError leaving the state unchanged; ModelInputError on bad inputs.
         """
         forces, kmag, theta_ref = self._check_inputs(dt, forces, kmag, theta_ref, hold)
+        if self.config.blas_threads is None:
+            return self._step(t, dt, forces, kmag, theta_ref, hold)
+        with blas_limit(self.config.blas_threads):
+            return self._step(t, dt, forces, kmag, theta_ref, hold)
+
+    def _step(self, t, dt, forces, kmag, theta_ref, hold):
         t0 = time.perf_counter()
         f_new = self.angles.cells.spread(forces)
         theta0 = self.theta()

@@ -116,6 +116,35 @@ def test_config_rejects_bad_values_with_their_names():
         ShellConfig(n_thickness_points=3)
     with pytest.raises(ModelInputError, match="solver"):
         ShellConfig(solver="explicit-ish")
+    for bad in (0, 1.5, True):
+        with pytest.raises(ModelInputError, match="blas_threads"):
+            ShellConfig(blas_threads=bad)
+
+
+@pytest.mark.parametrize("threads", [1, None])
+def test_step_runs_blas_on_the_configured_threads(threads):
+    # a multi-threaded OpenBLAS call leaves workers spinning that take a core from the parallel kernels
+    # (models/common/threads.py): inside a step the BLAS pools are limited to ShellConfig.blas_threads, and
+    # None leaves them as the caller set them; after the step the caller's setting is back
+    from threadpoolctl import threadpool_info, threadpool_limits
+
+    grid = CouplingGrid(nw=4, nl=9, length=9e-3, width=2e-3)
+    geometry = TapeGeometry(length=9e-3, width=2e-3, thickness=50e-6, clip_length=2e-3)
+    model = ShellModel(grid, geometry=geometry, config=ShellConfig(dx=0.5e-3, blas_threads=threads))
+    seen = []
+    solve = model.newton.solve
+
+    def spy(*args, **kwargs):
+        seen.append([pool["num_threads"] for pool in threadpool_info() if pool["user_api"] == "blas"])
+        return solve(*args, **kwargs)
+
+    model.newton.solve = spy
+    with threadpool_limits(limits=2, user_api="blas"):
+        outside = [pool["num_threads"] for pool in threadpool_info() if pool["user_api"] == "blas"]
+        model.step(0.0, 1.0, np.zeros((grid.n_cells, 3)))
+        after = [pool["num_threads"] for pool in threadpool_info() if pool["user_api"] == "blas"]
+    assert seen and after == outside
+    assert seen[0] == ([1] * len(outside) if threads == 1 else outside)
 
 
 # ------------------------------------------------------------------------------------------------ coupling map
