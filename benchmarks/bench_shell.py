@@ -13,7 +13,9 @@ dissection of models/sph/band.py (two halves on two threads); the same code on o
 and halves: bit-identical results); at 250 µm the solver as it was before the corotated chord steps
 (``corotate=False, chord_policy="rate", line_search="residual"``); the solver of session 6 (``predictor="plain",
 relax_membrane=False``: the full continuation of the last increment, no search along it, no membrane relaxation of
-it or of the Newton steps); 3 increments with a sparse LU (SuperLU) in place of the banded Cholesky.
+it or of the Newton steps); the step without its one-thread BLAS limit (``blas_threads=None``: OpenBLAS's own
+threads, whose spinning workers compete with numba's); 3 increments with a sparse LU (SuperLU) in place of the
+banded Cholesky.
 Then `relax` (kinetic damping) against `static` on the same history on a short tape (9 mm, 500 µm): speed ratio
 and the differences in θ and von Mises.
 Run: ``python benchmarks/run.py shell`` (``--quick``: 250 µm, 3 increments).
@@ -92,7 +94,15 @@ def _summary(rows, costs=None):
 
 
 def _operation_costs(grid, dx, repeats=5):
-    """Median cost [s] of one tangent, residual, band Cholesky and solve pair at a mildly deformed state."""
+    """Median cost [s] of one tangent, residual, band Cholesky and solve pair at a mildly deformed state, under
+    the one-thread BLAS limit of a step (ShellConfig.blas_threads)."""
+    from threadpoolctl import threadpool_limits
+
+    with threadpool_limits(limits=1, user_api="blas"):
+        return _timed_operations(grid, dx, repeats)
+
+
+def _timed_operations(grid, dx, repeats):
     from threadpoolctl import threadpool_limits
 
     from rebcosim.models.sph import shell_solvers
@@ -155,12 +165,14 @@ def run(quick: bool) -> dict:
         ("250um_before_2thr", 250e-6, grid_ci, n_steps, 2, BEFORE, "dissection"),
         ("250um_reuse_2thr", 250e-6, grid_ci, n_steps, 2, {"reuse_factorisation": True}, "dissection"),
         ("250um_session6-solver_2thr", 250e-6, grid_ci, n_steps, 2, SESSION6, "dissection"),
+        ("250um_blas-unlimited_2thr", 250e-6, grid_ci, n_steps, 2, {"blas_threads": None}, "dissection"),
     ]
     if not quick:
         cases += [
             ("100um_2thr", 100e-6, grid_prod, 10, 2, {}, "dissection"),
             ("100um_whole-band_2thr", 100e-6, grid_prod, 10, 2, {}, "whole band"),
             ("100um_session6-solver_2thr", 100e-6, grid_prod, 10, 2, SESSION6, "dissection"),
+            ("100um_blas-unlimited_2thr", 100e-6, grid_prod, 10, 2, {"blas_threads": None}, "dissection"),
         ]
     dissection = shell_solvers._factorise
 

@@ -238,25 +238,26 @@ def tangent_plane_stress(sig, dgam, young, nu, c_out):
     xb = 1.0 / (1.0 / (2.0 * mu) + dgam)
     x12 = 1.0 / (1.0 / mu + 2.0 * dgam)
     r = 1.0 / _SQRT2
-    # Ξ in (11, 22, 12): Q diag(xa, xb) Qᵀ on the normal block, Q = [[r, -r], [r, r]] columns (A, B)
-    xi = np.zeros((3, 3))
-    xi[0, 0] = r * r * (xa + xb)
-    xi[1, 1] = r * r * (xa + xb)
-    xi[0, 1] = r * r * (xa - xb)
-    xi[1, 0] = xi[0, 1]
-    xi[2, 2] = x12
+    # Ξ in (11, 22, 12): Q diag(xa, xb) Qᵀ on the normal block, Q = [[r, -r], [r, r]] columns (A, B); scalars
+    # (no allocation: this runs at every through-thickness point of every shell tangent)
+    x11 = r * r * (xa + xb)
+    x01 = r * r * (xa - xb)
+    c_out[0, 0], c_out[0, 1], c_out[0, 2] = x11, x01, 0.0
+    c_out[1, 0], c_out[1, 1], c_out[1, 2] = x01, x11, 0.0
+    c_out[2, 0], c_out[2, 1], c_out[2, 2] = 0.0, 0.0, x12
     if dgam > 0.0:
-        ps = np.empty(3)
-        ps[0] = (2.0 * sig[0] - sig[1]) / 3.0
-        ps[1] = (2.0 * sig[1] - sig[0]) / 3.0
-        ps[2] = 2.0 * sig[2]
-        n = xi @ ps
-        den = ps[0] * n[0] + ps[1] * n[1] + ps[2] * n[2]
+        p0 = (2.0 * sig[0] - sig[1]) / 3.0
+        p1 = (2.0 * sig[1] - sig[0]) / 3.0
+        p2 = 2.0 * sig[2]
+        n0 = x11 * p0 + x01 * p1  # n = Ξ P σ
+        n1 = x01 * p0 + x11 * p1
+        n2 = x12 * p2
+        den = p0 * n0 + p1 * n1 + p2 * n2
         for i in range(3):
+            ni = n0 if i == 0 else (n1 if i == 1 else n2)
             for j in range(3):
-                c_out[i, j] = xi[i, j] - n[i] * n[j] / den
-    else:
-        c_out[:, :] = xi
+                nj = n0 if j == 0 else (n1 if j == 1 else n2)
+                c_out[i, j] -= ni * nj / den
     return 0
 
 

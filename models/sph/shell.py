@@ -402,17 +402,19 @@ def _forces_one(a, ptr, idx, coef, xba, wab, x, d, xi, wq, ep_old, mat, area, r,
 
 @njit(cache=True, parallel=True)
 def shell_forces(
-    col_ptr, col_ids, ptr, idx, coef, xba, wab, x, d, xi, wq, ep_old, mat, area, r, sig, ep_new, dep, dgam
+    phase_ptr, group_ptr, ids, ptr, idx, coef, xba, wab, x, d, xi, wq, ep_old, mat, area, r, sig, ep_new, dep, dgam
 ):
     """Internal forces r = ∂Π/∂(x, d) (n, 6) [N, N·m] and the incremental potential Π [J].
 
     Π = stored elastic energy (with hourglass terms) + σ_y Σ Δε̄_p V, whose gradient is the internal force of the
     backward-Euler return mapping; for an elastic step it is the stored energy.
 
-    col_ptr, col_ids : the active particles (those whose stencil holds a free particle; the others are rigid and
-        stress-free) grouped in colours whose stencils do not overlap (:func:`stencil_colours`): the particles of a
-        colour run in parallel, the colours in order, so every sum is formed in the same order whatever the thread
-        count (bit-identical results with 1 or N threads)
+    phase_ptr, group_ptr, ids : the active particles (those whose stencil holds a free particle; the others are
+        rigid and stress-free) in groups, the groups in phases (:func:`stencil_chunks`): group g is
+        ids[group_ptr[g]:group_ptr[g + 1]], run in order on one thread; phase p holds the groups
+        phase_ptr[p]..phase_ptr[p + 1] − 1, whose stencils do not overlap, run in parallel; the phases in order.
+        Every sum is therefore formed in the same order whatever the thread count (bit-identical results with 1 or
+        N threads)
     ptr, idx : CSR stencil, each row starting with the particle itself
     coef : (nnz, 2) corrected gradient weights c_ab [1/m]; xba : (nnz, 2) X_b − X_a [m]; wab : (nnz,) A_b W_ab [-]
     x, d : (n, 3) displacements x − X [m] and director changes d − ẑ [-]
@@ -423,18 +425,19 @@ def shell_forces(
     Returns (Π, status).
     """
     r[:, :] = 0.0
-    n_act = col_ids.size
+    n_act = ids.size
     e_part = np.zeros(n_act)
     s_part = np.zeros(n_act, dtype=np.int64)
-    for c in range(col_ptr.size - 1):
-        lo, hi = col_ptr[c], col_ptr[c + 1]
-        for t in prange(hi - lo):
-            a = col_ids[lo + t]
-            ea, st = _forces_one(
-                a, ptr, idx, coef, xba, wab, x, d, xi, wq, ep_old, mat, area, r, sig, ep_new, dep, dgam
-            )
-            e_part[lo + t] = ea
-            s_part[lo + t] = st
+    for ph in range(phase_ptr.size - 1):
+        first = phase_ptr[ph]
+        for gl in prange(phase_ptr[ph + 1] - first):
+            g = first + gl
+            for t in range(group_ptr[g], group_ptr[g + 1]):
+                ea, st = _forces_one(
+                    ids[t], ptr, idx, coef, xba, wab, x, d, xi, wq, ep_old, mat, area, r, sig, ep_new, dep, dgam
+                )
+                e_part[t] = ea
+                s_part[t] = st
     energy = 0.0
     status = OK
     for t in range(n_act):
@@ -538,8 +541,9 @@ def _tangent_one(
 
 @njit(cache=True, parallel=True)
 def shell_tangent(
-    col_ptr,
-    col_ids,
+    phase_ptr,
+    group_ptr,
+    ids,
     ptr,
     idx,
     coef,
@@ -564,24 +568,26 @@ def shell_tangent(
     """Internal forces (as :func:`shell_forces`) and the consistent tangent ∂²Π/∂(x, d)² into BSR blocks.
 
     bm_ptr, bm_idx : for particle a, bm_idx[bm_ptr[a] + m1·M + m2] is the 6×6 block of (stencil m1, stencil m2)
-    in ``kdata`` (nblocks, 6, 6), or −1 where either particle is fixed. kdata is zeroed and filled. Colours as
-    in :func:`shell_forces` (a block is written only by particles whose stencils overlap). Returns (Π, status).
+    in ``kdata`` (nblocks, 6, 6), or −1 where either particle is fixed. kdata is zeroed and filled. Groups and
+    phases as in :func:`shell_forces` (a block is written only by particles whose stencils overlap). Returns
+    (Π, status).
     """
     r[:, :] = 0.0
     kdata[:, :, :] = 0.0
-    n_act = col_ids.size
+    n_act = ids.size
     e_part = np.zeros(n_act)
     s_part = np.zeros(n_act, dtype=np.int64)
-    for c in range(col_ptr.size - 1):
-        lo, hi = col_ptr[c], col_ptr[c + 1]
-        for t in prange(hi - lo):
-            a = col_ids[lo + t]
-            ea, st = _tangent_one(
-                a, ptr, idx, coef, xba, wab, x, d, xi, wq, ep_old, mat, area, bm_ptr, bm_idx, kdata, r, sig,
-                ep_new, dep, dgam,
-            )  # fmt: skip
-            e_part[lo + t] = ea
-            s_part[lo + t] = st
+    for ph in range(phase_ptr.size - 1):
+        first = phase_ptr[ph]
+        for gl in prange(phase_ptr[ph + 1] - first):
+            g = first + gl
+            for t in range(group_ptr[g], group_ptr[g + 1]):
+                ea, st = _tangent_one(
+                    ids[t], ptr, idx, coef, xba, wab, x, d, xi, wq, ep_old, mat, area, bm_ptr, bm_idx, kdata, r,
+                    sig, ep_new, dep, dgam,
+                )  # fmt: skip
+                e_part[t] = ea
+                s_part[t] = st
     energy = 0.0
     status = OK
     for t in range(n_act):
@@ -593,16 +599,16 @@ def shell_tangent(
 
 @njit(cache=True)
 def shell_forces_serial(
-    col_ptr, col_ids, ptr, idx, coef, xba, wab, x, d, xi, wq, ep_old, mat, area, r, sig, ep_new, dep, dgam
+    phase_ptr, group_ptr, ids, ptr, idx, coef, xba, wab, x, d, xi, wq, ep_old, mat, area, r, sig, ep_new, dep, dgam
 ):
-    """:func:`shell_forces` on one thread (small shells: no per-colour synchronisation); the same sums in the
-    same order, so bit-identical to the parallel version."""
+    """:func:`shell_forces` on one thread (small shells: no per-phase synchronisation); the same sums in the
+    same order (the particles in the order of ``ids``), so bit-identical to the parallel version."""
     r[:, :] = 0.0
     energy = 0.0
     status = OK
-    for t in range(col_ids.size):
+    for t in range(ids.size):
         ea, st = _forces_one(
-            col_ids[t], ptr, idx, coef, xba, wab, x, d, xi, wq, ep_old, mat, area, r, sig, ep_new, dep, dgam
+            ids[t], ptr, idx, coef, xba, wab, x, d, xi, wq, ep_old, mat, area, r, sig, ep_new, dep, dgam
         )
         energy += ea
         if st != OK:
@@ -612,8 +618,9 @@ def shell_forces_serial(
 
 @njit(cache=True)
 def shell_tangent_serial(
-    col_ptr,
-    col_ids,
+    phase_ptr,
+    group_ptr,
+    ids,
     ptr,
     idx,
     coef,
@@ -640,9 +647,9 @@ def shell_tangent_serial(
     kdata[:, :, :] = 0.0
     energy = 0.0
     status = OK
-    for t in range(col_ids.size):
+    for t in range(ids.size):
         ea, st = _tangent_one(
-            col_ids[t], ptr, idx, coef, xba, wab, x, d, xi, wq, ep_old, mat, area, bm_ptr, bm_idx, kdata, r, sig,
+            ids[t], ptr, idx, coef, xba, wab, x, d, xi, wq, ep_old, mat, area, bm_ptr, bm_idx, kdata, r, sig,
             ep_new, dep, dgam,
         )  # fmt: skip
         energy += ea
@@ -651,53 +658,92 @@ def shell_tangent_serial(
     return energy, status
 
 
-# below this many active particles the colour-parallel kernels cost more in synchronisation than they gain
-# (measured on 2 threads against 1, tbb layer, load < 1, 2026-12-13: the tangent 1.4× slower on 88 active
-# particles, 1.4× faster on 416, 1.5× on 1 632 (the seed tape at 250 µm); the forces 1.4× slower, 1.2× and 1.4×
-# faster). On one numba thread the serial kernels always run.
+# below this many active particles the parallel kernels are not worth their synchronisation. Measured on 2
+# threads against 1 (2026-12-14, the two-piece kernels of stencil_chunks): the tangent 1.4–1.8× and the forces
+# 1.7–2.3× faster on 672–2 656 active particles, and within the noise (0.9–1.5×) on 36–176. (The nine-colour
+# kernels before them were 1.4× slower on 88.) On one numba thread the serial kernels always run.
 PARALLEL_MIN_PARTICLES = 400
 
 
 def _parallel(n_active):
-    """Whether the colour-parallel kernels pay for a shell of ``n_active`` active particles."""
+    """Whether the parallel kernels pay for a shell of ``n_active`` active particles."""
     return n_active >= PARALLEL_MIN_PARTICLES and numba.get_num_threads() > 1
 
 
-def stencil_colours(ptr, idx, members):
-    """Greedy colouring of ``members`` so that no two particles of one colour share a stencil member.
+def stencil_chunks(ptr, idx, members, chunks=2):
+    """Groups and phases of the force and tangent kernels (:func:`shell_forces`): the tape cut into ``chunks`` pieces.
 
-    Particles a and a' conflict when stencil(a) ∩ stencil(a') ≠ ∅ (both scatter into that particle's forces and
-    tangent blocks). Returns (col_ptr, col_ids): colour c holds col_ids[col_ptr[c]:col_ptr[c + 1]], in the order of
-    ``members``. On the tape's lattice (3 × 3 stencils) this gives 9 colours.
+    The particles are numbered along the tape. ``members`` (sorted) is cut into ``chunks`` contiguous pieces; the
+    particles at the start of each piece whose stencil holds a particle that the previous piece's stencils hold
+    form that cut's *strip*. Phase 0 runs the pieces less their strips (the cores, whose stencils are then
+    disjoint) on one thread each, phase 1 the strips (in parallel where their stencils are disjoint too, else as
+    one group). Each thread walks its piece along the tape, so the tangent blocks it adds to stay in cache: the
+    serial tangent took 27 ms in this order at 250 µm against 34 ms in the order of nine stencil colours (the
+    colouring of sessions 1–7, whose every colour swept all 12 MB of blocks; BENCHMARKS.md "Tape shell",
+    session 8). The cuts are placed so that the cores are of equal size; where a piece is too short for its
+    core to be clear of the next cores, fewer pieces are used. Returns (phase_ptr, group_ptr, ids).
 
     >>> import numpy as np
-    >>> ptr = np.array([0, 2, 5, 7]); idx = np.array([0, 1, 1, 0, 2, 2, 1])   # a chain 0 – 1 – 2
-    >>> stencil_colours(ptr, idx, np.arange(3))
-    (array([0, 1, 2, 3]), array([0, 1, 2]))
+    >>> ptr = np.arange(0, 31, 3); idx = np.array([[max(a - 1, 0), a, min(a + 1, 9)] for a in range(10)]).ravel()
+    >>> stencil_chunks(ptr, idx, np.arange(10))       # a chain of 10: cores 0–3 and 6–9, strip 4–5
+    (array([0, 2, 3]), array([ 0,  4,  8, 10]), array([0, 1, 2, 3, 6, 7, 8, 9, 4, 5]))
     """
-    n = ptr.size - 1
-    members = np.asarray(members, dtype=np.int64)
-    owners_of = [[] for _ in range(n)]  # particles whose stencil holds b
-    for a in members:
-        for b in idx[ptr[a] : ptr[a + 1]]:
-            owners_of[b].append(a)
-    colour = np.full(n, -1, dtype=np.int64)
-    for a in members:
-        taken = set()
-        for b in idx[ptr[a] : ptr[a + 1]]:
-            for other in owners_of[b]:
-                if colour[other] >= 0:
-                    taken.add(int(colour[other]))
-        c = 0
-        while c in taken:
-            c += 1
-        colour[a] = c
-    col = colour[members]
-    order = np.argsort(col, kind="stable")
-    counts = np.bincount(col, minlength=int(col.max()) + 1 if col.size else 0)
-    col_ptr = np.zeros(counts.size + 1, dtype=np.int64)
-    col_ptr[1:] = np.cumsum(counts)
-    return col_ptr, members[order]
+    n_all = ptr.size - 1
+    members = np.sort(np.asarray(members, dtype=np.int64))
+    n = members.size
+    owner = np.repeat(np.arange(n_all), np.diff(ptr))
+
+    def touched(sel):
+        rows = np.zeros(n_all, dtype=bool)
+        rows[sel] = True
+        mask = np.zeros(n_all, dtype=bool)
+        mask[idx[rows[owner]]] = True
+        return mask
+
+    def hits(sel, mask):
+        """Which particles of sel have a stencil member in mask."""
+        per_row = np.add.reduceat(mask[idx].astype(np.int64), ptr[:-1]) > 0
+        return per_row[sel]
+
+    def split(bounds):
+        cores, strips = [], []
+        for c in range(len(bounds) - 1):
+            piece = members[bounds[c] : bounds[c + 1]]
+            if c == 0:
+                cores.append(piece)
+                continue
+            hit = hits(piece, touched(members[bounds[c - 1] : bounds[c]]))
+            cores.append(piece[~hit])
+            strips.append(piece[hit])
+        return cores, strips
+
+    def disjoint(groups):
+        count = np.zeros(n_all, dtype=np.int64)
+        for g in groups:
+            count += touched(g)
+        return bool(np.all(count <= 1))
+
+    pieces = max(1, int(chunks))
+    while pieces > 1:
+        bounds = [round(c * n / pieces) for c in range(pieces + 1)]
+        _, strips = split(bounds)
+        core = (n - sum(st.size for st in strips)) / pieces  # rebalance: piece c holds a core and its strip
+        sizes = [core] + [core + st.size for st in strips]
+        bounds = [0] + [int(round(v)) for v in np.cumsum(sizes)]
+        bounds[-1] = n
+        cores, strips = split(bounds)
+        if all(c.size > 0 for c in cores) and disjoint(cores):
+            break
+        pieces -= 1
+    if pieces == 1:
+        return np.array([0, 1]), np.array([0, n]), members
+    strips = [st for st in strips if st.size]
+    strip_groups = strips if disjoint(strips) else [np.concatenate(strips)]
+    groups = cores + strip_groups
+    group_ptr = np.zeros(len(groups) + 1, dtype=np.int64)
+    group_ptr[1:] = np.cumsum([g.size for g in groups])
+    phase_ptr = np.array([0, len(cores), len(groups)], dtype=np.int64)
+    return phase_ptr, group_ptr, np.concatenate(groups)
 
 
 class ShellDiscretisation:
@@ -715,6 +761,8 @@ class ShellDiscretisation:
     alpha_membrane, alpha_bending : hourglass coefficients [-] (module docstring)
     plastic : bool — J2 plasticity on (else linear elastic plane stress)
     shear_correction : float — κ_s [-] (5/6, Mindlin)
+    kernel_chunks : int — pieces of the tape the force and tangent kernels run in parallel (:func:`stencil_chunks`;
+        fixed here, not by the thread count, so that results are bit-identical on any number of threads)
     """
 
     def __init__(
@@ -733,6 +781,7 @@ class ShellDiscretisation:
         alpha_bending=0.1,
         plastic=True,
         shear_correction=5.0 / 6.0,
+        kernel_chunks=2,
     ):
         from .neighbours import find_neighbours
 
@@ -780,7 +829,7 @@ class ShellDiscretisation:
         has_free = np.zeros(n, dtype=bool)
         np.logical_or.at(has_free, owner, free[idx])
         self.active = np.flatnonzero(has_free).astype(np.int64)
-        self.col_ptr, self.col_ids = stencil_colours(ptr, idx, self.active)
+        self.phase_ptr, self.group_ptr, self.group_ids = stencil_chunks(ptr, idx, self.active, kernel_chunks)
         self.xi, self.wq = lobatto_rule(n_points)
         self.n_points = int(n_points)
         nu = float(poisson_ratio)
@@ -853,10 +902,10 @@ class ShellDiscretisation:
         """
         r = np.empty((self.n, 6)) if out is None else out
         sig, ep_new, dep, dgam = self.new_point_arrays()
-        kernel = shell_forces if _parallel(self.col_ids.size) else shell_forces_serial
+        kernel = shell_forces if _parallel(self.group_ids.size) else shell_forces_serial
         energy, status = kernel(
-            self.col_ptr, self.col_ids, self.ptr, self.idx, self.coef, self.xba, self.wab, u, w, self.xi, self.wq,
-            ep_old, self.mat, self.area, r, sig, ep_new, dep, dgam,
+            self.phase_ptr, self.group_ptr, self.group_ids, self.ptr, self.idx, self.coef, self.xba, self.wab, u, w,
+            self.xi, self.wq, ep_old, self.mat, self.area, r, sig, ep_new, dep, dgam,
         )  # fmt: skip
         return r, energy, status, (sig, ep_new, dep, dgam)
 
@@ -867,10 +916,10 @@ class ShellDiscretisation:
         r = np.empty((self.n, 6))
         sig, ep_new, dep, dgam = self.new_point_arrays()
         kdata = np.empty((self.n_blocks, 6, 6))
-        kernel = shell_tangent if _parallel(self.col_ids.size) else shell_tangent_serial
+        kernel = shell_tangent if _parallel(self.group_ids.size) else shell_tangent_serial
         energy, status = kernel(
-            self.col_ptr, self.col_ids, self.ptr, self.idx, self.coef, self.xba, self.wab, u, w, self.xi, self.wq,
-            ep_old, self.mat, self.area, self.bm_ptr, self.bm_idx, kdata, r, sig, ep_new, dep, dgam,
+            self.phase_ptr, self.group_ptr, self.group_ids, self.ptr, self.idx, self.coef, self.xba, self.wab, u, w,
+            self.xi, self.wq, ep_old, self.mat, self.area, self.bm_ptr, self.bm_idx, kdata, r, sig, ep_new, dep, dgam,
         )  # fmt: skip
         nf = self.free_ids.size
         k = sp.bsr_matrix((kdata, self.bsr_indices, self.bsr_indptr), shape=(6 * nf, 6 * nf))

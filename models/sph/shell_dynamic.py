@@ -166,8 +166,9 @@ class ShellDynamics:
     damping : float — mass-proportional damping coefficient c [1/s] (0: undamped, energy-conserving)
     cfl : float in (0, 1] — safety factor on the step estimate Δt_est [-]
     threads : int or None — numba threads of the force kernel during :meth:`advance` (None: 1 below
-        ``SERIAL_BELOW`` particles, else numba's setting). The colour-parallel kernel synchronises once per stencil
-        colour and call; with thousands of short steps on small shells that costs more than it gains
+        ``SERIAL_BELOW`` particles, else numba's setting). The parallel kernel synchronises twice per call (its two
+        phases, :func:`.shell.stencil_chunks`); with thousands of short steps on small shells that costs more than
+        it gains
         (BENCHMARKS.md, "Tape shell — dynamic").
     """
 
@@ -204,10 +205,9 @@ class ShellDynamics:
         self.inv_mass = 1.0 / self.mass
         self.free = np.ascontiguousarray(np.flatnonzero(~disc.fixed).astype(np.int64))
         self._vol_w = np.ascontiguousarray(area[:, None] * 0.5 * t * disc.wq[None, :])
-        # leading arguments of the force kernel: the active particles (serial kernel) or their stencil colours
-        # (coloured parallel kernel), whichever this shell.py has
-        lead = (disc.col_ptr, disc.col_ids) if hasattr(disc, "col_ptr") else (disc.active,)
-        self._kernel_args = lead + (disc.ptr, disc.idx, disc.coef, disc.xba, disc.wab)
+        # leading arguments of the force kernel: the active particles in groups and phases (shell.stencil_chunks)
+        self._kernel_args = (disc.phase_ptr, disc.group_ptr, disc.group_ids, disc.ptr, disc.idx, disc.coef, disc.xba,
+                             disc.wab)  # fmt: skip
         self.wave_speed = math.sqrt(young / (self.density * (1.0 - nu * nu)))
         self.omega_membrane = 2.0 * self.wave_speed / disc.h
         self.omega_director = math.sqrt((12.0 * young / (self.density * t * t) + self.omega_membrane**2) / rotary_scale)

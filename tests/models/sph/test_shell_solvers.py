@@ -9,7 +9,7 @@ import scipy.sparse.linalg as sla
 from rebcosim.models.common import TapeMaterial
 from rebcosim.models.sph import ShellConfig
 from rebcosim.models.sph.band import SplitBandCholesky
-from rebcosim.models.sph.shell import stencil_colours
+from rebcosim.models.sph.shell import stencil_chunks
 from rebcosim.models.sph.shell_solvers import (
     NewtonSolver,
     _BandLU,
@@ -153,19 +153,31 @@ def test_membrane_relaxation_undoes_an_in_plane_displacement_of_the_flat_strip(s
     assert np.all(back[:, 2] == 0.0)  # out of plane untouched
 
 
-def test_stencil_colours_never_share_a_stencil_member(strip):
-    disc, _, _ = strip
-    col_ptr, col_ids = stencil_colours(disc.ptr, disc.idx, disc.active)
-    assert np.array_equal(np.sort(col_ids), disc.active)
-    for c in range(col_ptr.size - 1):
-        members = col_ids[col_ptr[c] : col_ptr[c + 1]]
-        touched = np.concatenate([disc.idx[disc.ptr[a] : disc.ptr[a + 1]] for a in members])
-        assert np.unique(touched).size == touched.size
+@pytest.mark.parametrize("chunks", [2, 4])
+def test_kernel_chunks_run_disjoint_stencils_in_each_phase(strip, chunks):
+    # the groups of one phase run at once on different threads and scatter into their stencils' entries, so within
+    # a phase no two groups may share a stencil member; every active particle runs exactly once. On the seed-width
+    # tape at 250 µm (16 rows, stencils one column wide) each cut's strip is the 2 columns within reach of the
+    # previous piece's stencils, and the cores (one thread's work each) are balanced to within a column.
+    seed_like, (nx, ny, _, _) = strip_shell(45e-3, 4e-3, 50e-6, TAPE, ShellConfig(dx=250e-6),
+                                            fixed=lambda X: (X[:, 0] < 5e-3) | (X[:, 0] > 40e-3))  # fmt: skip
+    for disc in (strip[0], seed_like):
+        phase_ptr, group_ptr, ids = stencil_chunks(disc.ptr, disc.idx, disc.active, chunks)
+        assert np.array_equal(np.sort(ids), disc.active)
+        for ph in range(phase_ptr.size - 1):
+            groups = [ids[group_ptr[g] : group_ptr[g + 1]] for g in range(phase_ptr[ph], phase_ptr[ph + 1])]
+            stencils = [np.unique(np.concatenate([disc.idx[disc.ptr[a] : disc.ptr[a + 1]] for a in g])) for g in groups]
+            touched = np.concatenate(stencils)
+            assert np.unique(touched).size == touched.size
+    sizes = np.diff(group_ptr)
+    assert phase_ptr.tolist() == [0, chunks, 2 * chunks - 1]
+    assert np.all((sizes[chunks:] >= 2 * ny) & (sizes[chunks:] <= 3 * ny))  # a cut inside a column: part of a third
+    assert sizes[:chunks].max() - sizes[:chunks].min() <= ny
 
 
 @pytest.mark.skipif(numba.config.NUMBA_NUM_THREADS < 2, reason="needs two numba threads")
 def test_forces_and_tangent_are_bit_identical_with_one_and_two_threads_and_serially(strip, monkeypatch):
-    # colours run in order and the particles of a colour touch disjoint entries, so every sum is formed in the
+    # the phases run in order and the groups of a phase touch disjoint entries, so every sum is formed in the
     # same order: the parallel kernels on 2 threads and the serial ones (small shells, or one numba thread)
     # agree bit for bit
     from rebcosim.models.sph import shell
@@ -194,7 +206,7 @@ def test_forces_and_tangent_are_bit_identical_with_one_and_two_threads_and_seria
 
 @pytest.mark.skipif(numba.config.NUMBA_NUM_THREADS < 2, reason="needs two numba threads")
 def test_a_static_step_is_bit_identical_on_one_and_two_threads():
-    # the whole step: colour-parallel kernels (416 active particles ≥ PARALLEL_MIN_PARTICLES) against the serial
+    # the whole step: chunk-parallel kernels (416 active particles ≥ PARALLEL_MIN_PARTICLES) against the serial
     # ones, and the band's halves on two threads against one after the other (n = 2 400 DOFs ≥ 5 kd = 565: split)
     from rebcosim.models.common import CouplingGrid
     from rebcosim.models.sph import ShellModel
@@ -213,7 +225,7 @@ def test_a_static_step_is_bit_identical_on_one_and_two_threads():
             out[nt] = (model.theta(), model.von_mises(), rep["factorisations"])
     finally:
         numba.set_num_threads(before)
-    assert model.disc.col_ids.size >= 400
+    assert model.disc.active.size >= 400
     assert np.abs(out[1][0]).max() > 0.01  # a twisted tape, not a trivial state
     for a, b in zip(out[1], out[2], strict=True):
         assert np.array_equal(a, b)
