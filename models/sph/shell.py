@@ -678,9 +678,9 @@ def stencil_chunks(ptr, idx, members, chunks=2):
     form that cut's *strip*. Phase 0 runs the pieces less their strips (the cores, whose stencils are then
     disjoint) on one thread each, phase 1 the strips (in parallel where their stencils are disjoint too, else as
     one group). Each thread walks its piece along the tape, so the tangent blocks it adds to stay in cache: the
-    serial tangent took 27 ms in this order at 250 µm against 34 ms in the order of nine stencil colours (the
-    colouring of sessions 1–7, whose every colour swept all 12 MB of blocks; BENCHMARKS.md "Tape shell",
-    session 8). The cuts are placed so that the cores are of equal size; where a piece is too short for its
+    tangent is 20 % faster at 250 µm and 28–33 % at 100 µm than in the order of nine stencil colours (the
+    colouring of sessions 1–7, whose every colour swept all 10.5 MB of blocks at 250 µm; BENCHMARKS.md "Tape
+    shell", session 8). The cuts are placed so that the cores are of equal size; where a piece is too short for its
     core to be clear of the next cores, fewer pieces are used. Returns (phase_ptr, group_ptr, ids).
 
     >>> import numpy as np
