@@ -167,12 +167,12 @@ class ShellDynamics:
     cfl : float in (0, 1] — safety factor on the step estimate Δt_est [-]
     threads : int or None — numba threads of the force kernel during :meth:`advance` (None: 1 below
         ``SERIAL_BELOW`` particles, else numba's setting). The parallel kernel synchronises twice per call (its two
-        phases, :func:`.shell.stencil_chunks`); with thousands of short steps on small shells that costs more than
-        it gains
-        (BENCHMARKS.md, "Tape shell — dynamic").
+        phases, :func:`.shell.stencil_chunks`); on small shells that costs more than it gains: per step, 2 threads
+        against 1 were 0.77× as fast at 288 particles and 1.3–1.4× faster at 720–2 880 (BENCHMARKS.md, "Dynamic
+        solver", session 8)
     """
 
-    SERIAL_BELOW = 5000
+    SERIAL_BELOW = 500
 
     def __init__(self, disc, density: float, rotary_scale="auto", damping: float = 0.0, cfl: float = 0.8,
                  threads=None):  # fmt: skip
