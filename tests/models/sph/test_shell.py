@@ -141,6 +141,8 @@ def test_step_runs_blas_on_the_configured_threads(threads):
     model.newton.solve = spy
     with threadpool_limits(limits=2, user_api="blas"):
         outside = [pool["num_threads"] for pool in threadpool_info() if pool["user_api"] == "blas"]
+        if not outside or max(outside) < 2:
+            pytest.skip("needs a BLAS pool that runs 2 threads (else the limit cannot be told from no limit)")
         model.step(0.0, 1.0, np.zeros((grid.n_cells, 3)))
         after = [pool["num_threads"] for pool in threadpool_info() if pool["user_api"] == "blas"]
     assert seen and after == outside
