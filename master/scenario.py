@@ -35,7 +35,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, ValidationError, model_validator
+from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from .quantities import UNITS, describe, from_si, parse_quantity, to_si
 
@@ -280,7 +280,11 @@ class Output(Section):
 class ScenarioModel(Section):
     """A whole scenario file."""
 
-    name: str | None = Field(None, description="scenario name; default the file name without .toml")
+    name: str | None = Field(
+        None,
+        description="scenario name; default the file name without .toml. It names the default run folder "
+        "`results/<name>`, so it is one folder name: no `/`, `\\`, NUL, and not `.` or `..`",
+    )
     description: str = Field("", description="free text, copied into the results")
     experiment: Experiment = Field(description="see [experiment]")
     units: dict[str, UnitSpec] = Field(description="the FMU instances, by name (see [units.<name>])")
@@ -290,6 +294,33 @@ class ScenarioModel(Section):
     )
     scheme: Scheme = Field(default_factory=Scheme, description="see [scheme]")
     output: Output = Field(default_factory=Output, description="see [output]")
+
+    @field_validator("name")
+    @classmethod
+    def _folder_name(cls, name):
+        problem = run_name_problem(name) if name is not None else None
+        if problem:
+            raise ValueError(problem)
+        return name
+
+
+def run_name_problem(name: str) -> str | None:
+    """Why a scenario name cannot be the folder ``results/<name>`` of its run (None: it can).
+
+    >>> run_name_problem("quick") is None
+    True
+    >>> run_name_problem("../../x")[:19]
+    "'../../x' holds '/'"
+    """
+    bad = next((c for c in ("/", "\\", "\0") if c in name), None)
+    if bad is not None:
+        return (
+            f"{name!r} holds {bad!r}: a scenario name is one folder name under results/, not a path "
+            "(choose the folder with output.dir or --out)"
+        )
+    if name in ("", ".", ".."):
+        return f"{name!r} is not a folder name: give the scenario a name (it names the folder results/<name>)"
+    return None
 
 
 # ------------------------------------------------------------------------------------------------ overrides
@@ -774,6 +805,8 @@ def resolve(doc: dict, path: Path | None = None, cache_dir: Path | None = None) 
     if problems:
         raise ScenarioError([f"{where}: {p}" for p in problems])
     name = model.name or (path.stem if path is not None else "scenario")
+    if model.name is None and run_name_problem(name):  # a file named "..toml"
+        raise ScenarioError([f"{where}: name (from the file name): {run_name_problem(name)}"])
     return ResolvedScenario(path, name, model, fmu_paths, descriptions, connections, recorded, parameters, scheme, step)
 
 

@@ -42,6 +42,16 @@ def test_run_options_reach_the_run(tmp_path):
     assert "checkpoint_every = 5" in (out / "scenario.toml").read_text()
 
 
+def test_a_name_with_dot_dot_writes_nothing_outside_results(tmp_path, monkeypatch, capsys):
+    work = tmp_path / "a" / "b"
+    work.mkdir(parents=True)
+    monkeypatch.chdir(work)
+    assert main(["run", *SHORT, "--set", "name=../../x"]) == EXIT_USAGE
+    err = capsys.readouterr().err
+    assert "name: '../../x' holds '/'" in err and "(from --set name=../../x)" in err, err
+    assert sorted(p.name for p in tmp_path.rglob("*")) == ["a", "b"]  # no results/, no x/
+
+
 def test_the_console_script_prints_one_message_and_no_traceback(tmp_path):
     bad = tmp_path / "bad.toml"
     text = '[experiment]\nstop = "later"\nstep = 0.1\n[units.a]\nfmu = "none.fmu"\n'

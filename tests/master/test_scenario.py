@@ -158,6 +158,24 @@ def test_each_bad_scenario_gives_one_clear_problem(tmp_path, io_fmus, where, val
     assert expected in problems[0], problems[0]
 
 
+@pytest.mark.parametrize("name", ["../../x", "/tmp/x", "a\\b", "a\0b", ".", "..", ""])
+def test_a_name_that_is_a_path_is_refused(tmp_path, io_fmus, name):
+    # the name is the default run folder results/<name>: "../../x" would write, and clear checkpoints/, elsewhere
+    doc = base_doc(io_fmus)
+    doc["name"] = name
+    problems = problems_of(tmp_path, doc)
+    assert len(problems) == 1, problems
+    assert f"name: {name!r} " in problems[0], problems[0]
+
+
+def test_a_file_name_that_is_no_folder_name_is_refused(tmp_path, io_fmus):
+    doc = base_doc(io_fmus)
+    del doc["name"]
+    path = write(tmp_path, doc, "..toml")  # its stem is "."
+    with pytest.raises(ScenarioError, match=r"name \(from the file name\): '\.' is not a folder name"):
+        load_scenario(path)
+
+
 def test_several_problems_are_collected_into_one_error(tmp_path, io_fmus):
     doc = base_doc(io_fmus)
     doc["connections"] = ["src.theta[*] -> snk.nope[*]", "src.F[1] -> snk.theta[1]"]
