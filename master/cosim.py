@@ -64,6 +64,9 @@ __all__ = [
 ]
 
 CHECKPOINT_VERSION = 1
+#: accepted-step records :attr:`CoSimulation.records` keeps: the newest, between this many and twice as many (a
+#: run's memory must not grow with its length; the recorder's results.h5 holds every step)
+RECORDS_KEPT = 10_000
 
 
 @dataclass
@@ -280,6 +283,8 @@ class CoSimulation:
             extra=self._extra_columns(result["residuals"]),
         )
         self.records.append(record)
+        if len(self.records) > 2 * RECORDS_KEPT:  # trimmed by halves: O(1) per step on average
+            del self.records[:-RECORDS_KEPT]
         for observer in self.observers:
             observer.on_step(self, record)
         return record
