@@ -9,6 +9,7 @@ fatal ones (a bad configuration, a unit in fmi2Fatal, a step below its minimum).
 - :class:`StepRejected` — ``fmi2DoStep`` returned fmi2Discard (FMI 2.0 spec §4.2.2): retryable.
 - :class:`DivergenceError` — the coupling iteration did not reach its tolerance: retryable.
 - :class:`StepTooSmall` — the step was cut below its minimum; says why it was cut.
+- :class:`TooManySteps` — the run reached ``experiment.max_steps`` accepted steps before its stop time.
 """
 
 from __future__ import annotations
@@ -82,6 +83,18 @@ class StepTooSmall(MasterError):
         super().__init__(
             f"macro-step fell below its minimum at t = {t!r} s: H = {H:.6g} s < H_min = {H_min:.6g} s; "
             f"last failure: {cause}"
+        )
+
+
+class TooManySteps(MasterError):
+    """A run reached its limit of accepted macro-steps (``experiment.max_steps``) before its stop time."""
+
+    def __init__(self, t: float, steps: int, t_stop: float):
+        self.t, self.steps, self.t_stop = t, steps, t_stop
+        super().__init__(
+            f"{steps} accepted macro-steps (experiment.max_steps) reached at t = {t!r} s, before the stop time "
+            f"{t_stop!r} s: the steps were cut or adapted far below experiment.step; raise experiment.max_steps "
+            "to go on"
         )
 
 

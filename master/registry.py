@@ -23,6 +23,8 @@ from pathlib import Path
 from rebcosim.models.common.grid import CouplingGrid
 from rebcosim.models.common.materials import TapeGeometry
 
+from .archive import ArchiveError, check_unpacked_size
+
 #: coupling grid of a built peec/sph unit when the scenario names none (DESIGN.md §3: 10 × 45 for CI)
 DEFAULT_GRID = "10x45"
 
@@ -53,6 +55,10 @@ def fmu_file(path: str | Path, base_dir: Path) -> Path:
         raise RegistryError(f"no FMU file at {path}")
     if not zipfile.is_zipfile(path):
         raise RegistryError(f"{path} is not an FMU (an FMU is a zip archive with modelDescription.xml)")
+    try:
+        check_unpacked_size(path)
+    except ArchiveError as exc:
+        raise RegistryError(str(exc)) from None
     return path
 
 

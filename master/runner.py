@@ -24,6 +24,7 @@ from pathlib import Path
 
 from .checkpoint import CHECKPOINT_DIR, Checkpointer, CheckpointError, changed_parameters, latest_checkpoint
 from .cosim import CoSimulation
+from .errors import TooManySteps
 from .progress import ProgressBar
 from .quantities import UNITS, from_si
 from .recorder import RESULTS, Recorder
@@ -100,6 +101,27 @@ def build_simulation(resolved: ResolvedScenario, observers=(), out_dir=None) -> 
     return CoSimulation(units, resolved.connections, resolved.scheme, resolved.step, observers)
 
 
+class StepBudget:
+    """Observer stopping a run at ``max_steps`` accepted macro-steps before its stop time (:class:`TooManySteps`).
+
+    The scenario refuses a planned count (stop − start)/step beyond ``experiment.max_steps`` before the run starts;
+    this catches the runs whose steps are cut or adapted far below the planned size as they go.
+    """
+
+    def __init__(self, max_steps: int):
+        self.max_steps = int(max_steps)
+
+    def on_start(self, sim) -> None:
+        pass
+
+    def on_step(self, sim, record) -> None:
+        if sim.step_index >= self.max_steps and sim.t < sim.t_stop:
+            raise TooManySteps(float(sim.t), sim.step_index, float(sim.t_stop))
+
+    def on_end(self, sim) -> None:
+        pass
+
+
 def _execute(resolved, out_dir: Path, quiet: bool, checkpoint_every: int, resume: tuple | None) -> RunResult:
     output = resolved.model.output
     recorder = Recorder(
@@ -117,6 +139,7 @@ def _execute(resolved, out_dir: Path, quiet: bool, checkpoint_every: int, resume
     if checkpoint_every:
         checkpointer = Checkpointer(out_dir, checkpoint_every, recorder, parameters=resolved.parameters)
         observers.append(checkpointer)
+    observers.append(StepBudget(exp.max_steps))  # last: the step it stops at is recorded and checkpointed
     sim = build_simulation(resolved, observers, out_dir)
     start = time.perf_counter()
     try:

@@ -112,18 +112,41 @@ class StepControl(Section):
     order: int = Field(0, ge=0, description="order p of the error estimate; 0: from the hold (1 ZOH, 2 otherwise)")
 
 
+#: default of ``experiment.max_steps``: 10⁸ macro-steps run for days at the master's ~50 µs per step alone
+MAX_STEPS = 10**8
+
+
 class Experiment(Section):
     """``[experiment]``: the time span and the macro-step."""
 
-    start: Time = Field(0.0, description="start time [s]")
-    stop: Time = Field(description="stop time [s]; must be > start")
+    start: Time = Field(0.0, description="start time [s]; a finite number")
+    stop: Time = Field(description="stop time [s]; a finite number > start")
     step: Time = Field(gt=0, description="macro-step H [s] (the initial H when step_control.mode = adaptive)")
     step_control: StepControl = Field(default_factory=StepControl, description="see [experiment.step_control]")
+    max_steps: int = Field(
+        MAX_STEPS,
+        ge=1,
+        description="most accepted macro-steps a run may take: (stop − start)/step beyond it is refused before "
+        "the run starts, and a run whose steps are cut or adapted down to it stops there",
+    )
+
+    @field_validator("start", "stop", "step")
+    @classmethod
+    def _finite(cls, value):
+        if not math.isfinite(value):  # TOML's inf and nan, and 1e400 (a float too large: inf)
+            raise ValueError(f"{value!r} is not a finite number of seconds (a number beyond ±1.8e308 reads as inf)")
+        return value
 
     @model_validator(mode="after")
     def _ordered(self):
-        if math.isfinite(self.start) and not self.stop > self.start:
+        if not self.stop > self.start:
             raise ValueError(f"stop = {self.stop} must be greater than start = {self.start}")
+        steps = (self.stop - self.start) / self.step
+        if steps > self.max_steps:
+            raise ValueError(
+                f"(stop − start) / step = {steps:.3g} macro-steps, more than max_steps = {self.max_steps}; "
+                "take a larger experiment.step or raise experiment.max_steps"
+            )
         return self
 
 

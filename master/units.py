@@ -27,6 +27,7 @@ import numpy as np
 from fmpy import extract, read_model_description
 from fmpy.fmi2 import FMU2Slave, fmi2FMUstate
 
+from .archive import ArchiveError, check_unpacked_size
 from .errors import FMI2_DISCARD, FMI2_FATAL, FMI2_WARNING, ConfigError, StepRejected, UnitError
 
 _C_DOUBLE_P = ctypes.POINTER(ctypes.c_double)
@@ -90,6 +91,10 @@ class Unit:
         self.fmu_path = Path(fmu_path)
         if not self.fmu_path.is_file():
             raise ConfigError(f"unit {name!r}: FMU file {str(self.fmu_path)!r} does not exist")
+        try:  # before anything of it is read or extracted
+            check_unpacked_size(self.fmu_path)
+        except ArchiveError as exc:
+            raise ConfigError(f"unit {name!r}: {exc}") from None
         self.model_description = read_model_description(str(self.fmu_path))
         if self.model_description.fmiVersion != "2.0" or self.model_description.coSimulation is None:
             raise ConfigError(f"unit {name!r}: {self.fmu_path.name} is not an FMI 2.0 co-simulation FMU")

@@ -52,6 +52,25 @@ def test_a_name_with_dot_dot_writes_nothing_outside_results(tmp_path, monkeypatc
     assert sorted(p.name for p in tmp_path.rglob("*")) == ["a", "b"]  # no results/, no x/
 
 
+def test_too_many_planned_steps_are_refused_before_the_run(tmp_path, capsys):
+    out = tmp_path / "run"
+    assert main(["run", *SHORT, "--out", str(out), "--set", "experiment.max_steps=10"]) == EXIT_USAGE
+    assert "(stop − start) / step = 20 macro-steps, more than max_steps = 10" in capsys.readouterr().err
+    assert not out.exists()  # refused before the run folder was made
+
+
+def test_a_run_whose_steps_are_cut_stops_at_max_steps(tmp_path, capsys):
+    # 20 planned steps of 1 ms; s1 discards every step longer than 0.5 ms, so the run needs more and stops at 25
+    cuts = ["units.s1.parameters.discard_start=0", "units.s1.parameters.discard_stop=1",
+            "units.s1.parameters.discard_max_step=5e-4", "experiment.step_control.H_min=1e-4"]  # fmt: skip
+    argv = ["run", *SHORT, "--out", str(tmp_path / "run"), "--set", "experiment.max_steps=25"]
+    assert main([*argv, *(a for c in cuts for a in ("--set", c))]) == EXIT_FAILED
+    err = capsys.readouterr().err
+    assert "the run failed: 25 accepted macro-steps (experiment.max_steps) reached at t = 0.00" in err, err
+    with h5py.File(tmp_path / "run" / "results.h5", "r") as f:
+        assert f["steps/t"].shape == (25,) and f["time"].shape == (26,)  # every accepted step is kept
+
+
 def test_the_console_script_prints_one_message_and_no_traceback(tmp_path):
     bad = tmp_path / "bad.toml"
     text = '[experiment]\nstop = "later"\nstep = 0.1\n[units.a]\nfmu = "none.fmu"\n'

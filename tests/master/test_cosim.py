@@ -51,6 +51,22 @@ def test_checkpoint_resume_is_bit_identical(test_fmus, config):
     assert [r.iterations for r in resumed.records] == [r.iterations for r in records_ref[-len(resumed.records) :]]
 
 
+def test_the_step_records_kept_in_memory_are_bounded(test_fmus, monkeypatch):
+    # a long run must not grow the driver's memory with every step (the recorder has every step on disk)
+    from rebcosim.master import cosim
+
+    monkeypatch.setattr(cosim, "RECORDS_KEPT", 4)
+    sim = oscillator(test_fmus, H=0.01, kind="gauss_seidel")
+    sim.initialize(0.0, 0.5)
+    lengths = []
+    for _ in range(50):
+        sim.advance()
+        lengths.append(len(sim.records))
+    sim.terminate()
+    assert max(lengths) == 8 and lengths[-1] >= 4  # between RECORDS_KEPT and twice as many
+    assert [r.t for r in sim.records] == pytest.approx([0.01 * k for k in range(51 - lengths[-1], 51)], rel=1e-12)
+
+
 class Probe:
     def __init__(self):
         self.calls = []

@@ -113,12 +113,19 @@ DELETE = object()
 
 # (path in the document, new value, text the single problem must contain)
 BAD_CASES = [
-    ("experiment/stpo", 1.0, "experiment.stpo: unknown key (allowed here: start, stop, step, step_control)"),
+    ("experiment/stpo", 1.0, "experiment.stpo: unknown key (allowed here: start, stop, step, step_control, max_steps)"),
     ("experiment/stop", DELETE, "experiment.stop: required key is missing"),
     ("experiment/stop", -1.0, "stop = -1.0 must be greater than start = 0.0"),
     ("experiment/step", "10 T", "expected a time [s]"),
     ("experiment/step", "fast", "is not '<number> <unit>'"),
     ("experiment/step", 0.0, "experiment.step = 0.0: input should be greater than 0"),
+    ("experiment/stop", math.inf, "experiment.stop: inf is not a finite number of seconds"),
+    ("experiment/start", math.nan, "experiment.start: nan is not a finite number of seconds"),
+    ("experiment/step", math.inf, "experiment.step: inf is not a finite number of seconds"),
+    # 1e10 steps of 0.1 s: beyond the default limit of 10⁸, refused before anything runs
+    ("experiment/stop", 1e9, "(stop − start) / step = 1e+10 macro-steps, more than max_steps = 100000000"),
+    ("experiment/max_steps", 5, "(stop − start) / step = 10 macro-steps, more than max_steps = 5"),
+    ("experiment/max_steps", 10, None),  # exactly the planned 10 steps: accepted
     ("units/src/fmu", "missing.fmu", "units.src.fmu: no FMU file at"),
     ("units/src/build", "peec", "units.src: give exactly one of `fmu"),
     ("units/src/grid", "10x45", "grid and build_options apply only to built units"),
@@ -174,6 +181,21 @@ def test_a_file_name_that_is_no_folder_name_is_refused(tmp_path, io_fmus):
     path = write(tmp_path, doc, "..toml")  # its stem is "."
     with pytest.raises(ScenarioError, match=r"name \(from the file name\): '\.' is not a folder name"):
         load_scenario(path)
+
+
+def test_a_stop_time_beyond_the_float_range_is_refused(tmp_path, io_fmus):
+    # TOML's 1e400 reads as inf: a run to it would never end
+    path = write(tmp_path, base_doc(io_fmus))
+    path.write_text(path.read_text().replace("stop = 1.0", "stop = 1e400"))
+    with pytest.raises(ScenarioError, match="experiment.stop: inf is not a finite number of seconds"):
+        load_scenario(path)
+
+
+def test_the_step_limit_is_overridable(tmp_path, io_fmus):
+    doc = base_doc(io_fmus)
+    doc["experiment"]["stop"] = 1e9  # 10¹⁰ steps
+    resolved = load_scenario(write(tmp_path, doc), ["experiment.max_steps=20000000000"])
+    assert resolved.model.experiment.max_steps == 2 * 10**10
 
 
 def test_several_problems_are_collected_into_one_error(tmp_path, io_fmus):
