@@ -17,6 +17,7 @@ import argparse
 import os
 import sys
 import traceback
+import warnings
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
 
@@ -80,9 +81,21 @@ def _run(args) -> int:
 
 
 def _resume(args) -> int:
+    from .checkpoint import CheckpointWarning
     from .runner import resume_run
 
-    _summary(resume_run(args.run_dir, quiet=args.quiet), args.quiet)
+    with warnings.catch_warnings():  # a damaged checkpoint passed over: one line, as the errors are
+        warnings.simplefilter("always", CheckpointWarning)
+        show = warnings.showwarning
+
+        def one_line(message, category, *rest, **options):
+            if issubclass(category, CheckpointWarning):
+                print(f"rebcosim: warning: {message}", file=sys.stderr)
+            else:
+                show(message, category, *rest, **options)
+
+        warnings.showwarning = one_line
+        _summary(resume_run(args.run_dir, quiet=args.quiet), args.quiet)
     return EXIT_OK
 
 

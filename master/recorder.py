@@ -125,7 +125,12 @@ class Recorder:
         self._create(sim)
         self._open_log(resuming=self.resume is not None)
         if old is not None:
-            self._copy_from(old, self.resume)
+            try:
+                self._copy_from(old, self.resume)
+            except BaseException:  # a damaged old file: put it back as it was, drop the new one
+                self.close()
+                os.replace(old, self.path)
+                raise
             old.unlink()
         elif self.resume is None:
             self._write_outputs(sim, sim_time(sim))
@@ -390,6 +395,56 @@ def _complete_rows(lengths: list[int], time: np.ndarray | None = None) -> int:
         if falls.size:
             n = int(falls[0]) + 1
     return n
+
+
+_HDF5_SIGNATURE = b"\x89HDF\r\n\x1a\n"
+
+
+class ResultsError(ValueError):
+    """A results file cannot be read as one; the message names the file (and the dataset) and what is wrong."""
+
+
+def check_length(path: str | Path) -> None:
+    """Refuse a results file shorter than its HDF5 superblock records (a copy cut short, a disk that filled up).
+
+    A file opened for reading in SWMR mode is not checked by HDF5 itself, and a read past its end retries each
+    metadata read for minutes. The superblock (version 2 or 3, HDF5 spec §III.A) holds the end-of-file address
+    after the base and extension addresses; HDF5 writes it at every flush, so a killed run's file is as long as it.
+    """
+    path = Path(path)
+    try:
+        with path.open("rb") as fh:
+            head = fh.read(64)
+        actual = path.stat().st_size
+    except OSError as exc:
+        raise ResultsError(f"{path}: cannot be read ({exc.strerror or exc})") from None
+    if not head.startswith(_HDF5_SIGNATURE):
+        raise ResultsError(f"{path}: not an HDF5 file (no HDF5 signature at its start)")
+    if head[8] not in (2, 3):
+        return  # an older superblock layout (not written by rebcosim): HDF5 checks it on open
+    width = head[9]
+    stored = int.from_bytes(head[12 + 2 * width : 12 + 3 * width], "little")
+    if actual < stored:
+        raise ResultsError(
+            f"{path}: cut short: {actual} bytes of the {stored} its HDF5 header records (a partial copy, or a disk "
+            "that filled up)"
+        )
+
+
+def results_extent(path: str | Path) -> tuple[int, int]:
+    """(output rows, step rows) of a results file that :func:`read_results` would return (a killed run's file too).
+
+    Raises :class:`ResultsError` when the file is cut short, ``OSError`` when HDF5 cannot open it, ``KeyError``
+    when it has no ``time`` or ``steps``.
+    """
+    check_length(path)
+    with h5py.File(path, "r", libver="latest", swmr=True) as f:
+        outputs = [ds for group in f["outputs"].values() for ds in group.values()]
+        columns: list = []
+        f["steps"].visititems(lambda name, obj: columns.append(obj) if isinstance(obj, h5py.Dataset) else None)
+        rows = _complete_rows([f["time"].shape[0]] + [ds.shape[0] for ds in outputs], f["time"][:])
+        steps = _complete_rows([ds.shape[0] for ds in columns], f["steps/t"][:] if "t" in f["steps"] else None)
+    return rows, steps
 
 
 def read_results(path: str | Path) -> dict:

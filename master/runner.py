@@ -8,7 +8,7 @@ This is what ``rebcosim run`` and ``rebcosim resume`` do, as functions scripts a
     resume_run("out/osc")   # after a kill: continue from the newest checkpoint
 
 A run folder holds ``scenario.toml`` (the resolved scenario: SI values, defaults filled in, FMU paths made
-absolute), ``results.h5``, ``iterations.log``, with checkpoints on ``checkpoints/step_<n>.pkl`` and with
+absolute), ``results.h5``, ``iterations.log``, with checkpoints on ``checkpoints/step_<n>.ckpt`` and with
 ``output.snapshots`` set ``snapshots/<unit>/`` (:func:`snapshot_parameters`: each unit that has the parameters
 ``snapshot_dir`` and ``snapshot_interval`` writes its field snapshots there, e.g. the shell's ParaView series).
 :func:`resume_run` reads that folder back, restores the newest checkpoint and continues; for deterministic
@@ -27,7 +27,7 @@ from .cosim import CoSimulation
 from .errors import TooManySteps
 from .progress import ProgressBar
 from .quantities import UNITS, from_si
-from .recorder import RESULTS, Recorder
+from .recorder import RESULTS, Recorder, ResultsError, results_extent
 from .scenario import ResolvedScenario, load_scenario
 from .units import Unit
 
@@ -202,9 +202,31 @@ def resume_run(run_dir, quiet: bool = False) -> RunResult:
         )
     if not (run_dir / RESULTS).is_file():
         raise CheckpointError(f"{run_dir}: {RESULTS} is missing; the rows before the checkpoint cannot be restored")
+    _check_results_reach(run_dir / RESULTS, path, data["recorder"])
     every = resolved.model.output.checkpoint_every
     every = every or _interval_from_files(run_dir)
     return _execute(resolved, run_dir, quiet, every, resume=(data["driver"], data["recorder"]))
+
+
+def _check_results_reach(results: Path, checkpoint: Path, mark: dict | None) -> None:
+    """Refuse to resume when the results file holds fewer rows than the checkpoint continues after (a file cut
+    short or damaged): the resumed rows would sit behind a gap that :func:`read_results` does not read past."""
+    if mark is None:
+        return
+    try:
+        rows, steps = results_extent(results)
+    except ResultsError as exc:
+        raise CheckpointError(f"{exc}; the rows before the checkpoint cannot be restored") from None
+    except (OSError, KeyError) as exc:
+        raise CheckpointError(
+            f"{results}: cannot be read ({exc}); the rows before the checkpoint cannot be restored"
+        ) from None
+    if rows < mark["rows"] or steps < mark["steps"]:
+        raise CheckpointError(
+            f"{results}: holds {rows} complete rows and {steps} steps, but the checkpoint {checkpoint.name} continues "
+            f"after {mark['rows']} rows and {mark['steps']} steps: the file was cut short or damaged; start the run "
+            "again (or resume from a copy of the complete file)"
+        )
 
 
 def _interval_from_files(run_dir: Path) -> int:

@@ -175,7 +175,7 @@ def test_a_resumed_run_equals_the_uninterrupted_one(tmp_path, monkeypatch):
     with pytest.raises(KeyboardInterrupt):
         run_scenario(load_scenario(QUICK, short), out_dir=tmp_path / "cut", quiet=True)
     monkeypatch.setattr(ProgressBar, "on_step", original)
-    assert [p.name for p in checkpoints(tmp_path / "cut")] == ["step_000000002.pkl"]
+    assert [p.name for p in checkpoints(tmp_path / "cut")] == ["step_000000002.ckpt"]
     resume_run(tmp_path / "cut", quiet=True)
     resumed = read_results(tmp_path / "cut" / "results.h5")
     assert len(resumed["time"]) == 4  # t = 0, 12, 24, 36 s

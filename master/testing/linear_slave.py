@@ -25,7 +25,7 @@ A step is discarded (fmi2Discard) when it overlaps (discard_start, discard_stop)
 [s]: the hook for the master's step-cut tests.
 """
 
-import pickle
+import io
 
 import numpy as np
 from pythonfmu.fmi2slave import Fmi2Causality, Fmi2Initial, Fmi2Slave, Fmi2Variability, Real, String
@@ -281,7 +281,7 @@ class LinearTestUnit(Fmi2Slave):
         self._u_prev = u_end
         return True
 
-    # -- FMU state: copies, pickled (cosim_master.md §3 pitfall 1) ----------------------------------------
+    # -- FMU state: copies (cosim_master.md §3 pitfall 1), serialised as npz, read without pickle ------------
     def _get_fmu_state(self):
         return {
             "v": self._v.copy(),
@@ -300,8 +300,13 @@ class LinearTestUnit(Fmi2Slave):
 
     @staticmethod
     def _fmu_state_to_bytes(state):
-        return pickle.dumps(state)
+        buffer = io.BytesIO()
+        np.savez(buffer, **state)  # the arrays as they are, the float and the string as 0-d arrays
+        return buffer.getvalue()
 
     @staticmethod
     def _fmu_state_from_bytes(state):
-        return pickle.loads(state)
+        with np.load(io.BytesIO(bytes(state)), allow_pickle=False) as archive:
+            arrays = {name: archive[name] for name in archive.files}
+        return {"v": arrays["v"], "z": arrays["z"], "u_prev": arrays["u_prev"],
+                "dissipated": float(arrays["dissipated"]), "hold": str(arrays["hold"])}  # fmt: skip

@@ -1,7 +1,7 @@
 """Fixtures of the master's tests: small pythonfmu units built once per test session.
 
 ``io_fmus`` builds the IO test units of ``tests/master/io_units/`` (vector ports ``theta[1..4]`` and
-``F[1..4]``, parameters of every FMI type, pickled state), used by the scenario, recorder, checkpoint,
+``F[1..4]``, parameters of every FMI type, state serialised as JSON), used by the scenario, recorder, checkpoint,
 SSP and CLI tests.
 """
 

@@ -6,18 +6,30 @@ plus the driver's loop state (coupling vectors, acceleration memory, t, H). Wall
 ones allowed to differ.
 """
 
+import hashlib
+import io
 import os
+import pickle
 import signal
 import subprocess
 import sys
 import time
+import zipfile
 
 import h5py
 import numpy as np
 import pytest
 import tomli_w
 
-from rebcosim.master.checkpoint import CheckpointError, checkpoints, latest_checkpoint
+from rebcosim.master.checkpoint import (
+    CheckpointError,
+    CheckpointWarning,
+    checkpoints,
+    from_bytes,
+    latest_checkpoint,
+    read_checkpoint,
+)
+from rebcosim.master.cli import EXIT_OK, EXIT_USAGE, main
 from rebcosim.master.progress import ProgressBar
 from rebcosim.master.runner import resume_run, run_scenario
 from rebcosim.master.scenario import load_scenario
@@ -82,7 +94,7 @@ def test_resume_after_an_interruption_equals_the_uninterrupted_run(tmp_path, io_
     with pytest.raises(KeyboardInterrupt):
         run_scenario(load_scenario(path), out_dir=tmp_path / "cut", quiet=True)
     monkeypatch.setattr(ProgressBar, "on_step", original)
-    assert [p.name for p in checkpoints(tmp_path / "cut")] == ["step_000000010.pkl", "step_000000015.pkl"]
+    assert [p.name for p in checkpoints(tmp_path / "cut")] == ["step_000000010.ckpt", "step_000000015.ckpt"]
     with h5py.File(tmp_path / "cut" / "results.h5", "r") as f:
         assert f["steps/t"].shape == (17,)  # the interrupted file holds steps 16, 17 beyond the checkpoint
 
@@ -136,8 +148,117 @@ def test_a_damaged_newest_checkpoint_falls_back_to_the_previous(tmp_path, io_fmu
     run_scenario(load_scenario(path), out_dir=tmp_path / "run", quiet=True)
     older, newest = checkpoints(tmp_path / "run")
     newest.write_bytes(b"truncated")
-    found, data = latest_checkpoint(tmp_path / "run")
+    with pytest.warns(CheckpointWarning, match=f"{newest.name}: not a rebcosim checkpoint.*from the older checkpoint "
+                      f"{older.name} instead"):  # fmt: skip
+        found, data = latest_checkpoint(tmp_path / "run")
     assert found == older and data["driver"]["step_index"] == 4
+
+
+def flip_bit(path, bit: int) -> None:
+    blob = bytearray(path.read_bytes())
+    blob[bit // 8] ^= 1 << (bit % 8)
+    path.write_bytes(bytes(blob))
+
+
+def test_a_flipped_bit_falls_back_and_still_resumes_to_the_same_numbers(tmp_path, io_fmus, capsys):
+    path = scenario(tmp_path, io_fmus, stop=3.0, every=5)
+    reference = run_scenario(load_scenario(path), out_dir=tmp_path / "ref", quiet=True)
+    run_scenario(load_scenario(path), out_dir=tmp_path / "run", quiet=True)
+    older, newest = checkpoints(tmp_path / "run")
+    assert (older.name, newest.name) == ("step_000000025.ckpt", "step_000000030.ckpt")
+    flip_bit(newest, 8 * (newest.stat().st_size // 2))  # a bit in the middle of the FMU states and arrays
+    assert main(["resume", str(tmp_path / "run"), "--quiet"]) == EXIT_OK
+    err = capsys.readouterr().err
+    assert err.startswith(f"rebcosim: warning: {newest}: damaged (its SHA-256 does not match the one it carries); "
+                          f"resuming from the older checkpoint {older.name} instead"), err  # fmt: skip
+    assert_same_results(reference.results, tmp_path / "run" / "results.h5")  # bit for bit from step 25
+
+
+def test_no_single_bit_flip_passes_the_checksum(tmp_path, io_fmus):
+    path = scenario(tmp_path, io_fmus, stop=0.5, every=5)
+    run_scenario(load_scenario(path), out_dir=tmp_path / "run", quiet=True)
+    (good,) = checkpoints(tmp_path / "run")
+    blob = good.read_bytes()
+    read_checkpoint(good)  # the intact file reads
+    for bit in range(0, 8 * len(blob), max(1, 8 * len(blob) // 400)):  # ~400 bits over header and payload
+        damaged = bytearray(blob)
+        damaged[bit // 8] ^= 1 << (bit % 8)
+        with pytest.raises(CheckpointError, match="damaged|not a rebcosim checkpoint|checkpoint format"):
+            from_bytes(bytes(damaged), "cp")
+
+
+def test_every_checkpoint_damaged_is_a_clear_error(tmp_path, io_fmus, capsys):
+    path = scenario(tmp_path, io_fmus, stop=1.0, every=4)
+    run_scenario(load_scenario(path), out_dir=tmp_path / "run", quiet=True)
+    for cp in checkpoints(tmp_path / "run"):
+        flip_bit(cp, 8 * 100)
+    assert main(["resume", str(tmp_path / "run"), "--quiet"]) == EXIT_USAGE
+    err = capsys.readouterr().err
+    assert "none of the 2 checkpoint files can be used" in err and "Traceback" not in err, err
+
+
+class WritesAFile:
+    """Unpickling this creates the file ``target``: the stand-in for any code a crafted pickle runs."""
+
+    def __init__(self, target):
+        self.target = str(target)
+
+    def __reduce__(self):
+        return (open, (self.target, "w"))
+
+
+def test_a_crafted_pickle_checkpoint_is_never_executed(tmp_path, io_fmus, capsys):
+    path = scenario(tmp_path, io_fmus, stop=1.0, every=4)
+    run_scenario(load_scenario(path), out_dir=tmp_path / "run", quiet=True)
+    marker = tmp_path / "pwned"
+    payload = pickle.dumps({"driver": WritesAFile(marker)})
+    folder = tmp_path / "run" / "checkpoints"
+    pickle.loads(payload)  # the control: loading the payload does create the file
+    assert marker.exists()
+    marker.unlink()
+    for cp in checkpoints(tmp_path / "run"):
+        cp.unlink()
+    (folder / "step_000000012.pkl").write_bytes(payload)  # the former format, as an attacker would plant it
+    assert main(["resume", str(tmp_path / "run"), "--quiet"]) == EXIT_USAGE
+    err = capsys.readouterr().err
+    assert "step_000000012.pkl: a checkpoint of the former pickle format, which resume does not load" in err, err
+    (folder / "step_000000012.ckpt").write_bytes(payload)  # the same under the current name
+    header = f"rebcosim-checkpoint 2 sha256={hashlib.sha256(payload).hexdigest()}\n".encode()
+    (folder / "step_000000008.ckpt").write_bytes(header + payload)  # with a valid checksum
+    inner = io.BytesIO()  # an npz whose member is a pickled object array, also with a valid checksum
+    np.save(inner, np.array([WritesAFile(marker)], dtype=object), allow_pickle=True)
+    npz = io.BytesIO()
+    with zipfile.ZipFile(npz, "w") as archive:
+        archive.writestr("state.npy", inner.getvalue())
+    body = npz.getvalue()
+    (folder / "step_000000004.ckpt").write_bytes(
+        f"rebcosim-checkpoint 2 sha256={hashlib.sha256(body).hexdigest()}\n".encode() + body
+    )
+    assert main(["resume", str(tmp_path / "run"), "--quiet"]) == EXIT_USAGE
+    err = capsys.readouterr().err
+    assert "none of the 3 checkpoint files can be used" in err and "Traceback" not in err, err
+    assert not marker.exists()  # nothing planted ran
+
+
+def test_resume_refuses_a_results_file_shorter_than_the_checkpoint(tmp_path, io_fmus):
+    path = scenario(tmp_path, io_fmus, stop=1.0, every=4)
+    run_scenario(load_scenario(path), out_dir=tmp_path / "run", quiet=True)
+    results = tmp_path / "run" / "results.h5"
+    whole = results.read_bytes()
+    with h5py.File(results, "r+") as f:  # as a copy that stopped early: 3 rows, 2 steps
+        for name in ["time"] + [f"outputs/{u}/{n}" for u in f["outputs"] for n in f["outputs"][u]]:
+            f[name].resize(3, axis=0)
+        f.visititems(lambda name, obj: obj.resize(2, axis=0) if name.startswith("steps/") and
+                     isinstance(obj, h5py.Dataset) else None)  # fmt: skip
+    before = results.read_bytes()
+    with pytest.raises(CheckpointError, match=r"holds 3 complete rows and 2 steps, but the checkpoint "
+                       r"step_000000008\.ckpt continues after 9 rows and 8 steps"):  # fmt: skip
+        resume_run(tmp_path / "run")
+    assert results.read_bytes() == before  # left as it was
+    results.write_bytes(whole[: len(whole) // 2])  # the complete file cut in half
+    with pytest.raises(CheckpointError, match=r"results\.h5: cut short: \d+ bytes of the \d+ its HDF5 header records"):
+        resume_run(tmp_path / "run")
+    assert results.read_bytes() == whole[: len(whole) // 2]
 
 
 def test_resume_needs_the_results_file(tmp_path, io_fmus):

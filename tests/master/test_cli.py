@@ -37,7 +37,7 @@ def test_run_options_reach_the_run(tmp_path):
     out = tmp_path / "run"
     code = main(["run", *SHORT, "--out", str(out), "--checkpoint-every", "5"])
     assert code == EXIT_OK
-    assert sorted(p.name for p in (out / "checkpoints").iterdir()) == ["step_000000015.pkl", "step_000000020.pkl"]
+    assert sorted(p.name for p in (out / "checkpoints").iterdir()) == ["step_000000015.ckpt", "step_000000020.ckpt"]
     assert main(["resume", str(out), "--quiet"]) == EXIT_OK
     assert "checkpoint_every = 5" in (out / "scenario.toml").read_text()
 

@@ -1,10 +1,9 @@
 """CoSimulation: checkpoint/restore, observers, outputs, and set-up errors that name the problem."""
 
-import pickle
-
 import numpy as np
 import pytest
 
+from rebcosim.master.checkpoint import from_bytes, to_bytes
 from rebcosim.master.config import AccelerationConfig, Connection, SchemeConfig, StepConfig
 from rebcosim.master.cosim import CoSimulation
 from rebcosim.master.errors import ConfigError
@@ -27,8 +26,8 @@ ITERATED = {
     [ITERATED, {"kind": "jacobi", "hold": "extrapolate"}, {"kind": "gauss_seidel", "acceleration": "none"}],
 )
 def test_checkpoint_resume_is_bit_identical(test_fmus, config):
-    """Run to T; separately run to T/2, checkpoint (pickled), resume in a new CoSimulation: same bits
-    (FMU states, coupling history and IQN-ILS columns are all in the checkpoint)."""
+    """Run to T; separately run to T/2, checkpoint (to the data-only bytes of a checkpoint file), resume in a new
+    CoSimulation: same bits (FMU states, coupling history and IQN-ILS columns are all in the checkpoint)."""
     T, H = 0.4, 0.01
     reference = oscillator(test_fmus, H=H, **config)
     reference.initialize(0.0, T)
@@ -39,11 +38,11 @@ def test_checkpoint_resume_is_bit_identical(test_fmus, config):
     first = oscillator(test_fmus, H=H, **config)
     first.initialize(0.0, T)
     first.run(T / 2)
-    blob = pickle.dumps(first.checkpoint())
+    blob = to_bytes(first.checkpoint())
     first.terminate()
     resumed = oscillator(test_fmus, H=H, **config)
     resumed.initialize(0.0, T)
-    resumed.restore(pickle.loads(blob))
+    resumed.restore(from_bytes(blob))
     resumed.run()
     z_res = state(resumed)
     resumed.terminate()

@@ -1,8 +1,12 @@
 """FMU-state rollback (cosim_master.md §3, pitfalls 2 and 4; §5 item 8)."""
 
+import io
+import pickle
+
 import numpy as np
 import pytest
 
+from rebcosim.master.errors import UnitError
 from rebcosim.master.testing.isolated import call_isolated
 from rebcosim.master.testing.leaks import STATM
 from rebcosim.master.units import Unit
@@ -48,6 +52,30 @@ def test_serialised_state_restores_bit_identically(coupled):
     coupled.set_state(restored)
     coupled.free_state(restored)
     assert np.array_equal(coupled.get(outputs), reference)
+
+
+class WritesAFile:
+    """Unpickling this creates the file ``target``: the stand-in for any code a crafted pickle runs."""
+
+    def __init__(self, target):
+        self.target = str(target)
+
+    def __reduce__(self):
+        return (open, (self.target, "w"))
+
+
+def test_serialised_state_is_data_only(coupled, tmp_path):
+    """The bytes of fmi2SerializeFMUstate are an npz archive read without pickle, so the bytes a checkpoint hands
+    back to fmi2DeSerializeFMUstate cannot run code (issue 19: run folders are shared)."""
+    state = coupled.get_state()
+    data = coupled.serialize_state(state)
+    coupled.free_state(state)
+    with np.load(io.BytesIO(data), allow_pickle=False) as archive:
+        assert sorted(archive.files) == ["dissipated", "hold", "u_prev", "v", "z"]
+    marker = tmp_path / "ran"
+    with pytest.raises(UnitError, match="fmi2DeSerializeFMUstate"):
+        coupled.deserialize_state(pickle.dumps(WritesAFile(marker)))
+    assert not marker.exists()
 
 
 @pytest.mark.skipif(not STATM.exists(), reason="needs Linux /proc/self/statm")

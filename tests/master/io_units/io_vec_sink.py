@@ -5,7 +5,7 @@ output F is computed in its getter from the current input (direct feedthrough); 
 state itself (no feedthrough), for comparisons with other masters whose feedthrough timing differs.
 """
 
-import pickle
+import json
 
 from pythonfmu.fmi2slave import Fmi2Causality, Fmi2Slave, Fmi2Variability, Real
 
@@ -70,8 +70,8 @@ class IoVecSink(Fmi2Slave):
 
     @staticmethod
     def _fmu_state_to_bytes(state):
-        return pickle.dumps(state)
+        return json.dumps(state).encode("utf-8")  # Python floats as JSON: the shortest text of the same double
 
     @staticmethod
     def _fmu_state_from_bytes(state):
-        return pickle.loads(state)
+        return json.loads(bytes(state).decode("utf-8"))  # data only: reading it cannot run code

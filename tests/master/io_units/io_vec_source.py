@@ -5,7 +5,7 @@ run through the master can be compared bit for bit with a resumed one. Parameter
 the scenario's type checks (Real gain/offset, Integer count, Boolean flag, String label).
 """
 
-import pickle
+import json
 
 from pythonfmu.fmi2slave import Boolean, Fmi2Causality, Fmi2Slave, Fmi2Variability, Integer, Real, String
 
@@ -79,8 +79,8 @@ class IoVecSource(Fmi2Slave):
 
     @staticmethod
     def _fmu_state_to_bytes(state):
-        return pickle.dumps(state)
+        return json.dumps(state).encode("utf-8")  # Python floats as JSON: the shortest text of the same double
 
     @staticmethod
     def _fmu_state_from_bytes(state):
-        return pickle.loads(state)
+        return json.loads(bytes(state).decode("utf-8"))  # data only: reading it cannot run code
