@@ -1,15 +1,44 @@
-"""Shared pytest configuration: numba compiles into a persistent cache, plots never open a window, and the test
-process leaves without the interpreter's teardown (see ``_leave_without_teardown``)."""
+"""Shared pytest configuration: numba compiles into a persistent cache, plots never open a window, tests that need a
+system library skip where it is missing (unless ``REBCOSIM_REQUIRE_SYSTEM_LIBS`` is set, as .ci/run does), and the
+test process leaves without the interpreter's teardown (see ``_leave_without_teardown``)."""
 
 import atexit
+import importlib
 import os
 import pathlib
 import sys
+
+import pytest
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 
 os.environ.setdefault("NUMBA_CACHE_DIR", str(ROOT / ".numba_cache"))
 os.environ.setdefault("MPLBACKEND", "Agg")
+
+
+#: set (to anything but "" or "0") by .ci/run: a test whose system library is missing fails instead of skipping
+REQUIRE_SYSTEM_LIBS = "REBCOSIM_REQUIRE_SYSTEM_LIBS"
+
+
+def _needs_system_library(module: str, library: str, install: str) -> None:
+    """Import ``module``; skip the test, saying how to install ``library``, where the module or its library is
+    missing, or fail where ``REBCOSIM_REQUIRE_SYSTEM_LIBS`` requires them."""
+    try:
+        importlib.import_module(module)
+        return
+    except ImportError as exc:
+        reason = f"{module} is not installed ({exc}); `pip install -e \".[test]\"` installs it"
+    except OSError as exc:  # the module is there, a shared library it loads is not
+        reason = f"{module} cannot load the system library {library} ({exc}); install it: `{install}`"
+    if os.environ.get(REQUIRE_SYSTEM_LIBS, "") not in ("", "0"):
+        pytest.fail(f"{reason} ({REQUIRE_SYSTEM_LIBS} is set: this test must run here)", pytrace=False)
+    pytest.skip(reason)
+
+
+@pytest.fixture(scope="session")  # session: checked before the module fixtures that build FMUs
+def ecospy_loads():
+    """For tests that run ecos: ecospy's library needs Debian's libtbb12, which pip cannot install."""
+    _needs_system_library("ecospy", "libtbb.so.12", "apt-get install libtbb12")
 
 
 _SESSION: list = []

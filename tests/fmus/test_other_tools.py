@@ -69,7 +69,7 @@ def coupled_reference(peec_fmu_10x45, sph_fmu_10x45, peec_parameters):
 
 
 @pytest.mark.ci
-def test_peec_alone_under_libcosim_and_ecos(peec_fmu_10x45, peec_parameters):
+def test_peec_alone_under_libcosim_and_ecos(ecospy_loads, peec_fmu_10x45, peec_parameters):
     units = {"peec": (peec_fmu_10x45, peec_parameters)}
     inputs = {"peec": {f"theta[{k}]": 1e-3 * k / N for k in range(1, N + 1)}}
     record = [("peec", f"Fz[{k}]") for k in (1, 3, 225, 450)] + [("peec", "magnetic_energy"), ("peec", "torque")]
@@ -79,7 +79,7 @@ def test_peec_alone_under_libcosim_and_ecos(peec_fmu_10x45, peec_parameters):
     _assert_equal_trajectories(_isolated("run_ecos", units, [], inputs, record, H, 3), after)
 
 
-def test_sph_alone_under_libcosim_and_ecos(sph_fmu_10x45):
+def test_sph_alone_under_libcosim_and_ecos(ecospy_loads, sph_fmu_10x45):
     units = {"sph": (sph_fmu_10x45, {})}
     load = {f"Fz[{k}]": (2e-4 if (k - 1) % 10 == 9 else -2e-4 if (k - 1) % 10 == 0 else 0.0)
             for k in range(101, 351)}  # opposite edge loads on the free span: a twist  # fmt: skip
@@ -97,13 +97,15 @@ def test_coupled_pair_under_libcosim_equals_the_plain_jacobi_loop(coupled_refere
     _assert_equal_trajectories(_isolated("run_libcosim", *system, H, 3), before)
 
 
-def test_coupled_pair_under_ecos_equals_the_plain_jacobi_loop(coupled_reference):
+def test_coupled_pair_under_ecos_equals_the_plain_jacobi_loop(ecospy_loads, coupled_reference):
     system, (_, after) = coupled_reference
     _assert_equal_trajectories(_isolated("run_ecos", *system, H, 3), after)
 
 
 @pytest.mark.ci
-def test_coupled_pair_under_libcosim_and_ecos_equals_our_master_in_their_read_order(tiny_pair_fmus, peec_parameters):
+def test_coupled_pair_under_libcosim_and_ecos_equals_our_master_in_their_read_order(
+    ecospy_loads, tiny_pair_fmus, peec_parameters
+):
     """Issue 6: the pair under libcosim and ecos equals our master's Jacobi-ZOH run with the same step to 1e-12.
 
     Four steps: θ first moves in step 2 (the forces of step 1 reach the shell), and in step 3 the read orders

@@ -81,8 +81,7 @@ def test_libcosim_runs_the_export_to_our_numbers(tmp_path, resolved):
     assert np.abs(np.array(last["src"]) - other["outputs"]["src.theta"][-1]).max() > 1e-3
 
 
-def test_ecos_runs_the_export_to_our_numbers(tmp_path, resolved):
-    pytest.importorskip("ecospy", reason="ecospy is not installed")
+def test_ecos_runs_the_export_to_our_numbers(ecospy_loads, tmp_path, resolved):
     from rebcosim.master.ssp import PARAMETER_SET
 
     archive = export_ssp(resolved, tmp_path / "io.ssp")
