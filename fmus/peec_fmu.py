@@ -118,8 +118,9 @@ PARAMETERS = COMMON_PARAMETERS + (
         "cell",
         "-",
         "kmag output: cell = −∂τ_k/∂θ_k; section = against rotating the whole cross-section; dominant = "
-        "Σ_j |∂τ_k/∂θ_j| (absolute row sum: a spring that keeps the coupled iteration contracting)",
-        choices=("cell", "section", "dominant"),
+        "Σ_j |∂τ_k/∂θ_j| (absolute row sum: a spring that keeps the coupled iteration contracting); block = the "
+        "cross-section blocks of the stiffness matrix in kmag_section, and in kmag the absolute row sum of the rest",
+        choices=("cell", "section", "dominant", "block"),
     ),
     Parameter(
         "inductance_cache_dir",
@@ -174,12 +175,22 @@ class PeecFmu(CouplingSlave):
 
     PARAMETERS = PARAMETERS
     description = "rebcosim PEEC screening-current model of a REBCO tape (DESIGN.md §5)"
+    #: length of the last doStep [s]: the macro-step over which kmag_mode = block takes the currents' response
+    last_dt: float | None = None
 
     def register_ports(self, n: int) -> None:
         self.add_vector("theta", n, Fmi2Causality.input, "rotation of the cell's cross-section about x [rad]")
         for axis in "xyz":
             self.add_vector(f"F{axis}", n, OUT, f"Lorentz force on the cell, {axis} component, global frame [N]")
         self.add_vector("kmag", n, OUT, "magnetic torsional stiffness −∂τ_k/∂θ_k [N·m/rad]")
+        nw = self.grid_shape[0]
+        self.add_vector(
+            "kmag_section",
+            n * nw,
+            OUT,
+            "with kmag_mode = block: element k·nw + m (k, m 0-based) is P_kj, j the m-th cell of k's cross-section, "
+            "P the symmetric positive semi-definite part of the cross-section block of −∂τ/∂θ [N·m/rad]; else 0",
+        )
         self.add_vector(
             "theta_ref", n, OUT, "the θ at which F and kmag were evaluated (= the θ input) [rad]; feeds sph.theta_ref"
         )
@@ -201,6 +212,8 @@ class PeecFmu(CouplingSlave):
     def output_dependencies(self):
         stencil = self._stencil()
         deps = {name: ("theta", stencil) for name in ("Fx", "Fy", "Fz", "kmag")}
+        nw = self.grid_shape[0]
+        deps["kmag_section"] = ("theta", [stencil[e // nw] for e in range(len(stencil) * nw)])
         deps["theta_ref"] = ("theta", "elementwise")
         deps.update({name: ("theta", "all") for name in ("torque", "mx", "my", "mz")})
         return deps
@@ -281,8 +294,19 @@ class PeecFmu(CouplingSlave):
         self.kmag_mode = values["kmag_mode"]
         return PeecModel(grid, self._config(values, t0=self.t))
 
+    def capture_state(self) -> dict:
+        state = super().capture_state()
+        state["last_dt"] = np.nan if self.last_dt is None else self.last_dt
+        return state
+
+    def restore_state(self, state: dict) -> None:
+        super().restore_state(state)
+        last = float(state.get("last_dt", np.nan))
+        self.last_dt = last if np.isfinite(last) else None
+
     def advance(self, t: float, dt: float) -> None:
         report = self.model.step(t, dt, self.view("theta").copy(), hold=self.hold)
+        self.last_dt = float(dt)
         self.view("substeps")[0] = report.substeps
         self.view("newton_iterations")[0] = report.newton_iterations
 
@@ -294,10 +318,16 @@ class PeecFmu(CouplingSlave):
         self.view("Fy")[:] = forces[:, 1]
         self.view("Fz")[:] = forces[:, 2]
         current = model.current
-        if np.any(current):
-            self.view("kmag")[:] = model.kmag(theta, mode=self.kmag_mode)
-        else:  # kmag is linear in the currents (models/peec/forces.py): 0 exactly, and L⁻¹ is not needed yet
+        if not np.any(current):  # kmag is linear in the currents (models/peec/forces.py): 0 exactly, no L⁻¹ yet
             self.view("kmag")[:] = 0.0
+            self.view("kmag_section")[:] = 0.0
+        elif self.kmag_mode == "block":
+            blocks, rest = peec_forces.section_split(model.stiffness_matrix(theta, dt=self.last_dt), model.grid.nw)
+            self.view("kmag")[:] = rest
+            self.view("kmag_section")[:] = blocks.ravel()
+        else:
+            self.view("kmag")[:] = model.kmag(theta, mode=self.kmag_mode)
+            self.view("kmag_section")[:] = 0.0
         positions = peec_forces.cell_positions(model.system, theta)
         self.view("torque")[0] = float(peec_forces.torques(positions, forces).sum())
         m = model.magnetisation(theta)

@@ -3,7 +3,9 @@
 Variables (k = 1 … N, cell k = j·nw + i + 1, DESIGN.md §3):
 
 - inputs: ``Fx[k]``, ``Fy[k]``, ``Fz[k]`` — force on cell k, global frame [N] (the load at t + H of a step);
-  ``kmag[k]`` — optional linearised magnetic torsional stiffness [N·m/rad] (0: none); ``theta_ref[k]`` — the θ
+  ``kmag[k]`` — optional linearised magnetic torsional stiffness [N·m/rad] (0: none); ``kmag_section[k·nw + m]``
+  — optional symmetric spring between cell k and the m-th cell of its cross-section [N·m/rad] (0: none, PEEC's
+  ``kmag_section`` with ``kmag_mode = block``); ``theta_ref[k]`` — the θ
   at which the forces were evaluated [rad], read only when ``kmag_reference = input``;
 - state outputs (no feedthrough, ``initial="exact"``: the undeformed tape): ``theta[k]`` — rotation of the
   cell's cross-section about x [rad]; ``ux[k]``, ``uy[k]``, ``uz[k]`` — displacement of the cell's material
@@ -102,6 +104,14 @@ class SphFmu(CouplingSlave):
                 f"F{axis}", n, Fmi2Causality.input, f"force on the cell, {axis} component, global frame [N]"
             )
         self.add_vector("kmag", n, Fmi2Causality.input, "linearised magnetic torsional stiffness of the cell [N·m/rad]")
+        nw = self.grid_shape[0]
+        self.add_vector(
+            "kmag_section",
+            n * nw,
+            Fmi2Causality.input,
+            "symmetric cross-section spring: element k·nw + m (0-based) couples cell k with the m-th cell of its "
+            "cross-section [N·m/rad] (0: none)",
+        )
         self.add_vector("theta_ref", n, Fmi2Causality.input, "θ at which the forces were evaluated [rad]")
         self.add_vector("theta", n, OUT, "rotation of the cell's cross-section about x [rad]", **EXACT)
         for axis in "xyz":
@@ -156,9 +166,17 @@ class SphFmu(CouplingSlave):
     def advance(self, t: float, dt: float) -> None:
         forces = np.column_stack([self.view("Fx"), self.view("Fy"), self.view("Fz")])
         kmag = self.view("kmag").copy()
+        nw, nl = self.grid_shape
+        section = self.view("kmag_section").reshape(nl, nw, nw).copy()
         theta_ref = self.view("theta_ref").copy() if self.kmag_from_input else None
         report = self.model.step(
-            t, dt, forces, kmag=kmag if np.any(kmag != 0) else None, theta_ref=theta_ref, hold=self.hold
+            t,
+            dt,
+            forces,
+            kmag=kmag if np.any(kmag != 0) else None,
+            theta_ref=theta_ref,
+            hold=self.hold,
+            kmag_section=section if np.any(section != 0) else None,
         )
         self.view("iterations")[0] = report["iterations"]
 

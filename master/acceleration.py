@@ -49,6 +49,11 @@ class Acceleration:
     def end_step(self) -> None:
         """The step was accepted (IQN-ILS keeps its columns for reuse)."""
 
+    def forget(self) -> bool:
+        """Drop what was learnt in earlier macro-steps (after a failed step, before it is cut); True if anything
+        was dropped, so that retrying the same step starts from a different iteration."""
+        return False
+
     def state(self) -> dict:
         return {"relaxation": self.relaxation}
 
@@ -103,6 +108,11 @@ class Aitken(Acceleration):
         if self.relaxation is not None:
             self.last_step_omega = self.relaxation
 
+    def forget(self):
+        dropped = self.last_step_omega != self.initial
+        self.last_step_omega = self.initial
+        return dropped
+
     def state(self):
         return {"relaxation": self.relaxation, "last_step_omega": self.last_step_omega}
 
@@ -156,6 +166,13 @@ class IQNILS(Acceleration):
         if self.reuse > 0 and self._V:
             self.past.append((np.array(self._V).T, np.array(self._W).T))
             del self.past[: -self.reuse]
+
+    def forget(self):
+        """The reused columns describe the coupled map of earlier steps; across a field reversal or a change of the
+        plastic state they can point the first updates the wrong way: drop them."""
+        dropped = bool(self.past)
+        self.past = []
+        return dropped
 
     def state(self):
         return {"past": [(V.copy(), W.copy()) for V, W in self.past]}

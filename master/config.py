@@ -24,6 +24,7 @@ from .errors import ConfigError
 SCHEMES = ("jacobi", "gauss_seidel")
 HOLDS = ("zoh", "extrapolate", "interpolate")
 READ_ORDERS = ("inputs_first", "outputs_first")
+PREDICTORS = ("constant", "linear")
 ITERATIONS = ("none", "fixed", "tolerance")
 MEASURES = ("absolute", "relative", "wrms")
 ACCELERATIONS = ("none", "constant", "aitken", "iqn_ils")
@@ -156,6 +157,8 @@ class SchemeConfig:
       input is set, so F(sₙ₊₁, θₙ) is passed on — the order of libcosim's and ecos's fixed-step algorithms, for
       comparing with them. The two differ only for units with direct feedthrough; with iteration the inputs
       are the iterate and both orders give the same pass.
+    - ``predictor``: the first iterate of an iterated step: ``constant`` (the coupling values at tₙ) or ``linear``
+      (extrapolated from tₙ₋₁ and tₙ to tₙ₊₁; where there is no tₙ₋₁ yet, the values at tₙ).
     - ``bonds``: power bonds whose energy residuals are logged per step.
     """
 
@@ -164,6 +167,7 @@ class SchemeConfig:
     hold: str = "zoh"
     iteration: str = "none"
     max_iterations: int = 1
+    predictor: str = "constant"
     convergence: ConvergenceConfig = field(default_factory=ConvergenceConfig)
     acceleration: AccelerationConfig = field(default_factory=AccelerationConfig)
     bonds: tuple[PowerBond, ...] = ()
@@ -176,6 +180,7 @@ class SchemeConfig:
         _choice("scheme.hold", self.hold, HOLDS)
         _choice("scheme.iteration", self.iteration, ITERATIONS)
         _choice("scheme.read_order", self.read_order, READ_ORDERS)
+        _choice("scheme.predictor", self.predictor, PREDICTORS)
         if self.read_order == "outputs_first" and self.bonds:
             raise ConfigError(
                 "scheme.read_order = 'outputs_first' with power bonds: the energy residuals need the force read "

@@ -15,8 +15,10 @@ One macro-step [t, t + H]:
 2. evaluate; with iteration, restore the states and evaluate again with the accelerated iterate until the
    convergence measure holds (``tolerance``) or k evaluations are done (``fixed``);
 3. adaptive: the same from the same states with two steps H/2; the Richardson error accepts or rejects;
-4. a retryable failure (fmi2Discard, fmi2Error in doStep, no convergence) restores the states and cuts H;
-   below ``H_min`` the run stops with :class:`~rebcosim.master.errors.StepTooSmall`.
+4. a retryable failure (fmi2Discard, fmi2Error in doStep, no convergence) restores the states; an iterated step
+   is first tried again at the same H with the acceleration's history of earlier steps dropped
+   (:meth:`~rebcosim.master.acceleration.Acceleration.forget`, when it had any), then H is cut; below ``H_min``
+   the run stops with :class:`~rebcosim.master.errors.StepTooSmall`.
 
 Example (two units of the two-mass oscillator built by :mod:`rebcosim.master.testing`)::
 
@@ -226,6 +228,7 @@ class CoSimulation:
         t0_wall = time.perf_counter()
         unit_time0 = {name: unit.elapsed for name, unit in self.units.items()}
         rejected = 0
+        forgotten = False  # the acceleration's history has been dropped for this step
         H = self.H
         while True:
             t_end = self._step_end(H, t_stop)
@@ -253,6 +256,10 @@ class CoSimulation:
                 self.state = snapshot
                 self.acceleration.restore(acc_state)
                 rejected += 1
+                if not forgotten and self.scheme_config.iterative and not isinstance(exc, _ErrorTooLarge):
+                    forgotten = True  # first retry: the same step without what earlier steps taught the iteration
+                    if self.acceleration.forget():
+                        continue
                 H = exc.H_next if isinstance(exc, _ErrorTooLarge) else H_try * config.cut_factor
                 if H < config.H_min * (1 - 1e-12):
                     cause = exc.cause if isinstance(exc, _ErrorTooLarge) else exc
@@ -346,6 +353,8 @@ class CoSimulation:
         else:
             index = scheme.primary_index
             u = state.current[index].copy()
+            if cfg.predictor == "linear" and state.previous is not None and state.H_prev:
+                u += (H / state.H_prev) * (u - state.previous[index])  # the line through tₙ₋₁, tₙ at tₙ₊₁
             self.acceleration.start_step()
             evaluations = 0
             while True:

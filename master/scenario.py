@@ -254,6 +254,11 @@ class Scheme(Section):
     max_iterations: int | None = Field(
         None, ge=1, description="evaluations per macro-step; default 1 without iteration, 10 with"
     )
+    predictor: Literal["constant", "linear"] = Field(
+        "constant",
+        description="first iterate of an iterated step: `constant` the coupling values at t_n; `linear` extrapolated "
+        "from t_(n-1) and t_n to t_(n+1) (fewer evaluations where the coupled state moves smoothly)",
+    )
     convergence: Convergence = Field(default_factory=Convergence, description="see [scheme.convergence]")
     acceleration: Acceleration = Field(default_factory=Acceleration, description="see [scheme.acceleration]")
     bonds: list[Bond] = Field(default_factory=list, description="power bonds whose energy residuals are logged")
@@ -719,6 +724,7 @@ def _driver_configs(model: ScenarioModel, connections: list, problems: list[str]
             hold=sch.hold,
             iteration=sch.iteration,
             max_iterations=max_iterations,
+            predictor=sch.predictor,
             convergence=ConvergenceConfig(**sch.convergence.model_dump()),
             acceleration=AccelerationConfig(**sch.acceleration.model_dump()),
             bonds=tuple(PowerBond(b.force, b.displacement) for b in sch.bonds),

@@ -10,7 +10,9 @@ overrides, :func:`rebcosim.master.scenario.apply_overrides`), plus one *referenc
   (per output; the reference is interpolated linearly in time — choose its step to divide every step swept);
 - ``max_residual``: max over the steps of the coupling defect ‖y(tₙ₊₁) − u‖∞, u the input values the units
   stepped with (the held old value without iteration, the last iterate with it);
-- ``iterations_mean`` / ``iterations_max``: unit evaluations per macro-step;
+- ``error_abs``: the same maximum of |y − y_ref| without the scaling, in the outputs' own units;
+- ``iterations_mean`` / ``iterations_max``: unit evaluations per macro-step; ``rejected``: attempts of a step
+  that failed and were tried again (with the acceleration's history dropped, or a cut step), summed over the run;
 - ``rho`` / ``det``: spectral radius and determinant of the identified one-step map zₙ₊₁ ≈ M̂ zₙ (exact DMD on a
   delay embedding, :func:`identify_amplification`); ``contraction``: median ratio of successive iteration
   residuals (ρ of the fixed-point iteration, §2.2 (d));
@@ -21,6 +23,10 @@ overrides, :func:`rebcosim.master.scenario.apply_overrides`), plus one *referenc
 - ``rho_analytic`` and the analytic boundary, where the scenario is one of the master's test problems
   (:func:`analytic_model`: two-mass oscillator and 1-DOF algebraic force, cosim_master.md §2.2);
 - ``energy_residual``: Σ of the per-port energy residuals over the run [J] (with power bonds); ``wall`` [s].
+
+``--cases FILE`` adds a list of named cases (a TOML file, :func:`load_cases`): each is a set of overrides that
+makes one physical case, and every case is run at every point of the ``--vary`` axes. A case that asks for it
+gets a reference of its own (its overrides, then the ``--reference`` ones); the others have no error column.
 
 When ``experiment.step`` is one of the axes the other axes' values name a *scheme* (``group``), and the
 study also writes the stability boundary per scheme (``boundaries.csv``: the last stable and first unstable
@@ -62,6 +68,7 @@ import numpy as np
 from .errors import DivergenceError, MasterError, StepTooSmall, UnitError
 
 STEP_KEY = "experiment.step"
+CASE_KEY = "case"  # the column naming a run's case (``--cases``)
 VERDICTS = ("stable", "unstable", "invalid", "failed")
 COLUMNS = (
     "run",
@@ -75,10 +82,12 @@ COLUMNS = (
     "steps",
     "t_end",
     "error",
+    "error_abs",
     "accurate",
     "max_residual",
     "iterations_mean",
     "iterations_max",
+    "rejected",
     "rho",
     "det",
     "contraction",
@@ -162,19 +171,74 @@ class RunSpec:
         return ", ".join(f"{k}={v}" for k, v in self.values)
 
 
-def expand(axes: list[Axis], prefix: str = "r") -> list[RunSpec]:
-    """The Cartesian product of the axes, in order (the last axis varies fastest)."""
+def expand(axes: list[Axis], prefix: str = "r", cases: tuple[Case, ...] = ()) -> list[RunSpec]:
+    """The Cartesian product of the cases (if any) and the axes, in order (the last axis varies fastest)."""
     seen = [k for axis in axes for k in axis.keys]
     duplicated = sorted({k for k in seen if seen.count(k) > 1})
     if duplicated:
         raise StudyError(f"--vary: key(s) {duplicated} appear on more than one axis")
     specs = []
-    for index, point in enumerate(itertools.product(*(axis.values for axis in axes))):
+    points = itertools.product(cases or (None,), itertools.product(*(a.values for a in axes)))
+    for index, (case, point) in enumerate(points):
         values = tuple(
             (k, v) for axis, vals in zip(axes, point, strict=True) for k, v in zip(axis.keys, vals, strict=True)
         )
-        specs.append(RunSpec(f"{prefix}{index:03d}", tuple(f"{k}={v}" for k, v in values), values))
+        overrides = tuple(f"{k}={v}" for k, v in values)
+        if case is not None:
+            overrides, values = case.overrides + overrides, ((CASE_KEY, case.name), *values)
+        specs.append(RunSpec(f"{prefix}{index:03d}", overrides, values))
     return specs
+
+
+@dataclass(frozen=True)
+class Case:
+    """One named case of a study: the overrides that make it, and whether it has a reference run of its own."""
+
+    name: str
+    overrides: tuple[str, ...]
+    reference: bool = False
+
+
+def load_cases(path) -> tuple[Case, ...]:
+    """The cases of a TOML file, in file order: one table per case,
+
+    .. code-block:: toml
+
+        [cases.angle_30]
+        set = { "units.peec.parameters.field_angle" = "30 deg", "units.peec.parameters.field_peak" = "5 T" }
+        reference = true        # optional: error against a reference run of this case
+
+    Keys are scenario keys as for ``--set``; values are TOML values (a string with a unit: ``"30 deg"``).
+    Raises :class:`StudyError` naming the file and the case.
+    """
+    import tomli_w
+
+    from .scenario import tomllib
+
+    path = Path(path)
+    try:
+        data = tomllib.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
+        raise StudyError(f"--cases {path}: cannot read it: {exc}") from None
+    tables = data.get("cases")
+    unknown = sorted(set(data) - {"cases"})
+    if not isinstance(tables, dict) or not tables or unknown:
+        extra = f" (unknown: {unknown})" if unknown else ""
+        raise StudyError(f"--cases {path}: expected [cases.<name>] tables only{extra}")
+    cases = []
+    for name, table in tables.items():
+        where = f"--cases {path}: case {name!r}"
+        if not isinstance(table, dict) or set(table) - {"set", "reference"}:
+            raise StudyError(f"{where}: a case holds 'set' (a table of overrides) and optionally 'reference'")
+        overrides = table.get("set", {})
+        if not isinstance(overrides, dict):
+            raise StudyError(f"{where}: 'set' must be a table of scenario keys and values")
+        reference = table.get("reference", False)
+        if not isinstance(reference, bool):
+            raise StudyError(f"{where}: 'reference' must be true or false, got {reference!r}")
+        lines = tuple(f"{key}={tomli_w.dumps({'v': value})[4:].strip()}" for key, value in overrides.items())
+        cases.append(Case(str(name), lines, reference))
+    return tuple(cases)
 
 
 # ------------------------------------------------------------------------------------------------ study
@@ -217,6 +281,7 @@ class Study:
     refine: int = 0
     retries: int = 2
     record_dir: str = ""
+    cases: tuple[Case, ...] = ()
 
     def __post_init__(self):
         if self.stability not in ("rho", "bound"):
@@ -233,15 +298,30 @@ class Study:
             raise StudyError(f"refine = {self.refine!r}: must be an integer ≥ 0")
         if self.refine and not any(STEP_KEY in axis.keys for axis in self.axes):
             raise StudyError(f"refine = {self.refine}: needs {STEP_KEY} among the --vary axes")
-        if not self.reference:
+        if not self.reference and (not self.cases or any(c.reference for c in self.cases)):
             raise StudyError("--reference: give at least one KEY=VALUE that makes the reference run")
+        names = [c.name for c in self.cases]
+        if len(set(names)) != len(names):
+            raise StudyError(f"--cases: a case name is repeated in {names}")
 
     def runs(self) -> list[RunSpec]:
-        return expand(list(self.axes))
+        return expand(list(self.axes), cases=self.cases)
+
+    def reference_runs(self) -> dict[str, RunSpec]:
+        """The reference runs by case name ("" without cases): the case's overrides, then ``reference``."""
+        given = tuple(_split_assignment(a) for a in self.reference)
+        if not self.cases:
+            return {"": RunSpec("ref", tuple(self.reference), given)}
+        return {
+            c.name: RunSpec(f"ref-{c.name}", c.overrides + tuple(self.reference), ((CASE_KEY, c.name), *given))
+            for c in self.cases
+            if c.reference
+        }
 
     def to_dict(self) -> dict:
         d = asdict(self)
         d["axes"] = [{"keys": list(a.keys), "values": [list(v) for v in a.values]} for a in self.axes]
+        d["cases"] = [{"name": c.name, "set": list(c.overrides), "reference": c.reference} for c in self.cases]
         return d
 
 
@@ -381,9 +461,10 @@ def contraction_rate(records) -> float:
     return float(np.median(rates)) if rates else math.nan
 
 
-def trajectory_error(times, values, ref_times, ref_values) -> float:
+def trajectory_error(times, values, ref_times, ref_values, relative: bool = True) -> float:
     """max over t ≤ the reference's end and components of |y − y_ref(t)| / max_t |y_ref| (components whose
-    reference is identically zero are skipped); y_ref interpolated linearly in t."""
+    reference is identically zero are skipped); y_ref interpolated linearly in t. ``relative=False``: the largest
+    |y − y_ref(t)| itself, in the outputs' units."""
     times, values = np.asarray(times), np.asarray(values)
     ref_times, ref_values = np.asarray(ref_times), np.asarray(ref_values)
     if values.ndim != 2 or values.shape[1] != ref_values.shape[1]:
@@ -391,7 +472,7 @@ def trajectory_error(times, values, ref_times, ref_values) -> float:
     keep = times <= ref_times[-1] * (1 + 1e-12)
     worst = 0.0
     for j in range(ref_values.shape[1]):
-        scale = np.max(np.abs(ref_values[:, j]))
+        scale = np.max(np.abs(ref_values[:, j])) if relative else 1.0
         if scale == 0:
             continue
         ref = np.interp(times[keep], ref_times, ref_values[:, j])
@@ -512,8 +593,9 @@ def execute_run(study: Study, spec: RunSpec, reference: dict | None = None) -> d
     """Run one point of the study and return its table row (plain Python values).
 
     With ``reference`` None this is the reference run: the row carries its trajectory under ``"_trajectory"``
-    (times, compared values, scales). Scenario errors give verdict ``invalid``; divergence and step failures
-    give ``unstable``; any other exception propagates (the cluster retries the task).
+    (times, compared values, scales); an empty ``reference`` ({}) is a run without one (no error). Scenario errors
+    give verdict ``invalid``; divergence and step failures give ``unstable``; any other exception propagates (the
+    cluster retries the task).
 
     BLAS runs single-threaded inside (threadpoolctl): the units' small dense algebra is 10–16× slower with
     threads contending for a shared machine's cores (scipy expm of a 6 × 6: 16 ms vs 1 ms measured), and a
@@ -602,6 +684,7 @@ def _execute_run(study: Study, spec: RunSpec, reference: dict | None) -> dict:
         max_residual=max(monitor.defects) if monitor.defects else math.nan,
         iterations_mean=float(np.mean(iterations)) if iterations else math.nan,
         iterations_max=int(max(iterations)) if iterations else -1,
+        rejected=int(sum(r.rejected for r in records)),
         rho=rho,
         det=det,
         contraction=contraction_rate(records),
@@ -611,15 +694,18 @@ def _execute_run(study: Study, spec: RunSpec, reference: dict | None) -> dict:
     )
     values = np.array(monitor.compared)
     if reference is None:
-        row["error"] = 0.0
+        row["error"] = row["error_abs"] = 0.0
         row["_trajectory"] = {
             "times": np.array(monitor.times),
             "values": values,
             "names": list(compare),
             "_scales": (monitor.max_z, monitor.max_y),
         }
-    else:
+    elif reference:
         row["error"] = trajectory_error(monitor.times, values, reference["times"], reference["values"])
+        row["error_abs"] = trajectory_error(
+            monitor.times, values, reference["times"], reference["values"], relative=False
+        )
     row["accurate"] = bool(row["verdict"] == "stable" and row["error"] <= study.error_bound)  # False for NaN
     row["wall"] = time.perf_counter() - start
     return row
@@ -720,13 +806,19 @@ def run_study(
     executor = _Executor(scheduler, workers, study.retries)
     bar = tqdm(total=len(specs) + 1, desc="study", unit="run", disable=not progress, file=sys.stderr)
     try:
-        ref_spec = RunSpec("ref", tuple(study.reference), tuple(_split_assignment(a) for a in study.reference))
-        reference = _reference(executor, study, ref_spec)
-        ref_row = {k: v for k, v in reference.items() if k != "_trajectory"}
-        ref_row["group"] = "reference"
-        rows["ref"] = ref_row
-        trajectory = executor.share(reference["_trajectory"])  # sent once, not with every task
-        bar.update(1)
+        ref_specs = study.reference_runs()
+        bar.total = len(specs) + len(ref_specs)
+        trajectories = {}
+        for case, reference in _references(executor, study, ref_specs).items():
+            ref_row = {k: v for k, v in reference.items() if k != "_trajectory"}
+            ref_row["group"] = "reference"
+            rows[ref_specs[case].run] = ref_row
+            trajectories[case] = executor.share(reference["_trajectory"])  # sent once, not with every task
+            bar.update(1)
+
+        def trajectory_of(spec):
+            case = dict(spec.values).get(CASE_KEY, "") if study.cases else ""
+            return trajectories.get(case, {})
 
         def done(spec_list):
             def on_done(i, result):
@@ -737,13 +829,13 @@ def run_study(
 
             return on_done
 
-        executor.map(execute_run, [(study, s, trajectory) for s in specs], done(specs))
+        executor.map(execute_run, [(study, s, trajectory_of(s)) for s in specs], done(specs))
         for round_ in range(study.refine):
             new = _refinement_specs(study, rows, round_)
             if not new:
                 break
             bar.total += len(new)
-            executor.map(execute_run, [(study, s, trajectory) for s in new], done(new))
+            executor.map(execute_run, [(study, s, trajectory_of(s)) for s in new], done(new))
     finally:
         bar.close()
         executor.close()
@@ -769,17 +861,20 @@ def _split_assignment(text: str) -> tuple[str, str]:
     return key.strip(), value.strip()
 
 
-def _reference(executor: _Executor, study: Study, spec: RunSpec) -> dict:
-    box = {}
-    executor.map(execute_run, [(study, spec, None)], lambda i, r: box.setdefault("r", r))
-    result = box["r"]
-    if isinstance(result, Exception):
-        raise StudyError(f"the reference run ({spec.label}) failed: {type(result).__name__}: {result}")
-    if result["verdict"] not in ("stable", "unstable") or result["fail_step"] >= 0 or "_trajectory" not in result:
-        raise StudyError(f"the reference run ({spec.label}) is {result['verdict']}: {result['reason']}")
+def _references(executor: _Executor, study: Study, specs: dict[str, RunSpec]) -> dict[str, dict]:
+    """Run the reference runs (at once, on the executor); by case name. A failed reference stops the study."""
+    names = list(specs)
+    box: dict[str, dict] = {}
+    executor.map(execute_run, [(study, specs[n], None) for n in names], lambda i, r: box.setdefault(names[i], r))
+    for name in names:
+        spec, result = specs[name], box[name]
+        if isinstance(result, Exception):
+            raise StudyError(f"the reference run ({spec.label}) failed: {type(result).__name__}: {result}")
+        if result["verdict"] not in ("stable", "unstable") or result["fail_step"] >= 0 or "_trajectory" not in result:
+            raise StudyError(f"the reference run ({spec.label}) is {result['verdict']}: {result['reason']}")
     # an unconditionally unstable problem (undamped, §2.2 (a)) has no stable reference: one that ran to its
     # stop time still measures accuracy
-    return result
+    return {name: box[name] for name in names}
 
 
 def _failed(spec: RunSpec, exc: BaseException) -> dict:
@@ -946,9 +1041,12 @@ def convergence_orders(rows: list[dict]) -> list[dict]:
 def add_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     """The options of ``rebcosim study``."""
     parser.add_argument("scenario", help="scenario TOML file")
-    parser.add_argument("--vary", action="append", required=True, metavar="KEY=V1,V2,...", help="a sweep axis")
+    parser.add_argument("--vary", action="append", default=[], metavar="KEY=V1,V2,...", help="a sweep axis")
     parser.add_argument(
-        "--reference", nargs="+", action="extend", required=True, metavar="KEY=VALUE", help="makes the reference run"
+        "--cases", metavar="FILE", help="a TOML file of named cases, each run at every point of the axes"
+    )
+    parser.add_argument(
+        "--reference", nargs="+", action="extend", default=[], metavar="KEY=VALUE", help="makes the reference run"
     )
     parser.add_argument("--out", required=True, metavar="DIR", help="study folder")
     parser.add_argument("--set", dest="base", action="append", default=[], metavar="KEY=VALUE", help="for every run")
@@ -979,7 +1077,11 @@ def _names(text: str) -> tuple[str, ...]:
 
 
 def study_from_args(args: argparse.Namespace) -> Study:
+    cases = load_cases(args.cases) if args.cases else ()
+    if not args.vary and not cases:
+        raise StudyError("give at least one --vary axis or a --cases file")
     return Study(
+        cases=cases,
         scenario=str(Path(args.scenario).resolve()),
         axes=tuple(parse_vary(v) for v in args.vary),
         reference=tuple(args.reference),

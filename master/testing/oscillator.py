@@ -43,6 +43,7 @@ def oscillator(
     s1_extra=None,
     order=("s1", "s2"),
     acc_kw=None,
+    predictor="constant",
 ) -> CoSimulation:
     """A CoSimulation of the two-mass oscillator; ``params`` as for analytic.amplification."""
     p = {"m1": 1.0, "m2": 1.0, "c1": 1.0, "c2": 1.0, "ck": 10.0, "d1": 0.02, "d2": 0.02, **(params or {})}
@@ -55,6 +56,7 @@ def oscillator(
         hold=hold,
         iteration=iteration,
         max_iterations=max_iterations,
+        predictor=predictor,
         convergence=ConvergenceConfig(measure="absolute", abs_tol=tol),
         acceleration=AccelerationConfig(kind=acceleration, **(acc_kw or {})),
         bonds=bonds,

@@ -69,7 +69,100 @@ def magnetisation(system: LoopSystem, current, theta) -> np.ndarray:
     return (np.asarray(current) * system.areas) @ n
 
 
-KMAG_MODES = ("cell", "section", "dominant")
+KMAG_MODES = ("cell", "section", "dominant", "block")
+
+
+def _torque_parts(system: LoopSystem, current, theta, b, angle, b_self_bar):
+    """Pieces of ∂τ/∂θ shared by :func:`kmag` and :func:`stiffness_matrix` (see :func:`kmag` for the terms)."""
+    theta = np.asarray(theta, float)
+    current = np.asarray(current, float)
+    bars, grid = system.bars, system.grid
+    n_cells = grid.n_cells
+    b_self = np.zeros(bars.n_bars) if b_self_bar is None else np.asarray(b_self_bar, float)
+    theta_bar = system.bar_average @ theta
+    per_amp = bar_force_per_current(
+        system, theta_bar, b * np.cos(angle - theta_bar), b * np.sin(angle - theta_bar) + b_self
+    )
+    spread = spread_matrix(system).tocoo()
+    rows, cols, weights = spread.row, spread.col, spread.data
+    pos = cell_positions(system, theta)
+    lever = pos[rows, 1] * per_amp[cols, 2] - pos[rows, 2] * per_amp[cols, 1]
+    amat = sparse.csr_matrix((weights * lever, (rows, cols)), shape=(n_cells, bars.n_bars))
+    ac = (amat @ system.incidence).tocsr()
+    dflux_dtheta = system.areas * b * np.cos(angle - theta)  # −∂Φ_j/∂θ_j [Wb/rad]
+    ib = system.incidence @ current
+    cell_f = np.asarray(spread.tocsr() @ (per_amp * ib[:, None]))
+    w_k, _ = frame(theta)
+    y = grid.centroids()[:, 1]
+    lever_turn = -y * np.einsum("ij,ij->i", w_k, cell_f)
+    # x-bars: ∂F_b/∂θ_b = −I_b l_b B_self,b n̂_b; (r_k × n̂_b)_x = y_k cos(θ_k − θ_b); ∂θ_b/∂θ_k = 1/(loops of b)
+    dfn = np.where(bars.direction == 0, -ib * bars.length * b_self, 0.0)
+    torque_of_dfn = weights * dfn[cols] * y[rows] * np.cos(theta[rows] - theta_bar[cols])
+    return ac, dflux_dtheta, lever_turn, torque_of_dfn, rows, cols, weights
+
+
+def stiffness_matrix(system: LoopSystem, current, theta, b, angle, b_self_bar=None, response=None) -> np.ndarray:
+    """(N, N) magnetic stiffness matrix K_kj = −∂τ_k/∂θ_j [N·m/rad].
+
+    The terms are those of :func:`kmag` (the currents' response to the flux change, the lever arm turning with θ_k
+    on the diagonal, the x-bars' normal self-field turning with their θ_b); ``kmag(..., mode="cell")`` is its
+    diagonal. ``response`` (N, N) [1/H] is the current response δI = −response · δΦ: None for the inductive
+    L⁻¹ (an instantaneous turn), or that of a time step (:func:`step_response`).
+    """
+    ac, dflux, lever_turn, torque_of_dfn, rows, cols, _ = _torque_parts(system, current, theta, b, angle, b_self_bar)
+    n_cells = system.grid.n_cells
+    response = system.inverse_inductance if response is None else response
+    matrix = np.asarray(ac @ response) * dflux[None, :]
+    torque_per_bar = sparse.csr_matrix((torque_of_dfn, (rows, cols)), shape=(n_cells, system.bars.n_bars))
+    matrix += np.asarray((torque_per_bar @ system.bar_average).todense())
+    matrix[np.arange(n_cells), np.arange(n_cells)] += lever_turn
+    return -matrix
+
+
+def step_response(system: LoopSystem, conductance, dt: float) -> np.ndarray:
+    """(N, N) current response (L + Δt Cᵀ diag(G) C)⁻¹ [1/H] of one implicit-Euler step of Δt [s].
+
+    The step L (I − Iⁿ) + Δt Cᵀ V(C I) = −ΔΦ linearised about its solution gives δI = −(L + Δt Cᵀ G C)⁻¹ δΦ, G = dV/dI
+    of each bar [Ω] (:func:`.functional.power_law`): the consistent tangent of the step. Where |K| ≪ Kc (G → 0) it is
+    the inductive L⁻¹; where the power law saturates a bar (|K| ≈ Kc, G large) the currents no longer answer a turn,
+    which is what the critical state does over a macro-step and what L⁻¹ alone overstates.
+    """
+    from scipy.linalg import cho_factor, cho_solve
+
+    c = system.incidence
+    hessian = system.inductance + dt * np.asarray((c.T @ sparse.diags(np.asarray(conductance, float)) @ c).todense())
+    factor = cho_factor(hessian, lower=True, check_finite=False)
+    return cho_solve(factor, np.eye(system.grid.n_cells), check_finite=False)
+
+
+def section_split(stiffness: np.ndarray, nw: int) -> tuple[np.ndarray, np.ndarray]:
+    """Split K (N, N) into a spring the shell can carry and a diagonal bound on the rest.
+
+    Returns ``(blocks, diagonal)``: ``blocks`` (nl, nw, nw) — per cross-section j (cells j·nw … j·nw + nw − 1) the
+    positive semi-definite part P_j of the symmetrised block ½(K_jj + K_jjᵀ) (its negative eigenvalues set to 0);
+    ``diagonal`` (N,) — d_k = Σ_m |R_km| over every cell m, R = K − P (P the block-diagonal of the P_j), i.e. the
+    rest of K (between cross-sections, its antisymmetric and its negative part) bounded by its absolute row sums.
+
+    Why: with the shell's spring D = P + diag(d) about the θ the EM unit used, the linearised coupled iteration is
+    e ← (K_s + D)⁻¹ (D − K) e (K_s the shell's own stiffness in θ). D − K = diag(d) − R is diagonally dominant,
+    hence positive semi-definite where R is symmetric, and K_s + D is positive definite, so the iteration's
+    eigenvalues lie in [0, 1) whenever the coupled tangent K_s + K is positive definite (a stable equilibrium).
+    The cross-section coupling that a per-cell spring gets wrong is carried exactly in P; only what couples
+    different cross-sections is left to the iteration.
+    """
+    n = stiffness.shape[0]
+    if n % nw:
+        raise ValueError(f"a stiffness matrix of {n} cells is not a whole number of cross-sections of {nw}")
+    nl = n // nw
+    blocks = np.empty((nl, nw, nw))
+    rest = stiffness.copy()
+    for j in range(nl):
+        s = slice(j * nw, (j + 1) * nw)
+        sym = 0.5 * (stiffness[s, s] + stiffness[s, s].T)
+        lam, vec = np.linalg.eigh(sym)
+        blocks[j] = (vec * np.maximum(lam, 0.0)) @ vec.T
+        rest[s, s] -= blocks[j]
+    return blocks, np.abs(rest).sum(axis=1)
 
 
 def kmag(system: LoopSystem, current, theta, b, angle, b_self_bar=None, mode: str = "cell") -> np.ndarray:
@@ -97,47 +190,23 @@ def kmag(system: LoopSystem, current, theta, b, angle, b_self_bar=None, mode: st
     """
     if mode not in KMAG_MODES:
         raise ValueError(f"kmag mode must be one of {KMAG_MODES}, got {mode!r}")
-    theta = np.asarray(theta, float)
-    current = np.asarray(current, float)
-    bars, grid = system.bars, system.grid
+    if mode == "dominant":  # the absolute row sum of the whole matrix
+        return np.abs(stiffness_matrix(system, current, theta, b, angle, b_self_bar)).sum(axis=1)
+    if mode == "block":
+        raise ValueError('kmag mode "block" is a matrix: use stiffness_matrix() and section_split()')
+    grid = system.grid
     n_cells = grid.n_cells
-    b_self = np.zeros(bars.n_bars) if b_self_bar is None else np.asarray(b_self_bar, float)
-    theta_bar = system.bar_average @ theta
-    per_amp = bar_force_per_current(
-        system, theta_bar, b * np.cos(angle - theta_bar), b * np.sin(angle - theta_bar) + b_self
+    ac, dflux_dtheta, lever_turn, torque_of_dfn, rows, cols, weights = _torque_parts(
+        system, current, theta, b, angle, b_self_bar
     )
-    spread = spread_matrix(system).tocoo()
-    rows, cols, weights = spread.row, spread.col, spread.data
-    pos = cell_positions(system, theta)
-    lever = pos[rows, 1] * per_amp[cols, 2] - pos[rows, 2] * per_amp[cols, 1]
-    amat = sparse.csr_matrix((weights * lever, (rows, cols)), shape=(n_cells, bars.n_bars))
-    ac = (amat @ system.incidence).tocsr()
-    dflux_dtheta = system.areas * b * np.cos(angle - theta)  # −∂Φ_j/∂θ_j [Wb/rad]
     linv = system.inverse_inductance
     if mode == "cell":
         inductive = np.asarray(ac.multiply(linv).sum(axis=1)).ravel() * dflux_dtheta
-    elif mode == "dominant":
-        inductive = np.asarray(ac @ linv) * dflux_dtheta[None, :]  # (N, N) ∂τ_k/∂θ_j, inductive part
+        share = np.asarray(system.bar_average[cols, rows]).ravel()  # ∂θ_b/∂θ_k for the receiving cell k
     else:
         full = np.asarray(ac @ linv) * dflux_dtheta[None, :]
         per_section = full.reshape(n_cells, grid.nl, grid.nw).sum(axis=2)  # (N, nl): Σ over each section's cells
         inductive = per_section[np.arange(n_cells), np.arange(n_cells) // grid.nw]
-    ib = system.incidence @ current
-    cell_f = np.asarray(spread.tocsr() @ (per_amp * ib[:, None]))
-    w_k, _ = frame(theta)
-    y = grid.centroids()[:, 1]
-    lever_turn = -y * np.einsum("ij,ij->i", w_k, cell_f)
-    # x-bars: ∂F_b/∂θ_b = −I_b l_b B_self,b n̂_b; (r_k × n̂_b)_x = y_k cos(θ_k − θ_b); ∂θ_b/∂θ_k = 1/(loops of b)
-    dfn = np.where(bars.direction == 0, -ib * bars.length * b_self, 0.0)
-    torque_of_dfn = weights * dfn[cols] * y[rows] * np.cos(theta[rows] - theta_bar[cols])
-    if mode == "dominant":  # the whole matrix: self-field term T_kb ∂θ_b/∂θ_j, lever arm on the diagonal
-        torque_per_bar = sparse.csr_matrix((torque_of_dfn, (rows, cols)), shape=(n_cells, bars.n_bars))
-        matrix = inductive + np.asarray((torque_per_bar @ system.bar_average).todense())
-        matrix[np.arange(n_cells), np.arange(n_cells)] += lever_turn
-        return np.abs(matrix).sum(axis=1)
-    if mode == "cell":
-        share = np.asarray(system.bar_average[cols, rows]).ravel()  # ∂θ_b/∂θ_k for the receiving cell k
-    else:
         share = np.ones_like(weights)  # x-bars turn with their own cross-section as a whole
     self_turn = np.bincount(rows, weights=torque_of_dfn * share, minlength=n_cells)
     return -(inductive + lever_turn + self_turn)

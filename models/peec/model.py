@@ -453,6 +453,32 @@ class PeecModel:
         b = float(self.config.field.b(self.t))
         return _forces.kmag(self.system, self._state["current"], theta, b, self.config.field.angle, b_self, mode)
 
+    @_limited
+    def stiffness_matrix(self, theta=None, dt: float | None = None) -> np.ndarray:
+        """(N, N) magnetic stiffness matrix −∂τ_k/∂θ_j [N·m/rad] (see :func:`.forces.stiffness_matrix`).
+
+        dt None: the inductive response of the currents (an instantaneous turn; its diagonal is ``kmag(theta,
+        "cell")``); dt [s] > 0: the response over one implicit-Euler step of dt from the present state, with the
+        power law's conductance at the present currents (:func:`.forces.step_response`), the stiffness a turn
+        meets over a macro-step of that length.
+        """
+        theta = self._check_theta(theta)
+        current = self._state["current"]
+        b_self = self._self_field_bar(current) if self.config.self_field else None
+        b = float(self.config.field.b(self.t))
+        response = None
+        if dt is not None:
+            if not (np.isfinite(dt) and dt > 0):
+                raise ModelInputError(f"dt must be a positive step [s], got {dt!r}")
+            pl = self.config.power_law
+            _, conductance, _ = power_law(
+                self.system.incidence @ current, self._width, self._length, self._state["kc_bar"], pl.ec, pl.n
+            )
+            response = _forces.step_response(self.system, conductance, dt)
+        return _forces.stiffness_matrix(
+            self.system, current, theta, b, self.config.field.angle, b_self, response=response
+        )
+
     def magnetisation(self, theta=None) -> np.ndarray:
         """(3,) magnetic moment Σ I_k S_k n̂_k [A·m²]."""
         return _forces.magnetisation(self.system, self._state["current"], self._check_theta(theta))

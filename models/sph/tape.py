@@ -392,49 +392,86 @@ class ShellModel:
                 raise ModelInputError(f"theta_ref must be a finite ({n},) array [rad], got shape {theta_ref.shape}")
         return forces, kmag, theta_ref
 
-    def _spring(self, kmag, theta_ref):
+    def _check_section_spring(self, kmag_section):
+        """The cross-section spring blocks as (nl, nw, nw) [N·m/rad], or None where they are absent or all zero."""
+        if kmag_section is None:
+            return None
+        nw, nl = self.grid.nw, self.grid.nl
+        blocks = np.asarray(kmag_section, dtype=float)
+        if blocks.shape != (nl, nw, nw):
+            raise ModelInputError(f"kmag_section must have shape ({nl}, {nw}, {nw}) [N·m/rad], got {blocks.shape}")
+        if not np.all(np.isfinite(blocks)):
+            raise ModelInputError(
+                f"kmag_section contains {int((~np.isfinite(blocks)).sum())} non-finite value(s) [N·m/rad]"
+            )
+        if not np.any(blocks):
+            return None
+        asym = float(np.max(np.abs(blocks - blocks.transpose(0, 2, 1))))
+        if asym > 1e-9 * float(np.max(np.abs(blocks))):
+            raise ModelInputError(
+                f"kmag_section blocks must be symmetric (a spring has an energy): largest |P − Pᵀ| = {asym:.3e} N·m/rad"
+            )
+        return blocks
+
+    def _spring(self, kmag, theta_ref, kmag_section=None):
+        """The spring ½ δθᵀ (diag(kmag) + P) δθ, δθ = θ − θ_ref, as the solvers' ``extra`` term (module docstring).
+
+        kmag (N,) or None: per-cell springs; kmag_section (nl, nw, nw) or None: symmetric blocks P_j that couple the
+        cells of cross-section j (cells j·nw … j·nw + nw − 1), so P is block diagonal [N·m/rad].
+        """
         free = self.disc.free_ids
         cols = (6 * free[:, None] + np.arange(6)).ravel()
+        n = self.grid.n_cells
+        stiffness = sp.diags(np.zeros(n) if kmag is None else kmag)
+        if kmag_section is not None:
+            stiffness = stiffness + sp.block_diag(list(kmag_section))
+        stiffness = stiffness.tocsr()
 
         def extra(x, d, want_tangent):
             theta, jt = self.angles.jacobian(x, d)
             dth = theta - theta_ref
-            r = (jt.T @ (kmag * dth)).reshape(-1, 6)
-            energy = 0.5 * float(np.sum(kmag * dth * dth))
+            torque = stiffness @ dth
+            r = (jt.T @ torque).reshape(-1, 6)
+            energy = 0.5 * float(dth @ torque)
             if not want_tangent:
                 return r, None, energy
             jf = jt[:, cols]
-            return r, (jf.T @ sp.diags(kmag) @ jf).tocsr(), energy
+            return r, (jf.T @ stiffness @ jf).tocsr(), energy
 
         return extra
 
     # ------------------------------------------------------------------------------------------------ step
-    def step(self, t, dt, forces, kmag=None, theta_ref=None, hold="zoh") -> dict:
+    def step(self, t, dt, forces, kmag=None, theta_ref=None, hold="zoh", kmag_section=None) -> dict:
         """Equilibrium under the cell forces (N, 3) [N] at t + dt (and the optional torsional spring).
 
         kmag (N,) [N·m/rad]: linearised magnetic torsional stiffness per cell; the load becomes forces plus
         −kmag_k (θ_k − θ_ref,k) about x. A negative kmag_k (a magnetic torque that grows as the cell turns, which
         PEEC reports in some cells) is a destabilising spring: accepted; where it makes the total tangent
         indefinite the factorisation falls back to a pivoting sparse LU, and an equilibrium it makes unstable
-        ends in ConvergenceError (the master then cuts the step). theta_ref (N,) [rad]: the θ at which
+        ends in ConvergenceError (the master then cuts the step). kmag_section (nl, nw, nw) [N·m/rad]: optional
+        symmetric blocks that couple the cells of each cross-section in the same spring, ½ δθᵀ P δθ (PEEC's magnetic
+        stiffness within a cross-section, ``models.peec.forces.section_split``). theta_ref (N,) [rad]: the θ at which
         ``forces`` were evaluated (default: θ at the start of the step). ``hold`` only matters for a dynamic
         solver; the static load is the value at t + dt either way. Returns a report (iterations,
         factorisations, times [s]).
         Raises ConvergenceError leaving the state unchanged; ModelInputError on bad inputs.
         """
         forces, kmag, theta_ref = self._check_inputs(dt, forces, kmag, theta_ref, hold)
+        kmag_section = self._check_section_spring(kmag_section)
         if self.config.blas_threads is None:
-            return self._step(t, dt, forces, kmag, theta_ref, hold)
+            return self._step(t, dt, forces, kmag, theta_ref, hold, kmag_section)
         with blas_limit(self.config.blas_threads):
-            return self._step(t, dt, forces, kmag, theta_ref, hold)
+            return self._step(t, dt, forces, kmag, theta_ref, hold, kmag_section)
 
-    def _step(self, t, dt, forces, kmag, theta_ref, hold):
+    def _step(self, t, dt, forces, kmag, theta_ref, hold, kmag_section=None):
         t0 = time.perf_counter()
         f_new = self.angles.cells.spread(forces)
         theta0 = self.theta()
         if theta_ref is None:
             theta_ref = theta0
-        extra = self._spring(kmag, theta_ref) if kmag is not None and np.any(kmag != 0) else None
+        if kmag is not None and not np.any(kmag != 0):
+            kmag = None
+        extra = self._spring(kmag, theta_ref, kmag_section) if kmag is not None or kmag_section is not None else None
         report = {"iterations": 0, "factorisations": 0, "chord_iterations": 0, "tangents": 0, "residuals": 0}
         report["increments"] = 0
         for key in ("time_assemble", "time_factorise", "time_solve", "time_residual"):

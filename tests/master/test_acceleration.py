@@ -7,7 +7,7 @@ from rebcosim.master.acceleration import IQNILS, Aitken, ConstantRelaxation, mak
 from rebcosim.master.config import AccelerationConfig
 from rebcosim.master.errors import ConfigError, DivergenceError, StepTooSmall
 from rebcosim.master.testing import analytic
-from rebcosim.master.testing.oscillator import oscillator
+from rebcosim.master.testing.oscillator import oscillator, state
 
 
 def _iterate(acc, G, u0, tol=1e-12, max_it=50):
@@ -68,6 +68,46 @@ def test_iqn_ils_reuse_needs_fewer_evaluations():
             steps.append(k)
         counts[reuse] = steps
     assert max(counts[3][2:]) <= 3 < min(counts[0][2:])  # m + 1 columns known: one update hits the fixed point
+
+
+def test_forget_drops_the_history_of_earlier_steps():
+    """After ``forget`` an IQN-ILS with reused columns iterates as a new one, bit for bit (the master's first retry of
+    a failed step); Aitken restarts from its initial ω. ``forget`` says whether there was anything to drop."""
+    rng = np.random.default_rng(4)
+    m = 3
+    J = rng.normal(size=(m, m)) * 0.5
+    b = rng.normal(size=m)
+
+    def trace(acc):
+        acc.start_step()
+        u, out = np.zeros(m), []
+        for _ in range(4):
+            u = acc.accelerate(u, J @ u + b)
+            out.append(u.copy())
+        return np.array(out)
+
+    used = IQNILS(initial_relaxation=0.3, reuse=2)
+    used.initialize(m)
+    assert not used.forget()  # nothing learnt yet
+    trace(used)
+    used.end_step()
+    assert used.past and not np.array_equal(trace(used), trace(_fresh_iqn(m)))  # the reused columns act
+    assert used.forget() and used.past == []
+    assert np.array_equal(trace(used), trace(_fresh_iqn(m)))
+    aitken = Aitken(initial_relaxation=0.4)
+    aitken.initialize(1)
+    aitken.start_step()
+    u = aitken.accelerate(np.array([0.0]), np.array([1.0]))
+    aitken.accelerate(u, 3 - 2 * u)
+    aitken.end_step()
+    assert aitken.last_step_omega != 0.4 and aitken.forget() and aitken.last_step_omega == 0.4
+    assert not aitken.forget()
+
+
+def _fresh_iqn(m):
+    acc = IQNILS(initial_relaxation=0.3, reuse=2)
+    acc.initialize(m)
+    return acc
 
 
 def test_qr_filter_drops_dependent_columns():
@@ -138,3 +178,32 @@ def test_jacobi_interface_iqn_m_plus_2(test_fmus):
     counts = [sim.advance().iterations for _ in range(5)]
     sim.terminate()
     assert max(counts) <= 3 + 2
+
+
+def test_linear_predictor_starts_closer_and_converges_to_the_same_answer(test_fmus):
+    """``scheme.predictor = linear`` starts each iterated step on the line through the last two coupling values. On
+    the oscillator (H = 0.01 s) the constant start's first residual grows with the motion it ignores (measured
+    0.027 at step 2, 0.21 at step 8), the linear start's stays at the first extrapolated step's level (0.031–0.030);
+    the converged trajectory is the same to the tolerance (1e-9; values of order 1, so 1e-7 after 30 steps)."""
+    runs = {}
+    for predictor in ("constant", "linear"):
+        sim = oscillator(
+            test_fmus,
+            kind="gauss_seidel",
+            hold="interpolate",
+            iteration="tolerance",
+            max_iterations=20,
+            tol=1e-9,
+            acceleration="iqn_ils",
+            predictor=predictor,
+        )
+        sim.initialize(0.0, 1.0)
+        records = [sim.advance() for _ in range(30)]
+        runs[predictor] = ([r.residuals[0] for r in records], state(sim), sum(r.iterations for r in records))
+        sim.terminate()
+    constant, linear = runs["constant"], runs["linear"]
+    assert linear[0][0] == constant[0][0]  # the first step has no earlier value to extrapolate from
+    assert max(linear[0][1:8]) <= 1.05 * linear[0][1]  # flat while the constant start's grows
+    assert constant[0][7] > 5 * linear[0][7]
+    assert np.allclose(linear[1], constant[1], rtol=0, atol=1e-7)
+    assert linear[2] <= constant[2]

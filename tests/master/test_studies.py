@@ -489,3 +489,59 @@ def test_local_cluster_gives_the_serial_table(tmp_path):
     for ra, rb in zip(a, b, strict=True):
         ra.pop("wall"), rb.pop("wall")
         assert ra == rb or all((ra[k] == rb[k]) or (ra[k] != ra[k] and rb[k] != rb[k]) for k in ra), ra["run"]
+
+
+def test_cases_run_with_their_own_overrides_and_references(tmp_path):
+    """Each case of a --cases file is run at every point of the axes with its own overrides (ρ̂ equals ρ(M(H)) of
+    its own c_k, to 1e-9 as above), and a case with ``reference = true`` is measured against a reference run of
+    that case: its error equals, bit for bit, that of a plain study of the scenario with the case's overrides."""
+    cases = tmp_path / "cases.toml"
+    cases.write_text(
+        '[cases.stiff]\nset = { "units.s2.parameters.ck" = 10.0 }\nreference = true\n\n'
+        '[cases.soft]\nset = { "units.s2.parameters.ck" = 5.0, "experiment.stop" = "0.3 s" }\n'
+    )
+    common = dict(scenario=OSCILLATOR, state=STATE, base=("scheme.kind=gauss_seidel", "experiment.stop=0.24"))
+    study = Study(
+        axes=(parse_vary("experiment.step=0.002,0.006"),),
+        reference=("experiment.step=0.0005",),
+        cases=studies.load_cases(cases),
+        **common,
+    )
+    rows = {r["run"]: r for r in run_study(study, tmp_path / "cases", workers=0, progress=False, plots=False).rows}
+    assert sorted(rows) == ["r000", "r001", "r002", "r003", "ref-stiff"]
+    assert [rows[r]["case"] for r in ("r000", "r001", "r002", "r003")] == ["stiff", "stiff", "soft", "soft"]
+    for run, ck in (("r000", 10.0), ("r001", 10.0), ("r002", 5.0), ("r003", 5.0)):
+        H = rows[run]["H"]
+        assert (
+            abs(rows[run]["rho"] - max(abs(np.linalg.eigvals(analytic.amplification(H, "gs_zoh", ck=ck, d1=D, d2=D)))))
+            < 1e-9
+        )
+    assert rows["r003"]["t_end"] == pytest.approx(0.3)  # the case's own stop time
+    assert math.isnan(rows["r002"]["error"]) and not rows["r002"]["accurate"]  # no reference for this case
+    plain = Study(axes=(parse_vary("experiment.step=0.002,0.006"),), reference=("experiment.step=0.0005",), **common)
+    expected = {r["run"]: r for r in run_study(plain, tmp_path / "plain", workers=0, progress=False, plots=False).rows}
+    for run in ("r000", "r001"):
+        assert rows[run]["error"] == expected[run]["error"] > 0
+        assert rows[run]["error_abs"] == expected[run]["error_abs"] > 0
+
+
+def test_cases_file_errors_name_the_file_and_case(tmp_path):
+    bad = tmp_path / "bad.toml"
+    for text, message in (
+        ("[cases.a]\nset = 3\n", "'set' must be a table"),
+        ("[cases.a]\nsett = {}\n", "case 'a': a case holds 'set'"),
+        ("[cases.a]\nreference = 'yes'\n", "'reference' must be true or false"),
+        ("[other]\nx = 1\n", "expected \\[cases.<name>\\] tables only"),
+        ("[cases.a\n", "cannot read it"),
+    ):
+        bad.write_text(text)
+        with pytest.raises(StudyError, match=message):
+            studies.load_cases(bad)
+    assert studies.load_cases(_write(tmp_path / "ok.toml", '[cases.a]\nset = { "scheme.kind" = "jacobi" }\n'))[0] == (
+        studies.Case("a", ('scheme.kind="jacobi"',), False)
+    )
+
+
+def _write(path, text):
+    path.write_text(text)
+    return path

@@ -5,7 +5,7 @@ import pytest
 from peec_helpers import tape_grid
 
 from rebcosim.models.peec import ConstantCriticalCurrent, FieldHistory, PeecConfig, PeecModel
-from rebcosim.models.peec.forces import frame
+from rebcosim.models.peec.forces import frame, section_split
 
 
 def _meissner_state(self_field=False):
@@ -73,6 +73,51 @@ def test_kmag_dominant_is_the_absolute_row_sum_of_the_finite_difference_matrix()
     # row sums of n entries agree to n·1e-5 of the largest entry
     assert dominant == pytest.approx(np.abs(matrix).sum(axis=1), abs=n * 1e-5 * np.abs(matrix).max())
     assert np.all(dominant >= np.abs(model.kmag(theta)) * (1 - 1e-12))  # ≥ |diagonal| by construction
+
+
+def _fd_stiffness_matrix(model, theta):
+    n = model.grid.n_cells
+    return np.array([_fd_torque_derivative(model, theta, np.eye(n)[j]) for j in range(n)]).T  # K_kj = −∂τ_k/∂θ_j
+
+
+def test_stiffness_matrix_matches_finite_differences():
+    model, theta = _meissner_state()
+    matrix = model.stiffness_matrix(theta)
+    # entrywise against central differences: 1e-5 of the scale, as the kmag tests above (FD error ~δ², Newton tol)
+    assert matrix == pytest.approx(_fd_stiffness_matrix(model, theta), abs=1e-5 * np.abs(matrix).max())
+    # its diagonal is the cell kmag, and its section row sums the section kmag (the same terms, summed differently)
+    scale = np.abs(matrix).max()
+    assert np.diag(matrix) == pytest.approx(model.kmag(theta, mode="cell"), abs=1e-12 * scale)
+    nw, nl = model.grid.nw, model.grid.nl
+    sections = matrix.reshape(nl * nw, nl, nw).sum(axis=2)[np.arange(nl * nw), np.arange(nl * nw) // nw]
+    assert sections == pytest.approx(model.kmag(theta, mode="section"), abs=1e-12 * scale)
+
+
+def test_section_split_is_a_psd_block_spring_and_a_diagonally_dominant_rest():
+    model, theta = _meissner_state()
+    matrix = model.stiffness_matrix(theta)
+    nw, nl = model.grid.nw, model.grid.nl
+    blocks, rest = section_split(matrix, nw)
+    assert blocks.shape == (nl, nw, nw) and rest.shape == (nl * nw,)
+    scale = np.abs(matrix).max()
+    spring = np.zeros_like(matrix)
+    for j, block in enumerate(blocks):
+        cells = slice(j * nw, (j + 1) * nw)
+        assert block == pytest.approx(block.T, abs=1e-14 * scale)  # symmetric: a spring with an energy
+        assert np.linalg.eigvalsh(block).min() >= -1e-12 * scale  # positive semi-definite (eigenvalues clipped at 0)
+        spring[cells, cells] = block
+    # the rest R = K − P is bounded by its absolute row sums, so diag(rest) − R is diagonally dominant: its
+    # symmetric part has no eigenvalue below 0 (Gershgorin), which is what keeps the iteration contracting
+    remainder = matrix - spring
+    assert rest == pytest.approx(np.abs(remainder).sum(axis=1), rel=1e-12)
+    dominant = np.diag(rest) - remainder
+    assert np.linalg.eigvalsh(0.5 * (dominant + dominant.T)).min() >= -1e-12 * scale
+    # P reproduces the symmetric, positive part of each block: for a block that is already SPD it is the block
+    spd = np.diag([3.0, 2.0]) + 0.5
+    assert section_split(spd, 2)[0][0] == pytest.approx(spd, rel=1e-14)
+    assert section_split(spd, 2)[1] == pytest.approx([0.0, 0.0], abs=1e-14)
+    with pytest.raises(ValueError, match="cross-sections"):
+        section_split(matrix, nw + 1)
 
 
 def test_forces_are_lorentz_forces_on_edge_currents():

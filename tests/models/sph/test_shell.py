@@ -298,6 +298,49 @@ def test_torsional_spring_pulls_theta_to_its_reference():
     assert theta[middle] == pytest.approx(0.02, rel=0.03)
 
 
+def test_section_spring_is_the_energy_of_its_blocks():
+    # the spring ½ δθᵀ (diag(kmag) + P) δθ: its residual is the gradient of its energy (central differences of the
+    # energy along a random direction, error O(ε²) ≈ 1e-10 of the slope), its tangent the Gauss–Newton Jθᵀ(·)Jθ, and a
+    # block with only a diagonal is the per-cell spring to round-off
+    grid = CouplingGrid(nw=4, nl=9, length=9e-3, width=2e-3)
+    geometry = TapeGeometry(length=9e-3, width=2e-3, thickness=50e-6, clip_length=2e-3)
+    m = ShellModel(grid, geometry=geometry, config=ShellConfig(dx=0.25e-3))
+    m.step(0.0, 1.0, _edge_forces(grid, 2.0))
+    rng = np.random.default_rng(3)
+    a = rng.normal(size=(grid.nl, grid.nw, grid.nw)) * 1e-3
+    blocks = a @ a.transpose(0, 2, 1)  # N·m/rad, symmetric positive semi-definite
+    kmag = rng.uniform(0, 1e-3, grid.n_cells)
+    theta_ref = m.theta() + rng.normal(size=grid.n_cells) * 1e-3
+    spring = m._spring(kmag, theta_ref, blocks)
+    x, d = m._u, m._w
+    r, k, energy = spring(x, d, True)
+    direction = rng.normal(size=r.shape) * 1e-6
+    direction[~np.isin(np.arange(m.disc.n), m.disc.free_ids)] = 0.0
+    eps = 1e-3
+    plus = spring(x + eps * direction[:, :3], d + eps * direction[:, 3:], False)[2]
+    minus = spring(x - eps * direction[:, :3], d - eps * direction[:, 3:], False)[2]
+    slope = float(np.sum(r * direction))
+    assert (plus - minus) / (2 * eps) == pytest.approx(slope, rel=1e-6)
+    free = m.disc.free_ids
+    dfree = direction[free].ravel()
+    r_plus = spring(x + eps * direction[:, :3], d + eps * direction[:, 3:], False)[0][free].ravel()
+    r_minus = spring(x - eps * direction[:, :3], d - eps * direction[:, 3:], False)[0][free].ravel()
+    # θ is linear in (x, d) to first order; the term with ∂²θ (∝ θ − θ_ref, module docstring) is what separates the
+    # Gauss–Newton tangent from the exact Hessian: here |θ − θ_ref| ~ 1e-3 rad, so agreement to 1 %
+    assert k @ dfree == pytest.approx((r_plus - r_minus) / (2 * eps), abs=1e-2 * np.abs(k @ dfree).max())
+    diagonal = np.zeros_like(blocks)
+    diagonal[:, np.arange(grid.nw), np.arange(grid.nw)] = kmag.reshape(grid.nl, grid.nw)
+    r_cell, k_cell, e_cell = m._spring(kmag, theta_ref)(x, d, True)
+    r_block, k_block, e_block = m._spring(np.zeros(grid.n_cells), theta_ref, diagonal)(x, d, True)
+    assert r_block == pytest.approx(r_cell, rel=1e-12, abs=1e-15)
+    assert e_block == pytest.approx(e_cell, rel=1e-12)
+    assert abs(k_block - k_cell).max() <= 1e-12 * abs(k_cell).max()
+    with pytest.raises(ModelInputError, match="symmetric"):
+        m.step(1.0, 1.0, np.zeros((grid.n_cells, 3)), kmag_section=blocks + a)
+    with pytest.raises(ModelInputError, match="kmag_section must have shape"):
+        m.step(1.0, 1.0, np.zeros((grid.n_cells, 3)), kmag_section=blocks[:-1])
+
+
 def test_negative_kmag_is_a_destabilising_spring():
     # PEEC reports kmag < 0 in cells whose magnetic torque grows as they turn: the shell must take it as a softening
     # spring. With the spring on the central column of cells (θ_ref = 0) and a small twisting couple there, the
