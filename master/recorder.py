@@ -431,43 +431,142 @@ def check_length(path: str | Path) -> None:
         )
 
 
+def _available_memory() -> int:
+    """Memory a new allocation can take now [bytes]: MemAvailable of /proc/meminfo, else the free physical pages."""
+    try:
+        for line in Path("/proc/meminfo").read_text().splitlines():
+            if line.startswith("MemAvailable:"):
+                return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    return os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+
+
+def _numeric(ds, path, ndims=(1, 2)) -> h5py.Dataset:
+    """``ds`` when it is a numeric dataset of 1 or 2 dimensions; :class:`ResultsError` naming it otherwise."""
+    name = getattr(ds, "name", "?")
+    if not isinstance(ds, h5py.Dataset):
+        raise ResultsError(f"{path}: {name} is a group where a dataset belongs")
+    if ds.dtype.kind not in "fiub":
+        raise ResultsError(f"{path}: dataset {name} holds {ds.dtype} values, expected numbers")
+    if ds.ndim not in ndims:
+        expected = " or ".join({1: "(n,)", 2: "(n, N)"}[d] for d in ndims)
+        raise ResultsError(f"{path}: dataset {name} has shape {ds.shape}, expected {expected}")
+    return ds
+
+
+def _group(f, name: str, path) -> h5py.Group:
+    obj = f.get(name)
+    if not isinstance(obj, h5py.Group):
+        raise ResultsError(f"{path}: no group /{name} (not a results file of rebcosim run)")
+    return obj
+
+
+def _layout(f, path) -> tuple[h5py.Dataset, dict, dict]:
+    """/time, the output datasets by "unit.name" and the step datasets by their path in /steps, each checked."""
+    if "time" not in f:
+        raise ResultsError(f"{path}: no dataset /time (not a results file of rebcosim run)")
+    time_ = _numeric(f["time"], path, ndims=(1,))
+    outputs = {}
+    for unit, group in _group(f, "outputs", path).items():
+        if not isinstance(group, h5py.Group):
+            raise ResultsError(f"{path}: /outputs/{unit} is a dataset where a unit's group belongs")
+        outputs.update({f"{unit}.{name}": _numeric(ds, path) for name, ds in group.items()})
+    columns: dict = {}
+
+    def collect(name, obj):  # returns None: a value would stop visititems
+        if isinstance(obj, h5py.Dataset):
+            columns[name] = _numeric(obj, path)
+
+    _group(f, "steps", path).visititems(collect)
+    if "t" in columns and columns["t"].ndim != 1:
+        raise ResultsError(f"{path}: dataset /steps/t has shape {columns['t'].shape}, expected (m,)")
+    return time_, outputs, columns
+
+
+def _read(ds, rows: int, path) -> np.ndarray:
+    try:
+        return ds[:rows]
+    except (OSError, ValueError) as exc:  # a damaged chunk, a filter HDF5 cannot apply
+        raise ResultsError(f"{path}: dataset {ds.name} cannot be read ({exc})") from None
+
+
+def _bounds(time_, outputs: dict, columns: dict) -> tuple[int, int]:
+    """Rows and steps every dataset declares: what :func:`_extent` reads at most."""
+    rows = min([time_.shape[0]] + [ds.shape[0] for ds in outputs.values()])
+    return rows, min([ds.shape[0] for ds in columns.values()], default=0)
+
+
+def _fits(datasets: list, rows: int, steps: int, path, steps_from: int) -> None:
+    """Refuse to read ``rows`` rows of ``datasets[:steps_from]`` and ``steps`` rows of the rest when that takes
+    more than half the memory available (half: what is read is then worked on)."""
+    sizes = {ds.name: (rows if i < steps_from else steps) * ds.dtype.itemsize * int(np.prod(ds.shape[1:]))
+             for i, ds in enumerate(datasets)}  # fmt: skip
+    available = _available_memory()
+    if sum(sizes.values()) > available // 2:
+        largest = max(sizes, key=sizes.get)
+        ds = next(d for d in datasets if d.name == largest)
+        raise ResultsError(
+            f"{path}: loading it takes {sum(sizes.values()) / 1e9:.3g} GB, more than half the {available / 1e9:.3g} "
+            f"GB of memory available; the largest dataset, {largest}, holds {ds.shape[0]} rows of shape {ds.shape[1:]}"
+        )
+
+
+def _extent(time_, columns: dict, rows: int, steps: int, path) -> tuple[int, int, np.ndarray]:
+    """Rows and steps of complete data: cut at the first time that does not increase; and /time read up to them."""
+    t = _read(time_, rows, path)
+    t_steps = _read(columns["t"], steps, path) if "t" in columns else None
+    return _complete_rows([rows], t), _complete_rows([steps], t_steps), t
+
+
 def results_extent(path: str | Path) -> tuple[int, int]:
     """(output rows, step rows) of a results file that :func:`read_results` would return (a killed run's file too).
 
-    Raises :class:`ResultsError` when the file is cut short, ``OSError`` when HDF5 cannot open it, ``KeyError``
-    when it has no ``time`` or ``steps``.
+    Raises :class:`ResultsError` when the file is cut short or not laid out as a results file, ``OSError`` when
+    HDF5 cannot open it.
     """
     check_length(path)
     with h5py.File(path, "r", libver="latest", swmr=True) as f:
-        outputs = [ds for group in f["outputs"].values() for ds in group.values()]
-        columns: list = []
-        f["steps"].visititems(lambda name, obj: columns.append(obj) if isinstance(obj, h5py.Dataset) else None)
-        rows = _complete_rows([f["time"].shape[0]] + [ds.shape[0] for ds in outputs], f["time"][:])
-        steps = _complete_rows([ds.shape[0] for ds in columns], f["steps/t"][:] if "t" in f["steps"] else None)
+        time_, outputs, columns = _layout(f, path)
+        rows, steps = _bounds(time_, outputs, columns)
+        _fits([time_] + ([columns["t"]] if "t" in columns else []), rows, steps, path, steps_from=1)
+        rows, steps, _ = _extent(time_, columns, rows, steps, path)
     return rows, steps
+
+
+def _scenario(f, path) -> dict:
+    text = f.attrs.get("scenario")
+    if isinstance(text, bytes):
+        text = text.decode("utf-8", errors="replace")
+    if not isinstance(text, str):
+        shape = getattr(text, "shape", None)
+        found = "missing" if text is None else f"a {type(text).__name__}" + (f" of shape {shape}" if shape else "")
+        raise ResultsError(f"{path}: attribute 'scenario' of / is {found}, expected the scenario as JSON text")
+    try:
+        scenario = json.loads(text)
+    except ValueError as exc:
+        raise ResultsError(f"{path}: attribute 'scenario' of / is not valid JSON ({exc})") from None
+    if not isinstance(scenario, dict) or not isinstance(scenario.get("units", {}), dict):
+        raise ResultsError(f"{path}: attribute 'scenario' of / is not a scenario (a JSON object with its units)")
+    return scenario
 
 
 def read_results(path: str | Path) -> dict:
     """Load a results file into plain numpy arrays (works on a file whose run was killed).
 
     Returns ``{"time": (n,), "outputs": {"unit.name": array}, "steps": {"t": …, "wall.<unit>": …},
-    "scenario": dict}``.
+    "scenario": dict}``. Raises :class:`ResultsError`, naming the file and the dataset or attribute, when the file
+    is cut short, not laid out as a results file, or would take more than half the memory available to load.
     """
-    out = {}
+    check_length(path)
     with h5py.File(path, "r", libver="latest", swmr=True) as f:
-        outputs = {f"{unit}.{name}": ds for unit, group in f["outputs"].items() for name, ds in group.items()}
-        columns: dict = {}
-
-        def collect(name, obj):  # returns None: a value would stop visititems
-            if isinstance(obj, h5py.Dataset):
-                columns[name] = obj
-
-        f["steps"].visititems(collect)
-        time_ = f["time"][:]
-        rows = _complete_rows([time_.shape[0]] + [ds.shape[0] for ds in outputs.values()], time_)
-        steps = _complete_rows([ds.shape[0] for ds in columns.values()], columns["t"][:] if "t" in columns else None)
-        out["time"] = time_[:rows]
-        out["outputs"] = {key: ds[:rows] for key, ds in outputs.items()}
-        out["steps"] = {name.replace("/", "."): ds[:steps] for name, ds in columns.items()}
-        out["scenario"] = json.loads(f.attrs["scenario"])
+        time_, outputs, columns = _layout(f, path)
+        scenario = _scenario(f, path)
+        rows, steps = _bounds(time_, outputs, columns)
+        _fits([time_, *outputs.values(), *columns.values()], rows, steps, path, steps_from=1 + len(outputs))
+        rows, steps, t = _extent(time_, columns, rows, steps, path)
+        out = {"time": t[:rows]}
+        out["outputs"] = {key: _read(ds, rows, path) for key, ds in outputs.items()}
+        out["steps"] = {name.replace("/", "."): _read(ds, steps, path) for name, ds in columns.items()}
+        out["scenario"] = scenario
     return out

@@ -25,6 +25,8 @@ the report of DIR gets a comparison section from each provider's ``compare(a, b,
 from __future__ import annotations
 
 import importlib
+import os
+import traceback
 from pathlib import Path
 
 import numpy as np
@@ -320,7 +322,8 @@ def make_report(
 
 def main(argv: list[str] | None = None) -> int:
     """``rebcosim report DIR [--out FOLDER] [--compare OTHER [--labels A,B]]``: write the figures and report.md;
-    returns the exit status (1 with one message on stderr when a run is missing or the runs cannot be compared)."""
+    returns the exit status (1 with one message on stderr when a run is missing, its results.h5 is damaged, or the
+    runs cannot be compared)."""
     import argparse
     import sys
 
@@ -339,8 +342,15 @@ def main(argv: list[str] | None = None) -> int:
     labels = tuple(v.strip() for v in args.labels.split(",")) if args.labels else None
     try:
         page = make_report(args.run_dir, args.out, compare=args.compare, labels=labels)
-    except (FileNotFoundError, OSError, KeyError, ValueError) as exc:
+    except (FileNotFoundError, OSError, ValueError) as exc:  # ResultsError: a damaged or crafted results.h5
         print(f"rebcosim report: error: {exc}", file=sys.stderr)
+        return 1
+    except Exception as exc:  # what the checks of read_results let through: one line, the traceback on request
+        if os.environ.get("REBCOSIM_DEBUG"):
+            traceback.print_exc()
+        where = " and ".join(str(Path(d) / RESULTS) for d in (args.run_dir, args.compare) if d)
+        print(f"rebcosim report: error: {where}: cannot be reported ({type(exc).__name__}: {exc}; set "
+              "REBCOSIM_DEBUG=1 for the traceback)", file=sys.stderr)  # fmt: skip
         return 1
     print(f"wrote {page}")
     return 0
