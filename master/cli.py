@@ -7,8 +7,9 @@
 
 Without a scenario, ``run`` runs :data:`~rebcosim.master.scenario.DEFAULT_SCENARIO`. A bad scenario, a
 failed run or a missing checkpoint prints one message to stderr (no traceback) and exits non-zero:
-2 for a usage or scenario error, 1 for a run that failed, 130 when interrupted. ``REBCOSIM_DEBUG=1``
-shows the traceback of an unexpected error.
+2 for a usage or scenario error, 1 for a run that failed, 130 when interrupted (Ctrl-C), 143 on SIGTERM (a
+signal during a run stops it after the macro-step in progress, with the results flushed: master/signals.py).
+``REBCOSIM_DEBUG=1`` shows the traceback of an unexpected error.
 """
 
 from __future__ import annotations
@@ -69,6 +70,7 @@ def _summary(result, quiet: bool) -> None:
 def _run(args) -> int:
     from .runner import run_scenario
     from .scenario import load_scenario
+    from .signals import deferred_signals
 
     overrides = list(args.overrides)
     if args.checkpoint_every is not None:
@@ -76,13 +78,16 @@ def _run(args) -> int:
     if args.quiet:
         overrides.append("output.progress=false")
     resolved = load_scenario(args.scenario, overrides)
-    _summary(run_scenario(resolved, out_dir=args.out, quiet=args.quiet), args.quiet)
+    with deferred_signals():
+        result = run_scenario(resolved, out_dir=args.out, quiet=args.quiet)
+    _summary(result, args.quiet)
     return EXIT_OK
 
 
 def _resume(args) -> int:
     from .checkpoint import CheckpointWarning
     from .runner import resume_run
+    from .signals import deferred_signals
 
     with warnings.catch_warnings():  # a damaged checkpoint passed over: one line, as the errors are
         warnings.simplefilter("always", CheckpointWarning)
@@ -95,7 +100,9 @@ def _resume(args) -> int:
                 show(message, category, *rest, **options)
 
         warnings.showwarning = one_line
-        _summary(resume_run(args.run_dir, quiet=args.quiet), args.quiet)
+        with deferred_signals():
+            result = resume_run(args.run_dir, quiet=args.quiet)
+    _summary(result, args.quiet)
     return EXIT_OK
 
 
@@ -139,6 +146,7 @@ def main(argv: list[str] | None = None) -> int:
     from .checkpoint import CheckpointError
     from .errors import MasterError
     from .scenario import ScenarioError
+    from .signals import Stopped
 
     handlers = {"run": _run, "resume": _resume, "export-ssp": _export}
     try:
@@ -152,6 +160,9 @@ def main(argv: list[str] | None = None) -> int:
     except MasterError as exc:  # StepTooSmall, DivergenceError, UnitError, ConfigError: the run failed
         _error(f"the run failed: {exc}")
         return EXIT_FAILED
+    except Stopped as exc:  # SIGINT or SIGTERM, after the step in progress: the results are flushed and closed
+        _error(f"{exc}; the results up to there are kept (continue with `rebcosim resume DIR` if checkpointed)")
+        return exc.status
     except KeyboardInterrupt:
         _error("interrupted; results written so far are kept (continue with `rebcosim resume DIR` if checkpointed)")
         return EXIT_INTERRUPTED

@@ -30,10 +30,13 @@ with the HDF5 file. Fields a record does not carry are written as NaN, so the re
 
 from __future__ import annotations
 
+import contextlib
+import ctypes
 import datetime as _dt
 import json
 import math
 import os
+import re
 import time
 from pathlib import Path
 
@@ -44,6 +47,8 @@ from .checkpoint import CheckpointError
 from .errors import MasterError
 
 RESULTS = "results.h5"
+#: HDF5 files whose writes failed, kept open to the end of the process (see :meth:`Recorder._fail`)
+_ABANDONED: list = []
 LOG = "iterations.log"
 STEP_COLUMNS = ("t", "H", "iterations", "rejected", "residual", "relaxation", "energy_residual", "error", "wall_master")
 _INT_COLUMNS = ("iterations", "rejected")
@@ -102,6 +107,7 @@ class Recorder:
         self._pending = False  # the last accepted step's outputs are not written yet (every > 1)
         self._ports = []
         self._log = None
+        self._kept: tuple[int, float | None] = (0, None)  # rows on disk after the last flush, and their last time
 
     # -- bookkeeping for checkpoints -------------------------------------------------------------------------
     def mark(self) -> dict:
@@ -127,9 +133,13 @@ class Recorder:
         if old is not None:
             try:
                 self._copy_from(old, self.resume)
-            except BaseException:  # a damaged old file: put it back as it was, drop the new one
+            except BaseException as exc:  # a damaged old file: put it back as it was, drop the new one
                 self.close()
                 os.replace(old, self.path)
+                if isinstance(exc, (OSError, RuntimeError)):
+                    raise CheckpointError(
+                        f"{self.path}: cannot be read ({exc}); the rows before the checkpoint cannot be restored"
+                    ) from None
                 raise
             old.unlink()
         elif self.resume is None:
@@ -137,7 +147,10 @@ class Recorder:
         self.flush()
 
     def on_step(self, sim, record) -> None:
-        self._write_step(record)
+        try:
+            self._write_step(record)
+        except OSError as exc:  # the text log's buffer met a full disk
+            self._fail(exc)
         if self.steps % self.every == 0:
             self._write_outputs(sim, float(record.t))
             self._pending = False
@@ -155,19 +168,45 @@ class Recorder:
         self.close()
 
     def flush(self) -> None:
-        """Write every buffered row (one resize and one slab write per dataset) and flush file and log."""
+        """Write every buffered row (one resize and one slab write per dataset) and flush file and log.
+
+        A write that fails (a full disk, a file-size limit) raises one :class:`ResultsWriteError`, and nothing more
+        is written; the rows of earlier flushes stay readable."""
         if self.file is None:
             return
-        for ds, rows in self._buffers.values():
-            if rows:
-                n = ds.shape[0]
-                ds.resize(n + len(rows), axis=0)
-                ds[n:] = np.asarray(rows, dtype=ds.dtype).reshape((len(rows),) + ds.shape[1:])
-                rows.clear()
-        self.file.flush()
-        if self._log is not None:
-            self._log.flush()
+        try:
+            for ds, rows in self._buffers.values():
+                if rows:
+                    n = ds.shape[0]
+                    ds.resize(n + len(rows), axis=0)
+                    ds[n:] = np.asarray(rows, dtype=ds.dtype).reshape((len(rows),) + ds.shape[1:])
+                    rows.clear()
+            self.file.flush()
+            if self._log is not None:
+                self._log.flush()
+        except (OSError, RuntimeError) as exc:  # h5py raises RuntimeError for some failed writes
+            self._fail(exc)
         self._last_flush = time.perf_counter()
+        self._kept = (self.rows, self._time_written())
+
+    def _time_written(self) -> float | None:
+        ds = self.file["time"]
+        return float(ds[ds.shape[0] - 1]) if ds.shape[0] else None
+
+    def _fail(self, exc: BaseException) -> None:
+        """Stop writing, then raise one :class:`ResultsWriteError` for ``exc``.
+
+        The HDF5 file is left open and its objects alive (in :data:`_ABANDONED`): after a failed write, closing it
+        or deallocating its datasets makes h5py print a traceback for each object, and can crash the process."""
+        _ABANDONED.append((self.file, self._buffers))
+        self.file, self._buffers = None, {}
+        if self._log is not None:
+            try:
+                self._log.close()
+            except OSError:  # the same full disk: already being reported
+                pass
+            self._log = None
+        raise ResultsWriteError(self.path, exc, *self._kept) from None
 
     def close(self) -> None:
         if self.file is not None:
@@ -277,7 +316,7 @@ class Recorder:
     def _copy_from(self, old: Path, mark: dict) -> None:
         """Copy the first ``mark["rows"]`` output rows and ``mark["steps"]`` step rows of an earlier run."""
         rows, steps = int(mark["rows"]), int(mark["steps"])
-        with h5py.File(old, "r", libver="latest", swmr=True) as src:
+        with open_results(old) as src:
             if src["time"].shape[0] < rows or src["steps/t"].shape[0] < steps:
                 raise CheckpointError(f"{old}: holds fewer rows than the checkpoint needs ({rows} rows, {steps} steps)")
 
@@ -356,6 +395,17 @@ class Recorder:
         self._log.write("  ".join(values) + "\n")
 
 
+class ResultsWriteError(MasterError):
+    """Writing the results failed (a full disk, a file-size limit); the rows flushed before are kept."""
+
+    def __init__(self, path: Path, cause: BaseException, rows: int, t: float | None):
+        text = str(cause)
+        found = re.search(r"error message = '([^']*)'", text)  # HDF5's message carries the system's in its text
+        reason = found.group(1) if found else (getattr(cause, "strerror", None) or text.splitlines()[0])
+        kept = f"at least the {rows} rows up to t = {t!r} s written before are kept" if rows else "no rows were kept"
+        super().__init__(f"cannot write {path}: {reason} (a full disk or a file-size limit); {kept}")
+
+
 class NonFiniteOutput(MasterError):
     """A recorded output became NaN or ±inf: the run stops rather than record wrong numbers."""
 
@@ -397,38 +447,50 @@ def _complete_rows(lengths: list[int], time: np.ndarray | None = None) -> int:
     return n
 
 
-_HDF5_SIGNATURE = b"\x89HDF\r\n\x1a\n"
-
-
 class ResultsError(ValueError):
     """A results file cannot be read as one; the message names the file (and the dataset) and what is wrong."""
 
 
-def check_length(path: str | Path) -> None:
-    """Refuse a results file shorter than its HDF5 superblock records (a copy cut short, a disk that filled up).
+#: metadata reads HDF5 tries before it gives up on a file opened in SWMR mode. Retrying helps a reader racing a live
+#: writer; on a file cut short every read past its end fails its checksum, and HDF5's default (100 tries with a
+#: growing wait) then takes minutes per read. A killed or finished run's file is read at once.
+SWMR_READ_ATTEMPTS = 4
 
-    A file opened for reading in SWMR mode is not checked by HDF5 itself, and a read past its end retries each
-    metadata read for minutes. The superblock (version 2 or 3, HDF5 spec §III.A) holds the end-of-file address
-    after the base and extension addresses; HDF5 writes it at every flush, so a killed run's file is as long as it.
-    """
-    path = Path(path)
+
+def _hdf5_library():
+    """h5py's own libhdf5 (ctypes), found among the libraries this process mapped; None where that fails."""
     try:
-        with path.open("rb") as fh:
-            head = fh.read(64)
-        actual = path.stat().st_size
-    except OSError as exc:
-        raise ResultsError(f"{path}: cannot be read ({exc.strerror or exc})") from None
-    if not head.startswith(_HDF5_SIGNATURE):
-        raise ResultsError(f"{path}: not an HDF5 file (no HDF5 signature at its start)")
-    if head[8] not in (2, 3):
-        return  # an older superblock layout (not written by rebcosim): HDF5 checks it on open
-    width = head[9]
-    stored = int.from_bytes(head[12 + 2 * width : 12 + 3 * width], "little")
-    if actual < stored:
-        raise ResultsError(
-            f"{path}: cut short: {actual} bytes of the {stored} its HDF5 header records (a partial copy, or a disk "
-            "that filled up)"
-        )
+        maps = Path("/proc/self/maps").read_text()
+        found = sorted(set(re.findall(r"(/\S*/libhdf5-[^/\s]*\.so[^/\s]*|/\S*/libhdf5\.so[^/\s]*)", maps)))
+        return ctypes.CDLL(found[0]) if found else None
+    except (OSError, IndexError):
+        return None
+
+
+def open_results(path: str | Path) -> h5py.File:
+    """A results file opened for reading in SWMR mode (it may belong to a killed run), with at most
+    :data:`SWMR_READ_ATTEMPTS` tries per metadata read where h5py's libhdf5 can be reached."""
+    fapl = h5py.h5p.create(h5py.h5p.FILE_ACCESS)
+    fapl.set_libver_bounds(h5py.h5f.LIBVER_LATEST, h5py.h5f.LIBVER_LATEST)
+    library = _hdf5_library()
+    if library is not None:
+        library.H5Pset_metadata_read_attempts(ctypes.c_int64(fapl.id), ctypes.c_uint(SWMR_READ_ATTEMPTS))
+    flags = h5py.h5f.ACC_RDONLY | h5py.h5f.ACC_SWMR_READ
+    return h5py.File(h5py.h5f.open(os.fsencode(Path(path)), flags, fapl=fapl))
+
+
+@contextlib.contextmanager
+def _reading(path):
+    """:func:`open_results`, with what HDF5 cannot open or read turned into a :class:`ResultsError` naming the file."""
+    try:
+        f = open_results(path)
+    except (OSError, RuntimeError) as exc:
+        raise ResultsError(f"{path}: cannot be opened as HDF5 ({exc})") from None
+    try:
+        with f:
+            yield f
+    except (OSError, RuntimeError) as exc:  # a read past the end of a file cut short, a damaged object header
+        raise ResultsError(f"{path}: cannot be read ({exc})") from None
 
 
 def _available_memory() -> int:
@@ -522,11 +584,9 @@ def _extent(time_, columns: dict, rows: int, steps: int, path) -> tuple[int, int
 def results_extent(path: str | Path) -> tuple[int, int]:
     """(output rows, step rows) of a results file that :func:`read_results` would return (a killed run's file too).
 
-    Raises :class:`ResultsError` when the file is cut short or not laid out as a results file, ``OSError`` when
-    HDF5 cannot open it.
+    Raises :class:`ResultsError` when HDF5 cannot open or read it or it is not laid out as a results file.
     """
-    check_length(path)
-    with h5py.File(path, "r", libver="latest", swmr=True) as f:
+    with _reading(path) as f:
         time_, outputs, columns = _layout(f, path)
         rows, steps = _bounds(time_, outputs, columns)
         _fits([time_] + ([columns["t"]] if "t" in columns else []), rows, steps, path, steps_from=1)
@@ -555,11 +615,11 @@ def read_results(path: str | Path) -> dict:
     """Load a results file into plain numpy arrays (works on a file whose run was killed).
 
     Returns ``{"time": (n,), "outputs": {"unit.name": array}, "steps": {"t": …, "wall.<unit>": …},
-    "scenario": dict}``. Raises :class:`ResultsError`, naming the file and the dataset or attribute, when the file
-    is cut short, not laid out as a results file, or would take more than half the memory available to load.
+    "scenario": dict}``. Raises :class:`ResultsError`, naming the file and the dataset or attribute, when HDF5
+    cannot read it (a file cut short), it is not laid out as a results file, or it would take more than half the
+    memory available to load.
     """
-    check_length(path)
-    with h5py.File(path, "r", libver="latest", swmr=True) as f:
+    with _reading(path) as f:
         time_, outputs, columns = _layout(f, path)
         scenario = _scenario(f, path)
         rows, steps = _bounds(time_, outputs, columns)

@@ -29,6 +29,7 @@ from .progress import ProgressBar
 from .quantities import UNITS, from_si
 from .recorder import RESULTS, Recorder, ResultsError, results_extent
 from .scenario import ResolvedScenario, load_scenario
+from .signals import StopOnSignal
 from .units import Unit
 
 SCENARIO_COPY = "scenario.toml"
@@ -140,6 +141,7 @@ def _execute(resolved, out_dir: Path, quiet: bool, checkpoint_every: int, resume
         checkpointer = Checkpointer(out_dir, checkpoint_every, recorder, parameters=resolved.parameters)
         observers.append(checkpointer)
     observers.append(StepBudget(exp.max_steps))  # last: the step it stops at is recorded and checkpointed
+    observers.append(StopOnSignal())  # after SIGINT / SIGTERM (noted by deferred_signals): stop after this step
     sim = build_simulation(resolved, observers, out_dir)
     start = time.perf_counter()
     try:

@@ -22,10 +22,12 @@ module's own Taylor :func:`expm`, independent of scipy's Padé expm used by the 
 t + H and the unit ramps linearly from the input of its previous step (DESIGN.md §3).
 
 A step is discarded (fmi2Discard) when it overlaps (discard_start, discard_stop) and H > discard_max_step
-[s]: the hook for the master's step-cut tests.
+[s]: the hook for the master's step-cut tests. Each doStep waits ``step_wall`` seconds of wall time first (a slow
+unit, for the tests that send a signal while a unit is inside doStep).
 """
 
 import io
+import time
 
 import numpy as np
 from pythonfmu.fmi2slave import Fmi2Causality, Fmi2Initial, Fmi2Slave, Fmi2Variability, Real, String
@@ -34,7 +36,7 @@ KIND = "mass"  # replaced by the builder
 DEFAULTS = {}  # replaced by the builder
 HAS_INPUT_HOLD = True  # replaced by the builder: False gives a plain ZOH unit, as other tools' FMUs are
 
-COMMON = {"discard_start": 0.0, "discard_stop": 0.0, "discard_max_step": 0.0}
+COMMON = {"discard_start": 0.0, "discard_stop": 0.0, "discard_max_step": 0.0, "step_wall": 0.0}
 SPECS = {
     "mass": {
         "params": {"m": 1.0, "c": 1.0, "d": 0.0, "x0": 0.0, "v0": 0.0},
@@ -263,6 +265,8 @@ class LinearTestUnit(Fmi2Slave):
 
     def do_step(self, current_time, step_size):
         p = self._p()
+        if p["step_wall"] > 0:
+            time.sleep(p["step_wall"])
         if p["discard_stop"] > p["discard_start"] and step_size > p["discard_max_step"]:
             if current_time < p["discard_stop"] and current_time + step_size > p["discard_start"]:
                 return False

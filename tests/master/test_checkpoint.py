@@ -256,7 +256,7 @@ def test_resume_refuses_a_results_file_shorter_than_the_checkpoint(tmp_path, io_
         resume_run(tmp_path / "run")
     assert results.read_bytes() == before  # left as it was
     results.write_bytes(whole[: len(whole) // 2])  # the complete file cut in half
-    with pytest.raises(CheckpointError, match=r"results\.h5: cut short: \d+ bytes of the \d+ its HDF5 header records"):
+    with pytest.raises(CheckpointError, match=r"results\.h5: (cannot be read|holds \d+ complete rows)"):
         resume_run(tmp_path / "run")
     assert results.read_bytes() == whole[: len(whole) // 2]
 

@@ -249,3 +249,27 @@ def test_oscillator_run_records_energy_ports_and_log_columns(tmp_path):
     header = (tmp_path / "osc" / LOG).read_text().splitlines()[1].split()
     assert header == ["TimeWindow", "Time", "H", "Iterations", "ResNorm", "Relaxation", "EnergyResidual", "Rejected",
                       "WallMaster", "Wall(s1)", "Wall(s2)"]  # fmt: skip
+
+
+FULL_DISK = """
+import resource, signal, sys
+from rebcosim.master.cli import console
+signal.signal(signal.SIGXFSZ, signal.SIG_IGN)  # a write beyond the limit then fails with EFBIG, as on a full disk
+resource.setrlimit(resource.RLIMIT_FSIZE, (1_000_000, 1_000_000))
+sys.argv = ["rebcosim", "run", sys.argv[1], "--quiet", "--out", sys.argv[2], "--set", "output.flush_interval=0.2"]
+console()
+"""
+
+
+def test_a_full_disk_gives_one_message_and_keeps_the_rows(tmp_path):
+    # the oscillator's 10 000 steps write ~2 MB of results; a 1 MB file-size limit stops the writes part way
+    out = tmp_path / "run"
+    scenario = str(Path(__file__).resolve().parents[2] / "scenarios" / "oscillator.toml")
+    proc = subprocess.run([sys.executable, "-c", FULL_DISK, scenario, str(out)], capture_output=True, text=True)
+    assert proc.returncode == 1, proc.stderr
+    assert proc.stderr.startswith(f"rebcosim: error: the run failed: cannot write {out / 'results.h5'}: File too "
+                                  "large (a full disk or a file-size limit); at least the "), proc.stderr  # fmt: skip
+    assert proc.stderr.count("\n") == 1, proc.stderr  # one message, no h5py tracebacks
+    kept = int(proc.stderr.split("at least the ")[1].split(" rows")[0])
+    results = read_results(out / "results.h5")
+    assert 100 < kept <= len(results["time"]) < 10001

@@ -3,6 +3,7 @@ message naming the file and the dataset or attribute, exit 1, no traceback, and 
 there is."""
 
 import shutil
+import time
 from pathlib import Path
 
 import h5py
@@ -92,8 +93,12 @@ def test_a_file_cut_in_half_is_named_not_waited_on(good_run, tmp_path, capsys):
     shutil.copytree(good_run, run)
     whole = (run / "results.h5").read_bytes()
     (run / "results.h5").write_bytes(whole[: len(whole) // 2])
+    start = time.monotonic()
     assert report([str(run)]) == 1
-    assert f"{run / 'results.h5'}: cut short: {len(whole) // 2} bytes of the {len(whole)}" in capsys.readouterr().err
+    assert time.monotonic() - start < 30  # HDF5's default 100 tries per read took minutes here
+    err = capsys.readouterr().err
+    assert err.startswith(f"rebcosim report: error: {run / 'results.h5'}: ") and "cannot be read" in err, err
+    assert err.count("\n") == 1 and "Traceback" not in err, err
 
 
 def test_the_intact_file_still_reports(good_run, tmp_path):
