@@ -1,5 +1,6 @@
 """FMU archives are refused before extraction when they would unpack to more than the limit (master/archive.py)."""
 
+import tempfile
 import zipfile
 
 import pytest
@@ -31,8 +32,8 @@ def test_a_zip_bomb_is_refused_before_extraction(tmp_path, io_fmus, monkeypatch)
     assert fmu.stat().st_size - io_fmus["source"].stat().st_size < ZEROS / 100  # the zeros are small on disk
     assert check_unpacked_size(fmu) > ZEROS  # accepted under the default limit
     monkeypatch.setenv("REBCOSIM_MAX_FMU_UNPACKED", str(2**20))  # 1 MiB: below the zeros alone
-    monkeypatch.setenv("TMPDIR", str(tmp_path / "tmp"))  # where fmpy would extract: must stay empty
     (tmp_path / "tmp").mkdir()
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path / "tmp"))  # where fmpy would extract: must stay empty
     message = r"bomb\.fmu would unpack to 8\.\d MiB \(\d+ files\), more than the 1\.0 MiB an FMU may take"
     with pytest.raises(RegistryError, match=message):
         resolve_unit(UnitSpec(fmu="bomb.fmu"), tmp_path)
