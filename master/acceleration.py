@@ -54,6 +54,12 @@ class Acceleration:
         was dropped, so that retrying the same step starts from a different iteration."""
         return False
 
+    def restart(self, u: np.ndarray, g: np.ndarray) -> np.ndarray:
+        """The iteration stagnates: start it again from the input ``u`` and output ``g`` = G(u) of its best
+        evaluation, without what it has learnt (the master's stagnation rule, :mod:`.cosim`); the next iterate."""
+        self.start_step()
+        return self.accelerate(u, g)
+
     def state(self) -> dict:
         return {"relaxation": self.relaxation}
 
@@ -132,6 +138,7 @@ class IQNILS(Acceleration):
         self.max_columns = max_columns
         self.past: list[tuple[np.ndarray, np.ndarray]] = []  # (V, W) of accepted past steps, newest last
         self.columns = 0
+        self.restarts = 0  # restarts in the current step
 
     def start_step(self):
         self._r_prev = None
@@ -139,6 +146,17 @@ class IQNILS(Acceleration):
         self._V: list[np.ndarray] = []
         self._W: list[np.ndarray] = []
         self.relaxation = None
+        self.restarts = 0
+
+    def restart(self, u, g):
+        """Drop every column (this step's and the reused ones) and go on from (u, G(u)) with the initial
+        relaxation; the next columns are differences to this point."""
+        self._V, self._W, self.past = [], [], []
+        self._r_prev, self._g_prev = g - u, g.copy()
+        self.restarts += 1
+        self.columns = 0
+        self.relaxation = self.initial
+        return u + self.initial * (g - u)
 
     def accelerate(self, u, g):
         r = g - u
@@ -181,7 +199,7 @@ class IQNILS(Acceleration):
         self.past = [(V.copy(), W.copy()) for V, W in state["past"]]
 
     def log_columns(self):
-        return {"qn_columns": self.columns}
+        return {"qn_columns": self.columns, "qn_restarts": self.restarts}
 
 
 def _qr2_filter(V_cols, W_cols, tol):

@@ -15,6 +15,10 @@ One macro-step [t, t + H]:
 2. evaluate; with iteration, restore the states and evaluate again with the accelerated iterate until the
    convergence measure holds (``tolerance``) or k evaluations are done (``fixed``);
 3. adaptive: the same from the same states with two steps H/2; the Richardson error accepts or rejects;
+   An iteration that stagnates next to convergence (its best residual within ``STAGNATION_NEAR`` × the
+   tolerance, and ``STAGNATION`` evaluations since without a lower one) is restarted from its best evaluation
+   without what the acceleration has learnt (:meth:`~rebcosim.master.acceleration.Acceleration.restart`): a
+   secant model built farther out misleads where the coupled map is non-linear at the tolerance's scale;
 4. a retryable failure (fmi2Discard, fmi2Error in doStep, no convergence) restores the states; an iterated step
    is first tried again at the same H with the acceleration's history of earlier steps dropped
    (:meth:`~rebcosim.master.acceleration.Acceleration.forget`, when it had any), then H is cut; below ``H_min``
@@ -69,6 +73,8 @@ CHECKPOINT_VERSION = 1
 #: accepted-step records :attr:`CoSimulation.records` keeps: the newest, between this many and twice as many (a
 #: run's memory must not grow with its length; the recorder's results.h5 holds every step)
 RECORDS_KEPT = 10_000
+STAGNATION = 2  # evaluations without a lower residual than the step's best that count as stagnation ...
+STAGNATION_NEAR = 10.0  # ... when that best is within this factor of the tolerance (the iteration's restart rule)
 
 
 @dataclass
@@ -357,6 +363,7 @@ class CoSimulation:
                 u += (H / state.H_prev) * (u - state.previous[index])  # the line through tₙ₋₁, tₙ at tₙ₊₁
             self.acceleration.start_step()
             evaluations = 0
+            best, worse = None, 0  # (norm, u, g) of the step's best evaluation; evaluations since it
             while True:
                 if evaluations > 0:
                     self._set_states(fmu_states)
@@ -372,7 +379,15 @@ class CoSimulation:
                     break
                 elif evaluations >= cfg.max_iterations:
                     raise DivergenceError(t, H, evaluations, residuals)
-                u = self.acceleration.accelerate(u, g)
+                if best is None or norm < best[0]:
+                    best, worse = (norm, u, g.copy()), 0
+                else:
+                    worse += 1
+                near = best[0] <= STAGNATION_NEAR * self.measure.limit
+                if cfg.iteration == "tolerance" and worse >= STAGNATION and near:
+                    u, worse = self.acceleration.restart(best[1], best[2]), 0  # stagnating next to convergence
+                else:
+                    u = self.acceleration.accelerate(u, g)
                 if not np.all(np.isfinite(u)):
                     raise DivergenceError(t, H, evaluations, residuals, "the iterate is not finite")
         energy = self._energy(info, state)

@@ -56,9 +56,12 @@ class UnitError(MasterError):
 class StepRejected(UnitError):
     """``fmi2DoStep(t, H)`` returned fmi2Discard: the unit could not take this step; cut it and retry."""
 
-    def __init__(self, unit: str, t: float, H: float):
-        self.t, self.H = t, H
-        super().__init__(unit, "fmi2DoStep", FMI2_DISCARD, f"step rejected at t = {t!r} s, H = {H!r} s")
+    def __init__(self, unit: str, t: float, H: float, said: list[str] | tuple[str, ...] = ()):
+        self.t, self.H, self.said = t, H, list(said)
+        detail = f"step rejected at t = {t!r} s, H = {H!r} s"
+        if self.said:
+            detail += f"; the unit said: {' | '.join(self.said[-3:])}"
+        super().__init__(unit, "fmi2DoStep", FMI2_DISCARD, detail)
 
 
 class DivergenceError(MasterError):
@@ -67,9 +70,11 @@ class DivergenceError(MasterError):
     def __init__(self, t: float, H: float, iterations: int, residuals: list[float], detail: str = ""):
         self.t, self.H, self.iterations, self.residuals = t, H, iterations, list(residuals)
         last = f"{residuals[-1]:.3e}" if residuals else "n/a"
+        history = ", ".join(f"{r:.3g}" for r in residuals)
         super().__init__(
             f"coupling iteration did not converge at t = {t!r} s, H = {H!r} s after {iterations} evaluations "
-            f"(last residual norm {last})" + (f": {detail}" if detail else "")
+            f"(last residual norm {last}; 1 is converged; the norms in order: {history})"
+            + (f": {detail}" if detail else "")
         )
 
     retryable = True
@@ -80,9 +85,13 @@ class StepTooSmall(MasterError):
 
     def __init__(self, t: float, H: float, H_min: float, cause: BaseException | str):
         self.t, self.H, self.H_min, self.cause = t, H, H_min, cause
+        hint = (
+            "what to try: a smaller experiment.step_control.H_min or experiment.step"
+            + (", or a larger scheme.max_iterations" if isinstance(cause, DivergenceError) else "")
+        )
         super().__init__(
             f"macro-step fell below its minimum at t = {t!r} s: H = {H:.6g} s < H_min = {H_min:.6g} s; "
-            f"last failure: {cause}"
+            f"last failure: {cause}; {hint}"
         )
 
 

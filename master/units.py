@@ -16,6 +16,7 @@ cosim_master.md §3 pitfall 2), so the master never passes an existing handle ba
 
 from __future__ import annotations
 
+import collections
 import ctypes
 import re
 import shutil
@@ -25,13 +26,45 @@ from pathlib import Path
 
 import numpy as np
 from fmpy import extract, read_model_description
-from fmpy.fmi2 import FMU2Slave, fmi2FMUstate
+from fmpy.fmi2 import (
+    FMU2Slave,
+    calloc,
+    fmi2CallbackAllocateMemoryTYPE,
+    fmi2CallbackFreeMemoryTYPE,
+    fmi2CallbackFunctions,
+    fmi2CallbackLoggerTYPE,
+    fmi2FMUstate,
+    free,
+)
 
 from .archive import ArchiveError, check_unpacked_size
 from .errors import FMI2_DISCARD, FMI2_FATAL, FMI2_WARNING, ConfigError, StepRejected, UnitError
 
 _C_DOUBLE_P = ctypes.POINTER(ctypes.c_double)
 _STRUCTURED = re.compile(r"^(?P<base>.+)\[(?P<index>\d+)\]$")
+
+
+LOG_KEPT = 200  # log messages kept per unit
+
+
+def _logging_callbacks(sink) -> fmi2CallbackFunctions:
+    """fmi2CallbackFunctions whose logger hands each message, formatted, to ``sink`` (fmpy's printf proxy)."""
+    callbacks = fmi2CallbackFunctions()
+    callbacks.logger = fmi2CallbackLoggerTYPE(sink)
+    callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
+    callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+    try:
+        from fmpy.logging import addLoggerProxy
+
+        addLoggerProxy(ctypes.byref(callbacks))  # formats the C varargs before the Python sink sees them
+    except Exception:  # noqa: BLE001 — without the proxy the sink gets the unformatted text
+        pass
+    return callbacks
+
+
+def _said(messages: list[str]) -> str:
+    """What a unit logged, for an error message: '; the unit said: …' (the last three messages)."""
+    return f"; the unit said: {' | '.join(messages[-3:])}" if messages else ""
 
 
 @dataclass
@@ -108,6 +141,10 @@ class Unit:
         self._fatal = False  # after fmi2Fatal the instance may not be called again (FMI 2.0 §2.1.3)
         self._fmu: FMU2Slave | None = None
         self._c = None
+        #: the unit's newest log messages, (FMI status, category, text): what it said when a call failed
+        self.log_messages: collections.deque = collections.deque(maxlen=LOG_KEPT)
+        self._logged = 0  # messages received so far
+        self._callbacks = _logging_callbacks(self._on_log)
 
     # -- description ------------------------------------------------------------------------------------
     @property
@@ -167,7 +204,7 @@ class Unit:
             modelIdentifier=md.coSimulation.modelIdentifier,
             instanceName=self.name,
         )
-        self._wrap(self._fmu.instantiate, "fmi2Instantiate")
+        self._wrap(lambda: self._fmu.instantiate(callbacks=self._callbacks), "fmi2Instantiate")
         self._c = self._fmu.component
         fn = self._fmu._functions
         self._get_real = fn["fmi2GetReal"]
@@ -249,15 +286,32 @@ class Unit:
             raise UnitError(self.name, "fmi2SetReal", status, f"port {port.names[0]}…")
 
     def step(self, t: float, H: float) -> None:
-        """``fmi2DoStep(t, H)``; fmi2Discard raises StepRejected, other failures UnitError."""
+        """``fmi2DoStep(t, H)``; fmi2Discard raises StepRejected, other failures UnitError (with what the unit
+        logged during the call)."""
         start = time.perf_counter()
+        mark = self._logged
         status = self._do_step(self._c, ctypes.c_double(t), ctypes.c_double(H), 0)
         self.elapsed += time.perf_counter() - start
         if status > FMI2_WARNING:
             self._fatal = status == FMI2_FATAL
+            said = self.messages_since(mark)
             if status == FMI2_DISCARD:
-                raise StepRejected(self.name, t, H)
-            raise UnitError(self.name, "fmi2DoStep", status, f"at t = {t!r} s, H = {H!r} s")
+                raise StepRejected(self.name, t, H, said)
+            raise UnitError(self.name, "fmi2DoStep", status, f"at t = {t!r} s, H = {H!r} s" + _said(said))
+
+    # -- log --------------------------------------------------------------------------------------------
+    def _on_log(self, component, instance_name, status, category, message) -> None:
+        def text(value):
+            return value.decode("utf-8", "replace") if isinstance(value, bytes) else str(value or "")
+
+        self.log_messages.append((int(status), text(category), text(message)))
+        self._logged += 1
+
+    def messages_since(self, mark: int, min_status: int = FMI2_WARNING) -> list[str]:
+        """The texts of the messages (of at least ``min_status``) logged after the ``mark``-th one, oldest first."""
+        new = min(self._logged - mark, len(self.log_messages))
+        recent = list(self.log_messages)[len(self.log_messages) - new :] if new > 0 else []
+        return [message for status, _, message in recent if status >= min_status]
 
     # -- FMU states -------------------------------------------------------------------------------------
     def _require(self, flag: str) -> None:
@@ -302,11 +356,12 @@ class Unit:
         """Run an fmpy call and turn its FMICallException into a UnitError naming this unit."""
         from fmpy.fmi1 import FMICallException
 
+        mark = self._logged
         try:
             return call()
         except FMICallException as exc:
             self._fatal = self._fatal or exc.status == FMI2_FATAL
-            raise UnitError(self.name, function, exc.status) from exc
+            raise UnitError(self.name, function, exc.status, _said(self.messages_since(mark)).lstrip("; ")) from exc
 
     def __repr__(self) -> str:
         return f"Unit({self.name!r}, {self.fmu_path.name!r})"

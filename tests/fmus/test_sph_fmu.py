@@ -109,6 +109,26 @@ def test_non_converging_step_is_discarded_with_the_state_unchanged(sph_fmu_10x45
         unit.close()
 
 
+@pytest.mark.slow
+def test_a_discarded_step_reaches_the_master_in_the_shells_own_words(sph_fmu_10x45):
+    # the master's Unit collects the FMU's log: the StepRejected a user sees carries the shell's last Newton residual
+    from rebcosim.master.errors import StepRejected
+    from rebcosim.master.units import Unit
+
+    unit = Unit("sph", sph_fmu_10x45, {"max_iter": 1, "max_load_cuts": 0})
+    unit.instantiate(0.0, 10.0)
+    try:
+        forces = edge_forces(5e-2)
+        for axis, column in zip("xyz", forces.T, strict=True):
+            port = unit.port([f"F{axis}[{k + 1}]" for k in range(column.size)])
+            port.buffer[:] = column
+            unit.set(port)
+        with pytest.raises(StepRejected, match=r"the unit said: .*shell static solve did not converge: \|R\| = "):
+            unit.step(0.0, H)
+    finally:
+        unit.terminate()
+
+
 def test_invalid_parameter_fails_initialisation_with_fmi2error_and_names_it(sph_fmu_10x45):
     unit = FmuInstance(sph_fmu_10x45, "bad", {"n_thickness_points": 3})
     unit.fmu.setupExperiment(startTime=0.0)

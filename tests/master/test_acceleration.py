@@ -104,6 +104,31 @@ def test_forget_drops_the_history_of_earlier_steps():
     assert not aitken.forget()
 
 
+def test_restart_goes_on_from_the_given_evaluation_without_any_column():
+    """``restart(u, g)`` (the master's answer to a stagnating iteration): every column is dropped, the reused ones
+    too, and the next iterate is u + ω₀ (g − u); the step after it builds its columns from that point on."""
+    rng = np.random.default_rng(5)
+    m = 3
+    J = rng.normal(size=(m, m)) * 0.4
+    b = rng.normal(size=m)
+    acc = IQNILS(initial_relaxation=0.3, reuse=2)
+    acc.initialize(m)
+    acc.start_step()
+    u = np.zeros(m)
+    for _ in range(3):
+        u = acc.accelerate(u, J @ u + b)
+    acc.end_step()
+    acc.start_step()
+    u0 = rng.normal(size=m)
+    acc.accelerate(u0, J @ u0 + b)
+    best = rng.normal(size=m)
+    nxt = acc.restart(best, J @ best + b)
+    assert acc.past == [] and acc.columns == 0 and acc.restarts == 1
+    assert np.array_equal(nxt, best + 0.3 * (J @ best + b - best))
+    following = acc.accelerate(nxt, J @ nxt + b)  # one column now: the difference to the restart point
+    assert acc.columns == 1 and np.all(np.isfinite(following))
+
+
 def _fresh_iqn(m):
     acc = IQNILS(initial_relaxation=0.3, reuse=2)
     acc.initialize(m)
