@@ -500,8 +500,12 @@ class CoSimulation:
         self.step_index = checkpoint["step_index"]
         self._grid = tuple(checkpoint["grid"])
 
-    def terminate(self) -> None:
-        """Terminate and free every unit."""
+    def terminate(self, report: bool = True) -> None:
+        """Terminate and free every unit (each as far as the FMI state machine allows: :meth:`Unit.terminate`).
+
+        report : bool — raise the first unit's failure; False after a failed run, whose own error is the one to
+            report (the clean-up's would hide it)
+        """
         errors = []
         for unit in self.units.values():
             try:
@@ -509,7 +513,7 @@ class CoSimulation:
             except MasterError as exc:  # terminate the others anyway
                 errors.append(exc)
         self._initialized = False
-        if errors:
+        if errors and report:
             raise errors[0]
 
     def _require_initialized(self) -> None:

@@ -42,9 +42,10 @@ class UnitError(MasterError):
     (FMI 2.0 status code).
     """
 
-    def __init__(self, unit: str, function: str, status: int, detail: str = ""):
+    def __init__(self, unit: str, function: str, status: int, detail: str = "", returned: str | None = None):
         self.unit, self.function, self.status = unit, function, status
-        message = f"unit {unit!r}: {function} returned fmi2{status_label(status).capitalize()} ({status})"
+        returned = returned or f"fmi2{status_label(status).capitalize()} ({status})"
+        message = f"unit {unit!r}: {function} returned {returned}"
         super().__init__(message + (f": {detail}" if detail else ""))
 
     @property

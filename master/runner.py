@@ -144,15 +144,17 @@ def _execute(resolved, out_dir: Path, quiet: bool, checkpoint_every: int, resume
     observers.append(StopOnSignal())  # after SIGINT / SIGTERM (noted by deferred_signals): stop after this step
     sim = build_simulation(resolved, observers, out_dir)
     start = time.perf_counter()
+    failed = True
     try:
         sim.initialize(exp.start, exp.stop)
         if resume is not None:
             sim.restore(resume[0])
         sim.run(exp.stop)
+        failed = False
     finally:
         recorder.close()
         progress.close()
-        sim.terminate()
+        sim.terminate(report=not failed)  # after a failure, that failure is the one the user sees
     return RunResult(
         out_dir=out_dir,
         results=recorder.path,

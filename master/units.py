@@ -38,7 +38,7 @@ from fmpy.fmi2 import (
 )
 
 from .archive import ArchiveError, check_unpacked_size
-from .errors import FMI2_DISCARD, FMI2_FATAL, FMI2_WARNING, ConfigError, StepRejected, UnitError
+from .errors import FMI2_DISCARD, FMI2_ERROR, FMI2_FATAL, FMI2_WARNING, ConfigError, StepRejected, UnitError
 
 _C_DOUBLE_P = ctypes.POINTER(ctypes.c_double)
 _STRUCTURED = re.compile(r"^(?P<base>.+)\[(?P<index>\d+)\]$")
@@ -65,6 +65,15 @@ def _logging_callbacks(sink) -> fmi2CallbackFunctions:
 def _said(messages: list[str]) -> str:
     """What a unit logged, for an error message: '; the unit said: …' (the last three messages)."""
     return f"; the unit said: {' | '.join(messages[-3:])}" if messages else ""
+
+
+def _fmi_type(kind: str) -> str:
+    """The type in the name of the FMI 2.0 function that moves a variable: enumerations move as Integer.
+
+    >>> _fmi_type("Enumeration"), _fmi_type("Real")
+    ('Integer', 'Real')
+    """
+    return "Integer" if kind == "Enumeration" else kind
 
 
 @dataclass
@@ -139,6 +148,8 @@ class Unit:
         self.elapsed = 0.0  # wall time spent inside this unit's FMI calls [s]
         self._unzip_dir: str | None = None
         self._fatal = False  # after fmi2Fatal the instance may not be called again (FMI 2.0 §2.1.3)
+        self._initialized = False  # fmi2ExitInitializationMode returned: fmi2Terminate is allowed (§2.1.6)
+        self._errored = False  # a call returned fmi2Error: only fmi2SetFMUstate or fmi2FreeInstance may follow
         self._fmu: FMU2Slave | None = None
         self._c = None
         #: the unit's newest log messages, (FMI status, category, text): what it said when a call failed
@@ -198,13 +209,21 @@ class Unit:
         """
         md = self.model_description
         self._unzip_dir = extract(str(self.fmu_path))
-        self._fmu = FMU2Slave(
+        fmu = FMU2Slave(
             guid=md.guid,
             unzipDirectory=self._unzip_dir,
             modelIdentifier=md.coSimulation.modelIdentifier,
             instanceName=self.name,
         )
-        self._wrap(lambda: self._fmu.instantiate(callbacks=self._callbacks), "fmi2Instantiate")
+        mark = self._logged
+        try:
+            fmu.instantiate(callbacks=self._callbacks)
+        except Exception:  # fmpy raises a bare Exception when fmi2Instantiate returns NULL
+            fmu.component = None
+        if not fmu.component:  # nothing was created: nothing to terminate or free
+            said = _said(self.messages_since(mark)).lstrip("; ")
+            raise UnitError(self.name, "fmi2Instantiate", FMI2_ERROR, said, returned="NULL")
+        self._fmu = fmu
         self._c = self._fmu.component
         fn = self._fmu._functions
         self._get_real = fn["fmi2GetReal"]
@@ -219,6 +238,7 @@ class Unit:
 
     def exit_initialization(self) -> None:
         self._wrap(self._fmu.exitInitializationMode, "fmi2ExitInitializationMode")
+        self._initialized = True
 
     def set_value(self, name: str, value) -> None:
         """Set one variable of any type by name (parameters, start values); not for the time loop."""
@@ -237,7 +257,7 @@ class Unit:
             value = cast(value)
         except (TypeError, ValueError) as exc:
             raise ConfigError(f"unit {self.name!r}: {name} = {value!r} is not a {var.type}") from exc
-        self._wrap(lambda: setter([var.valueReference], [value]), f"fmi2Set{var.type}({name})")
+        self._wrap(lambda: setter([var.valueReference], [value]), f"fmi2Set{_fmi_type(var.type)}({name})")
 
     def get_value(self, name: str):
         """Read one variable of any type by name (slow path, for tests and set-up)."""
@@ -249,20 +269,28 @@ class Unit:
             "Boolean": self._fmu.getBoolean,
             "String": self._fmu.getString,
         }[var.type]
-        return self._wrap(lambda: getter([var.valueReference])[0], f"fmi2Get{var.type}({name})")
+        return self._wrap(lambda: getter([var.valueReference])[0], f"fmi2Get{_fmi_type(var.type)}({name})")
 
     def terminate(self) -> None:
-        """``fmi2Terminate`` and ``fmi2FreeInstance``; removes the extracted FMU."""
-        if self._fmu is not None and not self._fatal:
-            try:
-                self._wrap(self._fmu.terminate, "fmi2Terminate")
-            finally:
-                free_instance(self._fmu)
-        self._fmu = None
-        self._c = None
-        if self._unzip_dir is not None:
-            shutil.rmtree(self._unzip_dir, ignore_errors=True)
-            self._unzip_dir = None
+        """End the instance as the FMI 2.0 state machine allows (§2.1.6) and remove the extracted FMU.
+
+        ``fmi2Terminate`` only when initialisation completed and no call has failed since (after fmi2Error only
+        ``fmi2FreeInstance`` may follow), then ``fmi2FreeInstance`` for every instance that was created; after
+        fmi2Fatal nothing more is called. The extracted folder is removed on every path.
+        """
+        fmu, self._fmu, self._c = self._fmu, None, None
+        try:
+            if fmu is not None and not self._fatal:
+                try:
+                    if self._initialized and not self._errored:
+                        self._wrap(fmu.terminate, "fmi2Terminate")
+                finally:
+                    free_instance(fmu)
+        finally:
+            self._initialized = self._errored = False
+            if self._unzip_dir is not None:
+                shutil.rmtree(self._unzip_dir, ignore_errors=True)
+                self._unzip_dir = None
 
     # -- the time loop ----------------------------------------------------------------------------------
     def get(self, port: Port) -> np.ndarray:
@@ -272,6 +300,7 @@ class Unit:
         status = self._get_real(self._c, port.vrs, port.size, port.pointer)
         self.elapsed += clock() - t
         if status > FMI2_WARNING:
+            self._note(status)
             raise UnitError(self.name, "fmi2GetReal", status, f"port {port.names[0]}…")
         return port.buffer
 
@@ -283,6 +312,7 @@ class Unit:
         status = self._set_real(self._c, port.vrs, port.size, port.pointer)
         self.elapsed += time.perf_counter() - t
         if status > FMI2_WARNING:
+            self._note(status)
             raise UnitError(self.name, "fmi2SetReal", status, f"port {port.names[0]}…")
 
     def step(self, t: float, H: float) -> None:
@@ -293,7 +323,7 @@ class Unit:
         status = self._do_step(self._c, ctypes.c_double(t), ctypes.c_double(H), 0)
         self.elapsed += time.perf_counter() - start
         if status > FMI2_WARNING:
-            self._fatal = status == FMI2_FATAL
+            self._note(status)
             said = self.messages_since(mark)
             if status == FMI2_DISCARD:
                 raise StepRejected(self.name, t, H, said)
@@ -326,6 +356,7 @@ class Unit:
         self.elapsed += time.perf_counter() - start
         if status > FMI2_WARNING:
             self._require("canGetAndSetFMUstate")
+            self._note(status)
             raise UnitError(self.name, "fmi2GetFMUstate", status)
         return state
 
@@ -334,13 +365,16 @@ class Unit:
         status = self._fmu._functions["fmi2SetFMUstate"](self._c, state)
         self.elapsed += time.perf_counter() - start
         if status > FMI2_WARNING:
+            self._note(status)
             raise UnitError(self.name, "fmi2SetFMUstate", status)
+        self._errored = False  # a restored state leaves the error behind (FMI 2.0 §2.1.3)
 
     def free_state(self, state: fmi2FMUstate) -> None:
         start = time.perf_counter()
         status = self._fmu._functions["fmi2FreeFMUstate"](self._c, ctypes.byref(state))
         self.elapsed += time.perf_counter() - start
         if status > FMI2_WARNING:
+            self._note(status)
             raise UnitError(self.name, "fmi2FreeFMUstate", status)
 
     def serialize_state(self, state: fmi2FMUstate) -> bytes:
@@ -360,8 +394,13 @@ class Unit:
         try:
             return call()
         except FMICallException as exc:
-            self._fatal = self._fatal or exc.status == FMI2_FATAL
+            self._note(exc.status)
             raise UnitError(self.name, function, exc.status, _said(self.messages_since(mark)).lstrip("; ")) from exc
+
+    def _note(self, status: int) -> None:
+        """Remember a failed call's status for :meth:`terminate` (what the state machine still allows)."""
+        self._fatal = self._fatal or status == FMI2_FATAL
+        self._errored = self._errored or status == FMI2_ERROR
 
     def __repr__(self) -> str:
         return f"Unit({self.name!r}, {self.fmu_path.name!r})"

@@ -74,3 +74,106 @@ def test_fmus(tmp_path_factory) -> dict[str, Path]:
 
     out = tmp_path_factory.mktemp("core_fmus")
     return {kind: build_test_fmu(kind, out) for kind in KINDS}
+
+
+NATIVE = Path(__file__).resolve().parent / "native"
+PROBE_GUID = "{rebcosim-probe-1}"
+#: the Probe FMU's variables (tests/master/native/probe_fmu.c): name, type, valueReference, causality, attributes
+PROBE_VARIABLES = (
+    ("x", "Real", 0, "output", {"start": "0"}),
+    ("u", "Real", 1, "input", {"start": "0"}),
+    ("y", "Real", 2, "output", {"start": "0"}),
+    ("t_end", "Real", 3, "parameter", {"start": "1e300", "unit": "s"}),
+    ("g", "Real", 4, "parameter", {"start": "9.81", "unit": "m/s2", "min": "0", "max": "100"}),
+    ("discard_at", "Real", 5, "parameter", {"start": "1e300", "unit": "s"}),
+    ("n", "Integer", 0, "output", {"start": "0"}),
+    ("k", "Integer", 1, "input", {"start": "0"}),
+    ("k_out", "Integer", 2, "output", {"start": "0"}),
+    ("fail_init", "Integer", 3, "parameter", {"start": "0", "min": "0", "max": "2"}),
+    ("mode", "Enumeration", 10, "output", {"start": "1", "declaredType": "Mode"}),
+    ("mode_in", "Enumeration", 11, "input", {"start": "1", "declaredType": "Mode"}),
+    ("mode_out", "Enumeration", 12, "output", {"start": "1", "declaredType": "Mode"}),
+    ("b", "Boolean", 0, "output", {"start": "false"}),
+    ("b_in", "Boolean", 1, "input", {"start": "false"}),
+    ("b_out", "Boolean", 2, "output", {"start": "false"}),
+    ("label", "String", 0, "output", {"start": "step 0"}),
+    ("s_in", "String", 1, "input", {"start": "a"}),
+    ("s_out", "String", 2, "output", {"start": "a"}),
+)
+
+
+def probe_model_description(guid: str = PROBE_GUID, identifier: str = "Probe") -> str:
+    """modelDescription.xml of the Probe FMU; every output is a state (no direct feedthrough)."""
+    variables, outputs = [], []
+    for index, (name, kind, vr, causality, attributes) in enumerate(PROBE_VARIABLES, start=1):
+        extra = {"parameter": ' variability="fixed"', "output": ' initial="exact"'}.get(causality, "")
+        if kind != "Real" and causality != "parameter":
+            extra += ' variability="discrete"'
+        type_attrs = " ".join(f'{k}="{v}"' for k, v in attributes.items())
+        variables.append(
+            f'<ScalarVariable name="{name}" valueReference="{vr}" causality="{causality}"{extra}>'
+            f"<{kind} {type_attrs}/></ScalarVariable>"
+        )
+        if causality == "output":
+            outputs.append(f'<Unknown index="{index}" dependencies=""/>')
+    return (
+        '<?xml version="1.0" encoding="UTF-8"?>\n'
+        f'<fmiModelDescription fmiVersion="2.0" modelName="Probe" guid="{guid}" '
+        'variableNamingConvention="structured" generationTool="rebcosim tests">'
+        f'<CoSimulation modelIdentifier="{identifier}" canHandleVariableCommunicationStepSize="true" '
+        'canGetAndSetFMUstate="true" canSerializeFMUstate="true"/>'
+        '<UnitDefinitions><Unit name="s"><BaseUnit s="1"/></Unit>'
+        '<Unit name="m/s2"><BaseUnit m="1" s="-2"/></Unit></UnitDefinitions>'
+        '<TypeDefinitions><SimpleType name="Mode"><Enumeration><Item name="off" value="1"/>'
+        '<Item name="slow" value="2"/><Item name="fast" value="3"/></Enumeration></SimpleType></TypeDefinitions>'
+        '<LogCategories><Category name="logStatusError"/><Category name="logStatusWarning"/>'
+        '<Category name="logEvents"/></LogCategories>'
+        f"<ModelVariables>{''.join(variables)}</ModelVariables>"
+        f"<ModelStructure><Outputs>{''.join(outputs)}</Outputs></ModelStructure>"
+        "</fmiModelDescription>"
+    )
+
+
+def compile_probe(out_dir: Path) -> Path:
+    """Compile tests/master/native/probe_fmu.c into a shared library with ``cc`` (skips the test without it)."""
+    import shutil
+    import subprocess
+
+    import fmpy
+
+    if shutil.which("cc") is None:
+        pytest.skip("no C compiler (cc) on PATH: the native Probe FMU cannot be built")
+    lib = out_dir / "Probe.so"
+    include = Path(fmpy.__file__).parent / "c-code"
+    subprocess.run(
+        ["cc", "-O1", "-shared", "-fPIC", f"-I{include}", str(NATIVE / "probe_fmu.c"), "-o", str(lib)],
+        check=True,
+        capture_output=True,
+    )
+    return lib
+
+
+@pytest.fixture(scope="session")
+def probe_fmu(tmp_path_factory):
+    """Build a Probe FMU: ``probe_fmu(name, guid=…, identifier=…, binary=…, members={…})`` → path.
+
+    ``binary``: the compiled library (default), ``None`` (no linux64 binary) or bytes written in its place;
+    ``identifier``: the modelIdentifier the description declares (the binary stays ``Probe.so``);
+    ``members``: extra zip members, name → bytes.
+    """
+    out = tmp_path_factory.mktemp("probe")
+    lib = compile_probe(out)
+
+    def build(name="Probe", guid=PROBE_GUID, identifier="Probe", binary=lib, members=None) -> Path:
+        path = out / f"{name}.fmu"
+        with zipfile.ZipFile(path, "w") as archive:
+            archive.writestr("modelDescription.xml", probe_model_description(guid, identifier))
+            if isinstance(binary, Path):
+                archive.write(binary, "binaries/linux64/Probe.so")
+            elif binary is not None:
+                archive.writestr("binaries/linux64/Probe.so", binary)
+            for member, data in (members or {}).items():
+                archive.writestr(member, data)
+        return path
+
+    return build

@@ -1,0 +1,84 @@
+"""The master as an FMI 2.0 co-simulation host, tried with the native Probe FMU (tests/master/native/probe_fmu.c,
+built by the ``probe_fmu`` fixture of conftest.py): the FMI state machine on failures, an FMU that ends the run,
+the unit's log, bad binaries, every variable type, and start values against the model description."""
+
+import tempfile
+from pathlib import Path
+
+import pytest
+
+from rebcosim.master.cli import EXIT_FAILED, EXIT_OK, main
+from rebcosim.master.config import SchemeConfig, StepConfig
+from rebcosim.master.cosim import CoSimulation
+from rebcosim.master.errors import UnitError
+from rebcosim.master.units import Unit
+
+
+def scenario(path: Path, units: dict[str, tuple[Path, dict]], connections=(), stop=1.0, step=0.1, extra="") -> Path:
+    """Write a scenario of Probe units: ``units`` maps a unit name to (FMU path, parameters)."""
+    lines = [f'name = "{path.stem}"', f"connections = {list(connections)!r}".replace("'", '"')]
+    lines += ["[experiment]", f"stop = {stop!r}", f"step = {step!r}", "[output]", "progress = false"]
+    for name, (fmu, parameters) in units.items():
+        lines += [f"[units.{name}]", f'fmu = "{fmu}"', f"[units.{name}.parameters]"]
+        lines += [f"{key} = {value!r}".replace("'", '"') for key, value in parameters.items()]
+    path.write_text("\n".join(lines) + "\n" + extra, encoding="utf-8")
+    return path
+
+
+@pytest.fixture
+def traced(tmp_path, monkeypatch):
+    """The Probe's call trace (instantiate / terminate / free, one line each) and an empty extraction folder."""
+    trace = tmp_path / "trace.txt"
+    monkeypatch.setenv("PROBE_TRACE", str(trace))
+    extraction = tmp_path / "tmp"
+    extraction.mkdir()
+    monkeypatch.setattr(tempfile, "tempdir", str(extraction))  # where fmpy extracts the FMUs
+
+    def calls() -> list[str]:
+        return trace.read_text().splitlines() if trace.is_file() else []
+
+    calls.extraction = extraction
+    return calls
+
+
+# -- item 2: the real error, and the FMI state machine on every failure path ------------------------------------
+def test_a_wrong_guid_reports_the_instantiation_not_the_clean_up(probe_fmu, tmp_path, traced, capsys):
+    good, bad = probe_fmu("Good"), probe_fmu("Bad", guid="{someone-else}")
+    path = scenario(tmp_path / "guid.toml", {"a": (good, {}), "b": (bad, {})})
+    assert main(["run", str(path), "--quiet", "--out", str(tmp_path / "run")]) == EXIT_FAILED
+    err = capsys.readouterr().err
+    assert "unit 'b': fmi2Instantiate returned NULL" in err, err
+    assert "wrong GUID {someone-else}" in err, err  # what the unit said
+    assert "fmi2Terminate" not in err, err
+    # a was instantiated but never initialised: freed, not terminated; b's NULL handle is never freed
+    assert traced() == ["instantiate a", "free a"]
+    assert list(traced.extraction.iterdir()) == []  # both extracted folders removed
+
+
+def test_a_failed_initialisation_frees_without_terminate(probe_fmu, tmp_path, traced, capsys):
+    path = scenario(tmp_path / "init.toml", {"p": (probe_fmu(), {"fail_init": 1})})
+    assert main(["run", str(path), "--quiet", "--out", str(tmp_path / "run")]) == EXIT_FAILED
+    err = capsys.readouterr().err
+    assert "unit 'p': fmi2ExitInitializationMode returned fmi2Error (3)" in err, err
+    assert "Illegal call sequence" not in err and "fmi2Terminate" not in err, err
+    assert traced() == ["instantiate p", "free p"]
+    assert list(traced.extraction.iterdir()) == []
+
+
+def test_a_refused_start_value_is_the_error_reported(probe_fmu, traced):
+    """An illegal enumeration value set before initialisation: the fmi2SetInteger failure is the error raised,
+    and the clean-up afterwards (free, no fmi2Terminate) raises nothing."""
+    sim = CoSimulation({"p": Unit("p", probe_fmu(), {"mode_in": 7})}, [], SchemeConfig(), StepConfig(H=0.1))
+    with pytest.raises(UnitError, match=r"unit 'p': fmi2SetInteger\(mode_in\) returned fmi2Error") as info:
+        sim.initialize(0.0, 1.0)
+    assert "not a value of the enumeration Mode" in str(info.value)
+    sim.terminate()
+    assert traced() == ["instantiate p", "free p"]
+    assert list(traced.extraction.iterdir()) == []
+
+
+def test_a_completed_run_terminates_and_frees_every_instance(probe_fmu, tmp_path, traced):
+    path = scenario(tmp_path / "ok.toml", {"a": (probe_fmu(), {}), "b": (probe_fmu(), {})})
+    assert main(["run", str(path), "--quiet", "--out", str(tmp_path / "run")]) == EXIT_OK
+    assert traced() == ["instantiate a", "instantiate b", "terminate a", "free a", "terminate b", "free b"]
+    assert list(traced.extraction.iterdir()) == []
