@@ -88,7 +88,6 @@ typedef struct {
     PyObject* log_queue; /* the slave's _get_log_queue() list, taken once per slave object (as pythonfmu) */
     PyObject* strings; /* the str list of the last fmi2GetString: its UTF-8 buffers stay valid until the next */
     int visible;
-    int wants_to_terminate;
     double last_successful_time;
 } Instance;
 
@@ -484,7 +483,6 @@ EXPORT fmi2Status fmi2Reset(fmi2Component c)
         inst->slave = fresh;
         Py_XDECREF(inst->log_queue);
         inst->log_queue = log_queue_of(fresh);
-        inst->wants_to_terminate = 0;
         inst->last_successful_time = 0.0;
         drain_log(inst);
         status = OK;
@@ -511,8 +509,10 @@ EXPORT fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint
         inst->last_successful_time = currentCommunicationPoint + communicationStepSize;
         status = OK;
     } else {
+        /* do_step returned False: the step is rejected and may be retried smaller from a restored state; the
+         * slave has not ended the simulation (fmi2Terminated stays false, FMI 2.0 §4.2.3). pythonfmu's binary
+         * reports every such step as the end of the simulation, which a host must then stop at. */
         inst->last_successful_time = currentCommunicationPoint;
-        inst->wants_to_terminate = 1;
         status = DISCARD;
     }
     PyGILState_Release(gil);
@@ -851,9 +851,8 @@ EXPORT fmi2Status fmi2GetIntegerStatus(fmi2Component c, const fmi2StatusKind s, 
 
 EXPORT fmi2Status fmi2GetBooleanStatus(fmi2Component c, const fmi2StatusKind s, fmi2Boolean* value)
 {
-    Instance* inst = c;
     if (s == TERMINATED && value != NULL) {
-        *value = inst->wants_to_terminate ? 1 : 0;
+        *value = 0; /* a Python slave never ends the simulation on its own (see fmi2DoStep) */
         return OK;
     }
     return unsupported(c, "fmi2GetBooleanStatus (only fmi2Terminated)", DISCARD);

@@ -9,7 +9,8 @@ Without a scenario, ``run`` runs :data:`~rebcosim.master.scenario.DEFAULT_SCENAR
 failed run or a missing checkpoint prints one message to stderr (no traceback) and exits non-zero:
 2 for a usage or scenario error, 1 for a run that failed, 130 when interrupted (Ctrl-C), 143 on SIGTERM (a
 signal during a run stops it after the macro-step in progress, with the results flushed: master/signals.py).
-``REBCOSIM_DEBUG=1`` shows the traceback of an unexpected error.
+``REBCOSIM_DEBUG=1`` shows the traceback of an unexpected error. A unit that ends the simulation before the
+stop time (fmi2Terminated, FMI 2.0 §4.2.3) ends the run cleanly: exit 0, one line naming the unit and the time.
 """
 
 from __future__ import annotations
@@ -60,6 +61,8 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def _summary(result, quiet: bool) -> None:
+    if result.ended:  # a unit ended the simulation before the stop time: a clean end, said even with --quiet
+        print(f"rebcosim: {result.ended}; the run ends there", file=sys.stderr)
     if not quiet:
         print(
             f"finished: {result.steps} macro-steps to t = {result.t:.6g} s in {result.wall:.3g} s wall; "

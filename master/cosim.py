@@ -52,7 +52,7 @@ from .config import (
     StepConfig,
 )
 from .convergence import make_measure
-from .errors import ConfigError, DivergenceError, MasterError, StepTooSmall, is_retryable
+from .errors import ConfigError, DivergenceError, MasterError, StepTooSmall, UnitTerminated, is_retryable
 from .schemes import CouplingGraph, CouplingState, PassInfo, energy_residuals, make_scheme
 from .step_control import StepController
 from .units import Unit, group_structured
@@ -169,6 +169,9 @@ class CoSimulation:
         self.state: CouplingState | None = None
         self._output_ports: dict[str, tuple[object, dict[str, list[int]]]] = {}
         self._initialized = False
+        #: the :class:`~rebcosim.master.errors.UnitTerminated` of the unit that ended the run, None while it goes on
+        self.ended: UnitTerminated | None = None
+        self._ending: UnitTerminated | None = None  # a unit ended inside the step being retried up to its end
 
     # -- set-up -----------------------------------------------------------------------------------------
     def initialize(self, t0: float, t_stop: float) -> None:
@@ -220,15 +223,23 @@ class CoSimulation:
         if t_stop > self.t_stop * (1 + 1e-12) + 1e-300:
             raise ConfigError(f"run: t_stop = {t_stop!r} is after the experiment's stop time {self.t_stop!r}")
         try:
-            while self.t < t_stop:
+            while self.t < t_stop and self.ended is None:
                 self.advance(t_stop)
         finally:  # observers close their files and bars also when a step fails
             for observer in self.observers:
                 observer.on_end(self)
 
-    def advance(self, t_stop: float | None = None) -> StepRecord:
-        """One accepted macro-step, not past ``t_stop`` [s]; returns (and records) its :class:`StepRecord`."""
+    def advance(self, t_stop: float | None = None) -> StepRecord | None:
+        """One accepted macro-step, not past ``t_stop`` [s]; returns (and records) its :class:`StepRecord`.
+
+        A unit that ends the simulation inside the step (:class:`~rebcosim.master.errors.UnitTerminated`) ends the
+        run: with rollback, the step is taken again from its start up to the unit's last successful time; without,
+        a lone unit's step is accepted at that time (as ``fmpy.simulate_fmu`` records it), and with several units
+        the run ends at the step's start (None is returned). :attr:`ended` says which unit ended it, and when.
+        """
         self._require_initialized()
+        if self.ended is not None:
+            raise ConfigError(f"run: {self.ended}; no step can follow")
         t_stop = self.t_stop if t_stop is None else t_stop
         config = self.step_config
         t0_wall = time.perf_counter()
@@ -253,6 +264,21 @@ class CoSimulation:
                 else:
                     result = self._substep(self.t, H_try, fmu_states)
                     H_next = config.H if H >= config.H else min(config.H, H * config.factor_max)
+            except UnitTerminated as exc:
+                if fmu_states is not None and self._ending is None and self.t < exc.t_last < t_end:
+                    self._set_states(fmu_states)  # the same step again, up to where the unit ended
+                    self._free_states(fmu_states)
+                    self.state = snapshot
+                    self.acceleration.restore(acc_state)
+                    self._ending, H = exc, exc.t_last - self.t
+                    continue
+                self._free_states(fmu_states)
+                self._ending, self.ended = None, exc
+                if len(self.units) > 1 or not exc.t_last > self.t:
+                    return None
+                t_end, H_try, H_next = exc.t_last, exc.t_last - self.t, self.H
+                result = {"iterations": 1, "residuals": [], "energy": {}}
+                break
             except Exception as exc:
                 if fmu_states is None or not (is_retryable(exc) or isinstance(exc, _ErrorTooLarge)):
                     self._free_states(fmu_states)
@@ -272,6 +298,8 @@ class CoSimulation:
                     raise StepTooSmall(self.t, H, config.H_min, cause) from exc
                 continue
             self._free_states(fmu_states)
+            if self._ending is not None and t_end >= self._ending.t_last - 1e-9 * H_try:  # t + (t_last − t)
+                self._ending, self.ended = None, self._ending
             break
         self.acceleration.end_step()
         self.t = t_end

@@ -7,6 +7,7 @@ fatal ones (a bad configuration, a unit in fmi2Fatal, a step below its minimum).
 - :class:`ConfigError` — a bad scheme/step/connection setting; a ``ValueError`` naming the key and value.
 - :class:`UnitError` — an FMI call of one unit failed; names the unit, the function and the status.
 - :class:`StepRejected` — ``fmi2DoStep`` returned fmi2Discard (FMI 2.0 spec §4.2.2): retryable.
+- :class:`UnitTerminated` — a unit ended the simulation (fmi2Discard with fmi2Terminated): the run ends there.
 - :class:`DivergenceError` — the coupling iteration did not reach its tolerance: retryable.
 - :class:`StepTooSmall` — the step was cut below its minimum; says why it was cut.
 - :class:`TooManySteps` — the run reached ``experiment.max_steps`` accepted steps before its stop time.
@@ -63,6 +64,16 @@ class StepRejected(UnitError):
         if self.said:
             detail += f"; the unit said: {' | '.join(self.said[-3:])}"
         super().__init__(unit, "fmi2DoStep", FMI2_DISCARD, detail)
+
+
+class UnitTerminated(MasterError):
+    """``fmi2DoStep`` returned fmi2Discard with ``fmi2GetBooleanStatus(fmi2Terminated)`` true (FMI 2.0 §4.2.3): the
+    unit has ended the simulation at ``t_last`` (its ``fmi2LastSuccessfulTime``). The run ends there, cleanly."""
+
+    def __init__(self, unit: str, t: float, H: float, t_last: float, said: list[str] | tuple[str, ...] = ()):
+        self.unit, self.t, self.H, self.t_last, self.said = unit, t, H, t_last, list(said)
+        text = f"unit {unit!r} ended the simulation at t = {t_last!r} s (fmi2Terminated after fmi2DoStep)"
+        super().__init__(text + (f"; the unit said: {' | '.join(self.said[-3:])}" if self.said else ""))
 
 
 class DivergenceError(MasterError):

@@ -47,6 +47,7 @@ class RunResult:
     t: float
     wall: float  # wall time of the run [s]
     checkpoints: int
+    ended: str | None = None  # why the run ended before its stop time: the unit and the time (fmi2Terminated)
 
 
 def default_out_dir(resolved: ResolvedScenario) -> Path:
@@ -162,6 +163,7 @@ def _execute(resolved, out_dir: Path, quiet: bool, checkpoint_every: int, resume
         t=float(sim.t),
         wall=time.perf_counter() - start,
         checkpoints=checkpointer.count if checkpointer else 0,
+        ended=str(sim.ended) if sim.ended is not None else None,
     )
 
 

@@ -38,7 +38,16 @@ from fmpy.fmi2 import (
 )
 
 from .archive import ArchiveError, check_unpacked_size
-from .errors import FMI2_DISCARD, FMI2_ERROR, FMI2_FATAL, FMI2_WARNING, ConfigError, StepRejected, UnitError
+from .errors import (
+    FMI2_DISCARD,
+    FMI2_ERROR,
+    FMI2_FATAL,
+    FMI2_WARNING,
+    ConfigError,
+    StepRejected,
+    UnitError,
+    UnitTerminated,
+)
 
 _C_DOUBLE_P = ctypes.POINTER(ctypes.c_double)
 _STRUCTURED = re.compile(r"^(?P<base>.+)\[(?P<index>\d+)\]$")
@@ -326,8 +335,27 @@ class Unit:
             self._note(status)
             said = self.messages_since(mark)
             if status == FMI2_DISCARD:
+                t_last = self._terminated_at(t)
+                if t_last is not None:
+                    raise UnitTerminated(self.name, t, H, t_last, said)
                 raise StepRejected(self.name, t, H, said)
             raise UnitError(self.name, "fmi2DoStep", status, f"at t = {t!r} s, H = {H!r} s" + _said(said))
+
+    def _terminated_at(self, t: float) -> float | None:
+        """After a discarded step from ``t``: the unit's fmi2LastSuccessfulTime [s] when it says it has ended the
+        simulation (``fmi2GetBooleanStatus(fmi2Terminated)``, FMI 2.0 §4.2.3; ``t`` when it gives no such time),
+        else None."""
+        from fmpy.fmi2 import fmi2LastSuccessfulTime, fmi2Terminated
+
+        try:
+            if not self._fmu.getBooleanStatus(fmi2Terminated):
+                return None
+        except Exception:  # noqa: BLE001 — a unit that cannot tell has not ended the simulation
+            return None
+        try:
+            return float(self._fmu.getRealStatus(fmi2LastSuccessfulTime))
+        except Exception:  # noqa: BLE001 — no last time given: nothing after the step's start counts
+            return t
 
     # -- log --------------------------------------------------------------------------------------------
     def _on_log(self, component, instance_name, status, category, message) -> None:

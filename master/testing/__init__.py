@@ -9,7 +9,7 @@ The build runs pythonfmu's ``FmuBuilder`` (the equivalent of ``pythonfmu build -
 --serialize-state``) on a copy of the template with the kind, the default parameters and a class name filled
 in, then writes the ModelStructure pythonfmu leaves out (cosim_master.md §3): ``dependencies=""`` on state
 outputs, the real dependencies of feedthrough outputs, and ``<InitialUnknowns>``. The FMU is cached under a
-hash of the template, the kind, the parameters and the pythonfmu version.
+hash of the template, the kind, the parameters, the pythonfmu version and the source of the linux64 binary.
 """
 
 from __future__ import annotations
@@ -24,6 +24,7 @@ import zipfile
 from pathlib import Path
 from xml.etree import ElementTree
 
+from ...fmus.shim import SOURCE as SHIM_SOURCE
 from ...fmus.shim import install_shim_if_possible
 from ..errors import ConfigError
 
@@ -55,7 +56,10 @@ def build_test_fmu(name: str, out_dir: str | Path, *, input_hold: bool = True, *
     import pythonfmu
 
     source = TEMPLATE.read_text()
-    key = json.dumps([source, name, defaults, bool(input_hold), pythonfmu.__version__, _BUILD_VERSION], sort_keys=True)
+    wrapper = hashlib.sha256(SHIM_SOURCE.read_bytes()).hexdigest()  # the linux64 binary it carries
+    key = json.dumps(
+        [source, name, defaults, bool(input_hold), pythonfmu.__version__, _BUILD_VERSION, wrapper], sort_keys=True
+    )
     digest = hashlib.sha256(key.encode()).hexdigest()[:12]
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)

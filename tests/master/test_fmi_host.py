@@ -82,3 +82,42 @@ def test_a_completed_run_terminates_and_frees_every_instance(probe_fmu, tmp_path
     assert main(["run", str(path), "--quiet", "--out", str(tmp_path / "run")]) == EXIT_OK
     assert traced() == ["instantiate a", "instantiate b", "terminate a", "free a", "terminate b", "free b"]
     assert list(traced.extraction.iterdir()) == []
+
+
+# -- item 1: an FMU that ends the simulation --------------------------------------------------------------------
+def test_an_fmu_that_ends_the_run_ends_it_cleanly_as_fmpy_does(probe_fmu, tmp_path, capsys):
+    """t_end = 0.55 s of a 1 s run with H = 0.1 s: the step [0.5, 0.6] ends at 0.55 s with fmi2Terminated. The run
+    exits 0 naming the unit and the time, and its rows equal fmpy.simulate_fmu's bit for bit (fmpy records the
+    last row at fmi2LastSuccessfulTime)."""
+    from fmpy import simulate_fmu
+
+    from rebcosim.master.recorder import read_results
+
+    fmu = probe_fmu()
+    ref = simulate_fmu(str(fmu), stop_time=1.0, output_interval=0.1, start_values={"t_end": 0.55}, output=["x", "y"])
+    path = scenario(tmp_path / "ends.toml", {"p": (fmu, {"t_end": 0.55})})
+    assert main(["run", str(path), "--quiet", "--out", str(tmp_path / "run")]) == EXIT_OK
+    err = capsys.readouterr().err
+    assert "unit 'p' ended the simulation at t = 0.55 s" in err, err
+    assert "the model ends at t_end = 0.55 s" in err, err  # what the unit said
+    results = read_results(tmp_path / "run" / "results.h5")
+    assert results["time"].tolist() == ref["time"].tolist()  # 0, 0.1, …, 0.5, 0.55: 7 rows
+    assert len(ref) == 7
+    assert results["outputs"]["p.x"].tolist() == ref["x"].tolist()
+
+
+def test_a_unit_that_ends_inside_a_coupled_step_ends_the_run_at_its_time(probe_fmu, tmp_path, capsys):
+    """Two units, Gauss–Seidel with step cuts allowed (so the step can be rolled back): a ends at 0.55 s inside
+    [0.5, 0.6]; the step is taken again from 0.5 up to 0.55 s, so every unit's last row is at that time."""
+    from rebcosim.master.recorder import read_results
+
+    units = {"a": (probe_fmu(), {"t_end": 0.55}), "b": (probe_fmu(), {})}
+    extra = '[scheme]\nkind = "gauss_seidel"\n[experiment.step_control]\nH_min = 0.001\n'
+    path = scenario(tmp_path / "ends2.toml", units, ["a.x -> b.u"], extra=extra)
+    assert main(["run", str(path), "--quiet", "--out", str(tmp_path / "run")]) == EXIT_OK
+    assert "unit 'a' ended the simulation at t = 0.55 s" in capsys.readouterr().err
+    results = read_results(tmp_path / "run" / "results.h5")
+    assert results["time"][-1] == 0.55 and len(results["time"]) == 7
+    assert results["outputs"]["b.x"][-1] == 0.55  # b stepped to a's end, not to 0.6
+    # Gauss–Seidel a → b: b's input is a.x after a's step, 0.55, and b's y = u + 1
+    assert results["outputs"]["b.y"][-1] == 0.55 + 1
