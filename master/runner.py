@@ -8,9 +8,10 @@ This is what ``rebcosim run`` and ``rebcosim resume`` do, as functions scripts a
     resume_run("out/osc")   # after a kill: continue from the newest checkpoint
 
 A run folder holds ``scenario.toml`` (the resolved scenario: SI values, defaults filled in, FMU paths made
-absolute), ``results.h5``, ``iterations.log``, with checkpoints on ``checkpoints/step_<n>.ckpt`` and with
-``output.snapshots`` set ``snapshots/<unit>/`` (:func:`snapshot_parameters`: each unit that has the parameters
-``snapshot_dir`` and ``snapshot_interval`` writes its field snapshots there, e.g. the shell's ParaView series).
+absolute), ``results.h5``, ``iterations.log``, ``units/<unit>.log`` (every message each unit logged), with
+checkpoints ``checkpoints/step_<n>.ckpt`` and with ``output.snapshots`` set ``snapshots/<unit>/``
+(:func:`snapshot_parameters`: each unit that has the parameters ``snapshot_dir`` and ``snapshot_interval``
+writes its field snapshots there, e.g. the shell's ParaView series).
 :func:`resume_run` reads that folder back, restores the newest checkpoint and continues; for deterministic
 units the finished results equal those of an uninterrupted run bit for bit.
 """
@@ -33,6 +34,8 @@ from .signals import StopOnSignal
 from .units import Unit
 
 SCENARIO_COPY = "scenario.toml"
+#: folder of a run folder holding each unit's whole log, ``units/<unit>.log`` (:meth:`Unit.keep_log`)
+UNIT_LOG_DIR = "units"
 #: folder of a run folder where the units' field snapshots go (one sub-folder per unit)
 SNAPSHOT_DIR = "snapshots"
 
@@ -89,17 +92,21 @@ def snapshot_parameters(resolved: ResolvedScenario, out_dir) -> dict[str, dict]:
     return wired
 
 
-def build_simulation(resolved: ResolvedScenario, observers=(), out_dir=None) -> CoSimulation:
+def build_simulation(resolved: ResolvedScenario, observers=(), out_dir=None, resuming: bool = False) -> CoSimulation:
     """The driver for a resolved scenario: one :class:`Unit` per ``[units.<name>]``, its connections and configs.
 
-    out_dir : path | None — the run folder; with ``output.snapshots`` set, the units that can write snapshots
-        write them under it (:func:`snapshot_parameters`); None: no snapshots are wired
+    out_dir : path | None — the run folder: each unit's log goes to ``units/<unit>.log`` there (appended to when
+        ``resuming``), and with ``output.snapshots`` set, the units that can write snapshots write them under it
+        (:func:`snapshot_parameters`); None: no logs are kept and no snapshots wired
     """
     wired = snapshot_parameters(resolved, out_dir) if out_dir is not None else {}
     units = {
         name: Unit(name, resolved.fmu_paths[name], {**resolved.parameters.get(name, {}), **wired.get(name, {})})
         for name in resolved.model.units
     }
+    if out_dir is not None:
+        for name, unit in units.items():
+            unit.keep_log(Path(out_dir) / UNIT_LOG_DIR / f"{name}.log", append=resuming)
     return CoSimulation(units, resolved.connections, resolved.scheme, resolved.step, observers)
 
 
@@ -143,7 +150,7 @@ def _execute(resolved, out_dir: Path, quiet: bool, checkpoint_every: int, resume
         observers.append(checkpointer)
     observers.append(StepBudget(exp.max_steps))  # last: the step it stops at is recorded and checkpointed
     observers.append(StopOnSignal())  # after SIGINT / SIGTERM (noted by deferred_signals): stop after this step
-    sim = build_simulation(resolved, observers, out_dir)
+    sim = build_simulation(resolved, observers, out_dir, resuming=resume is not None)
     start = time.perf_counter()
     failed = True
     try:
@@ -183,6 +190,7 @@ def run_scenario(
     out_dir = Path(out_dir) if out_dir is not None else default_out_dir(resolved)
     out_dir.mkdir(parents=True, exist_ok=True)
     shutil.rmtree(out_dir / CHECKPOINT_DIR, ignore_errors=True)
+    shutil.rmtree(out_dir / UNIT_LOG_DIR, ignore_errors=True)  # an earlier run's units may not be this run's
     if resolved.model.output.snapshots is not None:  # a new run's series must not mix with an old run's files
         shutil.rmtree(out_dir / SNAPSHOT_DIR, ignore_errors=True)
     (out_dir / SCENARIO_COPY).write_text(resolved.to_toml(), encoding="utf-8")

@@ -47,6 +47,7 @@ from .errors import (
     StepRejected,
     UnitError,
     UnitTerminated,
+    status_label,
 )
 
 _C_DOUBLE_P = ctypes.POINTER(ctypes.c_double)
@@ -165,6 +166,9 @@ class Unit:
         self.log_messages: collections.deque = collections.deque(maxlen=LOG_KEPT)
         self._logged = 0  # messages received so far
         self._callbacks = _logging_callbacks(self._on_log)
+        self.log_path: Path | None = None  # where every message goes, one line each (:meth:`keep_log`)
+        self._log_file = None
+        self._log_append = False
 
     # -- description ------------------------------------------------------------------------------------
     @property
@@ -217,6 +221,7 @@ class Unit:
         initial inputs first; call :meth:`exit_initialization` then.
         """
         md = self.model_description
+        self._open_log()
         self._unzip_dir = extract(str(self.fmu_path))
         fmu = FMU2Slave(
             guid=md.guid,
@@ -226,7 +231,7 @@ class Unit:
         )
         mark = self._logged
         try:
-            fmu.instantiate(callbacks=self._callbacks)
+            fmu.instantiate(callbacks=self._callbacks, loggingOn=True)  # every category (FMI 2.0 §2.1.5)
         except Exception:  # fmpy raises a bare Exception when fmi2Instantiate returns NULL
             fmu.component = None
         if not fmu.component:  # nothing was created: nothing to terminate or free
@@ -297,6 +302,9 @@ class Unit:
                     free_instance(fmu)
         finally:
             self._initialized = self._errored = False
+            if self._log_file is not None:
+                self._log_file.close()
+                self._log_file = None
             if self._unzip_dir is not None:
                 shutil.rmtree(self._unzip_dir, ignore_errors=True)
                 self._unzip_dir = None
@@ -358,12 +366,32 @@ class Unit:
             return t
 
     # -- log --------------------------------------------------------------------------------------------
+    def keep_log(self, path: str | Path, append: bool = False) -> None:
+        """Write every message the unit logs to ``path`` from :meth:`instantiate` on, one line each:
+        ``<status> [<category>] <message>``, with the categories as the FMU gives them (and declares them, in
+        the file's first line). ``append``: after what is there (a resumed run), else a new file."""
+        self.log_path, self._log_append = Path(path), append
+
+    def _open_log(self) -> None:
+        if self.log_path is None or self._log_file is not None:
+            return
+        self.log_path.parent.mkdir(parents=True, exist_ok=True)
+        self._log_file = open(self.log_path, "a" if self._log_append else "w", encoding="utf-8", buffering=1)
+        declared = ", ".join(c.name for c in self.model_description.logCategories) or "none"
+        self._log_file.write(f"# unit {self.name!r} ({self.fmu_path.name}); log categories declared: {declared}\n")
+
     def _on_log(self, component, instance_name, status, category, message) -> None:
         def text(value):
             return value.decode("utf-8", "replace") if isinstance(value, bytes) else str(value or "")
 
-        self.log_messages.append((int(status), text(category), text(message)))
+        entry = (int(status), text(category), text(message))
+        self.log_messages.append(entry)
         self._logged += 1
+        if self._log_file is not None:
+            try:
+                self._log_file.write(f"{status_label(entry[0])} [{entry[1]}] {entry[2]}\n")
+            except OSError:  # a full disk: the recorder reports it; the messages stay in log_messages
+                self._log_file = None
 
     def messages_since(self, mark: int, min_status: int = FMI2_WARNING) -> list[str]:
         """The texts of the messages (of at least ``min_status``) logged after the ``mark``-th one, oldest first."""

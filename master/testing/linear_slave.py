@@ -30,6 +30,7 @@ import io
 import time
 
 import numpy as np
+from pythonfmu.enums import Fmi2Status
 from pythonfmu.fmi2slave import Fmi2Causality, Fmi2Initial, Fmi2Slave, Fmi2Variability, Real, String
 
 KIND = "mass"  # replaced by the builder
@@ -269,6 +270,11 @@ class LinearTestUnit(Fmi2Slave):
             time.sleep(p["step_wall"])
         if p["discard_stop"] > p["discard_start"] and step_size > p["discard_max_step"]:
             if current_time < p["discard_stop"] and current_time + step_size > p["discard_start"]:
+                self.log(
+                    f"step of {step_size:g} s at t = {current_time:g} s refused: at most discard_max_step = "
+                    f"{p['discard_max_step']:g} s between discard_start and discard_stop",
+                    Fmi2Status.discard,
+                )
                 return False
         u_end = self._v[self._inputs].copy()
         if self._hold == "interpolate":

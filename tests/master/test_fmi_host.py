@@ -121,3 +121,41 @@ def test_a_unit_that_ends_inside_a_coupled_step_ends_the_run_at_its_time(probe_f
     assert results["outputs"]["b.x"][-1] == 0.55  # b stepped to a's end, not to 0.6
     # Gauss–Seidel a → b: b's input is a.x after a's step, 0.55, and b's y = u + 1
     assert results["outputs"]["b.y"][-1] == 0.55 + 1
+
+
+# -- item 7: the unit's own words -------------------------------------------------------------------------------
+def test_a_failed_initialisation_says_why_and_the_whole_log_is_kept(probe_fmu, tmp_path, capsys):
+    path = scenario(tmp_path / "init.toml", {"p": (probe_fmu(), {"fail_init": 1})})
+    assert main(["run", str(path), "--quiet", "--out", str(tmp_path / "run")]) == EXIT_FAILED
+    err = capsys.readouterr().err
+    assert "fmi2ExitInitializationMode returned fmi2Error (3): the unit said: fail_init = 1: the probe refuses" in err
+    log = (tmp_path / "run" / "units" / "p.log").read_text().splitlines()
+    assert log[0] == "# unit 'p' (Probe.fmu); log categories declared: logStatusError, logStatusWarning, logEvents"
+    assert log[1:] == ["error [logStatusError] fail_init = 1: the probe refuses to initialise"]
+
+
+def test_every_category_is_logged_to_the_run_folder(probe_fmu, tmp_path):
+    """Debug logging on: the Probe's logEvents messages (one per step, sent only with logging on) and its warning
+    reach units/p.log with their categories; ten steps of 0.1 s."""
+    path = scenario(tmp_path / "log.toml", {"p": (probe_fmu(), {"fail_init": 2})})
+    assert main(["run", str(path), "--quiet", "--out", str(tmp_path / "run")]) == EXIT_OK
+    log = (tmp_path / "run" / "units" / "p.log").read_text().splitlines()
+    assert log[1] == "warning [logStatusWarning] fail_init = 2: initialised anyway"
+    assert log[2] == "ok [logEvents] step 1 to t = 0.1 s"
+    assert len(log) == 2 + 10 and log[-1] == "ok [logEvents] step 10 to t = 1 s"
+
+
+def test_a_discarded_step_shows_the_units_reason(test_fmus, tmp_path):
+    """A Python slave (rebcosim's linux64 binary) rejects every step over 10 ms in [0.5, 0.6] s and logs why; with
+    H_min = H the run stops at the first cut, and the error carries the unit's words."""
+    from rebcosim.master.errors import StepTooSmall
+
+    params = {"m": 2.0, "c": 3.0, "d": 0.1, "x0": 1.0, "v0": 0.3}
+    window = {"discard_start": 0.5, "discard_stop": 0.6, "discard_max_step": 0.01}
+    unit = Unit("mech", test_fmus["mass"], {**params, **window})
+    sim = CoSimulation({"mech": unit}, [], SchemeConfig(), StepConfig(H=0.1, H_min=0.05))
+    sim.initialize(0.0, 1.0)
+    with pytest.raises(StepTooSmall) as info:
+        sim.run()
+    sim.terminate()
+    assert "the unit said: step of 0.05 s at t = 0.5 s refused: at most discard_max_step = 0.01 s" in str(info.value)
