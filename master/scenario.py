@@ -600,6 +600,7 @@ def _check_names(model: ScenarioModel) -> list[str]:
 def _resolve_units(model: ScenarioModel, base_dir: Path, problems: list[str], cache_dir: Path | None):
     from fmpy import read_model_description
 
+    from .archive import binary_problems
     from .registry import RegistryError, resolve_unit
 
     paths, descriptions = {}, {}
@@ -620,6 +621,10 @@ def _resolve_units(model: ScenarioModel, base_dir: Path, problems: list[str], ca
                 f"{'without' if md.coSimulation is None else 'with'} co-simulation; expected an "
                 "FMI 2.0 co-simulation FMU"
             )
+            continue
+        bad = binary_problems(paths[name], md.coSimulation.modelIdentifier)
+        problems += [f"units.{name}.{'fmu' if spec.fmu else 'build'}: {paths[name].name}: {p}" for p in bad]
+        if bad:
             continue
         descriptions[name] = md
     return paths, descriptions

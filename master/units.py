@@ -37,7 +37,7 @@ from fmpy.fmi2 import (
     free,
 )
 
-from .archive import ArchiveError, check_unpacked_size
+from .archive import ArchiveError, binary_problems, check_unpacked_size
 from .errors import (
     FMI2_DISCARD,
     FMI2_ERROR,
@@ -150,6 +150,9 @@ class Unit:
         self.model_description = read_model_description(str(self.fmu_path))
         if self.model_description.fmiVersion != "2.0" or self.model_description.coSimulation is None:
             raise ConfigError(f"unit {name!r}: {self.fmu_path.name} is not an FMI 2.0 co-simulation FMU")
+        bad = binary_problems(self.fmu_path, self.model_description.coSimulation.modelIdentifier)
+        if bad:
+            raise ConfigError(f"unit {name!r}: {self.fmu_path.name}: " + "; ".join(bad))
         self.variables = {v.name: v for v in self.model_description.modelVariables}
         self.parameters = dict(parameters or {})
         for key in self.parameters:

@@ -159,7 +159,7 @@ def probe_fmu(tmp_path_factory):
 
     ``binary``: the compiled library (default), ``None`` (no linux64 binary) or bytes written in its place;
     ``identifier``: the modelIdentifier the description declares (the binary stays ``Probe.so``);
-    ``members``: extra zip members, name → bytes.
+    ``members``: extra zip members, name → bytes. ``probe_fmu.library`` is the compiled library.
     """
     out = tmp_path_factory.mktemp("probe")
     lib = compile_probe(out)
@@ -176,4 +176,5 @@ def probe_fmu(tmp_path_factory):
                 archive.writestr(member, data)
         return path
 
+    build.library = lib
     return build

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from rebcosim.master.cli import EXIT_FAILED, EXIT_OK, main
+from rebcosim.master.cli import EXIT_FAILED, EXIT_OK, EXIT_USAGE, main
 from rebcosim.master.config import SchemeConfig, StepConfig
 from rebcosim.master.cosim import CoSimulation
 from rebcosim.master.errors import UnitError
@@ -159,3 +159,40 @@ def test_a_discarded_step_shows_the_units_reason(test_fmus, tmp_path):
         sim.run()
     sim.terminate()
     assert "the unit said: step of 0.05 s at t = 0.5 s refused: at most discard_max_step = 0.01 s" in str(info.value)
+
+
+# -- item 5: bad binaries found before anything runs ------------------------------------------------------------
+@pytest.mark.parametrize(
+    "variant, problem",
+    [
+        (
+            {"binary": None},
+            "no model binary binaries/linux64/Probe.so (modelIdentifier 'Probe', FMI 2.0 §2.3); it has "
+            "no binaries for linux64",
+        ),
+        (
+            {"identifier": "Prbe"},
+            "no model binary binaries/linux64/Prbe.so (modelIdentifier 'Prbe', FMI 2.0 §2.3); "
+            "it has binaries/linux64/Probe.so",
+        ),
+        (
+            {"binary": b"MZ not a shared library"},
+            "the model binary binaries/linux64/Probe.so is not a shared library (no ELF header; 23 bytes)",
+        ),
+        ({"binary": "cut"}, "the model binary binaries/linux64/Probe.so is cut short"),
+        ({"members": {"/tmp/evil.txt": b"x"}}, "the archive member '/tmp/evil.txt' has an absolute path"),
+        (
+            {"members": {"resources/../../evil.txt": b"x"}},
+            "the archive member 'resources/../../evil.txt' has an absolute path or climbs out of the FMU folder (..)",
+        ),
+    ],
+    ids=["no-binary", "wrong-identifier", "not-elf", "cut-short", "absolute-member", "dot-dot-member"],
+)
+def test_a_bad_binary_is_a_scenario_error_before_anything_runs(probe_fmu, tmp_path, capsys, variant, problem):
+    if variant.get("binary") == "cut":  # the first half of the compiled library
+        variant = {"binary": probe_fmu.library.read_bytes()[: probe_fmu.library.stat().st_size // 2]}
+    path = scenario(tmp_path / "bad.toml", {"p": (probe_fmu("Bad", **variant), {})})
+    assert main(["run", str(path), "--quiet", "--out", str(tmp_path / "run")]) == EXIT_USAGE
+    err = capsys.readouterr().err
+    assert f"units.p.fmu: Bad.fmu: {problem}" in err, err
+    assert not (tmp_path / "run").exists()  # refused before the run folder was made
