@@ -813,7 +813,8 @@ def run_study(
             ref_row = {k: v for k, v in reference.items() if k != "_trajectory"}
             ref_row["group"] = "reference"
             rows[ref_specs[case].run] = ref_row
-            trajectories[case] = executor.share(reference["_trajectory"])  # sent once, not with every task
+            if "_trajectory" in reference:
+                trajectories[case] = executor.share(reference["_trajectory"])  # sent once, not with every task
             bar.update(1)
 
         def trajectory_of(spec):
@@ -868,10 +869,17 @@ def _references(executor: _Executor, study: Study, specs: dict[str, RunSpec]) ->
     executor.map(execute_run, [(study, specs[n], None) for n in names], lambda i, r: box.setdefault(names[i], r))
     for name in names:
         spec, result = specs[name], box[name]
+        problem = None
         if isinstance(result, Exception):
-            raise StudyError(f"the reference run ({spec.label}) failed: {type(result).__name__}: {result}")
-        if result["verdict"] not in ("stable", "unstable") or result["fail_step"] >= 0 or "_trajectory" not in result:
-            raise StudyError(f"the reference run ({spec.label}) is {result['verdict']}: {result['reason']}")
+            problem = f"the reference run ({spec.label}) failed: {type(result).__name__}: {result}"
+            box[name] = result = _failed(spec, result)
+        elif result["verdict"] not in ("stable", "unstable") or result["fail_step"] >= 0 or "_trajectory" not in result:
+            problem = f"the reference run ({spec.label}) is {result['verdict']}: {result['reason']}"
+        if problem and not study.cases:
+            raise StudyError(problem)
+        if problem:  # one case's reference: its runs have no error column, the other cases go on
+            print(f"rebcosim study: warning: {problem}; case {name!r} has no error column", file=sys.stderr)
+            result.pop("_trajectory", None)
     # an unconditionally unstable problem (undamped, §2.2 (a)) has no stable reference: one that ran to its
     # stop time still measures accuracy
     return {name: box[name] for name in names}

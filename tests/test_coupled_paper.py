@@ -1,13 +1,9 @@
-"""scenarios/paper.toml at the CI resolutions past the "4 T wall" (docs/seed-comparison.md).
+"""scenarios/paper.toml at the CI resolutions past 4 T, where the former per-cell springs stopped converging
+(docs/seed-comparison.md, "The 4 T wall"; docs/coupling-stability.md §3.1). Checked on the ramp to 4.4 T (264 s):
 
-Until session 4 the coupling iteration of this scenario needed step cuts from 3.8 T and stopped converging in the
-step 4.0 → 4.2 T, even at H = 1.5 s: the section kmag spring left the coupled map's Jacobian with eigenvalues down
-to −130. With ``kmag_mode = "dominant"`` (its spectral radius 0.96) every 12 s step converges. Checked on the ramp
-to 4.4 T (264 s, two steps past the old wall):
-
-- every macro-step converged at the full H = 12 s, none rejected, within the scenario's max_iterations;
+- every macro-step converged at the full H = 12 s, none retried, within the scenario's max_iterations;
 - the torque is positive while the field rises, and mid-span θ stays at the field angle once aligned;
-- the loads' work on the shell equals its strain energy plus plastic dissipation within 2 % (issue 8).
+- the loads' work on the shell equals its strain energy plus plastic dissipation within 2 %.
 
 Slow (≈ 1 min warm on the 2-core machine).
 """

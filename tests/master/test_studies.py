@@ -545,3 +545,25 @@ def test_cases_file_errors_name_the_file_and_case(tmp_path):
 def _write(path, text):
     path.write_text(text)
     return path
+
+
+def test_a_case_whose_reference_fails_keeps_the_other_cases(tmp_path):
+    """With --cases, a reference that does not run (here: its overrides make an invalid scenario) costs only its own
+    case's error column; the study and the other cases go on."""
+    cases = _write(
+        tmp_path / "cases.toml",
+        '[cases.good]\nset = { "units.s2.parameters.ck" = 10.0 }\nreference = true\n\n'
+        '[cases.bad]\nset = { "units.s2.parameters.ck" = 10.0, "experiment.step_control.H_min" = 1.0 }\n'
+        "reference = true\n",
+    )
+    study = Study(
+        scenario=OSCILLATOR,
+        axes=(parse_vary("experiment.step=0.002"),),
+        reference=("experiment.step=0.0005",),  # H_min = 1 s > H: the bad case's reference is invalid
+        base=("scheme.kind=gauss_seidel", "experiment.stop=0.05"),
+        cases=studies.load_cases(cases),
+    )
+    rows = {r["run"]: r for r in run_study(study, tmp_path / "out", workers=0, progress=False, plots=False).rows}
+    assert rows["ref-bad"]["verdict"] == "invalid" and rows["ref-good"]["verdict"] == "stable"
+    assert math.isnan(rows["r001"]["error"]) and rows["r001"]["case"] == "bad"
+    assert rows["r000"]["error"] > 0 and rows["r000"]["case"] == "good"

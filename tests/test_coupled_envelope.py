@@ -1,0 +1,85 @@
+"""The coupling envelope (scenarios/cases/envelope.toml, docs/coupling-stability.md §3.2): the variations of
+scenarios/quick.toml a user tries first, each run through its whole field cycle with the default scheme.
+
+- ``slow and ci``: two cases end to end — a reversal above 2 T (3 T at 3 T/min, where the former per-cell spring
+  stopped converging at the reversal even at H_min) and the 77 K critical current (which stopped just after it);
+- ``slow``: the whole matrix as one ``rebcosim study`` on a two-worker LocalCluster, with the accuracy of the four
+  cases that carry a reference run (100× tighter coupling tolerance and H/4).
+
+Facts checked: every case reaches its stop time at the full macro-step, every accepted step converged to the
+tolerance, a failed attempt is rare, and mid-span θ(t) is within the 0.1° the scenario states of the reference.
+"""
+
+import numpy as np
+import pytest
+
+from rebcosim.master.recorder import read_results
+from rebcosim.master.runner import run_scenario
+from rebcosim.master.scenario import SCENARIO_DIR, load_scenario
+from rebcosim.master.studies import Study, load_cases, run_study
+
+QUICK = SCENARIO_DIR / "quick.toml"
+CASES = SCENARIO_DIR / "cases" / "envelope.toml"
+THETA_ACCURACY = np.deg2rad(0.1)  # the accuracy scenarios/quick.toml states for mid-span θ(t) [rad]
+NW, NL = 10, 45
+MAX_RETRIED = 4  # attempts of a step tried again in a whole cycle: "a few" (the issue's bound; measured ≤ 3)
+
+
+def _case(name):
+    (case,) = [c for c in load_cases(CASES) if c.name == name]
+    return case
+
+
+@pytest.mark.slow
+@pytest.mark.ci
+@pytest.mark.parametrize("name", ["fast_3T", "kc_77K"])
+def test_a_case_through_its_reversal_converges_at_the_full_macro_step(name, tmp_path):
+    resolved = load_scenario(QUICK, [*_case(name).overrides, "output.snapshots=0"])
+    run_scenario(resolved, out_dir=tmp_path, quiet=True)
+    steps = read_results(tmp_path / "results.h5")["steps"]
+    H, stop = resolved.step.H, resolved.model.experiment.stop
+    assert steps["t"][-1] == pytest.approx(stop)
+    assert np.all(np.abs(steps["H"] - H) <= 1e-9 * H)  # no step was cut
+    assert np.all(steps["residual"] <= 1.0)  # WRMS θ residual scaled by abs + rel·|θ|: ≤ 1 is converged
+    assert steps["rejected"].sum() <= MAX_RETRIED
+
+
+@pytest.fixture(scope="module")
+def envelope(tmp_path_factory):
+    study = Study(
+        scenario=str(QUICK),
+        axes=(),
+        reference=("experiment.step=3", "scheme.convergence.abs_tol=1e-6", "scheme.convergence.rel_tol=1e-5"),
+        base=("output.snapshots=0",),
+        compare=("sph.theta",),
+        stability="bound",
+        cases=load_cases(CASES),
+        record_dir=str(tmp_path_factory.mktemp("envelope_runs")),
+    )
+    out = tmp_path_factory.mktemp("envelope")
+    return study, run_study(study, out, workers=2, progress=False, plots=False)
+
+
+@pytest.mark.slow
+def test_every_case_of_the_envelope_completes_its_cycle(envelope):
+    study, result = envelope
+    runs = [r for r in result.rows if r["group"] != "reference"]
+    assert len(runs) == len(study.cases)
+    for row in runs:
+        assert row["verdict"] == "stable" and row["fail_step"] < 0, (row["case"], row["reason"])
+        assert row["rejected"] <= MAX_RETRIED, row["case"]
+
+
+@pytest.mark.slow
+def test_mid_span_theta_of_the_reference_cases_is_within_the_stated_accuracy(envelope):
+    study, result = envelope
+    for case in (c for c in study.cases if c.reference):
+        (run,) = [r for r in result.rows if r.get("case") == case.name and r["group"] != "reference"]
+        (ref,) = [r for r in result.rows if r["run"] == f"ref-{case.name}"]
+        mine = read_results(f"{study.record_dir}/{run['run']}/results.h5")
+        fine = read_results(f"{study.record_dir}/{ref['run']}/results.h5")
+        mid = [
+            r["outputs"]["sph.theta"].reshape(len(r["time"]), NL, NW)[:, NL // 2, :].mean(axis=1) for r in (mine, fine)
+        ]
+        at = np.interp(mine["time"], fine["time"], mid[1])
+        assert np.max(np.abs(mid[0] - at)) < THETA_ACCURACY, case.name
