@@ -107,6 +107,39 @@ QUANTITY_NAMES: dict[str, str] = {
     "K": "a temperature",
 }
 
+#: SI unit → its exponents of the FMI 2.0 base units (kg, m, s, A, K, mol, cd, rad), as a UnitDefinitions
+#: BaseUnit states them (FMI 2.0 §2.2.2)
+BASE_EXPONENTS: dict[str, tuple[int, ...]] = {
+    "m": (0, 1, 0, 0, 0, 0, 0, 0),
+    "s": (0, 0, 1, 0, 0, 0, 0, 0),
+    "rad": (0, 0, 0, 0, 0, 0, 0, 1),
+    "T": (1, 0, -2, -1, 0, 0, 0, 0),
+    "T/s": (1, 0, -3, -1, 0, 0, 0, 0),
+    "A": (0, 0, 0, 1, 0, 0, 0, 0),
+    "N": (1, 1, -2, 0, 0, 0, 0, 0),
+    "Pa": (1, -1, -2, 0, 0, 0, 0, 0),
+    "kg": (1, 0, 0, 0, 0, 0, 0, 0),
+    "Hz": (0, 0, -1, 0, 0, 0, 0, 0),
+    "K": (0, 0, 0, 0, 1, 0, 0, 0),
+}
+BASE_UNITS = ("kg", "m", "s", "A", "K", "mol", "cd", "rad")
+
+
+def base_exponents(base_unit) -> tuple[int, ...]:
+    """The exponents of an FMI 2.0 BaseUnit (fmpy's ``Unit.baseUnit``), in the order of :data:`BASE_UNITS`."""
+    return tuple(int(getattr(base_unit, name, 0) or 0) for name in BASE_UNITS)
+
+
+def describe_exponents(exponents: tuple[int, ...]) -> str:
+    """``kg·m·s^-2``-style text of base-unit exponents ('1' when all are zero).
+
+    >>> describe_exponents((0, 1, -2, 0, 0, 0, 0, 0))
+    'm·s^-2'
+    """
+    parts = [name if e == 1 else f"{name}^{e}" for name, e in zip(BASE_UNITS, exponents, strict=True) if e]
+    return "·".join(parts) or "1"
+
+
 _QUANTITY = re.compile(r"^\s*([-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?)\s*([^\s\d].*?)\s*$")
 
 

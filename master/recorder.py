@@ -4,7 +4,9 @@
 
 ``/time``                      (n,)     time of each recorded row [s]; row 0 is the initial state at t0
 ``/outputs/<unit>/<name>``     (n,) or (n, N)  a scalar output, or a vector port ``name[1..N]`` as a 2-D dataset
-                                        (attribute ``variables``: the FMI names of the columns)
+                                        (attribute ``variables``: the FMI names of the columns); float64 for
+                                        Real outputs, int32 for Integer and Enumeration ones, bool for Boolean,
+                                        UTF-8 strings for String (attribute ``fmi_type``: the FMI type)
 ``/steps/<column>``            (m,)     one row per accepted macro-step: ``t`` (its end), ``H``, ``iterations``,
                                         ``rejected``, ``residual`` (last norm), ``relaxation``, ``energy_residual``,
                                         ``error`` (step doubling), ``wall_master``; ``/steps/wall/<unit>`` wall
@@ -52,6 +54,10 @@ _ABANDONED: list = []
 LOG = "iterations.log"
 STEP_COLUMNS = ("t", "H", "iterations", "rejected", "residual", "relaxation", "energy_residual", "error", "wall_master")
 _INT_COLUMNS = ("iterations", "rejected")
+
+
+#: HDF5 dtype of a recorded output by its FMI type
+_DTYPES = {"Real": "f8", "Integer": "i4", "Enumeration": "i4", "Boolean": "?", "String": h5py.string_dtype()}
 
 
 def _nan_if_none(value) -> float:
@@ -242,18 +248,24 @@ class Recorder:
         by_unit: dict[str, list] = {}
         for rec in resolved.recorded:
             by_unit.setdefault(rec.unit, []).append(rec)
-        self._ports = []
+        self._ports, self._typed = [], []
         for unit_name, recs in by_unit.items():
             group = outputs.create_group(unit_name)
             names, targets = [], []
+            unit = sim.units[unit_name]
             for rec in recs:
+                kind = getattr(rec, "kind", "Real")
+                rows = self._column(group, rec.name, len(rec.vars) if rec.vector else None, _DTYPES[kind])
+                group[rec.name].attrs["variables"] = list(rec.vars)
+                group[rec.name].attrs["fmi_type"] = kind
+                if kind != "Real":  # read by name with the type's own fmi2Get call, one per dataset and row
+                    self._typed.append((unit, kind, list(rec.vars), rows, rec.vector))
+                    continue
                 start = len(names)
                 names.extend(rec.vars)
-                rows = self._column(group, rec.name, len(rec.vars) if rec.vector else None)
-                group[rec.name].attrs["variables"] = list(rec.vars)
                 targets.append((rows, slice(start, len(names)) if rec.vector else start))
-            unit = sim.units[unit_name]
-            self._ports.append((unit, unit.port(names), targets, unit_name, names))
+            if names:
+                self._ports.append((unit, unit.port(names), targets, unit_name, names))
         steps = f.create_group("steps")
         self._step_rows = {
             column: self._column(steps, column, dtype="i8" if column in _INT_COLUMNS else "f8")
@@ -279,10 +291,13 @@ class Recorder:
             if not np.all(np.isfinite(row)):
                 self.flush()  # keep every row up to the last finite one
                 raise NonFiniteOutput(unit_name, names[int(np.flatnonzero(~np.isfinite(row))[0])], t)
+        typed = [unit.get_values(kind, names) for unit, kind, names, *_ in self._typed]
         self._time.append(t)
         for (_, _, targets, *_), row in zip(self._ports, values, strict=True):
             for rows, where in targets:
                 rows.append(row[where] if isinstance(where, slice) else float(row[where]))
+        for (*_, rows, vector), row in zip(self._typed, typed, strict=True):
+            rows.append(row if vector else row[0])
         self.rows += 1
 
     def _write_step(self, record) -> None:
@@ -504,12 +519,15 @@ def _available_memory() -> int:
     return os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
 
 
-def _numeric(ds, path, ndims=(1, 2)) -> h5py.Dataset:
-    """``ds`` when it is a numeric dataset of 1 or 2 dimensions; :class:`ResultsError` naming it otherwise."""
+def _numeric(ds, path, ndims=(1, 2), strings: bool = False) -> h5py.Dataset:
+    """``ds`` when it is a numeric dataset of 1 or 2 dimensions (or, with ``strings``, a String output's);
+    :class:`ResultsError` naming it otherwise."""
     name = getattr(ds, "name", "?")
     if not isinstance(ds, h5py.Dataset):
         raise ResultsError(f"{path}: {name} is a group where a dataset belongs")
-    if ds.dtype.kind not in "fiub":
+    if strings and h5py.check_string_dtype(ds.dtype) is not None:
+        pass
+    elif ds.dtype.kind not in "fiub":
         raise ResultsError(f"{path}: dataset {name} holds {ds.dtype} values, expected numbers")
     if ds.ndim not in ndims:
         expected = " or ".join({1: "(n,)", 2: "(n, N)"}[d] for d in ndims)
@@ -533,7 +551,7 @@ def _layout(f, path) -> tuple[h5py.Dataset, dict, dict]:
     for unit, group in _group(f, "outputs", path).items():
         if not isinstance(group, h5py.Group):
             raise ResultsError(f"{path}: /outputs/{unit} is a dataset where a unit's group belongs")
-        outputs.update({f"{unit}.{name}": _numeric(ds, path) for name, ds in group.items()})
+        outputs.update({f"{unit}.{name}": _numeric(ds, path, strings=True) for name, ds in group.items()})
     columns: dict = {}
 
     def collect(name, obj):  # returns None: a value would stop visititems
@@ -548,6 +566,8 @@ def _layout(f, path) -> tuple[h5py.Dataset, dict, dict]:
 
 def _read(ds, rows: int, path) -> np.ndarray:
     try:
+        if h5py.check_string_dtype(ds.dtype) is not None:
+            return ds.asstr()[:rows]  # str objects, not bytes
         return ds[:rows]
     except (OSError, ValueError) as exc:  # a damaged chunk, a filter HDF5 cannot apply
         raise ResultsError(f"{path}: dataset {ds.name} cannot be read ({exc})") from None

@@ -60,7 +60,7 @@ def timeseries_figures(results: dict, out_dir: Path) -> list[tuple[str, str, str
     time, made = results["time"], []
     by_unit: dict[str, list[str]] = {}
     for key, values in results["outputs"].items():
-        if np.ndim(values) == 1:
+        if np.ndim(values) == 1 and np.asarray(values).dtype.kind in "fiub":  # String outputs are not plotted
             by_unit.setdefault(key.split(".", 1)[0], []).append(key)
     for unit, keys in sorted(by_unit.items()):
         keys = sorted(keys)

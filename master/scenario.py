@@ -37,7 +37,16 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, ValidationError, field_validator, model_validator
 
-from .quantities import UNITS, describe, from_si, parse_quantity, to_si
+from .quantities import (
+    BASE_EXPONENTS,
+    UNITS,
+    base_exponents,
+    describe,
+    describe_exponents,
+    from_si,
+    parse_quantity,
+    to_si,
+)
 
 try:  # Python ≥ 3.11
     import tomllib
@@ -172,7 +181,10 @@ class UnitSpec(Section):
         description="structural options passed to the builder (baked into the FMU; cached by value)",
     )
     parameters: dict[str, ParameterValue] = Field(
-        default_factory=dict, description='start values set at instantiation; Real ones may carry a unit (`"45 mm"`)'
+        default_factory=dict,
+        description='start values set at instantiation; Real ones may carry a unit (`"45 mm"`). Each is checked '
+        "against the variable's declared min/max and, for an Enumeration, its items; a unit against the declared "
+        "one, by the FMU's UnitDefinitions (BaseUnit exponents, factor and offset) when it is not one of ours",
     )
 
     @model_validator(mode="after")
@@ -282,7 +294,8 @@ class Output(Section):
     variables: list[str] | None = Field(
         None,
         description="recorded outputs: `unit.var`, `unit.theta[*]` (a vector) "
-        "or `unit.*` (all its outputs); default every output of every unit",
+        "or `unit.*` (all its outputs); default every output of every unit, of every FMI type (Real as float64, "
+        "Integer and Enumeration as int32, Boolean as bool, String as UTF-8 text in results.h5)",
     )
     every: int = Field(1, ge=1, description="record every n-th accepted macro-step (the last one always)")
     log: bool = Field(True, description="write the text iteration log iterations.log beside results.h5")
@@ -318,7 +331,9 @@ class ScenarioModel(Section):
     units: dict[str, UnitSpec] = Field(description="the FMU instances, by name (see [units.<name>])")
     connections: list[str] = Field(
         default_factory=list,
-        description='`"a.x -> b.u"` (output → input); vectors `"a.theta[*] -> b.theta[*]"` in one line',
+        description='`"a.x -> b.u"` (output → input); vectors `"a.theta[*] -> b.theta[*]"` in one line. Both '
+        "sides are of one FMI type: Real, Integer, Enumeration or Boolean (non-Real values are rounded to the "
+        "nearest integer when set, so carry them with `scheme.hold = zoh`); String variables cannot be connected",
     )
     scheme: Scheme = Field(default_factory=Scheme, description="see [scheme]")
     output: Output = Field(default_factory=Output, description="see [output]")
@@ -450,6 +465,7 @@ class Recorded:
     name: str  # dataset name inside the unit's group: "x1" or "theta"
     vars: tuple[str, ...]
     vector: bool
+    kind: str = "Real"  # the variables' FMI type: Real, Integer, Enumeration, Boolean or String
 
 
 @dataclass
@@ -530,8 +546,42 @@ def expand_variable(model_description, name: str) -> list[str]:
 _FMI_TYPES = {"Real": (float, int), "Integer": (int,), "Enumeration": (int,), "Boolean": (bool,), "String": (str,)}
 
 
-def _check_parameter(variable, value, key: str) -> tuple[Any, str | None]:
-    """Convert a parameter value to what the variable takes; return (value, problem or None)."""
+def _check_parameter(variable, value, key: str, unit_definitions=()) -> tuple[Any, str | None]:
+    """Convert a parameter value to what the variable takes and check it against the variable's declared range
+    (min/max, an enumeration's items); return (value, problem or None).
+
+    A Real value with a unit is checked against the declared unit: by our own table (:data:`UNITS`), else by the
+    BaseUnit exponents of the FMU's UnitDefinitions (FMI 2.0 §2.2.2), and converted to the declared unit."""
+    value, problem = _convert_parameter(variable, value, key, unit_definitions)
+    return value, problem or _range_problem(variable, value, key)
+
+
+def _declared(variable, attribute: str):
+    """An attribute of a variable, else of its declared type (fmpy leaves unset ones None)."""
+    found = getattr(variable, attribute, None)
+    if found is None and variable.declaredType is not None:
+        found = getattr(variable.declaredType, attribute, None)
+    return found
+
+
+def _range_problem(variable, value, key: str) -> str | None:
+    if variable.type == "Enumeration" and variable.declaredType is not None and isinstance(value, int):
+        items = {int(item.value): item.name for item in variable.declaredType.items}
+        if items and value not in items:
+            listed = ", ".join(f"{v} ({n})" for v, n in sorted(items.items()))
+            return f"{key} = {value!r}: not a value of the enumeration {variable.declaredType.name} ({listed})"
+    if variable.type not in ("Real", "Integer", "Enumeration") or isinstance(value, (bool, str)):
+        return None
+    low, high = _declared(variable, "min"), _declared(variable, "max")
+    low, high = (None if low is None else float(low)), (None if high is None else float(high))
+    if (low is not None and value < low) or (high is not None and value > high):
+        unit = _declared(variable, "unit")
+        bounds = f"[{'-inf' if low is None else f'{low:g}'}, {'inf' if high is None else f'{high:g}'}]"
+        return f"{key} = {value!r}: outside the range {bounds}{f' {unit}' if unit else ''} the FMU declares for it"
+    return None
+
+
+def _convert_parameter(variable, value, key: str, unit_definitions) -> tuple[Any, str | None]:
     if variable.causality not in ("parameter", "input") or variable.variability == "constant":
         return (
             value,
@@ -553,6 +603,18 @@ def _check_parameter(variable, value, key: str) -> tuple[Any, str | None]:
                     f"expected {describe(declared_si)}",
                 )
             return from_si(si_value, declared), None
+        definition = next((u for u in unit_definitions if u.name == declared), None)
+        if definition is not None and definition.baseUnit is not None:
+            base = definition.baseUnit
+            exponents = base_exponents(base)
+            if exponents != BASE_EXPONENTS.get(si_unit):
+                return (
+                    value,
+                    f"{key} = {value!r}: the FMU declares {variable.name!r} in {declared} "
+                    f"({describe_exponents(exponents)} by its UnitDefinitions), but {value!r} is "
+                    f"{describe(si_unit)} ({describe_exponents(BASE_EXPONENTS[si_unit])})",
+                )
+            return (si_value - float(base.offset or 0.0)) / float(base.factor or 1.0), None
         return si_value, None
     expected = _FMI_TYPES.get(variable.type, ())
     ok = isinstance(value, expected) and not (isinstance(value, bool) and bool not in expected)
@@ -646,7 +708,7 @@ def _resolve_parameters(model, descriptions, problems):
             if pname not in variables:
                 problems.append(f"{key}: {descriptions[name].modelName!r} has no variable {pname!r}")
                 continue
-            value, problem = _check_parameter(variables[pname], value, key)
+            value, problem = _check_parameter(variables[pname], value, key, descriptions[name].unitDefinitions)
             if problem:
                 problems.append(problem)
             else:
@@ -759,25 +821,30 @@ def _check_coupling(fmu_paths, parameters, connections, scheme, problems) -> Non
         problems.append(f"connections / scheme: {exc}")
 
 
-def _group_outputs(unit: str, names: list[str]) -> list[Recorded]:
-    """Group ``x[1] … x[N]`` into one vector dataset; every other output is a scalar dataset."""
+def _group_outputs(unit: str, kinds: dict[str, str]) -> list[Recorded]:
+    """Group ``x[1] … x[N]`` of one FMI type into one vector dataset; every other output is a scalar dataset.
+
+    ``kinds``: the outputs' FMI types by name."""
     groups: dict[str, list[tuple[int, str]]] = {}
     recorded = []
-    for name in names:
+    for name, kind in kinds.items():
         match = _INDEXED.match(name)
         if match:
             groups.setdefault(match.group(1), []).append((int(match.group(2)), name))
         else:
-            recorded.append(Recorded(unit, name, (name,), False))
+            recorded.append(Recorded(unit, name, (name,), False, kind))
     for base, members in groups.items():
         members.sort()
-        recorded.append(Recorded(unit, base, tuple(n for _, n in members), True))
+        if len({kinds[n] for _, n in members}) == 1:
+            recorded.append(Recorded(unit, base, tuple(n for _, n in members), True, kinds[members[0][1]]))
+        else:  # a vector of mixed types: each element on its own
+            recorded += [Recorded(unit, n, (n,), False, kinds[n]) for _, n in members]
     return recorded
 
 
 def _resolve_recorded(model, descriptions, problems):
     def outputs(md):
-        return [v.name for v in md.modelVariables if v.causality == "output" and v.type == "Real"]
+        return {v.name: v.type for v in md.modelVariables if v.causality == "output"}
 
     if model.output.variables is None:
         return [r for name, md in descriptions.items() for r in _group_outputs(name, outputs(md))]
@@ -800,12 +867,16 @@ def _resolve_recorded(model, descriptions, problems):
             problems.append(f"{key}: unit {unit!r} has {exc}")
             continue
         variables = _variables(md)
-        bad = [n for n in names if n not in variables or variables[n].type != "Real"]
+        bad = [n for n in names if n not in variables]
         if bad:
-            problems.append(f"{key}: unit {unit!r} has no Real variable {bad[0]!r}")
+            problems.append(f"{key}: unit {unit!r} has no variable {bad[0]!r}")
+            continue
+        kinds = sorted({variables[n].type for n in names})
+        if len(kinds) > 1:
+            problems.append(f"{key}: the variables are of several FMI types ({', '.join(kinds)}); name them one by one")
             continue
         vector = var.endswith("[*]")
-        recorded.append(Recorded(unit, var[:-3] if vector else var, tuple(names), vector))
+        recorded.append(Recorded(unit, var[:-3] if vector else var, tuple(names), vector, kinds[0]))
     return recorded
 
 

@@ -18,7 +18,8 @@ Read order (``SchemeConfig.read_order``):
 - ``inputs_first`` (default): after the pass, a unit with direct feedthrough whose inputs were stale when it
   stepped gets the new inputs and its outputs are read again (in feedthrough order): a force output
   F = c_k(x₂ − x₁) must be read *after* x₁ⁿ⁺¹ is set, or the master adds a delay (cosim_master.md §2.2 (e),
-  §3 ModelStructure). The value passed on is F(sₙ₊₁, x₁ⁿ⁺¹).
+  §3 ModelStructure). The value passed on is F(sₙ₊₁, x₁ⁿ⁺¹). A unit whose feedthrough outputs feed nothing
+  gets its new inputs after the pass too, so the outputs recorded for tₙ₊₁ are those of the inputs at tₙ₊₁.
 - ``outputs_first``: every output is read once, right after the steps, before any new input is set; the new
   inputs reach the units only before their next doStep. The value passed on is F(sₙ₊₁, x₁ⁿ), one more step of
   delay on the feedthrough path. This is what libcosim's and ecos's fixed-step algorithms do (read all
@@ -41,7 +42,7 @@ import numpy as np
 from .config import Connection, PowerBond, SchemeConfig
 from .errors import ConfigError
 from .holds import make_hold
-from .units import _STRUCTURED, Unit
+from .units import _STRUCTURED, PORT_TYPES, Unit
 
 
 class CouplingGraph:
@@ -70,8 +71,18 @@ class CouplingGraph:
                             f"connection {conn.label}: {unit.name}.{var_name} has causality {var.causality!r}, "
                             f"expected {causality!r}"
                         )
-                    if var.type != "Real":
-                        raise ConfigError(f"connection {conn.label}: {unit.name}.{var_name} is {var.type}, not Real")
+                    if var.type not in PORT_TYPES:
+                        raise ConfigError(
+                            f"connection {conn.label}: {unit.name}.{var_name} is {var.type}; connections carry "
+                            f"{', '.join(PORT_TYPES)} variables"
+                        )
+            for s_name, t_name in zip(conn.source_vars, conn.target_vars, strict=False):
+                s_type, t_type = source.variables[s_name].type, target.variables[t_name].type
+                if s_type != t_type:
+                    raise ConfigError(
+                        f"connection {conn.label}: {source.name}.{s_name} is {s_type} but {target.name}.{t_name} "
+                        f"is {t_type}; a connection joins variables of one FMI type"
+                    )
             for var_name in conn.target_vars:
                 key = (conn.target_unit, var_name)
                 if key in seen_targets:
@@ -88,6 +99,17 @@ class CouplingGraph:
         self.size = offset
         self.feedthrough = self._feedthrough()
         self.feedthrough_order = self._topological_order()
+        #: units whose only outputs with direct feedthrough from a connected input feed nothing: read again only
+        #: for the record, after the feedthrough units (``inputs_first``)
+        self.recorded_feedthrough = [
+            name
+            for name, unit in self.units.items()
+            if not self.feedthrough[name] and self._depends_on_connected_input(name, unit.feedthrough())
+        ]
+
+    def _depends_on_connected_input(self, name: str, deps: dict[str, set[str]]) -> bool:
+        connected_inputs = {v for c in self.inputs[name] for v in self.connections[c].target_vars}
+        return any(inputs & connected_inputs for inputs in deps.values())
 
     def _feedthrough(self) -> dict[str, bool]:
         """Whether any connected output of a unit depends directly on a connected input of it."""
@@ -233,8 +255,10 @@ class Scheme:
         n = len(graph.connections)
         self._fresh_all, self._fresh_none = [True] * n, [False] * n
         self._units_with_inputs = {name for name in graph.units if graph.inputs[name]}
-        # units whose feedthrough outputs are read again after the new inputs: none for libcosim's order
-        self._reread_order = graph.feedthrough_order if config.read_order == "inputs_first" else []
+        # units whose feedthrough outputs are read again after the new inputs (those feeding nothing too, so their
+        # recorded outputs are those of the row's time): none for libcosim's order
+        inputs_first = config.read_order == "inputs_first"
+        self._reread_order = graph.feedthrough_order + graph.recorded_feedthrough if inputs_first else []
 
     def unit_modes(self) -> dict[str, str]:
         """``input_hold`` value for each unit that has the parameter."""
@@ -288,7 +312,7 @@ class Scheme:
     def _update_feedthrough(self, y, stale_at_step: set[str], info_bonds):
         """Re-read feedthrough outputs after setting the new inputs (see the module docstring)."""
         graph = self.graph
-        if not graph.feedthrough_order and not self.bonds:
+        if not self._reread_order and not self.bonds:
             return
         changed: set[str] = set()
         for name in self._reread_order:

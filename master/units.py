@@ -55,6 +55,8 @@ _STRUCTURED = re.compile(r"^(?P<base>.+)\[(?P<index>\d+)\]$")
 
 
 LOG_KEPT = 200  # log messages kept per unit
+#: FMI types a port (a connection's side) can carry; String values cannot travel in the coupling vector
+PORT_TYPES = ("Real", "Integer", "Enumeration", "Boolean")
 
 
 def _logging_callbacks(sink) -> fmi2CallbackFunctions:
@@ -99,6 +101,8 @@ class Port:
     buffer: np.ndarray
     pointer: object = field(repr=False)
     size: int = 0  # number of variables (set by Unit.port)
+    kind: str = "Real"  # FMI type: Real, or Integer / Enumeration / Boolean moved through ``typed``
+    typed: ctypes.Array | None = field(default=None, repr=False)  # fmi2Integer / fmi2Boolean values of a non-Real port
 
 
 def group_structured(names: list[str]) -> dict[str, list[str]]:
@@ -202,19 +206,29 @@ class Unit:
         return result
 
     def port(self, names: list[str] | tuple[str, ...]) -> Port:
-        """A :class:`Port` over these real variables (in this order)."""
+        """A :class:`Port` over these variables (in this order), all Real or all of one of Integer, Enumeration
+        and Boolean. A non-Real port's values sit in its float64 buffer exactly (every fmi2Integer is a double);
+        :meth:`set` rounds them to the nearest integer (Boolean: non-zero is true)."""
         names = tuple(names)
-        refs = []
+        refs, kinds = [], set()
         for var_name in names:
             var = self.variables.get(var_name)
             if var is None:
                 raise ConfigError(f"unit {self.name!r} has no variable {var_name!r}")
-            if var.type != "Real":
-                raise ConfigError(f"unit {self.name!r}: variable {var_name!r} is {var.type}, a port needs Real")
+            if var.type not in PORT_TYPES:
+                raise ConfigError(
+                    f"unit {self.name!r}: variable {var_name!r} is {var.type}; ports (connections) carry "
+                    f"{', '.join(PORT_TYPES)} variables"
+                )
             refs.append(var.valueReference)
+            kinds.add(var.type)
+        if len(kinds) > 1:
+            raise ConfigError(f"unit {self.name!r}: a port's variables must be of one FMI type, got {sorted(kinds)}")
+        kind = kinds.pop() if kinds else "Real"
         buffer = np.zeros(len(names))
         vrs = (ctypes.c_uint * len(names))(*refs)
-        return Port(names, vrs, buffer, buffer.ctypes.data_as(_C_DOUBLE_P), len(names))
+        typed = None if kind == "Real" else (ctypes.c_int * len(names))()  # fmi2Integer and fmi2Boolean are int
+        return Port(names, vrs, buffer, buffer.ctypes.data_as(_C_DOUBLE_P), len(names), kind, typed)
 
     # -- life cycle -------------------------------------------------------------------------------------
     def instantiate(self, t0: float, t_stop: float | None = None, exit_initialization: bool = True) -> None:
@@ -245,6 +259,8 @@ class Unit:
         fn = self._fmu._functions
         self._get_real = fn["fmi2GetReal"]
         self._set_real = fn["fmi2SetReal"]
+        self._get_typed = {k: fn[f"fmi2Get{_fmi_type(k)}"] for k in PORT_TYPES[1:]}
+        self._set_typed = {k: fn[f"fmi2Set{_fmi_type(k)}"] for k in PORT_TYPES[1:]}
         self._do_step = fn["fmi2DoStep"]
         for key, value in self.parameters.items():
             self.set_value(key, value)
@@ -278,15 +294,21 @@ class Unit:
 
     def get_value(self, name: str):
         """Read one variable of any type by name (slow path, for tests and set-up)."""
-        var = self.variables[name]
+        return self.get_values(self.variables[name].type, [name])[0]
+
+    def get_values(self, kind: str, names: list[str]) -> list:
+        """Read variables of one FMI type by name with one ``fmi2Get<type>`` call (the recorder's non-Real rows)."""
         getter = {
             "Real": self._fmu.getReal,
             "Integer": self._fmu.getInteger,
             "Enumeration": self._fmu.getInteger,
             "Boolean": self._fmu.getBoolean,
             "String": self._fmu.getString,
-        }[var.type]
-        return self._wrap(lambda: getter([var.valueReference])[0], f"fmi2Get{_fmi_type(var.type)}({name})")
+        }[kind]
+        refs = [self.variables[n].valueReference for n in names]
+        which = names[0] + ("…" if len(names) > 1 else "")
+        values = self._wrap(lambda: getter(refs), f"fmi2Get{_fmi_type(kind)}({which})")
+        return [v.decode("utf-8", "replace") if isinstance(v, bytes) else v for v in values]
 
     def terminate(self) -> None:
         """End the instance as the FMI 2.0 state machine allows (§2.1.6) and remove the extracted FMU.
@@ -315,6 +337,8 @@ class Unit:
     # -- the time loop ----------------------------------------------------------------------------------
     def get(self, port: Port) -> np.ndarray:
         """Read the port into ``port.buffer`` and return that buffer (overwritten by the next call)."""
+        if port.typed is not None:
+            return self._get_typed_port(port)
         clock = time.perf_counter
         t = clock()
         status = self._get_real(self._c, port.vrs, port.size, port.pointer)
@@ -324,10 +348,32 @@ class Unit:
             raise UnitError(self.name, "fmi2GetReal", status, f"port {port.names[0]}…")
         return port.buffer
 
+    def _get_typed_port(self, port: Port) -> np.ndarray:
+        t = time.perf_counter()
+        status = self._get_typed[port.kind](self._c, port.vrs, port.size, port.typed)
+        self.elapsed += time.perf_counter() - t
+        if status > FMI2_WARNING:
+            self._note(status)
+            raise UnitError(self.name, f"fmi2Get{_fmi_type(port.kind)}", status, f"port {port.names[0]}…")
+        port.buffer[...] = port.typed
+        return port.buffer
+
+    def _set_typed_port(self, port: Port) -> None:
+        values = port.buffer != 0 if port.kind == "Boolean" else np.rint(port.buffer)
+        port.typed[:] = values.astype(np.int32).tolist()
+        t = time.perf_counter()
+        status = self._set_typed[port.kind](self._c, port.vrs, port.size, port.typed)
+        self.elapsed += time.perf_counter() - t
+        if status > FMI2_WARNING:
+            self._note(status)
+            raise UnitError(self.name, f"fmi2Set{_fmi_type(port.kind)}", status, f"port {port.names[0]}…")
+
     def set(self, port: Port, values: np.ndarray | None = None) -> None:
         """Send ``values`` (or the port's buffer as it is, when None) to the port's variables."""
         if values is not None and values is not port.buffer:
             port.buffer[...] = values
+        if port.typed is not None:
+            return self._set_typed_port(port)
         t = time.perf_counter()
         status = self._set_real(self._c, port.vrs, port.size, port.pointer)
         self.elapsed += time.perf_counter() - t

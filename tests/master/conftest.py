@@ -86,6 +86,7 @@ PROBE_VARIABLES = (
     ("t_end", "Real", 3, "parameter", {"start": "1e300", "unit": "s"}),
     ("g", "Real", 4, "parameter", {"start": "9.81", "unit": "m/s2", "min": "0", "max": "100"}),
     ("discard_at", "Real", 5, "parameter", {"start": "1e300", "unit": "s"}),
+    ("T_cold", "Real", 6, "parameter", {"start": "0", "unit": "degC"}),
     ("n", "Integer", 0, "output", {"start": "0"}),
     ("k", "Integer", 1, "input", {"start": "0"}),
     ("k_out", "Integer", 2, "output", {"start": "0"}),
@@ -123,7 +124,8 @@ def probe_model_description(guid: str = PROBE_GUID, identifier: str = "Probe") -
         f'<CoSimulation modelIdentifier="{identifier}" canHandleVariableCommunicationStepSize="true" '
         'canGetAndSetFMUstate="true" canSerializeFMUstate="true"/>'
         '<UnitDefinitions><Unit name="s"><BaseUnit s="1"/></Unit>'
-        '<Unit name="m/s2"><BaseUnit m="1" s="-2"/></Unit></UnitDefinitions>'
+        '<Unit name="m/s2"><BaseUnit m="1" s="-2"/></Unit>'
+        '<Unit name="degC"><BaseUnit K="1" offset="273.15"/></Unit></UnitDefinitions>'
         '<TypeDefinitions><SimpleType name="Mode"><Enumeration><Item name="off" value="1"/>'
         '<Item name="slow" value="2"/><Item name="fast" value="3"/></Enumeration></SimpleType></TypeDefinitions>'
         '<LogCategories><Category name="logStatusError"/><Category name="logStatusWarning"/>'

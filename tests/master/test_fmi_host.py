@@ -196,3 +196,102 @@ def test_a_bad_binary_is_a_scenario_error_before_anything_runs(probe_fmu, tmp_pa
     err = capsys.readouterr().err
     assert f"units.p.fmu: Bad.fmu: {problem}" in err, err
     assert not (tmp_path / "run").exists()  # refused before the run folder was made
+
+
+# -- item 3: every variable type --------------------------------------------------------------------------------
+def test_every_output_type_is_recorded(probe_fmu, tmp_path):
+    """Integer, Enumeration, Boolean and String outputs get datasets of their own types; after step k the Probe's
+    n = k, mode = 1 + k mod 3, b = k odd, label = "step k" (tests/master/native/probe_fmu.c)."""
+    from rebcosim.master.recorder import read_results
+
+    path = scenario(tmp_path / "types.toml", {"p": (probe_fmu(), {})}, stop=0.5)
+    assert main(["run", str(path), "--quiet", "--out", str(tmp_path / "run")]) == EXIT_OK
+    out = read_results(tmp_path / "run" / "results.h5")["outputs"]
+    k = list(range(6))  # row 0 is the initial state
+    assert out["p.n"].dtype == "int32" and out["p.n"].tolist() == k
+    assert out["p.mode"].tolist() == [1 + i % 3 for i in k]
+    assert out["p.b"].dtype == bool and out["p.b"].tolist() == [i % 2 == 1 for i in k]
+    assert out["p.label"].tolist() == [f"step {i}" for i in k]
+    assert out["p.x"].dtype == "float64"
+
+
+def test_a_real_to_integer_connection_is_a_scenario_error(probe_fmu, tmp_path, capsys):
+    units = {"a": (probe_fmu(), {}), "b": (probe_fmu(), {})}
+    path = scenario(tmp_path / "mixed.toml", units, ["a.x -> b.k"])
+    assert main(["run", str(path), "--quiet", "--out", str(tmp_path / "run")]) == EXIT_USAGE
+    assert "connections[0] = 'a.x -> b.k': type mismatch, a.x is Real but b.k is Integer" in capsys.readouterr().err
+
+
+def test_matching_non_real_connections_carry_their_values(probe_fmu, tmp_path, capsys):
+    """a.n (Integer), a.mode (Enumeration) and a.b (Boolean) feed b's inputs of the same types; Jacobi with ZOH, so
+    after the step to t_k b copies a's outputs of t_(k-1): b.k_out = k − 1, b.mode_out = 1 + (k − 1) mod 3,
+    b.b_out = (k − 1) odd. A String connection is refused as a scenario error."""
+    from rebcosim.master.recorder import read_results
+
+    units = {"a": (probe_fmu(), {}), "b": (probe_fmu(), {})}
+    connections = ["a.n -> b.k", "a.mode -> b.mode_in", "a.b -> b.b_in"]
+    path = scenario(tmp_path / "typed.toml", units, connections, stop=0.5)
+    assert main(["run", str(path), "--quiet", "--out", str(tmp_path / "run")]) == EXIT_OK
+    out = read_results(tmp_path / "run" / "results.h5")["outputs"]
+    previous = [0, 0, 1, 2, 3, 4]  # a's n at the start of each row's step (row 0: the initial values)
+    assert out["b.k_out"].tolist() == previous
+    assert out["b.mode_out"].tolist() == [1] + [1 + i % 3 for i in previous[1:]]
+    assert out["b.b_out"].tolist() == [False] + [i % 2 == 1 for i in previous[1:]]
+
+    path = scenario(tmp_path / "strings.toml", units, ["a.label -> b.s_in"])
+    assert main(["run", str(path), "--quiet", "--out", str(tmp_path / "run2")]) == EXIT_USAGE
+    err = capsys.readouterr().err
+    assert "a.label is String; connections carry Real, Integer, Enumeration, Boolean variables" in err, err
+
+
+# -- item 4: every recorded value at its row's time -------------------------------------------------------------
+@pytest.mark.parametrize("kind", ["jacobi", "gauss_seidel"])
+def test_a_feedthrough_output_that_feeds_nothing_is_recorded_at_its_rows_time(io_fmus, tmp_path, kind):
+    """The IO sink's F = k (θ − x) depends directly on its input θ (fed by the source) and feeds nothing. With
+    read_order = inputs_first its recorded F must be that of θ and x at the row's time: k (θ_row − x_row) from the
+    same row's recorded θ and x, exactly (the same doubles, the same arithmetic: k = 2 is exact). Jacobi steps the
+    sink with the previous θ; Gauss–Seidel (source first) already gives it the new one and is the control."""
+    from rebcosim.master.recorder import read_results
+
+    units = {"src": (io_fmus["source"], {}), "snk": (io_fmus["sink"], {})}
+    extra = f'[scheme]\nkind = "{kind}"\nread_order = "inputs_first"\n'
+    path = scenario(tmp_path / "sink.toml", units, ["src.theta[*] -> snk.theta[*]"], stop=0.5, extra=extra)
+    assert main(["run", str(path), "--quiet", "--out", str(tmp_path / "run")]) == EXIT_OK
+    out = read_results(tmp_path / "run" / "results.h5")["outputs"]
+    theta, x, F = out["src.theta"], out["snk.x"], out["snk.F"]
+    assert theta.shape == F.shape == (6, 4)
+    assert (F == 2.0 * (theta - x)).all(), F - 2.0 * (theta - x)
+
+
+# -- item 6: values checked against the model description -------------------------------------------------------
+@pytest.mark.parametrize(
+    "parameters, problem",
+    [
+        ({"g": 250.0}, "units.p.parameters.g = 250.0: outside the range [0, 100] m/s2 the FMU declares for it"),
+        ({"fail_init": 5}, "units.p.parameters.fail_init = 5: outside the range [0, 2] the FMU declares for it"),
+        (
+            {"mode_in": 7},
+            "units.p.parameters.mode_in = 7: not a value of the enumeration Mode (1 (off), 2 (slow), 3 (fast))",
+        ),
+        (
+            {"g": "9.81 m"},
+            "units.p.parameters.g = '9.81 m': the FMU declares 'g' in m/s2 (m·s^-2 by its "
+            "UnitDefinitions), but '9.81 m' is a length",
+        ),
+    ],
+    ids=["real-above-max", "integer-above-max", "enumeration-item", "wrong-dimension"],
+)
+def test_a_start_value_is_checked_against_the_model_description(probe_fmu, tmp_path, capsys, parameters, problem):
+    path = scenario(tmp_path / "range.toml", {"p": (probe_fmu(), parameters)})
+    assert main(["run", str(path), "--quiet", "--out", str(tmp_path / "run")]) == EXIT_USAGE
+    err = capsys.readouterr().err
+    assert problem in err, err
+
+
+def test_a_value_in_a_unit_of_the_right_dimension_is_converted_by_its_definition(probe_fmu, tmp_path):
+    """degC is not in our own table; its UnitDefinitions BaseUnit (K = 1, offset 273.15) takes "300 K" to
+    300 − 273.15 degC (the same subtraction in the test: exact equality)."""
+    from rebcosim.master.scenario import load_scenario
+
+    path = scenario(tmp_path / "ok.toml", {"p": (probe_fmu(), {"T_cold": "300 K", "t_end": "2 min"})})
+    assert load_scenario(path).parameters["p"] == {"T_cold": 300.0 - 273.15, "t_end": 120.0}

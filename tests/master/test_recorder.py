@@ -35,6 +35,9 @@ class FakeUnit:
     def get(self, port):
         return np.array([self.base + self.sim.step_index * i for i in port], dtype=float)
 
+    def get_values(self, kind, names):  # the non-Real outputs (the IO source's Integer `steps`): the step index
+        return [self.sim.step_index for _ in names]
+
 
 @dataclass
 class FakeRecord:
@@ -109,6 +112,8 @@ def test_recorder_writes_what_it_was_given(tmp_path, io_fmus, every):
     expected = 100.0 + np.outer(steps_recorded, np.arange(1, 5))  # FakeUnit: base + step·i
     np.testing.assert_array_equal(theta, expected)
     assert data["outputs"]["src.energy"].shape == (len(steps_recorded),)
+    assert data["outputs"]["src.steps"].dtype == np.int32  # an Integer output: recorded as such
+    assert data["outputs"]["src.steps"].tolist() == steps_recorded
     np.testing.assert_array_equal(data["steps"]["iterations"], [k % 3 + 1 for k in range(1, 8)])
     np.testing.assert_array_equal(data["steps"]["rejected"], [k % 2 for k in range(1, 8)])
     np.testing.assert_array_equal(data["steps"]["residual"], [10.0 ** -(k % 3) for k in range(1, 8)])

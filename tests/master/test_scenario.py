@@ -63,13 +63,14 @@ def test_valid_scenario_resolves_with_vector_connections(tmp_path, io_fmus):
     assert first.source_vars == tuple(f"theta[{i}]" for i in range(1, 5))
     assert first.target_vars == first.source_vars
     assert second.source_vars == tuple(f"F[{i}]" for i in range(1, 5))
-    # default recording: every Real output, vectors grouped (theta, F) and scalars alone (energy)
-    names = {(r.unit, r.name, r.vector, len(r.vars)) for r in resolved.recorded}
+    # default recording: every output of every type, vectors grouped (theta, F) and scalars alone (energy, steps)
+    names = {(r.unit, r.name, r.vector, len(r.vars), r.kind) for r in resolved.recorded}
     assert names == {
-        ("src", "theta", True, 4),
-        ("src", "energy", False, 1),
-        ("snk", "F", True, 4),
-        ("snk", "x", True, 4),
+        ("src", "theta", True, 4, "Real"),
+        ("src", "energy", False, 1, "Real"),
+        ("src", "steps", False, 1, "Integer"),
+        ("snk", "F", True, 4, "Real"),
+        ("snk", "x", True, 4, "Real"),
     }
     assert resolved.parameters["src"] == {"gain": 0.5, "count": 3, "flag": True}
 
@@ -150,7 +151,7 @@ BAD_CASES = [
     ("scheme/max_iterations", 5, "scheme.max_iterations = 5: must be 1 with iteration = 'none'"),
     ("scheme/bonds", [{"force": "snk.F", "displacement": "src.x"}], "connections / scheme: "),
     ("experiment/step_control", {"H_min": 1.0}, "experiment.step_control: step: need H_min ≤ H ≤ H_max"),
-    ("output", {"variables": ["src.nope"]}, "output.variables[0] = 'src.nope': unit 'src' has no Real variable"),
+    ("output", {"variables": ["src.nope"]}, "output.variables[0] = 'src.nope': unit 'src' has no variable 'nope'"),
 ]
 
 
@@ -361,6 +362,7 @@ def test_output_patterns_select_units_and_vectors(tmp_path, io_fmus):
     assert got == {
         ("src", "theta", tuple(f"theta[{i}]" for i in range(1, 5))),
         ("src", "energy", ("energy",)),
+        ("src", "steps", ("steps",)),
         ("snk", "F", tuple(f"F[{i}]" for i in range(1, 5))),
         ("snk", "x[2]", ("x[2]",)),
     }

@@ -67,7 +67,8 @@ def test_failures_become_unit_errors(mass):
     assert info.value.status == 4 and not info.value.retryable
     with pytest.raises(ConfigError, match="unit 'mech' has no variable 'y'"):
         mass.port(["y"])
-    with pytest.raises(ConfigError, match="'input_hold' is String, a port needs Real"):
+    carried = "ports \\(connections\\) carry Real, Integer, Enumeration, Boolean variables"
+    with pytest.raises(ConfigError, match=f"'input_hold' is String; {carried}"):
         mass.port(["input_hold"])
 
 

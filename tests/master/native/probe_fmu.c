@@ -4,7 +4,8 @@
  * Real     x (vr 0, output) = time;  u (1, input);  y (2, output) = u + 1 after each step;
  *          t_end (3, parameter): the model ends at t_end: the step reaching it returns fmi2Discard with
  *          fmi2Terminated true and fmi2LastSuccessfulTime = t_end;  g (4, parameter, m/s2, 0..100);
- *          discard_at (5, parameter): a step that would pass it returns fmi2Discard (not terminated)
+ *          discard_at (5, parameter): a step that would pass it returns fmi2Discard (not terminated);
+ *          T_cold (6, parameter, degC: K with offset 273.15 in the UnitDefinitions)
  * Integer  n (0, output) = steps taken;  k (1, input);  k_out (2, output) = k;
  *          fail_init (3, parameter, 0..2): 1 fails fmi2ExitInitializationMode with a logged error,
  *          2 logs a warning there and goes on
@@ -33,7 +34,7 @@
 typedef enum { INSTANTIATED, INITIALIZING, STEPPING, TERMINATED } Phase;
 
 typedef struct {
-    double time, u, y, t_end, g, discard_at;
+    double time, u, y, t_end, g, discard_at, T_cold;
     int n, k, k_out, fail_init, mode_in, mode_out, b_in, b_out, terminated;
     char s_in[STR], s_out[STR], label[STR];
 } Data;
@@ -163,8 +164,8 @@ fmi2Status fmi2Terminate(fmi2Component c) {
 fmi2Status fmi2Reset(fmi2Component c) { return fmi2Error; }
 
 static double *real_ref(Data *d, fmi2ValueReference vr) {
-    double *refs[] = {&d->time, &d->u, &d->y, &d->t_end, &d->g, &d->discard_at};
-    return vr < 6 ? refs[vr] : NULL;
+    double *refs[] = {&d->time, &d->u, &d->y, &d->t_end, &d->g, &d->discard_at, &d->T_cold};
+    return vr < 7 ? refs[vr] : NULL;
 }
 
 static int *int_ref(Data *d, fmi2ValueReference vr) {
