@@ -22,7 +22,9 @@ One macro-step [t, t + H]:
 4. a retryable failure (fmi2Discard, fmi2Error in doStep, no convergence) restores the states; an iterated step
    is first tried again at the same H with the acceleration's history of earlier steps dropped
    (:meth:`~rebcosim.master.acceleration.Acceleration.forget`, when it had any), then H is cut; below ``H_min``
-   the run stops with :class:`~rebcosim.master.errors.StepTooSmall`.
+   the run stops with :class:`~rebcosim.master.errors.StepTooSmall`;
+5. a unit that ends the simulation inside the step (fmi2Discard with ``fmi2Terminated``) ends the run at its last
+   successful time (:meth:`CoSimulation.advance`, :attr:`CoSimulation.ended`).
 
 Example (two units of the two-mass oscillator built by :mod:`rebcosim.master.testing`)::
 

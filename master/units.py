@@ -5,9 +5,11 @@ fmpy's list API (``getReal``/``setReal``) builds a ctypes array and a Python lis
 value-reference array and one numpy buffer, and :meth:`Unit.get`/:meth:`Unit.set` call ``fmi2GetReal`` /
 ``fmi2SetReal`` straight on them: the cost is the FMU's own plus ~1 µs per call.
 
-Every status is checked in one place (:meth:`Unit._check`): fmi2Discard from ``fmi2DoStep`` becomes
-:class:`~rebcosim.master.errors.StepRejected`, any other failure a :class:`~rebcosim.master.errors.UnitError`
-naming the unit and the function.
+Every status is checked where the call is made: fmi2Discard from ``fmi2DoStep`` becomes
+:class:`~rebcosim.master.errors.StepRejected`, or :class:`~rebcosim.master.errors.UnitTerminated` when the unit
+says it has ended the simulation (``fmi2Terminated``), any other failure a
+:class:`~rebcosim.master.errors.UnitError` naming the unit and the function, with the unit's last error and
+warning lines. :meth:`Unit.terminate` ends an instance as the FMI 2.0 state machine allows after any of them.
 
 FMU states: :meth:`Unit.get_state` always asks the FMU for a *fresh* state (``fmi2GetFMUstate`` with a null
 handle) and :meth:`Unit.free_state` frees it. A reused handle leaks in pythonfmu (+466 MB over 20 000 reuses,
@@ -349,24 +351,24 @@ class Unit:
         return port.buffer
 
     def _get_typed_port(self, port: Port) -> np.ndarray:
-        t = time.perf_counter()
-        status = self._get_typed[port.kind](self._c, port.vrs, port.size, port.typed)
-        self.elapsed += time.perf_counter() - t
-        if status > FMI2_WARNING:
-            self._note(status)
-            raise UnitError(self.name, f"fmi2Get{_fmi_type(port.kind)}", status, f"port {port.names[0]}…")
+        self._typed_call("Get", port)
         port.buffer[...] = port.typed
         return port.buffer
 
     def _set_typed_port(self, port: Port) -> None:
         values = port.buffer != 0 if port.kind == "Boolean" else np.rint(port.buffer)
         port.typed[:] = values.astype(np.int32).tolist()
+        self._typed_call("Set", port)
+
+    def _typed_call(self, verb: str, port: Port) -> None:
+        """``fmi2<verb>Integer`` / ``fmi2<verb>Boolean`` of a non-Real port on its ``typed`` array."""
+        call = (self._get_typed if verb == "Get" else self._set_typed)[port.kind]
         t = time.perf_counter()
-        status = self._set_typed[port.kind](self._c, port.vrs, port.size, port.typed)
+        status = call(self._c, port.vrs, port.size, port.typed)
         self.elapsed += time.perf_counter() - t
         if status > FMI2_WARNING:
             self._note(status)
-            raise UnitError(self.name, f"fmi2Set{_fmi_type(port.kind)}", status, f"port {port.names[0]}…")
+            raise UnitError(self.name, f"fmi2{verb}{_fmi_type(port.kind)}", status, f"port {port.names[0]}…")
 
     def set(self, port: Port, values: np.ndarray | None = None) -> None:
         """Send ``values`` (or the port's buffer as it is, when None) to the port's variables."""
