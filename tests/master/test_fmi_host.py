@@ -295,3 +295,21 @@ def test_a_value_in_a_unit_of_the_right_dimension_is_converted_by_its_definition
 
     path = scenario(tmp_path / "ok.toml", {"p": (probe_fmu(), {"T_cold": "300 K", "t_end": "2 min"})})
     assert load_scenario(path).parameters["p"] == {"T_cold": 300.0 - 273.15, "t_end": 120.0}
+
+
+# -- item 7, on the tape's own unit -----------------------------------------------------------------------------
+@pytest.mark.parametrize(
+    "parameters, reason",
+    [({"field_rate": -1.0}, "field_rate = -1.0: must be > 0 [T/s]"), ({"n": 0}, "n = 0.0: must be > 0 [-]")],
+    ids=["field_rate", "n"],
+)
+def test_an_invalid_tape_parameter_shows_the_units_reason(parameters, reason):
+    """The PEEC unit (on the cheapest grid, 4 × 9) refuses the parameter in fmi2ExitInitializationMode and logs
+    why; the error names the unit, the call and that reason."""
+    from rebcosim.fmus.build import build_cached
+
+    unit = Unit("peec", build_cached("peec", "4x9"), parameters)
+    with pytest.raises(UnitError, match=r"unit 'peec': fmi2ExitInitializationMode returned fmi2Error") as info:
+        unit.instantiate(0.0, 1.0)
+    unit.terminate()
+    assert f"the unit said: fmi2ExitInitializationMode: parameter {reason}" in str(info.value)
