@@ -27,8 +27,9 @@ from ..models.common import CouplingGrid, PowerLaw
 from ..models.peec import ConstantCriticalCurrent, FieldHistory, KimCriticalCurrent, PeecConfig, PeecModel
 from ..models.peec import forces as peec_forces
 from ..models.peec.loops import build_bars
+from ..models.peec.model import memory_estimate as peec_memory_estimate
 from .ports import Parameter
-from .slave import COMMON_PARAMETERS, CouplingSlave
+from .slave import COMMON_PARAMETERS, CouplingSlave, refuse_oversized
 
 OUT = Fmi2Causality.output
 # defaults are the models' own, so the FMU and the bare model agree unless a parameter is set
@@ -230,7 +231,13 @@ class PeecFmu(CouplingSlave):
         return [np.array(sorted(d), dtype=int) for d in deps]
 
     # ------------------------------------------------------------------ model
+    @classmethod
+    def check_memory(cls, nw: int, nl: int, values: dict) -> None:
+        what = f"the PEEC model's dense {nw * nl} × {nw * nl} matrices"
+        refuse_oversized(f"grid = {nw}x{nl}", peec_memory_estimate(nw, nl), what)
+
     def validate(self, values: dict) -> None:
+        self.check_memory(*self.grid_shape, values)
         self._config(values, t0=0.0)
 
     def _grid(self, values: dict) -> CouplingGrid:

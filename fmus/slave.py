@@ -24,6 +24,37 @@ from ..models.common import TapeGeometry
 from .ports import Parameter, VectorSlave
 
 _GEOMETRY = TapeGeometry()
+MEMORY_LIMIT_VARIABLE = "REBCOSIM_MEMORY_LIMIT"
+
+
+def memory_limit() -> tuple[int, str]:
+    """(bytes, where from) a unit's model may need: ``$REBCOSIM_MEMORY_LIMIT`` [bytes] if set, else the machine's
+    physical memory; ``ValueError`` for a variable that is not a positive number."""
+    text = os.environ.get(MEMORY_LIMIT_VARIABLE, "").strip()
+    if text:
+        try:
+            limit = int(float(text))
+        except (ValueError, OverflowError):
+            limit = 0
+        if limit <= 0:
+            raise ValueError(f"{MEMORY_LIMIT_VARIABLE} = {text!r}: expected a positive number of bytes")
+        return limit, MEMORY_LIMIT_VARIABLE
+    try:
+        return os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE"), "the machine's physical memory"
+    except (ValueError, OSError, AttributeError):  # no sysconf names on this platform: no limit known
+        return 2**63 - 1, "no limit known"
+
+
+def refuse_oversized(setting: str, estimate: int, what: str) -> None:
+    """``ValueError`` starting with ``setting`` (e.g. ``"grid = 400x1800"``) when ``estimate`` [bytes] exceeds
+    :func:`memory_limit`; ``what`` says what would need the memory."""
+    limit, source = memory_limit()
+    if estimate > limit:
+        raise ValueError(
+            f"{setting}: {what} would need about {estimate / 1e9:.3g} GB, more than the {limit / 1e9:.3g} GB "
+            f"memory limit ({source}; set {MEMORY_LIMIT_VARIABLE} in bytes to change it)"
+        )
+
 
 COMMON_PARAMETERS = (
     Parameter("length", "real", _GEOMETRY.length, "m", "tape length along x (coupling grid)", domain="positive"),
@@ -100,8 +131,19 @@ class CouplingSlave(VectorSlave):
         return {}
 
     @classmethod
+    def start_values(cls, parameters: dict) -> dict:
+        """Every parameter's value: those of ``parameters`` coerced, the others their defaults."""
+        return {spec.name: spec.coerce(parameters.get(spec.name, spec.default)) for spec in cls.PARAMETERS}
+
+    @classmethod
+    def check_memory(cls, nw: int, nl: int, values: dict) -> None:
+        """``ValueError`` naming the grid or parameter whose model would exceed :func:`memory_limit`; cheap, so
+        it runs before the slave is instantiated (ports of N cells) or its model is built."""
+
+    @classmethod
     def check_build(cls, nw: int, nl: int, parameters: dict) -> None:
         """Validate build parameters without building a model (``ValueError`` naming the parameter)."""
+        cls.check_memory(nw, nl, cls.start_values(parameters))
         instance = cls(instance_name="check", resources=None, grid_shape=(nw, nl), build_parameters=parameters)
         instance.validate(instance.parameter_values())
 

@@ -23,9 +23,10 @@ import numpy as np
 from pythonfmu import Fmi2Causality, Fmi2Initial
 
 from ..models.common import CouplingGrid, TapeGeometry, TapeMaterial
-from ..models.sph.tape import ShellConfig, ShellModel
+from ..models.sph.tape import ShellConfig, ShellModel, lattice_shape
+from ..models.sph.tape import memory_estimate as shell_memory_estimate
 from .ports import Parameter
-from .slave import COMMON_PARAMETERS, CouplingSlave
+from .slave import COMMON_PARAMETERS, CouplingSlave, refuse_oversized
 
 OUT = Fmi2Causality.output
 EXACT = dict(initial=Fmi2Initial.exact, start=0.0)
@@ -151,8 +152,19 @@ class SphFmu(CouplingSlave):
         grid = CouplingGrid(nw=nw, nl=nl, length=values["length"], width=values["width"])
         return grid, geometry, material, config
 
+    @classmethod
+    def check_memory(cls, nw: int, nl: int, values: dict) -> None:
+        try:
+            geometry = TapeGeometry(values["length"], values["width"], values["thickness"], values["clip_length"])
+        except ValueError:
+            return  # validate names the bad dimension
+        dx, nx, ny = values["dx"], *lattice_shape(geometry, values["dx"])
+        estimate = shell_memory_estimate(geometry, dx, values["n_thickness_points"])
+        refuse_oversized(f"parameter dx = {dx!r} m", estimate, f"the shell's {nx} × {ny} particles")
+
     def validate(self, values: dict) -> None:
         self._parts(values)
+        self.check_memory(*self.grid_shape, values)
 
     def create_model(self, values: dict) -> ShellModel:
         grid, geometry, material, config = self._parts(values)

@@ -92,6 +92,52 @@ def _build_tape_unit(kind: str, grid_text: str | None, options: dict, cache_dir:
         raise RegistryError(f"{kind} ({grid.label}): {exc}") from None
 
 
+def oversized_unit(name: str, spec) -> str | None:
+    """The problem of built peec/sph unit ``name`` whose model would exceed the memory limit, found from its grid
+    and parameters before anything is built (``rebcosim.fmus.slave.memory_limit``), else None.
+
+    The message starts with the key it blames: ``units.<name>.grid = …``, ``units.<name>.parameters.<p> = …``,
+    ``units.<name>.build_options.<p> = …``, or ``REBCOSIM_MEMORY_LIMIT = …`` when that variable is not a number
+    of bytes. Values this check cannot read are left to the unit's own validation.
+    """
+    if spec.build not in ("peec", "sph"):
+        return None
+    try:
+        from rebcosim.fmus.build import parse_grid, slave_class
+        from rebcosim.fmus.slave import MEMORY_LIMIT_VARIABLE
+
+        cls = slave_class(spec.build)
+    except ImportError:
+        return None  # resolving the unit reports the missing builder
+    from .quantities import to_si
+
+    declared = {p.name: p for p in cls.PARAMETERS}
+    nw, nl = parse_grid(spec.grid or DEFAULT_GRID)  # the schema checked its form
+    values = {}
+    for pname, value in {**spec.build_options, **spec.parameters}.items():
+        if pname in declared:
+            try:
+                si = (
+                    to_si(value, declared[pname].unit)
+                    if isinstance(value, str) and declared[pname].kind == "real"
+                    else value
+                )
+                values[pname] = declared[pname].coerce(si)
+            except (ValueError, KeyError):
+                continue
+    values = cls.start_values(values)
+    try:
+        cls.check_memory(nw, nl, values)
+    except ValueError as exc:
+        text = str(exc).removeprefix("parameter ")
+        key = text.partition(" = ")[0]
+        if key == MEMORY_LIMIT_VARIABLE:
+            return text
+        section = "parameters." if key in spec.parameters else "build_options." if key in spec.build_options else ""
+        return f"units.{name}.{section}{text}"
+    return None
+
+
 def resolve_unit(spec, base_dir: Path, cache_dir: Path | None = None) -> Path:
     """The FMU file of one ``[units.<name>]`` entry (a :class:`rebcosim.master.scenario.UnitSpec`).
 

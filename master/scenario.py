@@ -659,6 +659,18 @@ def _check_names(model: ScenarioModel) -> list[str]:
     return problems
 
 
+def _oversized_units(model: ScenarioModel) -> list[str]:
+    """Built units whose grid or particle spacing would exceed the memory limit (:func:`.registry.oversized_unit`)."""
+    from .registry import oversized_unit
+
+    problems = []
+    for name, spec in model.units.items():
+        problem = oversized_unit(name, spec)
+        if problem and problem not in problems:
+            problems.append(problem)
+    return problems
+
+
 def _resolve_units(model: ScenarioModel, base_dir: Path, problems: list[str], cache_dir: Path | None):
     from fmpy import read_model_description
 
@@ -899,6 +911,9 @@ def resolve(doc: dict, path: Path | None = None, cache_dir: Path | None = None) 
         problems += _missing_fmus(doc, path.parent if path is not None else Path.cwd())
         raise ScenarioError([f"{where}: {p}" for p in problems]) from None
     problems: list[str] = _check_names(model)
+    oversized = _oversized_units(model)
+    if oversized:  # refused before any unit is built (building one would take minutes, then run out of memory)
+        raise ScenarioError([f"{where}: {p}" for p in problems + oversized])
     base_dir = path.parent if path is not None else Path.cwd()
     fmu_paths, descriptions = _resolve_units(model, base_dir, problems, cache_dir)
     parameters = _resolve_parameters(model, descriptions, problems)

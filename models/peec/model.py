@@ -163,6 +163,31 @@ class StepReport:
     substep_sizes: list = field(default_factory=list)
 
 
+def memory_estimate(nw: int, nl: int, factor_precision: str = "single") -> int:
+    """Peak bytes of a :class:`PeecModel` on an nw × nl grid: its dense N × N arrays, N = nw·nl.
+
+    In units of one N × N float64 matrix (8N² bytes), as measured with tracemalloc on 10 × 45 and 20 × 45 grids
+    (tests/models/peec/test_memory.py):
+
+    - kept: the inductance L and the self-field matrix (2, :class:`.loops.LoopSystem`), L⁻¹ once the kmag output
+      computes it (1), and the Newton work array of the Hessian's factor (½ in single precision, 1 in double);
+    - at the peak, on top of them: 4 transient matrices, either building L (the partial inductances Mx and My of
+      the x- and y-bars and the products Cᵀ M C) or the stiffness matrix of ``kmag_mode = "block"`` (the step's
+      Hessian, its Cholesky factor, the identity it solves and the response (L + Δt Cᵀ G C)⁻¹, then K and its
+      copy in :func:`.forces.section_split`).
+
+    The O(N) arrays and the sparse incidence are left out (under 1 % from N = 450 on).
+
+    >>> round(memory_estimate(10, 45) / 2**20, 1)  # MiB
+    11.6
+    """
+    if factor_precision not in PRECISIONS:
+        raise ModelInputError(f"factor_precision must be one of {tuple(PRECISIONS)}, got {factor_precision!r}")
+    n = int(nw) * int(nl)
+    work = np.dtype(PRECISIONS[factor_precision]).itemsize / 8
+    return int(8 * n * n * (2 + 1 + work + 4))
+
+
 _STATE_KEYS = ("t", "current", "flux", "theta", "h", "rate", "kc_bar", "dissipated", "source_work", "numerical")
 
 

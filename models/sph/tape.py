@@ -49,6 +49,37 @@ def lattice_shape(geometry: TapeGeometry, dx: float) -> tuple[int, int]:
     return max(1, int(round(geometry.length / dx))), max(1, int(round(geometry.width / dx)))
 
 
+def memory_estimate(geometry: TapeGeometry, dx: float, n_thickness_points: int = 5) -> int:
+    """Peak bytes of a :class:`ShellModel` of ``geometry`` at particle spacing dx [m] (static solver).
+
+    With n = nx·ny particles (:func:`lattice_shape`), n_f of them outside the clips (6 unknowns each):
+
+    - the band factor of the tangent, 8·(kd + 1)·6 n_f bytes, kd = 6 (2 ny + 2) + 5 its half-bandwidth (a
+      particle's tangent reaches 2 columns and 2 rows away; :mod:`.band`), plus the separator's three kd × kd
+      blocks;
+    - the tangent itself: 25 blocks of 6 × 6 doubles per free particle (the 5 × 5 lattice stencil of neighbours'
+      neighbours), three times at the peak (the factorised tangent's pattern, the one being assembled and its
+      assembly arrays, as tracemalloc shows during the second factorisation of a step);
+    - per particle, 400 bytes per thickness point: stresses, plastic strains, the neighbour lists and kernel
+      gradients of its 8 neighbours (measured: 2.0 kB at 5 points).
+
+    Within 3 % of the tracemalloc peak of one step at 250 µm and 125 µm (tests/models/sph/test_memory.py).
+
+    >>> round(memory_estimate(TapeGeometry(), 250e-6) / 1e6)  # MB
+    57
+    """
+    nx, ny = lattice_shape(geometry, dx)
+    centres = (np.arange(nx) + 0.5) * (geometry.length / nx)
+    free_columns = int(
+        np.count_nonzero((centres >= geometry.clip_length) & (centres <= geometry.length - geometry.clip_length))
+    )
+    n, n_free = nx * ny, free_columns * ny
+    kd = 6 * (2 * ny + 2) + 5
+    band = 8 * (kd + 1) * 6 * n_free + 3 * 8 * kd * kd
+    tangent = 3 * 25 * 36 * 8 * n_free
+    return int(band + tangent + 400 * int(n_thickness_points) * n)
+
+
 @dataclasses.dataclass(frozen=True)
 class ShellConfig:
     """Validated settings of the tape shell (SI).
