@@ -145,10 +145,22 @@ def test_halving_the_macro_step_changes_theta_by_less_than_the_stated_accuracy(q
 
 
 def test_a_converged_jacobi_run_agrees_with_gauss_seidel(quick_run, tmp_path):
-    jacobi = _run(tmp_path / "jacobi", ["scheme.kind=jacobi", "experiment.stop=24 s"])
-    # the same fixed point per step up to the coupling tolerance (1e-4 rad + 1e-3 rel on every coupled variable,
-    # forces included), inside 0.1° (measured 0.040° at 12 s, 0.002° at 24 s; two steps: Jacobi needs 9–12
-    # evaluations a step against Gauss–Seidel's 4, so the check stops at 24 s)
+    # Jacobi's residual is the WRMS over every coupled value — forces, the N·nw spring blocks, kmag, θ_ref and θ:
+    # 9 450 values of which θ is 450 — so at the same tolerance its θ residual is diluted about 20×; the claim is
+    # the fixed point, so the Jacobi run iterates to a 10× tighter tolerance (two steps: Jacobi needs 2–3× the
+    # evaluations of Gauss–Seidel, so the check stops at 24 s). Measured at quick.toml's own tolerance: 0.121° at
+    # 24 s, the dilution at work.
+    jacobi = _run(
+        tmp_path / "jacobi",
+        [
+            "scheme.kind=jacobi",
+            "experiment.stop=24 s",
+            "scheme.convergence.abs_tol=1e-5",
+            "scheme.convergence.rel_tol=1e-4",
+            "scheme.max_iterations=30",
+        ],
+    )
+    # the same fixed point per step up to the coupling tolerance, inside 0.1°
     times = jacobi["time"]
     assert np.max(np.abs(_mid_theta(jacobi) - _at(quick_run, times))) < THETA_ACCURACY
 
