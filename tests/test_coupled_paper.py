@@ -44,9 +44,10 @@ def test_ramp_up_torque_positive_and_mid_span_aligned_with_the_field(paper_to_4_
     assert np.all(out["peec.torque"][time > 0] > 0)  # diamagnetic screening currents turn the tape to the field
     theta = out["sph.theta"].reshape(len(time), NL, NW)[:, NL // 2, :].mean(axis=1)
     alpha = np.deg2rad(18.0)  # scenarios/paper.toml field_angle
-    # aligned from 1 T on (docs/seed-comparison.md: 17.90–18.08° from 60 s); 0.1° = the accuracy paper.toml states
-    # for mid-span θ(t), plus the 0.08° by which the hysteretic tape passes α on the ramp (18.08° at 120 s)
-    assert np.all(np.abs(theta[time >= 60] - alpha) < np.deg2rad(0.1 + 0.08))
+    # aligned from 1 T on: 0.1° = the accuracy paper.toml states for mid-span θ(t), plus the 0.11° by which the
+    # hysteretic tape passes α on the ramp (18.106° at 96 s in a run at a 100× tighter coupling tolerance, 1e-6 rad +
+    # 1e-5; this scenario's own tolerance puts it 0.093° higher there, 18.19° at 84 s)
+    assert np.all(np.abs(theta[time >= 60] - alpha) < np.deg2rad(0.1 + 0.11))
 
 
 def test_work_of_the_loads_is_strain_energy_plus_dissipation(paper_to_4_4_T):
