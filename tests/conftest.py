@@ -11,13 +11,12 @@ import sys
 import pytest
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))  # tests/system_requirements.py for every conftest
+
+from system_requirements import skip_or_require  # noqa: E402
 
 os.environ.setdefault("NUMBA_CACHE_DIR", str(ROOT / ".numba_cache"))
 os.environ.setdefault("MPLBACKEND", "Agg")
-
-
-#: set (to anything but "" or "0") by .ci/run: a test whose system library is missing fails instead of skipping
-REQUIRE_SYSTEM_LIBS = "REBCOSIM_REQUIRE_SYSTEM_LIBS"
 
 
 def _needs_system_library(module: str, library: str, install: str) -> None:
@@ -27,12 +26,10 @@ def _needs_system_library(module: str, library: str, install: str) -> None:
         importlib.import_module(module)
         return
     except ImportError as exc:
-        reason = f"{module} is not installed ({exc}); `pip install -e \".[test]\"` installs it"
+        reason = f'{module} is not installed ({exc}); `pip install -e ".[test]"` installs it'
     except OSError as exc:  # the module is there, a shared library it loads is not
         reason = f"{module} cannot load the system library {library} ({exc}); install it: `{install}`"
-    if os.environ.get(REQUIRE_SYSTEM_LIBS, "") not in ("", "0"):
-        pytest.fail(f"{reason} ({REQUIRE_SYSTEM_LIBS} is set: this test must run here)", pytrace=False)
-    pytest.skip(reason)
+    skip_or_require(reason)
 
 
 @pytest.fixture(scope="session")  # session: checked before the module fixtures that build FMUs

@@ -144,7 +144,9 @@ def compile_probe(out_dir: Path) -> Path:
     import fmpy
 
     if shutil.which("cc") is None:
-        pytest.skip("no C compiler (cc) on PATH: the native Probe FMU cannot be built")
+        from system_requirements import skip_or_require
+
+        skip_or_require("no C compiler (cc) on PATH, so the native Probe FMU cannot be built: `apt-get install gcc`")
     lib = out_dir / "Probe.so"
     include = Path(fmpy.__file__).parent / "c-code"
     subprocess.run(
