@@ -21,7 +21,8 @@ def _twist(nw, nl, dx):
 
 @pytest.mark.parametrize("dx", [250e-6, 125e-6])
 def test_estimate_matches_the_measured_peak(dx):
-    _twist(4, 9, 1e-3)  # imports and numba's cached kernels loaded before tracing
+    _twist(10, 45, dx)  # the same step untraced first: numba compiles (or loads) every kernel it takes, parallel ones
+    # included (a cold cache would otherwise put the compiler's own allocations into the peak: 80 MB against 57 MB)
     tracemalloc.start()
     try:
         _twist(10, 45, dx)
