@@ -216,11 +216,13 @@ class StepConfig:
       H_new = H·clip(safety·e^{−1/(p+1)}, factor_min, factor_max), bounded by [H_min, H_max].
       ``order`` p: 0 → from the hold (1 for ZOH, 2 for extrapolation/interpolation).
 
-    Times in s. ``H_min`` default: H (fixed: no cuts), H·1e-6 (adaptive).
+    ``H_start``: the first step [s] (default H); a fixed step then grows by ``factor_max`` per accepted step up to
+    H, as after a cut. Times in s. ``H_min`` default: H (fixed: no cuts), H·1e-6 (adaptive).
     """
 
     mode: str = "fixed"
     H: float = 1e-3
+    H_start: float | None = None
     H_min: float | None = None
     H_max: float | None = None
     abs_tol: float = 1e-6
@@ -238,10 +240,17 @@ class StepConfig:
             object.__setattr__(self, "H_min", self.H if self.mode == "fixed" else self.H * 1e-6)
         if self.H_max is None:
             object.__setattr__(self, "H_max", self.H if self.mode == "fixed" else self.H * 1e3)
+        if self.H_start is None:
+            object.__setattr__(self, "H_start", self.H)
+        _positive("step.H_start", self.H_start)
         _positive("step.H_min", self.H_min)
         _positive("step.H_max", self.H_max)
         if not self.H_min <= self.H <= self.H_max:
             raise ConfigError(f"step: need H_min ≤ H ≤ H_max, got {self.H_min!r} ≤ {self.H!r} ≤ {self.H_max!r}")
+        if not self.H_min <= self.H_start <= self.H_max:
+            raise ConfigError(
+                f"step: need H_min ≤ H_start ≤ H_max, got {self.H_min!r} ≤ {self.H_start!r} ≤ {self.H_max!r}"
+            )
         _positive("step.abs_tol", self.abs_tol)
         _positive("step.rel_tol", self.rel_tol, allow_zero=True)
         for key, lo, hi in (("safety", 0, 1), ("factor_min", 0, 1), ("cut_factor", 0, 1)):

@@ -197,7 +197,7 @@ class CoSimulation:
                 position = {n: i for i, n in enumerate(outputs)}
                 groups = {b: [position[n] for n in ns] for b, ns in group_structured(outputs).items()}
                 self._output_ports[name] = (port, groups)
-        self.t, self.t_stop, self.H = float(t0), float(t_stop), self.step_config.H
+        self.t, self.t_stop, self.H = float(t0), float(t_stop), self.step_config.H_start
         self._grid = (self.t, 0)  # fixed steps: t = anchor + k·H
         self._initialized = True
         for observer in self.observers:

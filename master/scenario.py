@@ -106,6 +106,12 @@ class StepControl(Section):
     mode: Literal["fixed", "adaptive"] = Field(
         "fixed", description="`fixed`: H = experiment.step (cut only on failure); `adaptive`: step doubling"
     )
+    H_start: Time | None = Field(
+        None,
+        gt=0,
+        description="first macro-step [s]; a fixed step grows from it by factor_max per accepted step up to H. "
+        "Default: H",
+    )
     H_min: Time | None = Field(
         None,
         gt=0,

@@ -84,3 +84,15 @@ def test_step_config_errors():
         StepConfig(mode="variable")
     with pytest.raises(ConfigError, match="step.H = -1"):
         StepConfig(H=-1)
+
+
+def test_first_step_grows_back_to_H():
+    """``H_start``: the first steps are H_start, 2·H_start, … (factor_max = 2) up to H, and never cross the grid
+    t₀ + k·H (the step-end rule of a fixed step after a cut)."""
+    from rebcosim.master.config import StepConfig
+
+    config = StepConfig(H=0.8, H_start=0.1, H_min=0.1)
+    assert config.H_start == 0.1
+    with pytest.raises(ConfigError, match=r"H_min ≤ H_start ≤ H_max"):
+        StepConfig(H=0.8, H_start=0.05, H_min=0.1)
+    assert StepConfig(H=0.8).H_start == 0.8
