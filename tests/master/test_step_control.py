@@ -86,13 +86,16 @@ def test_step_config_errors():
         StepConfig(H=-1)
 
 
-def test_first_step_grows_back_to_H():
-    """``H_start``: the first steps are H_start, 2·H_start, … (factor_max = 2) up to H, and never cross the grid
-    t₀ + k·H (the step-end rule of a fixed step after a cut)."""
-    from rebcosim.master.config import StepConfig
-
-    config = StepConfig(H=0.8, H_start=0.1, H_min=0.1)
-    assert config.H_start == 0.1
+def test_first_step_grows_back_to_H(test_fmus):
+    """``H_start``: the first steps are H_start, 2·H_start, … (factor_max = 2) up to H, without crossing the grid
+    t₀ + k·H (the rule of a fixed step growing back after a cut): 0.125, 0.25, 0.5 of H, the rest of the first
+    interval, then H."""
     with pytest.raises(ConfigError, match=r"H_min ≤ H_start ≤ H_max"):
-        StepConfig(H=0.8, H_start=0.05, H_min=0.1)
-    assert StepConfig(H=0.8).H_start == 0.8
+        StepConfig(H=0.08, H_start=0.005, H_min=0.01)
+    assert StepConfig(H=0.08).H_start == 0.08
+    sim = oscillator(test_fmus, kind="jacobi", H=0.08, step_kw={"H_start": 0.01, "H_min": 0.01})
+    sim.initialize(0.0, 0.4)
+    sim.run()
+    sim.terminate()
+    ts = [r.t for r in sim.records]
+    assert ts == pytest.approx([0.01, 0.03, 0.07, 0.08, 0.16, 0.24, 0.32, 0.4], abs=1e-12)
