@@ -25,6 +25,17 @@ NW, NL = 10, 45
 MAX_RETRIED = 4  # attempts of a step tried again in a whole cycle: "a few" (the issue's bound; measured ≤ 3)
 
 
+def _uncut_steps(step, stop):
+    """The macro-steps of a run in which no step is cut [s]: H_start doubling (factor_max) while it stays inside
+    the first grid interval [0, H], the rest of that interval, then H (master/cosim.py, the fixed step's rule)."""
+    sizes, t, h = [], 0.0, step.H_start
+    while t < step.H - 1e-9 * step.H:
+        h = min(h, step.H - t)
+        sizes.append(h)
+        t, h = t + h, h * step.factor_max
+    return np.array(sizes + [step.H] * round((stop - step.H) / step.H))
+
+
 def _case(name):
     (case,) = [c for c in load_cases(CASES) if c.name == name]
     return case
@@ -39,7 +50,7 @@ def test_a_case_through_its_reversal_converges_at_the_full_macro_step(name, tmp_
     steps = read_results(tmp_path / "results.h5")["steps"]
     H, stop = resolved.step.H, resolved.model.experiment.stop
     assert steps["t"][-1] == pytest.approx(stop)
-    assert np.all(np.abs(steps["H"] - H) <= 1e-9 * H)  # no step was cut
+    assert np.all(np.abs(steps["H"] - _uncut_steps(resolved.step, stop)) <= 1e-9 * H)  # no step was cut
     assert np.all(steps["residual"] <= 1.0)  # WRMS θ residual scaled by abs + rel·|θ|: ≤ 1 is converged
     assert steps["rejected"].sum() <= MAX_RETRIED
 
