@@ -57,6 +57,7 @@ from .convergence import make_measure
 from .errors import ConfigError, DivergenceError, MasterError, StepTooSmall, UnitTerminated, is_retryable
 from .schemes import CouplingGraph, CouplingState, PassInfo, energy_residuals, make_scheme
 from .step_control import StepController
+from .strings import SLACK as STRING_SLACK
 from .units import Unit, group_structured
 
 __all__ = [
@@ -174,6 +175,9 @@ class CoSimulation:
         #: the :class:`~rebcosim.master.errors.UnitTerminated` of the unit that ended the run, None while it goes on
         self.ended: UnitTerminated | None = None
         self._ending: UnitTerminated | None = None  # a unit ended inside the step being retried up to its end
+        #: every unit stands at :attr:`t` as the last accepted step left it, so its outputs are those of t (False
+        #: while a step is under way, and after one failed or ended without the units set back)
+        self.outputs_current = True
 
     # -- set-up -----------------------------------------------------------------------------------------
     def initialize(self, t0: float, t_stop: float) -> None:
@@ -252,6 +256,7 @@ class CoSimulation:
         while True:
             t_end = self._step_end(H, t_stop)
             H_try = t_end - self.t
+            self.outputs_current = False
             if self._needs_rollback:
                 # CouplingState arrays are never written in place (each step makes a new one): keep a reference
                 snapshot, acc_state, fmu_states = self.state, self.acceleration.state(), self._get_states()
@@ -267,19 +272,22 @@ class CoSimulation:
                     result = self._substep(self.t, H_try, fmu_states)
                     H_next = config.H if H >= config.H else min(config.H, H * config.factor_max)
             except UnitTerminated as exc:
-                if fmu_states is not None and self._ending is None and self.t < exc.t_last < t_end:
+                shorter = self._ending is None or exc.t_last < self._ending.t_last
+                if fmu_states is not None and self.t < exc.t_last < t_end and shorter:
                     self._set_states(fmu_states)  # the same step again, up to where the unit ended
                     self._free_states(fmu_states)
                     self.state = snapshot
                     self.acceleration.restore(acc_state)
                     self._ending, H = exc, exc.t_last - self.t
                     continue
-                self._free_states(fmu_states)
-                self._ending, self.ended = None, exc
-                if len(self.units) > 1 or not exc.t_last > self.t:
+                self._ending = None
+                try:
+                    result = self._end_inside(exc, t_end, fmu_states)
+                finally:
+                    self._free_states(fmu_states)
+                if result is None:
                     return None
-                t_end, H_try, H_next = exc.t_last, exc.t_last - self.t, self.H
-                result = {"iterations": 1, "residuals": [], "energy": {}}
+                t_end, H_try, H_next = self.ended.t_last, self.ended.t_last - self.t, self.H
                 break
             except Exception as exc:
                 if fmu_states is None or not (is_retryable(exc) or isinstance(exc, _ErrorTooLarge)):
@@ -289,6 +297,7 @@ class CoSimulation:
                 self._free_states(fmu_states)
                 self.state = snapshot
                 self.acceleration.restore(acc_state)
+                self.outputs_current = True
                 rejected += 1
                 if not forgotten and self.scheme_config.iterative and not isinstance(exc, _ErrorTooLarge):
                     forgotten = True  # first retry: the same step without what earlier steps taught the iteration
@@ -305,10 +314,12 @@ class CoSimulation:
             break
         self.acceleration.end_step()
         self.t = t_end
+        self.outputs_current = True
         if config.mode == "fixed" and t_end == self._grid[0] + (self._grid[1] + 1) * config.H:
             self._grid = (self._grid[0], self._grid[1] + 1)
         self.H = max(config.H_min, H_next)
         self.step_index += 1
+        self._prune_strings()
         wall = time.perf_counter() - t0_wall
         wall_units = {name: unit.elapsed - unit_time0[name] for name, unit in self.units.items()}
         record = StepRecord(
@@ -317,7 +328,7 @@ class CoSimulation:
             iterations=result["iterations"],
             residuals=result["residuals"],
             relaxation=self.acceleration.relaxation if self.scheme_config.iterative else None,
-            energy_residual=sum(result["energy"].values()) if self.scheme.bonds else None,
+            energy_residual=sum(result["energy"].values()) if result["energy"] else None,
             wall_units=wall_units,
             wall_master=wall - sum(wall_units.values()),
             rejected=rejected,
@@ -331,6 +342,76 @@ class CoSimulation:
         for observer in self.observers:
             observer.on_step(self, record)
         return record
+
+    def _end_inside(self, exc: UnitTerminated, t_end: float, fmu_states: dict | None) -> dict | None:
+        """A unit ended the simulation at ``exc.t_last`` inside the step [t, t_end], and the step is not taken
+        again (no FMU states kept, or the unit ended at the end of a step already taken again): finish the step
+        at that time, or end the run at t. Returns the step's result, or None when the run ends at t.
+
+        When no unit stands past ``t_last`` (the unit that ended stepped first in the pass, it is alone, or the
+        units before it stepped exactly to that time), the units that have not stepped yet step to ``t_last``
+        with their inputs held for that shorter step (:meth:`Scheme.evaluate`, the others ``done``) and the step
+        is accepted there: one row with every unit at ``t_last``, as ``fmpy.simulate_fmu`` records a lone FMU.
+        Otherwise no row after t can hold every unit at one time (FMI 2.0 §4.2.3 lets a unit end anywhere inside
+        a step, and a unit that stepped past that time cannot step back without its FMU state): the run ends at
+        t with every row up to it (the units set back to t when their states were kept), and :attr:`ended` says
+        which units stood where."""
+        t, t_last = self.t, exc.t_last
+        # None: the pass that failed did not start at t (the second half-step of step doubling)
+        stepped = list(self.scheme.stepped) if exc.t == t else None
+        ahead = {name: t_end for name in stepped or ()}
+        if stepped is not None and t_last > t and not (stepped and t_end > t_last + 1e-9 * (t_end - t)):
+            done = {exc.unit, *stepped}
+            while True:
+                try:
+                    info = self.scheme.evaluate(t, t_last - t, self.state, None, done=done)
+                except UnitTerminated as again:  # another unit ended inside [t, t_last]
+                    if again.t_last < t_last - 1e-9 * (t_last - t) or not again.t_last > t:
+                        exc, t_end = again, t_last
+                        ahead = {name: t_last for name in [*done, *self.scheme.stepped]}
+                        break
+                    done |= {again.unit, *self.scheme.stepped}
+                    continue
+                self.state = CouplingState(info.y, self.state.current, t_last - t, info.applied)
+                self.ended = exc
+                return {"iterations": 1, "residuals": [], "energy": {}}
+        if fmu_states is not None:  # every unit back at t: the rows up to t are the results
+            self._set_states(fmu_states)
+            self.outputs_current = True
+            note = ""
+            if exc.t_last > t:
+                note = (
+                    f"inside the step [{t!r}, {t_end!r}] s, which could not be finished at that time; every unit was "
+                    f"set back to the step's start (its FMU state), so the results end at t = {t!r} s"
+                )
+            self.ended = UnitTerminated(exc.unit, exc.t, exc.H, exc.t_last, exc.said, note=note)
+        elif ahead:
+            self.ended = self._stuck(exc, t_end, ahead)
+        else:  # it ended at the step's start, before any unit stepped
+            self.ended, self.outputs_current = exc, True
+        return None
+
+    def _stuck(self, exc: UnitTerminated, t_end: float, ahead: dict[str, float]) -> UnitTerminated:
+        """The :class:`UnitTerminated` of a run that ends at the step's start t because the units in ``ahead``
+        stepped past the time the unit ended at (to the times given) and cannot step back."""
+        t = self.t
+        where = ", ".join(f"{name!r} to t = {at!r} s" for name, at in ahead.items())
+        cannot = [name for name in ahead if not self.units[name].capabilities.canGetAndSetFMUstate]
+        if cannot:
+            why = f"{', '.join(map(repr, cannot))} cannot get and set its FMU state (canGetAndSetFMUstate = false)"
+            hint = f"put {exc.unit!r} first in scheme.order"
+        else:
+            why = "this run keeps no FMU states to step back to (no iteration, fixed steps, no step cuts)"
+            hint = (
+                f"put {exc.unit!r} first in scheme.order, or set experiment.step_control.H_min below "
+                "experiment.step so that the step is taken again up to that time"
+            )
+        note = (
+            f"inside the step [{t!r}, {t_end!r}] s, after {where} had stepped; {why}, so the results end at "
+            f"t = {t!r} s, the start of that step (no row after it would hold every unit at one time); for rows up "
+            f"to t = {exc.t_last!r} s, {hint}"
+        )
+        return UnitTerminated(exc.unit, exc.t, exc.H, exc.t_last, exc.said, note=note)
 
     def _extra_columns(self, residuals: list[float]) -> dict:
         """Acceleration columns plus ``contraction`` = ‖r_k‖/‖r_{k−1}‖ of the last two evaluations: ρ_est of the
@@ -369,7 +450,8 @@ class CoSimulation:
             second = self._substep(t + 0.5 * H, 0.5 * H, mid_states)
         finally:
             self._free_states(mid_states)
-        error = self.controller.error(y_coarse, self.state.current)
+        real = self.graph.real_index  # a discrete value has no error estimate: it is held, not integrated
+        error = self.controller.error(y_coarse[real], self.state.current[real])
         energy = {k: first["energy"].get(k, 0.0) + second["energy"].get(k, 0.0) for k in first["energy"]}
         return {
             "iterations": coarse["iterations"] + first["iterations"] + second["iterations"],
@@ -387,10 +469,13 @@ class CoSimulation:
             info = scheme.evaluate(t, H, state, None)
             evaluations = 1
         else:
-            index = scheme.primary_index
+            # the primary data; the acceleration and the measure see its Real part only, the discrete part (None
+            # without one) goes in as the last evaluation gave it and must come out unchanged (master/schemes.py)
+            index, real, discrete = scheme.primary_index, scheme.primary_real, scheme.primary_discrete
             u = state.current[index].copy()
             if cfg.predictor == "linear" and state.previous is not None and state.H_prev:
-                u += (H / state.H_prev) * (u - state.previous[index])  # the line through tₙ₋₁, tₙ at tₙ₊₁
+                # the line through tₙ₋₁, tₙ at tₙ₊₁
+                u[real] += (H / state.H_prev) * (u[real] - state.previous[index][real])
             self.acceleration.start_step()
             evaluations = 0
             best, worse = None, 0  # (norm, u, g) of the step's best evaluation; evaluations since it
@@ -400,29 +485,53 @@ class CoSimulation:
                 info = scheme.evaluate(t, H, state, u)
                 evaluations += 1
                 g = info.y[index]
-                norm = self.measure.norm(g - u, g)
+                norm = self.measure.norm(g[real] - u[real], g[real])
+                settled = discrete is None or np.array_equal(g[discrete], u[discrete])
                 residuals.append(norm)
                 if cfg.iteration == "fixed":
                     if evaluations >= cfg.max_iterations:
                         break
-                elif norm <= self.measure.limit:
+                elif norm <= self.measure.limit and settled:
                     break
                 elif evaluations >= cfg.max_iterations:
-                    raise DivergenceError(t, H, evaluations, residuals)
+                    raise DivergenceError(t, H, evaluations, residuals, "" if settled else self._unsettled(u, g))
                 if best is None or norm < best[0]:
                     best, worse = (norm, u, g.copy()), 0
                 else:
                     worse += 1
                 near = best[0] <= STAGNATION_NEAR * self.measure.limit
-                if cfg.iteration == "tolerance" and worse >= STAGNATION and near:
-                    u, worse = self.acceleration.restart(best[1], best[2]), 0  # stagnating next to convergence
+                if cfg.iteration == "tolerance" and worse >= STAGNATION and near:  # stagnating next to convergence
+                    x, source, worse = self.acceleration.restart(best[1][real], best[2][real]), best[2], 0
                 else:
-                    u = self.acceleration.accelerate(u, g)
+                    x, source = self.acceleration.accelerate(u[real], g[real]), g
+                if discrete is None:
+                    u = x
+                else:  # the discrete values as that evaluation gave them
+                    u = source.copy()
+                    u[real] = x
                 if not np.all(np.isfinite(u)):
                     raise DivergenceError(t, H, evaluations, residuals, "the iterate is not finite")
         energy = self._energy(info, state)
         self.state = CouplingState(current=info.y, previous=state.current, H_prev=H, applied=info.applied)
         return {"iterations": evaluations, "residuals": residuals, "energy": energy}
+
+    def _unsettled(self, u: np.ndarray, g: np.ndarray) -> str:
+        """Which discrete value of the primary data the last evaluation changed: no fixed point was reached."""
+        discrete = self.scheme.primary_discrete
+        i = discrete[np.flatnonzero(g[discrete] != u[discrete])[0]]
+        position, graph = int(self.scheme.primary_positions[i]), self.graph
+        return (
+            f"the discrete value {graph.label(position)} still changed in the last evaluation "
+            f"({graph.shown(position, u[i])} in, {graph.shown(position, g[i])} out): a discrete value converges "
+            "only by holding"
+        )
+
+    def _prune_strings(self) -> None:
+        """Drop the String codes no coupling state holds any more (master/strings.py), once they pile up."""
+        graph, s = self.graph, self.state
+        n = graph.string_positions.size
+        if n and len(graph.strings) > 3 * n + STRING_SLACK:
+            graph.strings.keep(graph.strings_in_use(s.current, s.previous, s.applied))
 
     def _energy(self, info: PassInfo, state: CouplingState) -> dict[str, float]:
         result = {}
@@ -445,6 +554,7 @@ class CoSimulation:
     def _free_states(self, states: dict | None) -> None:
         if states is None:
             return
+        self._spread_fatal()  # a unit in fmi2Fatal, or of the same FMU as one, frees nothing (Unit.free_state)
         for name, unit in self.units.items():
             if states.get(name) is not None:
                 unit.free_state(states[name])
@@ -463,11 +573,8 @@ class CoSimulation:
         return result
 
     def coupling_values(self) -> dict[str, np.ndarray]:
-        """Coupling vector at the current time, by connection label."""
-        return {
-            c.label: self.state.current[s].copy()
-            for c, s in zip(self.graph.connections, self.graph.slices, strict=True)
-        }
+        """Coupling vector at the current time, by connection label (a String connection's values as texts)."""
+        return {conn.label: self.graph.values(c, self.state.current) for c, conn in enumerate(self.graph.connections)}
 
     def checkpoint(self) -> dict:
         """Everything needed to continue bit-identically: serialised FMU states and the loop state (picklable)."""
@@ -495,6 +602,7 @@ class CoSimulation:
                 "applied": s.applied.copy(),
             },
             "acceleration": self.acceleration.state(),
+            "strings": self.graph.strings.texts(self.graph.strings_in_use(s.current, s.previous, s.applied)),
         }
 
     def restore(self, checkpoint: dict) -> None:
@@ -524,6 +632,7 @@ class CoSimulation:
             applied=coupling["applied"].copy(),
         )
         self.acceleration.restore(checkpoint["acceleration"])
+        self.graph.strings.restore(checkpoint.get("strings", {}))  # the texts of its String codes
         if checkpoint["t"] > self.t_stop:
             raise ConfigError(f"checkpoint at t = {checkpoint['t']!r} s is after the stop time {self.t_stop!r} s")
         self.t, self.H = checkpoint["t"], checkpoint["H"]  # t_stop stays the one given to initialize
@@ -531,12 +640,14 @@ class CoSimulation:
         self._grid = tuple(checkpoint["grid"])
 
     def terminate(self, report: bool = True) -> None:
-        """Terminate and free every unit (each as far as the FMI state machine allows: :meth:`Unit.terminate`).
+        """Terminate and free every unit (each as far as the FMI state machine allows: :meth:`Unit.terminate`);
+        after fmi2Fatal, neither that unit nor any other instance of its FMU is called (FMI 2.0 §2.1.3).
 
         report : bool — raise the first unit's failure; False after a failed run, whose own error is the one to
             report (the clean-up's would hide it)
         """
         errors = []
+        self._spread_fatal()
         for unit in self.units.values():
             try:
                 unit.terminate()
@@ -545,6 +656,13 @@ class CoSimulation:
         self._initialized = False
         if errors and report:
             raise errors[0]
+
+    def _spread_fatal(self) -> None:
+        """After one unit's fmi2Fatal no instance of its FMU (the same GUID) may be called (FMI 2.0 §2.1.3)."""
+        fatal = {u.model_description.guid: u.name for u in self.units.values() if u.fatal}
+        for unit in self.units.values():
+            if fatal and not unit.fatal and unit.model_description.guid in fatal:
+                unit.fatal_elsewhere(fatal[unit.model_description.guid])
 
     def _require_initialized(self) -> None:
         if not self._initialized:

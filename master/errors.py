@@ -6,6 +6,7 @@ fatal ones (a bad configuration, a unit in fmi2Fatal, a step below its minimum).
 
 - :class:`ConfigError` — a bad scheme/step/connection setting; a ``ValueError`` naming the key and value.
 - :class:`UnitError` — an FMI call of one unit failed; names the unit, the function and the status.
+- :class:`AfterFatal` — a call not made: the unit (or an instance of its FMU) returned fmi2Fatal before.
 - :class:`StepRejected` — ``fmi2DoStep`` returned fmi2Discard (FMI 2.0 spec §4.2.2): retryable.
 - :class:`UnitTerminated` — a unit ended the simulation (fmi2Discard with fmi2Terminated): the run ends there.
 - :class:`DivergenceError` — the coupling iteration did not reach its tolerance: retryable.
@@ -55,6 +56,19 @@ class UnitError(MasterError):
         return self.function == "fmi2DoStep" and self.status in (FMI2_DISCARD, FMI2_ERROR)
 
 
+class AfterFatal(UnitError):
+    """A call the master did not make: the unit, or an instance of the same FMU, returned fmi2Fatal before, and
+    after that "it is not possible to call any other function for any of the FMU instances" (FMI 2.0 §2.1.3)."""
+
+    def __init__(self, unit: str, function: str, reason: str):
+        self.unit, self.function, self.status = unit, function, FMI2_FATAL
+        MasterError.__init__(
+            self,
+            f"unit {unit!r}: {function} not called: {reason}, and after fmi2Fatal no function of the FMU may be "
+            "called (FMI 2.0 §2.1.3)",
+        )
+
+
 class StepRejected(UnitError):
     """``fmi2DoStep(t, H)`` returned fmi2Discard: the unit could not take this step; cut it and retry."""
 
@@ -68,11 +82,15 @@ class StepRejected(UnitError):
 
 class UnitTerminated(MasterError):
     """``fmi2DoStep`` returned fmi2Discard with ``fmi2GetBooleanStatus(fmi2Terminated)`` true (FMI 2.0 §4.2.3): the
-    unit has ended the simulation at ``t_last`` (its ``fmi2LastSuccessfulTime``). The run ends there, cleanly."""
+    unit has ended the simulation at ``t_last`` (its ``fmi2LastSuccessfulTime``). The run ends there, cleanly;
+    ``note`` says where the results end when that is before ``t_last`` (master/cosim.py)."""
 
-    def __init__(self, unit: str, t: float, H: float, t_last: float, said: list[str] | tuple[str, ...] = ()):
-        self.unit, self.t, self.H, self.t_last, self.said = unit, t, H, t_last, list(said)
+    def __init__(
+        self, unit: str, t: float, H: float, t_last: float, said: list[str] | tuple[str, ...] = (), note: str = ""
+    ):
+        self.unit, self.t, self.H, self.t_last, self.said, self.note = unit, t, H, t_last, list(said), note
         text = f"unit {unit!r} ended the simulation at t = {t_last!r} s (fmi2Terminated after fmi2DoStep)"
+        text += f" {note}" if note else ""
         super().__init__(text + (f"; the unit said: {' | '.join(self.said[-3:])}" if self.said else ""))
 
 
@@ -97,9 +115,8 @@ class StepTooSmall(MasterError):
 
     def __init__(self, t: float, H: float, H_min: float, cause: BaseException | str):
         self.t, self.H, self.H_min, self.cause = t, H, H_min, cause
-        hint = (
-            "what to try: a smaller experiment.step_control.H_min or experiment.step"
-            + (", or a larger scheme.max_iterations" if isinstance(cause, DivergenceError) else "")
+        hint = "what to try: a smaller experiment.step_control.H_min or experiment.step" + (
+            ", or a larger scheme.max_iterations" if isinstance(cause, DivergenceError) else ""
         )
         super().__init__(
             f"macro-step fell below its minimum at t = {t!r} s: H = {H:.6g} s < H_min = {H_min:.6g} s; "

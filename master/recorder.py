@@ -14,13 +14,15 @@
                                         energy residual [J]; ``/steps/extra/<column>`` acceleration columns;
                                         ``/steps/residuals`` (m, max_iterations) residual history (NaN-padded)
 
-The root attributes hold the resolved scenario (``scenario``: JSON, ``scenario_toml``: TOML) and the
-rebcosim version. The file is opened in HDF5's single-writer/multiple-reader mode (``libver="latest"``,
-``swmr_mode``): HDF5 keeps a SWMR file consistent on disk at every moment, so a run killed at any point
-leaves a file that opens and holds every row flushed before the kill. Rows are buffered in Python lists and
-written one slab per dataset at each flush: after every step when steps take longer than ``flush_interval``
-(default 1 s of wall time), else once per interval, so a kill loses at most that much computing (h5py costs
-~50-300 µs per dataset write on this machine; per-row writes of ~20 datasets would dominate a fast loop).
+The root attributes hold the resolved scenario (``scenario``: JSON, ``scenario_toml``: TOML) and the rebcosim
+version; ``ended``, when a unit ended the simulation before the stop time (fmi2Terminated), says which, when, and
+where the rows end (written when the run closes the file). The file is opened in HDF5's
+single-writer/multiple-reader mode (``libver="latest"``, ``swmr_mode``): HDF5 keeps a SWMR file consistent on disk
+at every moment, so a run killed at any point leaves a file that opens and holds every row flushed before the kill.
+Rows are buffered in Python lists and written one slab per dataset at each flush: after every step when steps take
+longer than ``flush_interval`` (default 1 s of wall time), else once per interval, so a kill loses at most that much
+computing (h5py costs ~50-300 µs per dataset write on this machine; per-row writes of ~20 datasets would dominate a
+fast loop).
 
 A recorded output that turns NaN/inf stops the run (:class:`NonFiniteOutput`) instead of recording wrong
 numbers; the rows before it are kept.
@@ -168,10 +170,16 @@ class Recorder:
     def on_end(self, sim) -> None:
         if self.file is None:
             return
-        if self._pending:
+        # the last accepted step's row when it is not written yet (every > 1), if the units still stand at its time
+        # (not after a failed step they could not be set back from, nor after fmi2Fatal: FMI 2.0 §2.1.3)
+        if self._pending and getattr(sim, "outputs_current", True):
             self._write_outputs(sim, self._pending_t)
-            self._pending = False
+        self._pending = False
         self.close()
+        ended = getattr(sim, "ended", None)
+        if ended is not None:  # a unit ended the simulation: the file says so, and where its rows end
+            with h5py.File(self.path, "a") as f:
+                f.attrs["ended"] = str(ended)
 
     def flush(self) -> None:
         """Write every buffered row (one resize and one slab write per dataset) and flush file and log.
@@ -635,9 +643,10 @@ def read_results(path: str | Path) -> dict:
     """Load a results file into plain numpy arrays (works on a file whose run was killed).
 
     Returns ``{"time": (n,), "outputs": {"unit.name": array}, "steps": {"t": …, "wall.<unit>": …},
-    "scenario": dict}``. Raises :class:`ResultsError`, naming the file and the dataset or attribute, when HDF5
-    cannot read it (a file cut short), it is not laid out as a results file, or it would take more than half the
-    memory available to load.
+    "scenario": dict, "ended": str | None}`` (``ended``: why the run ended before its stop time, see above).
+    Raises :class:`ResultsError`, naming the file and the dataset or attribute, when HDF5 cannot read it (a file
+    cut short), it is not laid out as a results file, or it would take more than half the memory available to
+    load.
     """
     with _reading(path) as f:
         time_, outputs, columns = _layout(f, path)
@@ -649,4 +658,6 @@ def read_results(path: str | Path) -> dict:
         out["outputs"] = {key: _read(ds, rows, path) for key, ds in outputs.items()}
         out["steps"] = {name.replace("/", "."): _read(ds, steps, path) for name, ds in columns.items()}
         out["scenario"] = scenario
+        ended = f.attrs.get("ended")
+        out["ended"] = ended if isinstance(ended, str) or ended is None else str(ended)
     return out

@@ -29,6 +29,16 @@ The orders differ only where a unit has direct feedthrough from a connected inpu
 ModelStructure dependencies); for a system without it, or in an iterated pass (the inputs are the iterate,
 already set before the step), both give the same numbers.
 
+Discrete values (Integer, Enumeration, Boolean and String connections; a String stands in the vector as its
+code, master/strings.py) are held constant over the step as they are, whatever ``SchemeConfig.hold`` says:
+interpolation and extrapolation apply to Real connections only, and a unit's ``input_hold`` is decided by its
+Real inputs. In an iterated step the acceleration and the convergence measure see the Real part of the primary
+data only (:attr:`Scheme.primary_real`); the discrete part is taken as the last evaluation gave it (plain
+substitution) and the step converges only when it equals the values that evaluation started from
+(:attr:`Scheme.primary_discrete`, master/cosim.py). A discrete value has no neighbourhood: a relaxed or secant
+update of it is no value of its type, and a norm that mixed mode numbers or string codes with forces [N] would
+measure nothing. At a fixed point it must hold exactly.
+
 For each :class:`~rebcosim.master.config.PowerBond` the pass records what the energy residual needs
 (:func:`energy_residuals`).
 """
@@ -42,15 +52,22 @@ import numpy as np
 from .config import Connection, PowerBond, SchemeConfig
 from .errors import ConfigError
 from .holds import make_hold
+from .strings import StringTable
 from .units import _STRUCTURED, PORT_TYPES, Unit
 
 
 class CouplingGraph:
-    """Connections checked against the units, with flat-vector slices, ports and the feedthrough order."""
+    """Connections checked against the units, with flat-vector slices, ports and the feedthrough order.
+
+    ``kinds[c]`` is connection c's FMI type; ``discrete`` marks the flat positions of the non-Real ones,
+    ``real_index`` selects the Real ones (a slice when every connection is Real) and ``strings`` holds the texts
+    of the String connections' codes."""
 
     def __init__(self, units: dict[str, Unit], connections: list[Connection]):
         self.units = units
         self.connections = list(connections)
+        self.strings = StringTable()
+        self.kinds: list[str] = []
         self.slices: list[slice] = []
         self.inputs: dict[str, list[int]] = {name: [] for name in units}
         self.outputs: dict[str, list[int]] = {name: [] for name in units}
@@ -93,10 +110,18 @@ class CouplingGraph:
                 seen_targets[key] = conn.label
             n = len(conn.source_vars)
             self.slices.append(slice(offset, offset + n))
+            self.kinds.append(source.variables[conn.source_vars[0]].type)
             offset += n
             self.outputs[conn.source_unit].append(index)
             self.inputs[conn.target_unit].append(index)
         self.size = offset
+        self.discrete = np.zeros(offset, dtype=bool)
+        self.string_positions = np.zeros(0, dtype=int)
+        for sl, kind in zip(self.slices, self.kinds, strict=True):
+            self.discrete[sl] = kind != "Real"
+            if kind == "String":
+                self.string_positions = np.concatenate([self.string_positions, np.arange(sl.start, sl.stop)])
+        self.real_index = _index(np.flatnonzero(~self.discrete), offset)
         self.feedthrough = self._feedthrough()
         self.feedthrough_order = self._topological_order()
         #: units whose only outputs with direct feedthrough from a connected input feed nothing: read again only
@@ -106,6 +131,32 @@ class CouplingGraph:
             for name, unit in self.units.items()
             if not self.feedthrough[name] and self._depends_on_connected_input(name, unit.feedthrough())
         ]
+
+    def label(self, position: int) -> str:
+        """``"a.n → b.k"``: the connection scalar at a flat position of the coupling vector."""
+        c = next(c for c, sl in enumerate(self.slices) if sl.start <= position < sl.stop)
+        conn, j = self.connections[c], position - self.slices[c].start
+        return f"{conn.source_unit}.{conn.source_vars[j]} → {conn.target_unit}.{conn.target_vars[j]}"
+
+    def shown(self, position: int, value: float) -> str:
+        """A value at a flat position as a user reads it: a String's text, an integer without ".0"."""
+        c = next(c for c, sl in enumerate(self.slices) if sl.start <= position < sl.stop)
+        if self.kinds[c] == "String":
+            return repr(self.strings.text(value).decode("utf-8", "replace"))
+        if self.kinds[c] == "Boolean":
+            return "true" if value else "false"
+        return f"{value:g}"
+
+    def values(self, c: int, y: np.ndarray) -> np.ndarray:
+        """Connection c's values in the coupling vector y (a String connection's as texts, dtype object)."""
+        values = y[self.slices[c]].copy()
+        if self.kinds[c] != "String":
+            return values
+        return np.array([self.strings.text(v).decode("utf-8", "replace") for v in values], dtype=object)
+
+    def strings_in_use(self, *vectors: np.ndarray | None) -> set[float]:
+        """The String codes these coupling vectors hold."""
+        return {v for y in vectors if y is not None for v in y[self.string_positions].tolist()}
 
     def _depends_on_connected_input(self, name: str, deps: dict[str, set[str]]) -> bool:
         connected_inputs = {v for c in self.inputs[name] for v in self.connections[c].target_vars}
@@ -165,6 +216,16 @@ class CouplingGraph:
         return hits[0][0], np.array([i for _, i in hits])
 
 
+def _index(positions: np.ndarray, size: int) -> slice | np.ndarray:
+    """``positions`` (ascending) as a slice when they are the contiguous run start…stop (views, no fancy-index
+    copies), else as they are; ``slice(None)`` for all of ``size``."""
+    if positions.size == size:
+        return slice(None)
+    if positions.size and positions[-1] - positions[0] + 1 == positions.size:
+        return slice(int(positions[0]), int(positions[-1]) + 1)
+    return positions
+
+
 @dataclass
 class CouplingState:
     """The time loop's own coupling state; ``copy`` for rollback and checkpoints."""
@@ -214,9 +275,11 @@ class Scheme:
             raise ConfigError(f"scheme.order = {list(order)!r}: must list each unit once, units are {names!r}")
         self.order = tuple(order)
         self.position = {name: i for i, name in enumerate(self.order)}
+        self.stepped: list[str] = []  # units that completed fmi2DoStep in the last pass, in order
         self.primary = self._primary_connections()
         self.interpolating = {name: unit.has_variable("input_hold") for name, unit in graph.units.items()}
         primary = set(self.primary)
+        real = [kind == "Real" for kind in graph.kinds]
         want = [
             self.interpolating[conn.target_unit]
             and (
@@ -225,23 +288,32 @@ class Scheme:
             )
             for c, conn in enumerate(graph.connections)
         ]
-        # input_hold is one parameter per unit: it ramps only if every connected input of it wants a ramp
-        self.unit_ramps = {
-            name: bool(graph.inputs[name]) and all(want[c] for c in graph.inputs[name]) for name in graph.units
-        }
+        # input_hold is one parameter per unit: it ramps only if every connected Real input of it wants a ramp
+        self.unit_ramps = {}
+        for name in graph.units:
+            reals = [c for c in graph.inputs[name] if real[c]]
+            self.unit_ramps[name] = bool(reals) and all(want[c] for c in reals)
         self.ramps = np.array([self.unit_ramps[conn.target_unit] for conn in graph.connections], dtype=bool)
-        self.holds = [make_hold(config.hold, bool(self.ramps[c])) for c in range(len(graph.connections))]
+        # a discrete value is held as it is over the step, whatever the scheme's hold
+        self.holds = [
+            make_hold(config.hold if real[c] else "zoh", bool(self.ramps[c])) for c in range(len(graph.connections))
+        ]
         index = (
             np.concatenate([np.arange(graph.slices[c].start, graph.slices[c].stop) for c in self.primary])
             if self.primary
             else np.zeros(0, dtype=int)
         )
-        self.primary_size = int(index.size)
-        contiguous = index.size > 0 and np.array_equal(index, np.arange(index[0], index[0] + index.size))
-        # the flat positions of the accelerated data: a slice when contiguous (views, no fancy-index copies)
-        self.primary_index = slice(int(index[0]), int(index[0]) + index.size) if contiguous else index
-        self.in_ports = [graph.units[c.target_unit].port(c.target_vars) for c in graph.connections]
-        self.out_ports = [graph.units[c.source_unit].port(c.source_vars) for c in graph.connections]
+        # the flat positions of the primary data (what an iteration feeds back); within it, the Real part the
+        # acceleration and the convergence measure see, and the discrete part (None without one)
+        self.primary_index = _index(index, -1)
+        discrete = graph.discrete[index]
+        self.primary_real = _index(np.flatnonzero(~discrete), index.size)
+        self.primary_discrete = np.flatnonzero(discrete) if discrete.any() else None
+        self.primary_positions = index
+        self.primary_size = int(index.size - discrete.sum())
+        strings = graph.strings
+        self.in_ports = [graph.units[c.target_unit].port(c.target_vars, strings) for c in graph.connections]
+        self.out_ports = [graph.units[c.source_unit].port(c.source_vars, strings) for c in graph.connections]
         self.bonds = [self._bond(b) for b in config.bonds]
         self._bond_force_sources = {self.graph.connections[b[0]].source_unit: i for i, b in enumerate(self.bonds)}
         # per-unit tables, so a pass does no lookups: (connection, slice, port, hold) and (slice, port)
@@ -278,6 +350,12 @@ class Scheme:
                 f"power bond ({bond.force}, {bond.displacement}): the force must go B → A and the displacement "
                 f"A → B, got {cf.label} and {cd.label}"
             )
+        for c, port in ((f, bond.force), (d, bond.displacement)):
+            if self.graph.kinds[c] != "Real":
+                raise ConfigError(
+                    f"power bond ({bond.force}, {bond.displacement}): {port} is {self.graph.kinds[c]}; a power bond "
+                    "joins Real connections (force and displacement)"
+                )
         if fi.size != di.size:
             raise ConfigError(
                 f"power bond ({bond.force}, {bond.displacement}): {fi.size} force but {di.size} displacement scalars"
@@ -309,15 +387,16 @@ class Scheme:
         for sl, port in self._unit_outputs[name]:
             y[sl] = unit.get(port)
 
-    def _update_feedthrough(self, y, stale_at_step: set[str], info_bonds):
-        """Re-read feedthrough outputs after setting the new inputs (see the module docstring)."""
+    def _update_feedthrough(self, y, stale_at_step: set[str], info_bonds, done=()):
+        """Re-read feedthrough outputs after setting the new inputs (see the module docstring); a unit in ``done``
+        takes no input (it has ended the simulation)."""
         graph = self.graph
         if not self._reread_order and not self.bonds:
             return
         changed: set[str] = set()
         for name in self._reread_order:
             sources = {graph.connections[c].source_unit for c in graph.inputs[name]}
-            if name not in stale_at_step and not (sources & changed):
+            if name in done or (name not in stale_at_step and not (sources & changed)):
                 continue
             bond = self._bond_force_sources.get(name)
             if bond is not None:
@@ -339,15 +418,20 @@ class Scheme:
             records.append(BondRecord(fa, da))
         return records
 
-    def evaluate(self, t: float, H: float, state: CouplingState, iterate: np.ndarray | None) -> PassInfo:
-        """Take every unit from t to t + H once [s]; ``iterate``: values of the primary data at t + H, or None."""
+    def evaluate(self, t: float, H: float, state: CouplingState, iterate: np.ndarray | None, done=()) -> PassInfo:
+        """Take every unit from t to t + H once [s]; ``iterate``: values of the primary data at t + H, or None.
+
+        ``done``: units already at t + H that take neither inputs nor a step, only have their outputs read (one
+        that ended the simulation at t + H inside a step the others have not taken yet: master/cosim.py). The
+        units that completed their ``fmi2DoStep`` in the pass are in :attr:`stepped`, in order, also when it
+        fails."""
         raise NotImplementedError
 
 
 class JacobiScheme(Scheme):
     """All units step from the same values; outputs are read after every unit has stepped."""
 
-    def evaluate(self, t, H, state, iterate):
+    def evaluate(self, t, H, state, iterate, done=()):
         graph = self.graph
         if iterate is None:
             latest, fresh, stale = state.current, self._fresh_none, self._units_with_inputs
@@ -355,14 +439,17 @@ class JacobiScheme(Scheme):
             latest, fresh, stale = iterate, self._fresh_all, set()
         applied = state.applied.copy()
         info_bonds = [BondRecord((None, None), (None, None)) for _ in self.bonds]
-        for name in self.order:
+        stepping = [name for name in self.order if name not in done] if done else self.order
+        for name in stepping:
             self._set_inputs(name, t, H, latest, fresh, state, applied, info_bonds)
-        for name in self.order:
+        self.stepped = []
+        for name in stepping:
             graph.units[name].step(t, H)
+            self.stepped.append(name)
         y = np.empty(graph.size)
         for name in self.order:
             self._read_outputs(name, y)
-        self._update_feedthrough(y, stale, info_bonds)
+        self._update_feedthrough(y, stale, info_bonds, done)
         return PassInfo(y, applied, self._merge(info_bonds, applied, state))
 
     def _merge(self, info_bonds, applied, state):
@@ -382,7 +469,7 @@ class GaussSeidelScheme(JacobiScheme):
         pos = {name: i for i, name in enumerate(self.config.order or tuple(self.graph.units))}
         return [c for c, conn in enumerate(self.graph.connections) if pos[conn.source_unit] >= pos[conn.target_unit]]
 
-    def evaluate(self, t, H, state, iterate):
+    def evaluate(self, t, H, state, iterate, done=()):
         graph = self.graph
         y = state.current.copy()
         fresh = list(self._fresh_none)
@@ -393,15 +480,18 @@ class GaussSeidelScheme(JacobiScheme):
         applied = state.applied.copy()
         info_bonds = [BondRecord((None, None), (None, None)) for _ in self.bonds]
         stale = set()
+        self.stepped = []
         for name in self.order:
-            if not all(fresh[c] for c in graph.inputs[name]):
-                stale.add(name)
-            self._set_inputs(name, t, H, y, fresh, state, applied, info_bonds)
-            graph.units[name].step(t, H)
+            if name not in done:
+                if not all(fresh[c] for c in graph.inputs[name]):
+                    stale.add(name)
+                self._set_inputs(name, t, H, y, fresh, state, applied, info_bonds)
+                graph.units[name].step(t, H)
+                self.stepped.append(name)
             self._read_outputs(name, y)
             for c in graph.outputs[name]:
                 fresh[c] = True
-        self._update_feedthrough(y, stale, info_bonds)
+        self._update_feedthrough(y, stale, info_bonds, done)
         return PassInfo(y, applied, self._merge(info_bonds, applied, state))
 
 

@@ -20,9 +20,11 @@ from __future__ import annotations
 
 import collections
 import ctypes
+import itertools
 import re
 import shutil
 import time
+import weakref
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -45,26 +47,49 @@ from .errors import (
     FMI2_ERROR,
     FMI2_FATAL,
     FMI2_WARNING,
+    AfterFatal,
     ConfigError,
     StepRejected,
     UnitError,
     UnitTerminated,
     status_label,
 )
+from .strings import StringTable
 
 _C_DOUBLE_P = ctypes.POINTER(ctypes.c_double)
 _STRUCTURED = re.compile(r"^(?P<base>.+)\[(?P<index>\d+)\]$")
 
 
 LOG_KEPT = 200  # log messages kept per unit
-#: FMI types a port (a connection's side) can carry; String values cannot travel in the coupling vector
-PORT_TYPES = ("Real", "Integer", "Enumeration", "Boolean")
+#: FMI types a port (a connection's side) can carry; a String travels as its code in a StringTable (strings.py)
+PORT_TYPES = ("Real", "Integer", "Enumeration", "Boolean", "String")
 
 
-def _logging_callbacks(sink) -> fmi2CallbackFunctions:
-    """fmi2CallbackFunctions whose logger hands each message, formatted, to ``sink`` (fmpy's printf proxy)."""
+#: each unit's log sink by the componentEnvironment its FMU passes back to the logger
+_LOG_SINKS: weakref.WeakValueDictionary = weakref.WeakValueDictionary()
+_ENVIRONMENTS = itertools.count(1)
+
+
+def _dispatch_log(environment, instance_name, status, category, message) -> None:
+    unit = _LOG_SINKS.get(environment or 0)
+    if unit is not None:
+        unit._on_log(environment, instance_name, status, category, message)
+
+
+#: the one logger of the process. fmpy's printf proxy (addLoggerProxy) keeps a single Python logger, the last it
+#: was given, for every instance, so each unit's messages are told apart by the componentEnvironment it was
+#: instantiated with (FMI 2.0 §2.1.5: the FMU passes it back unchanged), never by which logger was registered last
+_LOGGER = fmi2CallbackLoggerTYPE(_dispatch_log)
+
+
+def _logging_callbacks(unit) -> fmi2CallbackFunctions:
+    """fmi2CallbackFunctions whose logger hands each message, formatted (fmpy's printf proxy), to
+    ``unit._on_log``."""
+    environment = next(_ENVIRONMENTS)
+    _LOG_SINKS[environment] = unit
     callbacks = fmi2CallbackFunctions()
-    callbacks.logger = fmi2CallbackLoggerTYPE(sink)
+    callbacks.logger = _LOGGER
+    callbacks.componentEnvironment = environment
     callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
     callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
     try:
@@ -92,10 +117,12 @@ def _fmi_type(kind: str) -> str:
 
 @dataclass
 class Port:
-    """A vector of real variables of one unit, moved with one FMI call.
+    """A vector of variables of one FMI type of one unit, moved with one FMI call.
 
     ``names`` are the variable names, ``vrs`` the ctypes value-reference array, ``buffer`` the numpy array
-    (float64, C-contiguous) that :meth:`Unit.get` fills and :meth:`Unit.set` sends.
+    (float64, C-contiguous) that :meth:`Unit.get` fills and :meth:`Unit.set` sends: the values themselves for
+    Real, Integer, Enumeration and Boolean variables (every fmi2Integer is exact in a double), the codes of
+    the texts in ``strings`` for String variables.
     """
 
     names: tuple[str, ...]
@@ -103,8 +130,10 @@ class Port:
     buffer: np.ndarray
     pointer: object = field(repr=False)
     size: int = 0  # number of variables (set by Unit.port)
-    kind: str = "Real"  # FMI type: Real, or Integer / Enumeration / Boolean moved through ``typed``
-    typed: ctypes.Array | None = field(default=None, repr=False)  # fmi2Integer / fmi2Boolean values of a non-Real port
+    kind: str = "Real"  # FMI type: Real, or Integer / Enumeration / Boolean / String moved through ``typed``
+    #: fmi2Integer / fmi2Boolean / fmi2String values of a non-Real port
+    typed: ctypes.Array | None = field(default=None, repr=False)
+    strings: StringTable | None = field(default=None, repr=False)  # a String port's codes
 
 
 def group_structured(names: list[str]) -> dict[str, list[str]]:
@@ -167,6 +196,7 @@ class Unit:
         self.elapsed = 0.0  # wall time spent inside this unit's FMI calls [s]
         self._unzip_dir: str | None = None
         self._fatal = False  # after fmi2Fatal the instance may not be called again (FMI 2.0 §2.1.3)
+        self._fatal_reason = ""
         self._initialized = False  # fmi2ExitInitializationMode returned: fmi2Terminate is allowed (§2.1.6)
         self._errored = False  # a call returned fmi2Error: only fmi2SetFMUstate or fmi2FreeInstance may follow
         self._fmu: FMU2Slave | None = None
@@ -174,7 +204,7 @@ class Unit:
         #: the unit's newest log messages, (FMI status, category, text): what it said when a call failed
         self.log_messages: collections.deque = collections.deque(maxlen=LOG_KEPT)
         self._logged = 0  # messages received so far
-        self._callbacks = _logging_callbacks(self._on_log)
+        self._callbacks = _logging_callbacks(self)
         self.log_path: Path | None = None  # where every message goes, one line each (:meth:`keep_log`)
         self._log_file = None
         self._log_append = False
@@ -207,10 +237,11 @@ class Unit:
                 result[unknown.variable.name] = {d.name for d in deps if d.name in inputs}
         return result
 
-    def port(self, names: list[str] | tuple[str, ...]) -> Port:
-        """A :class:`Port` over these variables (in this order), all Real or all of one of Integer, Enumeration
-        and Boolean. A non-Real port's values sit in its float64 buffer exactly (every fmi2Integer is a double);
-        :meth:`set` rounds them to the nearest integer (Boolean: non-zero is true)."""
+    def port(self, names: list[str] | tuple[str, ...], strings: StringTable | None = None) -> Port:
+        """A :class:`Port` over these variables (in this order), all of one FMI type. An Integer, Enumeration or
+        Boolean port's values sit in its float64 buffer exactly (every fmi2Integer is a double; :meth:`set`
+        sends non-zero as true for a Boolean); a String port's buffer holds the codes of its texts in
+        ``strings`` (required for String variables: the table its connection's other side shares)."""
         names = tuple(names)
         refs, kinds = [], set()
         for var_name in names:
@@ -227,10 +258,14 @@ class Unit:
         if len(kinds) > 1:
             raise ConfigError(f"unit {self.name!r}: a port's variables must be of one FMI type, got {sorted(kinds)}")
         kind = kinds.pop() if kinds else "Real"
+        if kind == "String" and strings is None:
+            raise ConfigError(f"unit {self.name!r}: a String port ({names[0]}…) needs the coupling's StringTable")
         buffer = np.zeros(len(names))
         vrs = (ctypes.c_uint * len(names))(*refs)
-        typed = None if kind == "Real" else (ctypes.c_int * len(names))()  # fmi2Integer and fmi2Boolean are int
-        return Port(names, vrs, buffer, buffer.ctypes.data_as(_C_DOUBLE_P), len(names), kind, typed)
+        c_type = {"Real": None, "String": ctypes.c_char_p}.get(kind, ctypes.c_int)  # fmi2Integer, fmi2Boolean: int
+        typed = None if c_type is None else (c_type * len(names))()
+        pointer = buffer.ctypes.data_as(_C_DOUBLE_P)
+        return Port(names, vrs, buffer, pointer, len(names), kind, typed, strings if kind == "String" else None)
 
     # -- life cycle -------------------------------------------------------------------------------------
     def instantiate(self, t0: float, t_stop: float | None = None, exit_initialization: bool = True) -> None:
@@ -342,33 +377,37 @@ class Unit:
         if port.typed is not None:
             return self._get_typed_port(port)
         clock = time.perf_counter
-        t = clock()
+        t, mark = clock(), self._logged
         status = self._get_real(self._c, port.vrs, port.size, port.pointer)
         self.elapsed += clock() - t
         if status > FMI2_WARNING:
-            self._note(status)
-            raise UnitError(self.name, "fmi2GetReal", status, f"port {port.names[0]}…")
+            raise self._failed("fmi2GetReal", status, mark, f"port {port.names[0]}…")
         return port.buffer
 
     def _get_typed_port(self, port: Port) -> np.ndarray:
         self._typed_call("Get", port)
-        port.buffer[...] = port.typed
+        if port.strings is not None:  # the FMU's texts (bytes, copied by ctypes) to their codes
+            port.buffer[...] = [port.strings.code(text) for text in port.typed]
+        else:
+            port.buffer[...] = port.typed
         return port.buffer
 
     def _set_typed_port(self, port: Port) -> None:
-        values = port.buffer != 0 if port.kind == "Boolean" else np.rint(port.buffer)
-        port.typed[:] = values.astype(np.int32).tolist()
+        if port.strings is not None:
+            port.typed[:] = [port.strings.text(code) for code in port.buffer]
+        else:  # the values are integers already (discrete values are never interpolated: schemes.py)
+            values = port.buffer != 0 if port.kind == "Boolean" else port.buffer
+            port.typed[:] = values.astype(np.int32).tolist()
         self._typed_call("Set", port)
 
     def _typed_call(self, verb: str, port: Port) -> None:
-        """``fmi2<verb>Integer`` / ``fmi2<verb>Boolean`` of a non-Real port on its ``typed`` array."""
+        """``fmi2<verb>Integer`` / ``Boolean`` / ``String`` of a non-Real port on its ``typed`` array."""
         call = (self._get_typed if verb == "Get" else self._set_typed)[port.kind]
-        t = time.perf_counter()
+        t, mark = time.perf_counter(), self._logged
         status = call(self._c, port.vrs, port.size, port.typed)
         self.elapsed += time.perf_counter() - t
         if status > FMI2_WARNING:
-            self._note(status)
-            raise UnitError(self.name, f"fmi2{verb}{_fmi_type(port.kind)}", status, f"port {port.names[0]}…")
+            raise self._failed(f"fmi2{verb}{_fmi_type(port.kind)}", status, mark, f"port {port.names[0]}…")
 
     def set(self, port: Port, values: np.ndarray | None = None) -> None:
         """Send ``values`` (or the port's buffer as it is, when None) to the port's variables."""
@@ -376,12 +415,11 @@ class Unit:
             port.buffer[...] = values
         if port.typed is not None:
             return self._set_typed_port(port)
-        t = time.perf_counter()
+        t, mark = time.perf_counter(), self._logged
         status = self._set_real(self._c, port.vrs, port.size, port.pointer)
         self.elapsed += time.perf_counter() - t
         if status > FMI2_WARNING:
-            self._note(status)
-            raise UnitError(self.name, "fmi2SetReal", status, f"port {port.names[0]}…")
+            raise self._failed("fmi2SetReal", status, mark, f"port {port.names[0]}…")
 
     def step(self, t: float, H: float) -> None:
         """``fmi2DoStep(t, H)``; fmi2Discard raises StepRejected, other failures UnitError (with what the unit
@@ -457,32 +495,34 @@ class Unit:
 
     def get_state(self) -> fmi2FMUstate:
         """A fresh FMU state (never an existing handle: pythonfmu leaks on reuse, cosim_master.md §3)."""
-        start = time.perf_counter()
+        self._refuse_after_fatal("fmi2GetFMUstate")
+        start, mark = time.perf_counter(), self._logged
         state = fmi2FMUstate()
         status = self._fmu._functions["fmi2GetFMUstate"](self._c, ctypes.byref(state))
         self.elapsed += time.perf_counter() - start
         if status > FMI2_WARNING:
             self._require("canGetAndSetFMUstate")
-            self._note(status)
-            raise UnitError(self.name, "fmi2GetFMUstate", status)
+            raise self._failed("fmi2GetFMUstate", status, mark)
         return state
 
     def set_state(self, state: fmi2FMUstate) -> None:
-        start = time.perf_counter()
+        self._refuse_after_fatal("fmi2SetFMUstate")
+        start, mark = time.perf_counter(), self._logged
         status = self._fmu._functions["fmi2SetFMUstate"](self._c, state)
         self.elapsed += time.perf_counter() - start
         if status > FMI2_WARNING:
-            self._note(status)
-            raise UnitError(self.name, "fmi2SetFMUstate", status)
+            raise self._failed("fmi2SetFMUstate", status, mark)
         self._errored = False  # a restored state leaves the error behind (FMI 2.0 §2.1.3)
 
     def free_state(self, state: fmi2FMUstate) -> None:
-        start = time.perf_counter()
+        """``fmi2FreeFMUstate``; nothing after fmi2Fatal (the state goes with the instance, never freed)."""
+        if self._fatal:
+            return
+        start, mark = time.perf_counter(), self._logged
         status = self._fmu._functions["fmi2FreeFMUstate"](self._c, ctypes.byref(state))
         self.elapsed += time.perf_counter() - start
         if status > FMI2_WARNING:
-            self._note(status)
-            raise UnitError(self.name, "fmi2FreeFMUstate", status)
+            raise self._failed("fmi2FreeFMUstate", status, mark)
 
     def serialize_state(self, state: fmi2FMUstate) -> bytes:
         self._require("canSerializeFMUstate")
@@ -497,6 +537,7 @@ class Unit:
         """Run an fmpy call and turn its FMICallException into a UnitError naming this unit."""
         from fmpy.fmi1 import FMICallException
 
+        self._refuse_after_fatal(function)
         mark = self._logged
         try:
             return call()
@@ -506,8 +547,50 @@ class Unit:
 
     def _note(self, status: int) -> None:
         """Remember a failed call's status for :meth:`terminate` (what the state machine still allows)."""
-        self._fatal = self._fatal or status == FMI2_FATAL
+        if status == FMI2_FATAL and not self._fatal:
+            self._stop_calls("it returned fmi2Fatal before")
         self._errored = self._errored or status == FMI2_ERROR
+
+    def _failed(self, function: str, status: int, mark: int, detail: str = "") -> UnitError:
+        """The UnitError of a failed call, with what the unit logged since the ``mark``-th message."""
+        self._note(status)
+        said = _said(self.messages_since(mark))
+        return UnitError(self.name, function, status, detail + said if detail else said.lstrip("; "))
+
+    # -- after fmi2Fatal --------------------------------------------------------------------------------
+    @property
+    def fatal(self) -> bool:
+        """No FMI function may be called on this instance any more (fmi2Fatal, here or in an instance of the same
+        FMU: FMI 2.0 §2.1.3); :meth:`terminate` leaves it as it is."""
+        return self._fatal
+
+    def fatal_elsewhere(self, other: str) -> None:
+        """Unit ``other``, an instance of the same FMU (its GUID), returned fmi2Fatal: "the model computations are
+        irreparably corrupted for all FMU instances … It is not possible to call any other function for any of
+        the FMU instances" (FMI 2.0 §2.1.3). Whatever the instances share (a tool-coupling FMU's one running tool,
+        files, memory) may be broken: this one is not called again either."""
+        if not self._fatal:
+            self._stop_calls(f"unit {other!r}, an instance of the same FMU, returned fmi2Fatal")
+
+    def _stop_calls(self, reason: str) -> None:
+        """From now on every FMI call of this unit raises :class:`AfterFatal` instead of reaching the FMU (the
+        time loop's ctypes functions are swapped, so its calls cost nothing more)."""
+        self._fatal, self._fatal_reason = True, reason
+
+        def refuse(function):
+            def call(*args):
+                raise AfterFatal(self.name, function, reason)
+
+            return call
+
+        self._get_real, self._set_real = refuse("fmi2GetReal"), refuse("fmi2SetReal")
+        self._do_step = refuse("fmi2DoStep")
+        self._get_typed = {k: refuse(f"fmi2Get{_fmi_type(k)}") for k in PORT_TYPES[1:]}
+        self._set_typed = {k: refuse(f"fmi2Set{_fmi_type(k)}") for k in PORT_TYPES[1:]}
+
+    def _refuse_after_fatal(self, function: str) -> None:
+        if self._fatal:
+            raise AfterFatal(self.name, function, self._fatal_reason)
 
     def __repr__(self) -> str:
         return f"Unit({self.name!r}, {self.fmu_path.name!r})"

@@ -87,6 +87,7 @@ PROBE_VARIABLES = (
     ("g", "Real", 4, "parameter", {"start": "9.81", "unit": "m/s2", "min": "0", "max": "100"}),
     ("discard_at", "Real", 5, "parameter", {"start": "1e300", "unit": "s"}),
     ("T_cold", "Real", 6, "parameter", {"start": "0", "unit": "degC"}),
+    ("fatal_at", "Real", 7, "parameter", {"start": "1e300", "unit": "s"}),
     ("n", "Integer", 0, "output", {"start": "0"}),
     ("k", "Integer", 1, "input", {"start": "0"}),
     ("k_out", "Integer", 2, "output", {"start": "0"}),
@@ -97,14 +98,17 @@ PROBE_VARIABLES = (
     ("b", "Boolean", 0, "output", {"start": "false"}),
     ("b_in", "Boolean", 1, "input", {"start": "false"}),
     ("b_out", "Boolean", 2, "output", {"start": "false"}),
+    ("b_not", "Boolean", 3, "output", {"start": "true"}),
     ("label", "String", 0, "output", {"start": "step 0"}),
     ("s_in", "String", 1, "input", {"start": "a"}),
     ("s_out", "String", 2, "output", {"start": "a"}),
 )
 
 
-def probe_model_description(guid: str = PROBE_GUID, identifier: str = "Probe") -> str:
-    """modelDescription.xml of the Probe FMU; every output is a state (no direct feedthrough)."""
+def probe_model_description(guid: str = PROBE_GUID, identifier: str = "Probe", rollback: bool = True) -> str:
+    """modelDescription.xml of the Probe FMU; every output is a state (no direct feedthrough). ``rollback``:
+    whether it declares canGetAndSetFMUstate (and canSerializeFMUstate)."""
+    can = "true" if rollback else "false"
     variables, outputs = [], []
     for index, (name, kind, vr, causality, attributes) in enumerate(PROBE_VARIABLES, start=1):
         extra = {"parameter": ' variability="fixed"', "output": ' initial="exact"'}.get(causality, "")
@@ -122,7 +126,7 @@ def probe_model_description(guid: str = PROBE_GUID, identifier: str = "Probe") -
         f'<fmiModelDescription fmiVersion="2.0" modelName="Probe" guid="{guid}" '
         'variableNamingConvention="structured" generationTool="rebcosim tests">'
         f'<CoSimulation modelIdentifier="{identifier}" canHandleVariableCommunicationStepSize="true" '
-        'canGetAndSetFMUstate="true" canSerializeFMUstate="true"/>'
+        f'canGetAndSetFMUstate="{can}" canSerializeFMUstate="{can}"/>'
         '<UnitDefinitions><Unit name="s"><BaseUnit s="1"/></Unit>'
         '<Unit name="m/s2"><BaseUnit m="1" s="-2"/></Unit>'
         '<Unit name="degC"><BaseUnit K="1" offset="273.15"/></Unit></UnitDefinitions>'
@@ -136,8 +140,9 @@ def probe_model_description(guid: str = PROBE_GUID, identifier: str = "Probe") -
     )
 
 
-def compile_probe(out_dir: Path) -> Path:
-    """Compile tests/master/native/probe_fmu.c into a shared library with ``cc`` (skips the test without it)."""
+def compile_probe(out_dir: Path, guid: str = PROBE_GUID) -> Path:
+    """Compile tests/master/native/probe_fmu.c into a shared library with ``cc`` (skips the test without it);
+    ``guid``: the GUID it accepts in fmi2Instantiate."""
     import shutil
     import subprocess
 
@@ -147,10 +152,12 @@ def compile_probe(out_dir: Path) -> Path:
         from system_requirements import skip_or_require
 
         skip_or_require("no C compiler (cc) on PATH, so the native Probe FMU cannot be built: `apt-get install gcc`")
+    out_dir.mkdir(parents=True, exist_ok=True)
     lib = out_dir / "Probe.so"
     include = Path(fmpy.__file__).parent / "c-code"
+    define = f'-DPROBE_GUID="{guid}"'
     subprocess.run(
-        ["cc", "-O1", "-shared", "-fPIC", f"-I{include}", str(NATIVE / "probe_fmu.c"), "-o", str(lib)],
+        ["cc", "-O1", "-shared", "-fPIC", define, f"-I{include}", str(NATIVE / "probe_fmu.c"), "-o", str(lib)],
         check=True,
         capture_output=True,
     )
@@ -161,17 +168,21 @@ def compile_probe(out_dir: Path) -> Path:
 def probe_fmu(tmp_path_factory):
     """Build a Probe FMU: ``probe_fmu(name, guid=…, identifier=…, binary=…, members={…})`` → path.
 
-    ``binary``: the compiled library (default), ``None`` (no linux64 binary) or bytes written in its place;
+    ``binary``: the compiled library (default), ``None`` (no linux64 binary), bytes written in its place, or
+    ``"own"``: a library compiled to accept ``guid`` (another FMU than the default Probe, by its GUID);
     ``identifier``: the modelIdentifier the description declares (the binary stays ``Probe.so``);
-    ``members``: extra zip members, name → bytes. ``probe_fmu.library`` is the compiled library.
+    ``members``: extra zip members, name → bytes; ``rollback``: whether it declares canGetAndSetFMUstate.
+    ``probe_fmu.library`` is the compiled library.
     """
     out = tmp_path_factory.mktemp("probe")
     lib = compile_probe(out)
 
-    def build(name="Probe", guid=PROBE_GUID, identifier="Probe", binary=lib, members=None) -> Path:
+    def build(name="Probe", guid=PROBE_GUID, identifier="Probe", binary=lib, members=None, rollback=True) -> Path:
         path = out / f"{name}.fmu"
+        if binary == "own":
+            binary = compile_probe(out / f"lib-{name}", guid)
         with zipfile.ZipFile(path, "w") as archive:
-            archive.writestr("modelDescription.xml", probe_model_description(guid, identifier))
+            archive.writestr("modelDescription.xml", probe_model_description(guid, identifier, rollback))
             if isinstance(binary, Path):
                 archive.write(binary, "binaries/linux64/Probe.so")
             elif binary is not None:

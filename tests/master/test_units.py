@@ -67,9 +67,8 @@ def test_failures_become_unit_errors(mass):
     assert info.value.status == 4 and not info.value.retryable
     with pytest.raises(ConfigError, match="unit 'mech' has no variable 'y'"):
         mass.port(["y"])
-    carried = "ports \\(connections\\) carry Real, Integer, Enumeration, Boolean variables"
-    with pytest.raises(ConfigError, match=f"'input_hold' is String; {carried}"):
-        mass.port(["input_hold"])
+    with pytest.raises(ConfigError, match="a String port \\(input_hold…\\) needs the coupling's StringTable"):
+        mass.port(["input_hold"])  # a String travels as its code in the coupling's table (master/strings.py)
 
 
 def test_bad_construction(test_fmus, tmp_path):

@@ -5,17 +5,19 @@
  *          t_end (3, parameter): the model ends at t_end: the step reaching it returns fmi2Discard with
  *          fmi2Terminated true and fmi2LastSuccessfulTime = t_end;  g (4, parameter, m/s2, 0..100);
  *          discard_at (5, parameter): a step that would pass it returns fmi2Discard (not terminated);
- *          T_cold (6, parameter, degC: K with offset 273.15 in the UnitDefinitions)
+ *          T_cold (6, parameter, degC: K with offset 273.15 in the UnitDefinitions);
+ *          fatal_at (7, parameter): a step that would pass it logs why and returns fmi2Fatal
  * Integer  n (0, output) = steps taken;  k (1, input);  k_out (2, output) = k;
  *          fail_init (3, parameter, 0..2): 1 fails fmi2ExitInitializationMode with a logged error,
  *          2 logs a warning there and goes on
  * Enum     mode (10, output) = 1 + n mod 3;  mode_in (11, input, 1..3);  mode_out (12, output) = mode_in
- * Boolean  b (0, output) = n odd;  b_in (1, input);  b_out (2, output) = b_in
+ * Boolean  b (0, output) = n odd;  b_in (1, input);  b_out (2, output) = b_in;  b_not (3, output) = !b_in
  * String   label (0, output) = "step <n>";  s_in (1, input);  s_out (2, output) = s_in
  *
  * fmi2Instantiate with a GUID other than PROBE_GUID logs an error and returns NULL. Every call checks the FMI
  * 2.0 state machine and logs "<function>: Illegal call sequence" with fmi2Error when it is out of order. With
- * $PROBE_TRACE set, each instantiate, terminate and free is appended to that file ("<call> <instance>").
+ * $PROBE_TRACE set, each instantiate, terminate and free is appended to that file ("<call> <instance>"), and so is
+ * any other call after fmi2Fatal ("after-fatal <function> <instance>"), which FMI 2.0 §2.1.3 forbids.
  * Messages are logged with the categories logStatusError / logStatusWarning (always) and logEvents (each
  * step, only when enabled by loggingOn or fmi2SetDebugLogging).
  */
@@ -31,11 +33,11 @@
 #endif
 #define STR 64
 
-typedef enum { INSTANTIATED, INITIALIZING, STEPPING, TERMINATED } Phase;
+typedef enum { INSTANTIATED, INITIALIZING, STEPPING, TERMINATED, FATAL } Phase;
 
 typedef struct {
-    double time, u, y, t_end, g, discard_at, T_cold;
-    int n, k, k_out, fail_init, mode_in, mode_out, b_in, b_out, terminated;
+    double time, u, y, t_end, g, discard_at, T_cold, fatal_at;
+    int n, k, k_out, fail_init, mode_in, mode_out, b_in, b_out, b_not, terminated;
     char s_in[STR], s_out[STR], label[STR];
 } Data;
 
@@ -73,6 +75,13 @@ static fmi2Status illegal(Instance *inst, const char *function) {
 #define REQUIRE(cond, function) \
     if (!(cond)) return illegal(inst, function)
 
+/* a call after fmi2Fatal: traced, so the tests see the master make it */
+#define NOT_AFTER_FATAL(function)                         \
+    if (inst->phase == FATAL) {                           \
+        trace("after-fatal " function, inst->name);       \
+        return fmi2Fatal;                                 \
+    }
+
 const char *fmi2GetTypesPlatform(void) { return fmi2TypesPlatform; }
 const char *fmi2GetVersion(void) { return fmi2Version; }
 
@@ -105,7 +114,8 @@ fmi2Component fmi2Instantiate(fmi2String name, fmi2Type type, fmi2String guid, f
     inst->log_events = loggingOn;
     snprintf(inst->name, STR, "%s", name);
     Data *d = &inst->data;
-    d->t_end = d->discard_at = 1e300;
+    d->t_end = d->discard_at = d->fatal_at = 1e300;
+    d->b_not = 1;
     d->g = 9.81;
     d->mode_in = d->mode_out = 1;
     strcpy(d->s_in, "a");
@@ -122,7 +132,7 @@ void fmi2FreeInstance(fmi2Component c) {
         trace("free", "(null)");
         return;
     }
-    trace("free", inst->name);
+    trace(inst->phase == FATAL ? "after-fatal fmi2FreeInstance" : "free", inst->name);
     free(inst);
 }
 
@@ -155,6 +165,7 @@ fmi2Status fmi2ExitInitializationMode(fmi2Component c) {
 
 fmi2Status fmi2Terminate(fmi2Component c) {
     Instance *inst = (Instance *)c;
+    NOT_AFTER_FATAL("fmi2Terminate");
     trace("terminate", inst->name);
     REQUIRE(inst->phase == STEPPING, "fmi2Terminate");
     inst->phase = TERMINATED;
@@ -164,8 +175,8 @@ fmi2Status fmi2Terminate(fmi2Component c) {
 fmi2Status fmi2Reset(fmi2Component c) { return fmi2Error; }
 
 static double *real_ref(Data *d, fmi2ValueReference vr) {
-    double *refs[] = {&d->time, &d->u, &d->y, &d->t_end, &d->g, &d->discard_at, &d->T_cold};
-    return vr < 7 ? refs[vr] : NULL;
+    double *refs[] = {&d->time, &d->u, &d->y, &d->t_end, &d->g, &d->discard_at, &d->T_cold, &d->fatal_at};
+    return vr < 8 ? refs[vr] : NULL;
 }
 
 static int *int_ref(Data *d, fmi2ValueReference vr) {
@@ -187,6 +198,7 @@ static char *str_ref(Data *d, fmi2ValueReference vr) {
 
 fmi2Status fmi2GetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, fmi2Real value[]) {
     Instance *inst = (Instance *)c;
+    NOT_AFTER_FATAL("fmi2GetReal");
     for (size_t i = 0; i < nvr; i++) {
         double *p = real_ref(&inst->data, vr[i]);
         if (!p) return illegal(inst, "fmi2GetReal");
@@ -197,6 +209,7 @@ fmi2Status fmi2GetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nv
 
 fmi2Status fmi2SetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, const fmi2Real value[]) {
     Instance *inst = (Instance *)c;
+    NOT_AFTER_FATAL("fmi2SetReal");
     for (size_t i = 0; i < nvr; i++) {
         double *p = real_ref(&inst->data, vr[i]);
         if (!p || vr[i] == 0 || vr[i] == 2) return illegal(inst, "fmi2SetReal");
@@ -208,6 +221,7 @@ fmi2Status fmi2SetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nv
 
 fmi2Status fmi2GetInteger(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, fmi2Integer value[]) {
     Instance *inst = (Instance *)c;
+    NOT_AFTER_FATAL("fmi2GetInteger");
     for (size_t i = 0; i < nvr; i++) {
         if (vr[i] == 10) {
             value[i] = 1 + inst->data.n % 3;
@@ -222,6 +236,7 @@ fmi2Status fmi2GetInteger(fmi2Component c, const fmi2ValueReference vr[], size_t
 
 fmi2Status fmi2SetInteger(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, const fmi2Integer value[]) {
     Instance *inst = (Instance *)c;
+    NOT_AFTER_FATAL("fmi2SetInteger");
     for (size_t i = 0; i < nvr; i++) {
         int *p = int_ref(&inst->data, vr[i]);
         if (!p || vr[i] == 0 || vr[i] == 2 || vr[i] == 12) return illegal(inst, "fmi2SetInteger");
@@ -237,10 +252,12 @@ fmi2Status fmi2SetInteger(fmi2Component c, const fmi2ValueReference vr[], size_t
 
 fmi2Status fmi2GetBoolean(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, fmi2Boolean value[]) {
     Instance *inst = (Instance *)c;
+    NOT_AFTER_FATAL("fmi2GetBoolean");
     for (size_t i = 0; i < nvr; i++) {
         if (vr[i] == 0) value[i] = inst->data.n % 2;
         else if (vr[i] == 1) value[i] = inst->data.b_in;
         else if (vr[i] == 2) value[i] = inst->data.b_out;
+        else if (vr[i] == 3) value[i] = inst->data.b_not;
         else return illegal(inst, "fmi2GetBoolean");
     }
     return fmi2OK;
@@ -248,6 +265,7 @@ fmi2Status fmi2GetBoolean(fmi2Component c, const fmi2ValueReference vr[], size_t
 
 fmi2Status fmi2SetBoolean(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, const fmi2Boolean value[]) {
     Instance *inst = (Instance *)c;
+    NOT_AFTER_FATAL("fmi2SetBoolean");
     for (size_t i = 0; i < nvr; i++) {
         if (vr[i] != 1) return illegal(inst, "fmi2SetBoolean");
         inst->data.b_in = value[i] != 0;
@@ -257,6 +275,7 @@ fmi2Status fmi2SetBoolean(fmi2Component c, const fmi2ValueReference vr[], size_t
 
 fmi2Status fmi2GetString(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, fmi2String value[]) {
     Instance *inst = (Instance *)c;
+    NOT_AFTER_FATAL("fmi2GetString");
     for (size_t i = 0; i < nvr; i++) {
         char *p = str_ref(&inst->data, vr[i]);
         if (!p) return illegal(inst, "fmi2GetString");
@@ -267,6 +286,7 @@ fmi2Status fmi2GetString(fmi2Component c, const fmi2ValueReference vr[], size_t 
 
 fmi2Status fmi2SetString(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, const fmi2String value[]) {
     Instance *inst = (Instance *)c;
+    NOT_AFTER_FATAL("fmi2SetString");
     for (size_t i = 0; i < nvr; i++) {
         if (vr[i] != 1) return illegal(inst, "fmi2SetString");
         snprintf(inst->data.s_in, STR, "%s", value[i] ? value[i] : "");
@@ -277,8 +297,15 @@ fmi2Status fmi2SetString(fmi2Component c, const fmi2ValueReference vr[], size_t 
 fmi2Status fmi2DoStep(fmi2Component c, fmi2Real t, fmi2Real h, fmi2Boolean noSetPrior) {
     Instance *inst = (Instance *)c;
     Data *d = &inst->data;
+    NOT_AFTER_FATAL("fmi2DoStep");
     REQUIRE(inst->phase == STEPPING && !d->terminated, "fmi2DoStep");
     double end = t + h;
+    if (end > d->fatal_at * (1 + 1e-12)) {
+        say(inst, fmi2Fatal, "logStatusError", "fatal_at = %g s reached: the probe's computations are corrupted",
+            d->fatal_at);
+        inst->phase = FATAL;
+        return fmi2Fatal;
+    }
     if (end > d->discard_at * (1 + 1e-12)) {
         say(inst, fmi2Discard, "logStatusError", "cannot step past discard_at = %g s (asked for t = %g s)",
             d->discard_at, end);
@@ -292,6 +319,7 @@ fmi2Status fmi2DoStep(fmi2Component c, fmi2Real t, fmi2Real h, fmi2Boolean noSet
     d->k_out = d->k;
     d->mode_out = d->mode_in;
     d->b_out = d->b_in;
+    d->b_not = !d->b_in;
     snprintf(d->s_out, STR, "%s", d->s_in);
     snprintf(d->label, STR, "step %d", d->n);
     if (inst->log_events) say(inst, fmi2OK, "logEvents", "step %d to t = %g s", d->n, end);
@@ -319,16 +347,22 @@ fmi2Status fmi2GetBooleanStatus(fmi2Component c, const fmi2StatusKind s, fmi2Boo
 fmi2Status fmi2GetStringStatus(fmi2Component c, const fmi2StatusKind s, fmi2String *value) { return fmi2Discard; }
 
 fmi2Status fmi2GetFMUstate(fmi2Component c, fmi2FMUstate *state) {
+    Instance *inst = (Instance *)c;
+    NOT_AFTER_FATAL("fmi2GetFMUstate");
     if (*state == NULL) *state = malloc(sizeof(Data));
     if (*state == NULL) return fmi2Error;
     memcpy(*state, &((Instance *)c)->data, sizeof(Data));
     return fmi2OK;
 }
 fmi2Status fmi2SetFMUstate(fmi2Component c, fmi2FMUstate state) {
+    Instance *inst = (Instance *)c;
+    NOT_AFTER_FATAL("fmi2SetFMUstate");
     memcpy(&((Instance *)c)->data, state, sizeof(Data));
     return fmi2OK;
 }
 fmi2Status fmi2FreeFMUstate(fmi2Component c, fmi2FMUstate *state) {
+    Instance *inst = (Instance *)c;
+    NOT_AFTER_FATAL("fmi2FreeFMUstate");
     free(*state);
     *state = NULL;
     return fmi2OK;
