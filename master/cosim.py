@@ -24,7 +24,10 @@ One macro-step [t, t + H]:
    (:meth:`~rebcosim.master.acceleration.Acceleration.forget`, when it had any), then H is cut; below ``H_min``
    the run stops with :class:`~rebcosim.master.errors.StepTooSmall`;
 5. a unit that ends the simulation inside the step (fmi2Discard with ``fmi2Terminated``) ends the run at its last
-   successful time (:meth:`CoSimulation.advance`, :attr:`CoSimulation.ended`).
+   successful time (:meth:`CoSimulation.advance`, :attr:`CoSimulation.ended`): the step is taken again up to it
+   from the saved states, or finished there by the units that have not stepped yet; when a unit that cannot step
+   back stands past it, the run ends at the step's start and :attr:`CoSimulation.ended` says so;
+6. after fmi2Fatal no instance of that FMU is called again (FMI 2.0 §2.1.3), not even to free it.
 
 Example (two units of the two-mass oscillator built by :mod:`rebcosim.master.testing`)::
 
@@ -500,7 +503,9 @@ class CoSimulation:
                 else:
                     worse += 1
                 near = best[0] <= STAGNATION_NEAR * self.measure.limit
-                if cfg.iteration == "tolerance" and worse >= STAGNATION and near:  # stagnating next to convergence
+                # the Real data stagnating next to convergence (not discrete values still changing: a restart of the
+                # secant model would not change them)
+                if cfg.iteration == "tolerance" and worse >= STAGNATION and near and settled:
                     x, source, worse = self.acceleration.restart(best[1][real], best[2][real]), best[2], 0
                 else:
                     x, source = self.acceleration.accelerate(u[real], g[real]), g

@@ -338,8 +338,7 @@ class ScenarioModel(Section):
     connections: list[str] = Field(
         default_factory=list,
         description='`"a.x -> b.u"` (output → input); vectors `"a.theta[*] -> b.theta[*]"` in one line. Both '
-        "sides are of one FMI type: Real, Integer, Enumeration or Boolean (non-Real values are rounded to the "
-        "nearest integer when set, so carry them with `scheme.hold = zoh`); String variables cannot be connected",
+        "sides are of one FMI type: Real, Integer, Enumeration, Boolean or String (see Variable types above)",
     )
     scheme: Scheme = Field(default_factory=Scheme, description="see [scheme]")
     output: Output = Field(default_factory=Output, description="see [output]")
@@ -1044,6 +1043,17 @@ def schema_table() -> str:
         "a test checks that this file matches the schema. A *quantity* is a plain number in the SI unit shown, or a",
         'string `"<number> <unit>"` with one of the units ' + ", ".join(f"`{u}`" for u in UNITS) + "; it is",
         "converted to SI once, when the scenario is loaded.",
+        "",
+        "## Variable types",
+        "",
+        "Every FMI 2.0 variable type is supported. Parameters of each type are set before initialisation (a",
+        "Real may be a quantity; start values are checked against the declared min/max and enumeration items).",
+        "Outputs of each type are recorded (`output.variables`). A connection joins variables of one type:",
+        "Real → Real, Integer → Integer, Enumeration → Enumeration, Boolean → Boolean, String → String (the",
+        "text as the unit gave it); Real ↔ Integer and other mixes are scenario errors. `scheme.hold` applies to",
+        "Real connections: a discrete value (Integer, Enumeration, Boolean, String) is held over the step as it",
+        "is. An iterated step accelerates and measures the Real values; the discrete ones must come out of an",
+        "evaluation as they went in (docs/reliability.md, master/schemes.py).",
         "",
         "## Top level",
         "",

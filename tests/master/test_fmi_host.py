@@ -389,7 +389,7 @@ def test_an_iteration_accelerates_the_real_data_and_holds_the_discrete(probe_fmu
     from rebcosim.master.scenario import load_scenario
 
     units = {"a": (probe_fmu(), {}), "b": (probe_fmu(), {})}
-    # max_iterations: Aitken from ω = 0.1 needs ~15 evaluations to cut the first residual by 1e8 on this loop
+    # max_iterations = 30: Aitken from ω = 0.1 is still at a WRMS norm of 12 after the default 10 evaluations here
     extra = f'[scheme]\niteration = "tolerance"\nmax_iterations = 30\n[scheme.acceleration]\nkind = "{acceleration}"\n'
     path = scenario(tmp_path / "iter.toml", units, ["a.x -> b.u", "b.y -> a.u", *DISCRETE], stop=0.5, extra=extra)
     assert build_simulation(load_scenario(path)).acceleration.size == 2
@@ -413,7 +413,10 @@ def test_a_discrete_loop_without_a_fixed_point_does_not_converge(probe_fmu, tmp_
     assert main(["run", str(path), "--quiet", "--out", str(tmp_path / "run")]) == EXIT_FAILED
     err = capsys.readouterr().err
     assert "coupling iteration did not converge at t = 0.0 s" in err, err
-    assert "still changed in the last evaluation" in err and "a discrete value converges only by holding" in err
+    # (a.b_not, b.b_out) from (true, false): → (true, true) → (false, true) → (false, false) → (true, false), so the
+    # 4th evaluation took a.b_not = false in and gave true out
+    changed = "the discrete value a.b_not → b.b_in still changed in the last evaluation (false in, true out)"
+    assert f"{changed}: a discrete value converges only by holding" in err, err
 
 
 def test_adaptive_steps_estimate_the_error_of_real_values_only(probe_fmu, tmp_path):
