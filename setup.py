@@ -1,6 +1,6 @@
 """Map the design card's top-level folders onto the single namespace ``rebcosim``.
 
-``models/``, ``master/`` and ``fmus/`` sit at the repository root (DESIGN.md §2) but install as
+``models/``, ``master/`` and ``fmus/`` sit at the repository root (docs/design.md §2) but install as
 ``rebcosim.models``, ``rebcosim.master`` and ``rebcosim.fmus``; the root ``__init__.py`` is the
 ``rebcosim`` package itself. Nothing else (tests, benchmarks, scenarios) is installed as code.
 """

@@ -1,4 +1,4 @@
-"""Wall time of the coupled REBCO scenario (scenarios/quick.toml, DESIGN.md §8: ≤ 2 min on the 2-core machine).
+"""Wall time of the coupled REBCO scenario (scenarios/quick.toml, docs/design.md §8: ≤ 2 min on the 2-core machine).
 
 Runs the scenario through the master (FMUs built beforehand, so the build is not timed) and reports the wall
 time split into the time inside each unit (the master's per-step ``wall.<unit>`` columns) and the rest

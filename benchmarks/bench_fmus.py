@@ -1,7 +1,7 @@
 """FMU costs: moving 1000 scalars in and out of a unit, a doStep's FMI overhead beside the model's own step,
 state get/set/serialise, instantiation with a warm numba cache (alone, and both FMUs in one process), and the
 cost per FMI call of rebcosim's linux64 model binary (fmus/fmi2_python.c) against pythonfmu's own binary
-(issue 6, DESIGN.md §6).
+(docs/design.md §6).
 
     python benchmarks/run.py fmus            # both grids (10x45, 20x90)
     python benchmarks/run.py fmus --quick    # 10x45 only, fewer repetitions
@@ -213,9 +213,8 @@ def _call_costs(unit, repeat: int) -> tuple[float, float]:
 def shim_overhead(path, params, repeat: int, rounds: int = 5) -> dict:
     """The cost per FMI call of rebcosim's model binary (fmus/shim.py, fmus/fmi2_python.c): the call floor (a
     rejected doStep) and a one-scalar fmi2GetReal through it and — baseline, same process, alternating rounds
-    (the box is loaded) — through pythonfmu's own binary; the best round's medians [s]. (The key stays
-    ``status_shim`` and the label ``shim`` for comparison with earlier records: until session 5 the binary was
-    a shim forwarding to pythonfmu's.)"""
+    (the box is loaded) — through pythonfmu's own binary; the best round's medians [s]. (The key
+    ``status_shim`` and the label ``shim`` name this binary in the records.)"""
     import tempfile
     from pathlib import Path
 

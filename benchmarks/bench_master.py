@@ -1,8 +1,8 @@
-"""Master overhead per macro-step iteration, beside libcosimpy on the same system (DESIGN.md §8).
+"""Master overhead per macro-step iteration, beside libcosimpy on the same system (docs/design.md §8).
 
 System: two native C FMUs (benchmarks/native_vec_fmu.c, built here with gcc; doStep copies u into y, so the
 units cost next to nothing) with N = 1000 outputs of each connected to the N inputs of the other: 2 × 1000
-exchanged scalars per step. Budget (cosim_master.md §4, goal 1): ≤ 50 µs + 5 ns per exchanged scalar, i.e.
+exchanged scalars per step. Budget (docs/theory/coupling.md §5.6): ≤ 50 µs + 5 ns per exchanged scalar, i.e.
 60 µs per macro-step iteration for 2 × 1000 scalars.
 
 Figures (µs per step unless named otherwise):

@@ -28,7 +28,7 @@ from rebcosim.models.peec.loops import _CACHE
 
 
 def _baseline_step(lmat, cmat, width, length, kc, ec, n, dt, previous, dflux, tol, max_iter=50):
-    """One implicit-Euler step by plain numpy/scipy Newton (the textbook form of em_peec.md §3)."""
+    """One implicit-Euler step by plain numpy/scipy Newton (the textbook form of docs/theory/peec.md §3.1)."""
     current = previous.copy()
     iterations = 0
 

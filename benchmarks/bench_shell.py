@@ -1,6 +1,6 @@
 """Tape shell: cost of a static load step of the seed tape, and `static` against `relax` on the same history.
 
-The load is the seed's pattern (opposite out-of-plane line loads q on the two edges, DESIGN.md §1) ramped in
+The load is the seed's pattern (opposite out-of-plane line loads q on the two edges, docs/design.md §1) ramped in
 10 % increments to q_max (60 N/m: the onset of yield at the clips at 250 µm). Figures per resolution:
 average wall time per step, linear solves (Newton + chord steps), factorisations, tangent and residual
 evaluations, chord steps and the time split. Because the machine is shared, each case also gets a *modelled*
@@ -10,12 +10,11 @@ each reporting its fastest round, all rounds' walls and the CPU time the hypervi
 each round (`steal`, /proc/stat: the share of the noise that is not this process's own). Baselines in the same
 run, on the same histories: the band factorised whole by LAPACK dpbtrf (one core) in place of the two-way
 dissection of models/sph/band.py (two halves on two threads); the same code on one numba thread (serial kernels
-and halves: bit-identical results); at 250 µm the solver as it was before the corotated chord steps
-(``corotate=False, chord_policy="rate", line_search="residual"``); the solver of session 6 (``predictor="plain",
-relax_membrane=False``: the full continuation of the last increment, no search along it, no membrane relaxation of
-it or of the Newton steps); the step without its one-thread BLAS limit (``blas_threads=None``: OpenBLAS's own
-threads, whose spinning workers compete with numba's); 3 increments with a sparse LU (SuperLU) in place of the
-banded Cholesky.
+and halves: bit-identical results); at 250 µm the solver without the corotated chord steps (``corotate=False,
+chord_policy="rate", line_search="residual"``); the solver without its searched predictor (``predictor="plain",
+relax_membrane=False``: the full continuation of the last increment, no search along it, no membrane relaxation of it or
+of the Newton steps); the step without its one-thread BLAS limit (``blas_threads=None``: OpenBLAS's own threads, whose
+spinning workers compete with numba's); 3 increments with a sparse LU (SuperLU) in place of the banded Cholesky.
 Then `relax` (kinetic damping) against `static` on the same history on a short tape (9 mm, 500 µm): speed ratio
 and the differences in θ and von Mises.
 Run: ``python benchmarks/run.py shell`` (``--quick``: 250 µm, 3 increments).
@@ -31,7 +30,7 @@ from rebcosim.models.common import CouplingGrid, TapeGeometry
 from rebcosim.models.sph import ShellConfig, ShellModel
 
 Q_MAX = 60.0  # N/m per edge
-# the solver of ef717bb (session 2) and of session 6 (before the searched predictor and the membrane relaxation)
+# the baseline solver: no corotated chords, no searched predictor, no membrane relaxation
 BEFORE = {
     "corotate": False,
     "chord_policy": "rate",

@@ -2,8 +2,8 @@
 report, against the baseline of one static load step of the same shell (what a macro-step costs the unit).
 
 The tape is the seed's (45 × 4 mm, clips 10 mm) at 250 µm (CI) and, without ``--quick``, 100 µm (production),
-loaded by opposite out-of-plane edge line loads of 30 N/m (elastic, DESIGN.md §1's K × B∥ pattern). Figures per
-resolution: wall time of one load step, of :meth:`ShellModel.write_snapshot` (one .vtu + the .pvd rewritten,
+loaded by opposite out-of-plane edge line loads of 30 N/m (elastic, the K × B∥ pattern of docs/design.md §1).
+Figures per resolution: wall time of one load step, of :meth:`ShellModel.write_snapshot` (one .vtu + the .pvd rewritten,
 median of 5) and of :func:`rebcosim.models.tape_report.read_surface_map` (median of 5), the .vtu size, and the
 write time as a fraction of the step.
 Run: ``python benchmarks/run.py snapshots`` (``--quick``: 250 µm only).

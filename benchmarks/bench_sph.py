@@ -3,7 +3,7 @@
 1. Pair kernel (3-D): our TLSPH force pass (PK1 gather + Ganzenmüller hourglass) and full residual
    (both passes) in pair-interactions per second, against a bare numba pair loop over the same CSR lists
    (distance, Wendland C2 gradient, a 6-component stress gather). Target: ours ≥ 50 % of the bare loop
-   (DESIGN.md §8). 1 and 2 threads.
+   (docs/design.md §8). 1 and 2 threads.
 2. Gray oscillating plate (2-D): PySPH's ``pysph.examples.solid_mech.oscillating_plate`` (Cython backend,
    installed by this script into its own virtual environment under the cache folder, never the project's)
    against our TLSPH plate with the same particle count, in particle-steps per second. Target: ours ≥ 5×.
@@ -227,7 +227,7 @@ def plate(quick: bool) -> dict:
         n = theirs["particles"]
     except Exception as exc:  # reported, not hidden: BENCHMARKS.md records it
         result["pysph_error"] = f"{type(exc).__name__}: {exc}"
-        theirs, n = None, 1593  # the example's 1386 plate + 207 wall particles (sph_solid.md §4)
+        theirs, n = None, 1593  # the example's 1386 plate + 207 wall particles (docs/theory/sph.md §7)
     for threads in (1, 2):
         if threads > numba.config.NUMBA_NUM_THREADS:
             continue

@@ -15,7 +15,7 @@ of a run folder (as ``rebcosim resume`` does) and, for the next macro-step [t, t
 u₀ is the checkpoint's θ. ``--kmag-mode`` sets the PEEC unit's ``kmag_mode`` in the restored state (FMU states
 carry their parameters, so the scenario's value alone would not reach a restored unit).
 
-Example (the session-4 measurement: a section-spring run to 240 s, then the step 240 → 243 s)::
+Example (docs/seed-comparison.md, "The 4 T wall": a section-spring run to 240 s, then the step 240 → 243 s)::
 
     rebcosim run scenarios/paper.toml --out results/wall --checkpoint-every 1 --set experiment.stop=240 \\
       --set units.peec.grid=10x45 --set units.sph.grid=10x45 --set "units.sph.parameters.dx=250 um" \\

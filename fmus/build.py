@@ -1,4 +1,4 @@
-"""Build the PEEC and SPH FMUs per coupling grid, cached by their build parameters (DESIGN.md §3, §6).
+"""Build the PEEC and SPH FMUs per coupling grid, cached by their build parameters (docs/design.md §3.1, §6).
 
 An FMU holds, in ``resources/``:
 

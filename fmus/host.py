@@ -172,7 +172,7 @@ class FmuInstance:
 
     # ------------------------------------------------------------------ state
     def get_state(self) -> fmi2FMUstate:
-        """A fresh FMU state handle (free it with :meth:`free_state`; never reuse one, cosim_master.md §3)."""
+        """A fresh FMU state handle (free it with :meth:`free_state`; never reuse one, docs/theory/coupling.md §5.2)."""
         return self.fmu.getFMUstate()
 
     def set_state(self, state) -> None:

@@ -1,4 +1,4 @@
-"""Post-build ModelStructure for pythonfmu FMUs (DESIGN.md §6, research/cosim_master.md §3 "ModelStructure").
+"""Post-build ModelStructure for pythonfmu FMUs (docs/design.md §6, docs/theory/coupling.md §5.4).
 
 pythonfmu 0.7 writes ``<Outputs>`` without ``dependencies`` and no ``<InitialUnknowns>``. fmpy's validation then
 rejects calculated outputs, and OMSimulator reads a missing ``dependencies`` as "depends on every input", which

@@ -1,6 +1,6 @@
-"""The PEEC (screening-current) unit as a pythonfmu co-simulation slave (DESIGN.md §3, §5, §6).
+"""The PEEC (screening-current) unit as a pythonfmu co-simulation slave (docs/design.md §3, §5, §6).
 
-Variables (k = 1 … N, cell k = j·nw + i + 1, DESIGN.md §3):
+Variables (k = 1 … N, cell k = j·nw + i + 1, docs/design.md §3.1):
 
 - inputs: ``theta[k]`` — rotation of cell k's cross-section about x [rad];
 - feedthrough outputs, computed in the getter from the θ set last: ``Fx[k]``, ``Fy[k]``, ``Fz[k]`` — Lorentz
@@ -44,7 +44,7 @@ PARAMETERS = COMMON_PARAMETERS + (
         "string",
         "4.2K",
         "-",
-        "critical-current law: the 4.2K or 77K anisotropic-Kim preset (em_peec.md §4), kim with kc0, kc_b0, "
+        "critical-current law: the 4.2K or 77K anisotropic-Kim preset (docs/theory/peec.md §4), kim with kc0, kc_b0, "
         "kc_alpha, kc_k, or constant = kc0",
         choices=("4.2K", "77K", "kim", "constant"),
     ),
@@ -175,7 +175,7 @@ class PeecFmu(CouplingSlave):
     """PEEC unit (module docstring). The entry script of each build sets ``GRID_SHAPE`` and ``BUILD_PARAMETERS``."""
 
     PARAMETERS = PARAMETERS
-    description = "rebcosim PEEC screening-current model of a REBCO tape (DESIGN.md §5)"
+    description = "rebcosim PEEC screening-current model of a REBCO tape (docs/design.md §5)"
     #: length of the last doStep [s]: the macro-step over which kmag_mode = block takes the currents' response
     last_dt: float | None = None
 

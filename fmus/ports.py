@@ -1,9 +1,9 @@
-"""Vector ports and the FMI plumbing shared by the two pythonfmu slaves (DESIGN.md §6).
+"""Vector ports and the FMI plumbing shared by the two pythonfmu slaves (docs/design.md §6).
 
 This module is bundled into each FMU under the FMU's own package name, so it imports nothing from
 ``rebcosim`` (relative imports and third-party packages only).
 
-What it fixes in pythonfmu 0.7 (research/cosim_master.md §3):
+What it fixes in pythonfmu 0.7 (docs/theory/coupling.md §5):
 
 - **Vectors.** A port of N reals is registered as N scalars with structured names ``F[1]`` … ``F[N]``
   (1-based), contiguous value references and explicit getters/setters (pythonfmu's default getter does

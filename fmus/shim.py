@@ -12,7 +12,7 @@ github.com/NTNU-IHB/PythonFMU, ``pythonfmu-export/src/pythonfmu``) crashes Pytho
 
 The first two free objects that are still in use, and the garbage collector can later crash on them in whatever
 code runs then: the likeliest cause of CI's "Fatal Python error: Segmentation fault … Garbage-collecting" in
-sessions 3 and 4, never reproduced locally (session 5's closing note). pythonfmu also turns every
+CI runs, never reproduced locally. pythonfmu also turns every
 Python exception into fmi2Fatal (``fmi2.cpp``), so an invalid parameter cannot end initialisation with fmi2Error.
 
 So each FMU's model binary ``binaries/linux64/<modelIdentifier>.so`` is this project's wrapper, compiled at

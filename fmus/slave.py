@@ -4,7 +4,7 @@ Bundled into each FMU with :mod:`.ports` (relative imports only). A subclass dec
 and implements :meth:`CouplingSlave.register_ports`, :meth:`CouplingSlave.create_model`,
 :meth:`CouplingSlave.advance` and :meth:`CouplingSlave.refresh_outputs`.
 
-Step contract (DESIGN.md §3): inputs set before ``doStep(t, H)`` are the values for the step (zero-order
+Step contract (docs/design.md §3.3): inputs set before ``doStep(t, H)`` are the values for the step (zero-order
 hold, or with ``input_hold = "interpolate"`` the value at t + H, reached linearly from the previous one).
 A step the model cannot converge returns fmi2Discard and leaves the whole state as before the step; an
 output that would not be finite is never published (the step is discarded instead).

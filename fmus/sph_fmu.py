@@ -1,6 +1,6 @@
-"""The SPH tape-shell (mechanics) unit as a pythonfmu co-simulation slave (DESIGN.md §3, §4, §6).
+"""The SPH tape-shell (mechanics) unit as a pythonfmu co-simulation slave (docs/design.md §3, §4, §6).
 
-Variables (k = 1 … N, cell k = j·nw + i + 1, DESIGN.md §3):
+Variables (k = 1 … N, cell k = j·nw + i + 1, docs/design.md §3.1):
 
 - inputs: ``Fx[k]``, ``Fy[k]``, ``Fz[k]`` — force on cell k, global frame [N] (the load at t + H of a step);
   ``kmag[k]`` — optional linearised magnetic torsional stiffness [N·m/rad] (0: none); ``kmag_section[k·nw + m]``
@@ -97,7 +97,7 @@ class SphFmu(CouplingSlave):
     """SPH shell unit (module docstring); each build's entry script sets ``GRID_SHAPE``, ``BUILD_PARAMETERS``."""
 
     PARAMETERS = PARAMETERS
-    description = "rebcosim SPH shell model of the tape's elastic-plastic mechanics (DESIGN.md §4)"
+    description = "rebcosim SPH shell model of the tape's elastic-plastic mechanics (docs/design.md §4)"
 
     def register_ports(self, n: int) -> None:
         for axis in "xyz":

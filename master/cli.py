@@ -189,7 +189,7 @@ def console() -> None:
     have already freed it. valgrind: "Invalid read … in finalizePythonInterpreter", a block "free'd by
     __run_exit_handlers", "alloc'd by pythonfmu::createInstance", once per FMU binary loaded. The heap corrupted
     there aborts a later free ("corrupted double-linked list", seen in OpenBLAS's thread shutdown), exit status 134.
-    A successful run must not end with 134. Since session 5 our FMUs' linux64 binary is rebcosim's own
+    A successful run must not end with 134. Our FMUs' linux64 binary is rebcosim's own
     (fmus/fmi2_python.c), which has no such destructor, so this matters for FMUs that still carry pythonfmu's
     binary (other platforms, an FMU built without a C compiler, third-party pythonfmu FMUs in a scenario).
     """

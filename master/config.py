@@ -81,7 +81,7 @@ class PowerBond:
     ``force`` names the connection carrying the generalised force F (``"unit.var"`` of its first source
     variable, see :attr:`Connection.source`), from unit B to unit A; ``displacement`` the connection carrying
     the conjugate displacement x from A to B. The master logs the energy residuals of both ports per step
-    (cosim_master.md §2.3): they add up to the total energy drift of the coupled system.
+    (docs/theory/coupling.md §3): they add up to the total energy drift of the coupled system.
     """
 
     force: str
@@ -153,7 +153,7 @@ class SchemeConfig:
     - ``read_order``: when a unit with direct feedthrough (an output depending on an input, e.g. PEEC's F(θ)) has
       its outputs read in a non-iterated pass. ``inputs_first`` (default): after the steps, the new inputs are
       set into it and its outputs read again, so the value passed on is F(sₙ₊₁, θₙ₊₁) — no extra delay
-      (cosim_master.md §2.2 (e)). ``outputs_first``: every output is read right after the steps, before any new
+      (docs/theory/coupling.md §2.6). ``outputs_first``: every output is read right after the steps, before any new
       input is set, so F(sₙ₊₁, θₙ) is passed on — the order of libcosim's and ecos's fixed-step algorithms, for
       comparing with them. The two differ only for units with direct feedthrough; with iteration the inputs
       are the iterate and both orders give the same pass.
@@ -171,7 +171,7 @@ class SchemeConfig:
     convergence: ConvergenceConfig = field(default_factory=ConvergenceConfig)
     acceleration: AccelerationConfig = field(default_factory=AccelerationConfig)
     bonds: tuple[PowerBond, ...] = ()
-    read_order: str = "inputs_first"  # feedthrough read after the new inputs: no extra delay (§2.2 (e))
+    read_order: str = "inputs_first"  # F read after the new θ: no extra delay (docs/theory/coupling.md §2.6)
 
     def __post_init__(self):
         object.__setattr__(self, "order", tuple(self.order))

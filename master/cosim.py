@@ -1,6 +1,6 @@
 """The co-simulation driver: the time loop over macro-steps, with iteration, rollback and step control.
 
-Composition (STYLE.md (d) 1: small objects chosen before the loop, one validated config each):
+Composition (docs/contributing.md §6: small objects chosen before the loop, one validated config each):
 
 - :class:`~rebcosim.master.schemes.CouplingGraph` — connections checked against the units;
 - a :class:`~rebcosim.master.schemes.Scheme` (Jacobi / Gauss–Seidel with its holds) — one evaluation;
@@ -11,7 +11,7 @@ Composition (STYLE.md (d) 1: small objects chosen before the loop, one validated
 One macro-step [t, t + H]:
 
 1. if the step may be repeated (iteration, adaptive step, or step cuts allowed), each unit gives a *fresh*
-   FMU state (freed at the end of the attempt — never a reused handle, cosim_master.md §3 pitfall 2);
+   FMU state (freed at the end of the attempt — never a reused handle, docs/theory/coupling.md §5.2 pitfall 2);
 2. evaluate; with iteration, restore the states and evaluate again with the accelerated iterate until the
    convergence measure holds (``tolerance``) or k evaluations are done (``fixed``);
 3. adaptive: the same from the same states with two steps H/2; the Richardson error accepts or rejects;
@@ -85,7 +85,7 @@ STAGNATION_NEAR = 10.0  # ... when that best is within this factor of the tolera
 
 @dataclass
 class StepRecord:
-    """Log of one accepted macro-step (preCICE iterations.log / convergence.log columns, cosim_master.md §2.3).
+    """Log of one accepted macro-step (preCICE iterations.log / convergence.log columns, docs/theory/coupling.md §3).
 
     - ``t``: time at the *end* of the step [s]; ``H``: its size [s];
     - ``iterations``: unit evaluations in the accepted attempt (1 without iteration; step doubling counts
@@ -418,7 +418,7 @@ class CoSimulation:
 
     def _extra_columns(self, residuals: list[float]) -> dict:
         """Acceleration columns plus ``contraction`` = ‖r_k‖/‖r_{k−1}‖ of the last two evaluations: ρ_est of the
-        fixed-point map for plain iteration (cosim_master.md §2.3)."""
+        fixed-point map for plain iteration (docs/theory/coupling.md §3)."""
         extra = self.acceleration.log_columns()
         if len(residuals) >= 2 and residuals[-2] > 0:
             extra["contraction"] = residuals[-1] / residuals[-2]

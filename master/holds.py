@@ -1,9 +1,9 @@
-"""What value an input gets over a macro-step [tₙ, tₙ + H] (cosim_master.md §2.1, "how a signal is held").
+"""What value an input gets over a macro-step [tₙ, tₙ + H] (docs/theory/coupling.md §1, the holds).
 
 FMI 2.0 co-simulation inputs are piecewise constant unless the unit can interpolate. pythonfmu units cannot
-take input derivatives (fmi2SetRealInputDerivatives returns fmi2Error, cosim_master.md §3 pitfall 3), so our
+take input derivatives (fmi2SetRealInputDerivatives returns fmi2Error, docs/theory/coupling.md §5.2 pitfall 3), so our
 units have a string parameter ``input_hold``: with ``"interpolate"`` the unit treats the value set before
-``doStep(t, H)`` as the value at t + H and ramps linearly from its previous input (DESIGN.md §3).
+``doStep(t, H)`` as the value at t + H and ramps linearly from its previous input (docs/design.md §3.3).
 
 A hold computes the value to set from the *latest* value of the signal (the iterate, or a new output of a unit
 already stepped in this Gauss–Seidel pass: ``fresh``), its value uₙ at tₙ and uₙ₋₁ at tₙ₋₁:

@@ -25,7 +25,7 @@ from rebcosim.models.common.materials import TapeGeometry
 
 from .archive import ArchiveError, check_unpacked_size
 
-#: coupling grid of a built peec/sph unit when the scenario names none (DESIGN.md §3: 10 × 45 for CI)
+#: coupling grid of a built peec/sph unit when the scenario names none (docs/design.md §3.1: 10 × 45 for CI)
 DEFAULT_GRID = "10x45"
 
 

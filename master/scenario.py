@@ -180,7 +180,7 @@ class UnitSpec(Section):
     grid: str | None = Field(
         None,
         description="coupling grid `NWxNL` of a built peec/sph unit (structural: one "
-        "FMU per grid); default `10x45` (DESIGN.md §3)",
+        "FMU per grid); default `10x45` (docs/design.md §3.1)",
     )
     build_options: dict[str, ParameterValue] = Field(
         default_factory=dict,

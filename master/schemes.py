@@ -1,4 +1,4 @@
-"""The coupling graph and one evaluation of a macro-step: Jacobi or Gauss–Seidel (cosim_master.md §2.1).
+"""The coupling graph and one evaluation of a macro-step: Jacobi or Gauss–Seidel (docs/theory/coupling.md §1).
 
 :class:`CouplingGraph` checks the connections against the units' model descriptions and lays all connected
 scalars out in one flat vector (connection c owns the slice ``graph.slices[c]``). :class:`CouplingState` is
@@ -17,8 +17,8 @@ Read order (``SchemeConfig.read_order``):
 
 - ``inputs_first`` (default): after the pass, a unit with direct feedthrough whose inputs were stale when it
   stepped gets the new inputs and its outputs are read again (in feedthrough order): a force output
-  F = c_k(x₂ − x₁) must be read *after* x₁ⁿ⁺¹ is set, or the master adds a delay (cosim_master.md §2.2 (e),
-  §3 ModelStructure). The value passed on is F(sₙ₊₁, x₁ⁿ⁺¹). A unit whose feedthrough outputs feed nothing
+  F = c_k(x₂ − x₁) must be read *after* x₁ⁿ⁺¹ is set, or the master adds a delay (docs/theory/coupling.md §2.6,
+  §5.4). The value passed on is F(sₙ₊₁, x₁ⁿ⁺¹). A unit whose feedthrough outputs feed nothing
   gets its new inputs after the pass too, so the outputs recorded for tₙ₊₁ are those of the inputs at tₙ₊₁.
 - ``outputs_first``: every output is read once, right after the steps, before any new input is set; the new
   inputs reach the units only before their next doStep. The value passed on is F(sₙ₊₁, x₁ⁿ), one more step of
@@ -462,7 +462,7 @@ class JacobiScheme(Scheme):
 
 
 class GaussSeidelScheme(JacobiScheme):
-    """Units step in order; each sees the new outputs of those before it (GS₁₂ of cosim_master.md §2.1)."""
+    """Units step in order; each sees the new outputs of those before it (GS₁₂ of docs/theory/coupling.md §1)."""
 
     def _primary_connections(self):
         """The data fed back: connections into a unit from itself or a unit later in the order."""
@@ -504,7 +504,7 @@ def energy_residuals(record: BondRecord, F_n, F_new, x_n, x_new) -> tuple[float,
     """Energy residuals [J] of the force port and the displacement port of one bond over one step.
 
     F is the force on A conjugate to A's displacement x (power into A: F·ẋ); B sends F and receives x.
-    The exchanged work is taken as the trapezoid W = ½(Fₙ + Fₙ₊₁)·Δx; then (cosim_master.md §2.3, Sadjina
+    The exchanged work is taken as the trapezoid W = ½(Fₙ + Fₙ₊₁)·Δx; then (docs/theory/coupling.md §3, Sadjina
     et al. 2017):
 
     - force port: δE_F = ½(F_a⁰ + F_a¹)·Δx − W, with F_a the force A was given (ramp start/end; both equal for

@@ -9,7 +9,7 @@ The archive holds ``SystemStructure.ssd`` and the units' FMUs under ``resources/
   :data:`PARAMETER_SET` (SI values, already converted by the scenario loader); libcosim applies it as it is,
   ecos when asked (``EcosSimulation.init(parameter_set="initialValues")``);
 - one ``ssd:Connection`` per scalar: SSP 1.0 has no array connectors, so ``theta[*] → theta[*]`` becomes N
-  connections (cosim_master.md §3);
+  connections (docs/theory/coupling.md §5.1);
 - ``ssd:DefaultExperiment`` with the start and stop time. The macro-step is not part of SSP 1.0 itself; it is
   written as an annotation (``type="org.rebcosim.experiment"``, ``stepSize``) and given to libcosim explicitly.
 

@@ -1,5 +1,5 @@
 """Macro-step control by step doubling (Richardson extrapolation), as MasterSim's ``EM_STEP_DOUBLING`` and
-OMSimulator's ``mav2`` (cosim_master.md §5).
+OMSimulator's ``mav2`` (docs/theory/coupling.md §4).
 
 One step H and two steps H/2 from the same state give coupling values y_H and y_{H/2,H/2}. For a scheme of
 order p (global error O(Hᵖ), local O(H^{p+1})) the local error of the fine result is about

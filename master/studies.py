@@ -4,7 +4,7 @@
 scenario once per point of the Cartesian product of the ``--vary`` axes (each point is a list of ``--set``
 overrides, :func:`rebcosim.master.scenario.apply_overrides`), plus one *reference* run (the scenario with the
 ``--reference`` overrides, e.g. a fine macro-step), and writes one table with a row per run
-(cosim_master.md §2.3):
+(docs/theory/coupling.md §3):
 
 - ``error``: max over the run's communication points and the compared outputs of |y − y_ref| / max|y_ref|
   (per output; the reference is interpolated linearly in time — choose its step to divide every step swept);
@@ -15,13 +15,13 @@ overrides, :func:`rebcosim.master.scenario.apply_overrides`), plus one *referenc
   that failed and were tried again (with the acceleration's history dropped, or a cut step), summed over the run;
 - ``rho`` / ``det``: spectral radius and determinant of the identified one-step map zₙ₊₁ ≈ M̂ zₙ (exact DMD on a
   delay embedding, :func:`identify_amplification`); ``contraction``: median ratio of successive iteration
-  residuals (ρ of the fixed-point iteration, §2.2 (d));
+  residuals (ρ of the fixed-point iteration, docs/theory/coupling.md §2.5);
 - ``verdict``: ``stable``; ``unstable`` (ρ̂ > 1 + ``rho_tol``, a NaN, a state or the coupling defect beyond
   ``divergence_factor`` × its scale, or the step cut below H_min — fmi2Discard or no convergence — with
   ``fail_step`` / ``fail_time`` where it happened); ``invalid`` (the scenario point does not validate);
   ``failed`` (any other error, after ``retries`` attempts on the cluster);
 - ``rho_analytic`` and the analytic boundary, where the scenario is one of the master's test problems
-  (:func:`analytic_model`: two-mass oscillator and 1-DOF algebraic force, cosim_master.md §2.2);
+  (:func:`analytic_model`: two-mass oscillator and 1-DOF algebraic force, docs/theory/coupling.md §1–2);
 - ``energy_residual``: Σ of the per-port energy residuals over the run [J] (with power bonds); ``wall`` [s].
 
 ``--cases FILE`` adds a list of named cases (a TOML file, :func:`load_cases`): each is a set of overrides that
@@ -413,7 +413,7 @@ def identify_amplification(Z: np.ndarray, delays: int = 1, rank_tol: float = 1e-
     The rows are delay-embedded, Yₙ = (zₙ, zₙ₋₁, …, zₙ₋delays), each component scaled by its max |·| (a
     diagonal similarity: eigenvalues unchanged), and Y₊ ≈ A Y fitted on the leading singular subspace of Y
     (singular values above ``rank_tol`` × the largest). For zₙ₊₁ = M zₙ observed through any full-rank view
-    the eigenvalues of the returned r × r matrix are those of M (cosim_master.md §2.3, method 1).
+    the eigenvalues of the returned r × r matrix are those of M (docs/theory/coupling.md §3, item 1).
 
     >>> M = np.array([[0.9, 0.2], [-0.1, 0.95]])
     >>> Z = np.array([np.linalg.matrix_power(M, n) @ [1.0, 0.5] for n in range(12)])
@@ -497,7 +497,8 @@ def analytic_model(resolved):
 
     - units ``oscillator.mass`` + ``oscillator.coupled`` (d_k = 0): Jacobi-ZOH, GS-ZOH (mass first),
       GS with the coupled unit interpolating, and converged iteration with ZOH or interpolation;
-    - units ``oscillator.mass`` + ``oscillator.algebraic``: the 1-DOF algebraic force without iteration (§2.2 (c)).
+    - units ``oscillator.mass`` + ``oscillator.algebraic``: the 1-DOF algebraic force without iteration
+      (docs/theory/coupling.md §2.4).
     """
     from .testing import analytic
 
@@ -557,7 +558,8 @@ def analytic_boundary(rho, timescale: float, rtol: float = 1e-9) -> float:
 
     ρ(H) need not be monotone (iterated FOH on the oscillator has an unstable window 0.73–0.94 s and a stable
     one above it), so the scan, not a doubling, finds the first crossing; windows narrower than the scan ratio
-    may be missed. NaN when ρ ≥ 1 at the start (undamped, §2.2 (a)) or no instability shows in the range.
+    may be missed. NaN when ρ ≥ 1 at the start (undamped, docs/theory/coupling.md §2.2) or no instability shows in the
+    range.
 
     >>> round(analytic_boundary(lambda H: 0.5 + H, 1.0), 6)  # ρ = 1 at H = 0.5
     0.5
@@ -880,8 +882,8 @@ def _references(executor: _Executor, study: Study, specs: dict[str, RunSpec]) ->
         if problem:  # one case's reference: its runs have no error column, the other cases go on
             print(f"rebcosim study: warning: {problem}; case {name!r} has no error column", file=sys.stderr)
             result.pop("_trajectory", None)
-    # an unconditionally unstable problem (undamped, §2.2 (a)) has no stable reference: one that ran to its
-    # stop time still measures accuracy
+    # an unconditionally unstable problem (undamped, docs/theory/coupling.md §2.2) has no stable reference: one that ran
+    # to its stop time still measures accuracy
     return {name: box[name] for name in names}
 
 
@@ -1028,7 +1030,7 @@ def boundaries(rows: list[dict]) -> list[dict]:
 
 def convergence_orders(rows: list[dict]) -> list[dict]:
     """Per scheme: slope of log(error) vs log(H) over its stable runs with error > 0 (≥ 3 runs), the
-    observed order of accuracy (cosim_master.md §2.3 item 3)."""
+    observed order of accuracy (docs/theory/coupling.md §3, item 3)."""
     result = []
     for group, members in _by_group(rows).items():
         ok = [r for r in members if r["verdict"] == "stable" and math.isfinite(r["error"]) and r["error"] > 0]

@@ -1,9 +1,10 @@
 """Plots of a coupling-scheme study (matplotlib, Agg backend; no window ever opens).
 
 - :func:`plot_error_vs_step` — error against the reference vs macro-step per scheme, log–log, each scheme
-  labelled with its fitted order (cosim_master.md §2.2 (f));
+  labelled with its fitted order (docs/theory/coupling.md §2.7);
 - :func:`plot_stability_map` — scheme × H, stable (o) / unstable (x), the identified boundary H* (◆) and
-  the analytic boundary (black bar, ``gid="analytic_boundary"``) where the problem has one (§2.2 (b), (c));
+  the analytic boundary (black bar, ``gid="analytic_boundary"``) where the problem has one
+  (docs/theory/coupling.md §2.3, §2.4);
 - :func:`plot_spectral_radius` — ρ̂(H) per scheme with the analytic ρ(M(H)) where known;
 - :func:`plot_iterations` — mean unit evaluations per macro-step vs H.
 

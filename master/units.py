@@ -1,7 +1,7 @@
 """One FMI 2.0 co-simulation unit over fmpy's ``FMU2Slave``, with raw ctypes calls on cached buffers.
 
 fmpy's list API (``getReal``/``setReal``) builds a ctypes array and a Python list on every call, about
-0.2–0.3 µs per scalar (cosim_master.md §3, measured costs). A :class:`Port` instead keeps one ctypes
+0.2–0.3 µs per scalar (docs/theory/coupling.md §5.6). A :class:`Port` instead keeps one ctypes
 value-reference array and one numpy buffer, and :meth:`Unit.get`/:meth:`Unit.set` call ``fmi2GetReal`` /
 ``fmi2SetReal`` straight on them: the cost is the FMU's own plus ~1 µs per call.
 
@@ -13,7 +13,7 @@ warning lines. :meth:`Unit.terminate` ends an instance as the FMI 2.0 state mach
 
 FMU states: :meth:`Unit.get_state` always asks the FMU for a *fresh* state (``fmi2GetFMUstate`` with a null
 handle) and :meth:`Unit.free_state` frees it. A reused handle leaks in pythonfmu (+466 MB over 20 000 reuses,
-cosim_master.md §3 pitfall 2), so the master never passes an existing handle back to ``fmi2GetFMUstate``.
+docs/theory/coupling.md §5.2 pitfall 2), so the master never passes an existing handle back to ``fmi2GetFMUstate``.
 """
 
 from __future__ import annotations
@@ -494,7 +494,7 @@ class Unit:
             raise ConfigError(f"unit {self.name!r}: the FMU does not declare {flag}; rollback/checkpoints need it")
 
     def get_state(self) -> fmi2FMUstate:
-        """A fresh FMU state (never an existing handle: pythonfmu leaks on reuse, cosim_master.md §3)."""
+        """A fresh FMU state (never an existing handle: pythonfmu leaks on reuse, docs/theory/coupling.md §5.2)."""
         self._refuse_after_fatal("fmi2GetFMUstate")
         start, mark = time.perf_counter(), self._logged
         state = fmi2FMUstate()

@@ -1,11 +1,11 @@
 """The coupled REBCO scenario end to end (scenarios/quick.toml: the seed case at the CI resolutions, Gauss–Seidel
 PEEC → shell with the kmag spring, iterated with IQN-ILS): PEEC FMU ↔ shell FMU through the master.
 
-Physical and numerical facts checked (issue 8; em_peec.md §7; DESIGN.md §1):
+Physical and numerical facts checked (docs/theory/peec.md §7.4; docs/design.md §1):
 
 - during the ramp-up the screening currents' torque is positive and turns the tape toward the field: θ at
   mid-span grows from 0 toward the field angle α;
-- the torque reverses on the downramp, later than em_peec.md §7's estimate for a tape held still;
+- the torque reverses on the downramp, later than the estimate of docs/theory/peec.md §7.4 for a tape held still;
 - the cycle ends with a residual twist and plastic strain, and the plastic strain appears first next to the clips;
 - energy: the work of the Lorentz forces on the tape equals its strain energy plus plastic dissipation within 2 %;
 - every macro-step converged to the scenario's coupling tolerance, with the iterations logged;
@@ -66,7 +66,7 @@ def test_ramp_up_turns_the_tape_toward_the_field(quick_run):
     alpha = np.deg2rad(18.0)  # scenarios/quick.toml field_angle
     rising = (np.diff(field, prepend=0.0) > 0) & (time > 0)
     theta = _mid_theta(quick_run)
-    # positive torque while the field rises (em_peec.md §7: diamagnetic moment, torque toward the field)
+    # positive torque while the field rises (docs/theory/peec.md §7.4: diamagnetic moment, torque toward the field)
     assert np.all(out["peec.torque"][rising] > 0)
     # θ turns toward α monotonically and settles there: measured 17.92° at the 1 T peak. The screening currents'
     # torque falls to zero near θ = α; their hysteresis lets the tape pass α slightly (18.09° at 2 T in the 5 T
@@ -86,7 +86,7 @@ def test_torque_reverses_on_the_downramp_later_than_for_a_tape_held_still(quick_
     # the field where the torque crosses zero, linear between the two samples around the sign change
     b_zero = field[i - 1] + (field[i] - field[i - 1]) * torque[i - 1] / (torque[i - 1] - torque[i])
     drop = field[peak] - b_zero
-    # em_peec.md §7: for a tape held still the moment reverses ≈ ln3·B_d/sin α ≈ 0.32 T below the peak. The
+    # docs/theory/peec.md §7.4: for a tape held still the moment reverses ≈ ln3·B_d/sin α ≈ 0.32 T below the peak. The
     # coupled tape unwinds as the field falls (θ decreases, α − θ grows), which slows the fall of the field
     # it screens, B⊥ = B sin(α − θ): the reversal comes later (measured 0.56 T below the 1 T peak). Asserted:
     # later than the held-still estimate, and before the field is back to zero.
@@ -116,7 +116,7 @@ def test_the_cycle_ends_with_plastic_strain_and_a_residual_twist(quick_run):
 
 
 def test_plastic_strain_appears_first_next_to_the_clips(quick_run):
-    # DESIGN.md §1 / the seed: the twist is largest in bending where the clips stop it, so the tape yields there
+    # docs/design.md §1 and the seed: the twist is largest in bending where the clips stop it, so the tape yields there
     # first. Measured: first plastic cells at 36 s in columns 10 and 34, the free columns touching the clips.
     strain = quick_run["outputs"]["sph.plastic_strain"].reshape(len(quick_run["time"]), NL, NW).max(axis=2)
     first = int(np.argmax(strain.max(axis=1) > 0))

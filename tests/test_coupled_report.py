@@ -309,7 +309,7 @@ def test_plastic_and_elastic_runs_side_by_side(tape_pair, tmp_path):
     # the return mapping caps σ_vM at σ_y = 800 MPa (to round-off); the elastic run's stress passes it
     assert runs["plastic"]["outputs"]["sph.max_von_mises"].max() <= 800e6 * (1 + 1e-9)
     assert runs["elastic"]["outputs"]["sph.max_von_mises"][-1] > 800e6
-    # where the plastic strain is at the end: next to the clips (DESIGN.md §1, issue 8: it appears there first)
+    # where the plastic strain is at the end: next to the clips (docs/design.md §1: it appears there first)
     (t_end, last), *_ = reversed(tape_report.read_series(plastic / "snapshots" / "sph" / "shell.pvd"))
     assert t_end == pytest.approx(30.0)
     smap = tape_report.read_surface_map(last, t_end)

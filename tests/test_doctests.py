@@ -1,4 +1,4 @@
-"""Every docstring example in the package runs and gives what it says (STYLE.md: a doctest a reader can run)."""
+"""Every docstring example in the package runs and gives what it says (docs/contributing.md §2)."""
 
 import doctest
 import importlib

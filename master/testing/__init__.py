@@ -2,12 +2,12 @@
 
 - :func:`build_test_fmu` — builds (or takes from the on-disk cache) one of the kinds of
   :mod:`~rebcosim.master.testing.linear_slave`: ``"mass"``, ``"coupled"`` (the two units of the two-mass
-  oscillator, cosim_master.md §2.1) and ``"algebraic"`` (the 1-DOF algebraic force, §2.2 (c)).
-- :mod:`~rebcosim.master.testing.analytic` — amplification matrices and the formulas of §2.2.
+  oscillator, docs/theory/coupling.md §1) and ``"algebraic"`` (the 1-DOF algebraic force, §2.4).
+- :mod:`~rebcosim.master.testing.analytic` — amplification matrices and the formulas of docs/theory/coupling.md §2.
 
 The build runs pythonfmu's ``FmuBuilder`` (the equivalent of ``pythonfmu build -f script.py --handle-state
 --serialize-state``) on a copy of the template with the kind, the default parameters and a class name filled
-in, then writes the ModelStructure pythonfmu leaves out (cosim_master.md §3): ``dependencies=""`` on state
+in, then writes the ModelStructure pythonfmu leaves out (docs/theory/coupling.md §5.4): ``dependencies=""`` on state
 outputs, the real dependencies of feedthrough outputs, and ``<InitialUnknowns>``. The FMU is cached under a
 hash of the template, the kind, the parameters, the pythonfmu version and the source of the linux64 binary.
 """

@@ -1,4 +1,4 @@
-"""Analytic references for the coupling-scheme tests and the stability study (cosim_master.md §2, Appendix).
+"""Analytic references for the coupling-scheme tests and the stability study (docs/theory/coupling.md §1–2).
 
 With exact subsystem integration every scheme on the two-mass oscillator is a linear map zₙ₊₁ = M(H) zₙ,
 z = (x₁, v₁, x₂, v₂); it is stable iff ρ(M) < 1. M is built from Φᵢ = e^{AᵢH} and the input integrals Γᵢ
@@ -13,13 +13,13 @@ Schemes (the names the tests and the stability study use):
 - ``"iter_foh"`` — iterated to convergence, inputs interpolated over the step (trapezoidal-like);
 - ``"jacobi_extrap"`` — Jacobi with first-order extrapolation into units that ramp (``input_hold``): each
   unit ramps from its previous end value eₙ₋₁ to eₙ = 2uₙ − uₙ₋₁ (the master's ``hold = "extrapolate"``;
-  not the research note's J-FOH, which ramps from uₙ). State w = (zₙ, zₙ₋₁, eₙ₋₁), 11 × 11;
+  not the J-FOH of docs/theory/coupling.md §2.3, which ramps from uₙ). State w = (zₙ, zₙ₋₁, eₙ₋₁), 11 × 11;
 - ``"jacobi_extrap_mid"`` — the same for plain ZOH units: they hold the ramp's mean 1.5uₙ − 0.5uₙ₋₁.
   State w = (zₙ, zₙ₋₁), 8 × 8.
 
 The extrapolating maps hold from the third communication point on (the first step has no history).
 
->>> round(stability_limit("jacobi_zoh", ck=10.0, d1=0.02, d2=0.02), 5)     # 4d/(3c_k) = 0.002667 (§2.2 (b))
+>>> round(stability_limit("jacobi_zoh", ck=10.0, d1=0.02, d2=0.02), 5)  # 4d/(3c_k) (coupling.md §2.3)
 0.00267
 >>> bool(abs(algebraic_det(0.3, m=1.0, c=1.0, d=0.0, k=10.0) - (1 + 10 * (1 - np.cos(0.3)))) < 1e-12)
 True
@@ -138,7 +138,7 @@ def stability_limit(
 
 def algebraic_amplification(H: float, m: float = 1.0, c: float = 1.0, d: float = 0.0, k: float = 10.0) -> np.ndarray:
     """M(H) (2 × 2) of the 1-DOF mass m θ'' + dθ' + cθ = Fₙ with the algebraic force Fₙ = −k θ(tₙ) held
-    (cosim_master.md §2.2 (c); Jacobi and GS coincide)."""
+    (docs/theory/coupling.md §2.4; Jacobi and GS coincide)."""
     A = np.array([[0.0, 1.0], [-c / m, -d / m]])
     B = np.array([[0.0], [1.0 / m]])
     P, G, _ = discretize(A, B, H)
@@ -151,7 +151,7 @@ def algebraic_det(H: float, m: float = 1.0, c: float = 1.0, d: float = 0.0, k: f
 
 
 def gs_slope(H: float, m1: float = 1.0, m2: float = 1.0, c1: float = 1.0, c2: float = 1.0, ck: float = 10.0) -> float:
-    """Slope a(H) of the undamped GS fixed-point iteration on Fₙ₊₁ with end-value ZOH (cosim_master.md §2.2 (d)):
+    """Slope a(H) of the undamped GS fixed-point iteration on Fₙ₊₁ with end-value ZOH (docs/theory/coupling.md §2.5):
     a = −(c_k/c₁)(1 − cos ω₁H)·[1 − c_k(1 − cos ω₂H)/(c₂ + c_k)], ω₁² = c₁/m₁, ω₂² = (c₂ + c_k)/m₂."""
     w1, w2 = np.sqrt(c1 / m1), np.sqrt((c2 + ck) / m2)
     return float(-(ck / c1) * (1 - np.cos(w1 * H)) * (1 - ck * (1 - np.cos(w2 * H)) / (c2 + ck)))

@@ -1,4 +1,4 @@
-"""Process-size growth of FMU-state get/free patterns (cosim_master.md §3, pitfall 2).
+"""Process-size growth of FMU-state get/free patterns (docs/theory/coupling.md §5.2, pitfall 2).
 
 Measured in a process of its own (run through :func:`.isolated.call_isolated`): in a long test session the
 allocator has free pages left over from earlier work, so leaked states can land in them without growing the

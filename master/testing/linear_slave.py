@@ -2,16 +2,16 @@
 
 The builder (:func:`rebcosim.master.testing.build_test_fmu`) writes a copy of this file with ``KIND``,
 ``DEFAULTS`` and the class name filled in, under a module name unique to the build (two pythonfmu FMUs
-whose scripts share a module name cannot live in one process, cosim_master.md §3).
+whose scripts share a module name cannot live in one process, docs/theory/coupling.md §5.5).
 
-Kinds (cosim_master.md §2.1 and §2.2 (c); SI units, forces in N, displacements in m):
+Kinds (docs/theory/coupling.md §1 and §2.4; SI units, forces in N, displacements in m):
 
 - ``mass``: m ẍ + d ẋ + c x = F. Input F; outputs x, v, energy ½mv² + ½cx², dissipation ∫ d v² dt.
-  No direct feedthrough. (S1 of the two-mass oscillator; with c, d the 1-DOF mass of §2.2 (c).)
+  No direct feedthrough. (S1 of the two-mass oscillator; with c, d the 1-DOF mass of docs/theory/coupling.md §2.4.)
 - ``coupled``: m ẍ + d ẋ + c x + c_k (x − x₁) + d_k (v − v₁) = 0, mass m₂ with the coupling element.
   Inputs x1, v1; outputs x, v, F = c_k (x − x₁) + d_k (v − v₁) (the force on mass 1, direct feedthrough),
   energy ½mv² + ½cx² + ½c_k(x − x₁)² (feedthrough), dissipation ∫ d v² + d_k (v − v₁)² dt. (S2.)
-- ``algebraic``: F = −k θ, energy ½kθ², no state (the PEEC-like algebraic force of §2.2 (c)).
+- ``algebraic``: F = −k θ, energy ½kθ², no state (the PEEC-like algebraic force of docs/theory/coupling.md §2.4).
 
 Stepping: with w = (z, u, r), u(s) = u₀ + r s over the step, ẇ = Â w is linear, so z(t+H) = (e^{ÂH} w)_z is
 exact for constant (r = 0) and ramp inputs; the dissipated energy ∫ wᵀQw ds = w₀ᵀ (F₂₂ᵀF₁₂) w₀ with
@@ -19,7 +19,7 @@ exact for constant (r = 0) and ramp inputs; the dissipated energy ∫ wᵀQw ds 
 module's own Taylor :func:`expm`, independent of scipy's Padé expm used by the analytic references.
 
 ``input_hold`` ("zoh" | "interpolate"): with "interpolate" the input set before doStep(t, H) is the value at
-t + H and the unit ramps linearly from the input of its previous step (DESIGN.md §3).
+t + H and the unit ramps linearly from the input of its previous step (docs/design.md §3.3).
 
 A step is discarded (fmi2Discard) when it overlaps (discard_start, discard_stop) and H > discard_max_step
 [s]: the hook for the master's step-cut tests. Each doStep waits ``step_wall`` seconds of wall time first (a slow
@@ -189,7 +189,7 @@ class LinearTestUnit(Fmi2Slave):
 
     def get_real(self, vrs):
         self._refresh()
-        return self._v[list(vrs)].tolist()  # pythonfmu's C++ side needs a list (cosim_master.md §3)
+        return self._v[list(vrs)].tolist()  # pythonfmu's C++ side needs a list (docs/theory/coupling.md §5.1)
 
     def set_real(self, vrs, values):
         self._v[list(vrs)] = values
@@ -291,7 +291,7 @@ class LinearTestUnit(Fmi2Slave):
         self._u_prev = u_end
         return True
 
-    # -- FMU state: copies (cosim_master.md §3 pitfall 1), serialised as npz, read without pickle ------------
+    # -- FMU state: copies (docs/theory/coupling.md §5.2 pitfall 1), serialised as npz, read without pickle ------------
     def _get_fmu_state(self):
         return {
             "v": self._v.copy(),

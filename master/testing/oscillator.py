@@ -1,4 +1,4 @@
-"""The two-mass oscillator as a CoSimulation (cosim_master.md §2.1): units, wiring, trajectories.
+"""The two-mass oscillator as a CoSimulation (docs/theory/coupling.md §1): units, wiring, trajectories.
 
 Shared by the master's tests and the stability study: ``oscillator(fmus, kind=..., hold=..., H=...)`` wires
 the ``mass`` unit (S1) and the ``coupled`` unit (S2) built by :func:`rebcosim.master.testing.build_test_fmu`
@@ -87,7 +87,7 @@ def total_energy(sim: CoSimulation) -> float:
 
 
 def identified_matrix(zs: np.ndarray) -> np.ndarray:
-    """Least-squares M̂ with z_{n+1} ≈ M̂ z_n (cosim_master.md §2.3)."""
+    """Least-squares M̂ with z_{n+1} ≈ M̂ z_n (docs/theory/coupling.md §3)."""
     Z0, Z1 = zs[:-1], zs[1:]
     X, *_ = np.linalg.lstsq(Z0, Z1, rcond=None)
     return X.T

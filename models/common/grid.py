@@ -1,4 +1,4 @@
-"""The coupling grid of DESIGN.md §3.
+"""The coupling grid of docs/design.md §3.1.
 
 The PEEC cell grid in the tape's *reference* (undeformed) plane: ``nw`` cells across the width (y) ×
 ``nl`` cells along the length (x), ``N = nw·nl`` cells ("minor loops"). Cell ``k = j·nw + i`` with ``i``

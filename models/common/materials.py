@@ -1,4 +1,4 @@
-"""SI constants of the seed case (DESIGN.md §1), each with its source.
+"""SI constants of the seed case (docs/design.md §1), each with its source.
 
 >>> round(SEED_TAPE.poisson_ratio, 3)
 0.319
@@ -20,7 +20,7 @@ def shear_modulus(youngs_modulus: float, poisson_ratio: float) -> float:
 
 @dataclass(frozen=True)
 class TapeGeometry:
-    """Tape dimensions [m] (DESIGN.md §1). x along the length, y across the width, z through the thickness.
+    """Tape dimensions [m] (docs/design.md §1). x along the length, y across the width, z through the thickness.
 
     length : float — tape length [m]
     width : float — tape width [m]
@@ -52,7 +52,7 @@ class TapeGeometry:
 
 @dataclass(frozen=True)
 class TapeMaterial:
-    """Homogenised Cu/Hastelloy composite, elastic–perfectly-plastic, von Mises (DESIGN.md §1).
+    """Homogenised Cu/Hastelloy composite, elastic–perfectly-plastic, von Mises (docs/design.md §1).
 
     density : float — ρ [kg/m³]
     youngs_modulus : float — E [Pa]
@@ -93,13 +93,13 @@ class TapeMaterial:
 
     @property
     def p_wave_speed(self) -> float:
-        """c_P = √((K + 4G/3)/ρ) [m/s] (sph_solid.md §1.2: 5402 m/s for the tape)."""
+        """c_P = √((K + 4G/3)/ρ) [m/s] (docs/theory/sph.md §2.6: 5402 m/s for the tape)."""
         return ((self.bulk_modulus + 4.0 * self.shear_modulus / 3.0) / self.density) ** 0.5
 
 
 @dataclass(frozen=True)
 class PowerLaw:
-    """REBCO power law E = Ec (|K|/Kc)^n (DESIGN.md §1).
+    """REBCO power law E = Ec (|K|/Kc)^n (docs/design.md §1).
 
     ec : float — electric-field criterion Ec [V/m]
     n : float — power-law exponent [-]

@@ -3,7 +3,7 @@
 A multi-threaded OpenBLAS call leaves its worker threads spinning for a while after it returns. Beside numba's
 parallel kernels (the shell's forces and tangent on both cores) or another co-simulation unit, those spinning
 workers take a core: on the 2-core machine the shell's tangent took 35 ms inside a load step against 20 ms alone,
-after the band solve's 216 × 209 matrix–vector products (BENCHMARKS.md "Tape shell", session 8); the PEEC model's
+after the band solve's 216 × 209 matrix–vector products (BENCHMARKS.md "Tape shell"); the PEEC model's
 dense algebra ran ~20× slower on a loaded machine.
 """
 

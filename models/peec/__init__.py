@@ -1,4 +1,4 @@
-"""Electromagnetics: PEEC loop-current model of the REBCO sheet (DESIGN.md §5).
+"""Electromagnetics: PEEC loop-current model of the REBCO sheet (docs/design.md §5, docs/theory/peec.md).
 
 >>> from rebcosim.models.peec import PeecModel, PeecConfig, FieldHistory, KimCriticalCurrent
 """

@@ -1,4 +1,4 @@
-"""Analytic references for thin superconducting strips, rectangles and disks (em_peec.md §5), as code.
+"""Analytic references for thin superconducting strips, rectangles and disks (docs/theory/peec.md §5), as code.
 
 Notation: strip of half-width a [m], sheet critical current Kc [A/m], B_d = μ0 Kc/π [T], h = B⊥/B_d. Bean
 (n → ∞) formulas after [BI1993], [Zeldov1994]; the power-law steady ramp is exact for an infinite strip once
@@ -12,9 +12,9 @@ References
 [CS1994] J. R. Clem, A. Sanchez, PRB 50, 9355 (1994).
 [Norris1970] W. T. Norris, J. Phys. D 3, 489 (1970).
 
->>> round(float(bean_strip_moment(0.5 * penetration_field(2e5), 2e5, 2e-3)), 4)  # em_peec.md T4: Kc a² tanh 0.5
+>>> round(float(bean_strip_moment(0.5 * penetration_field(2e5), 2e5, 2e-3)), 4)  # T4 of docs/theory/peec.md §5
 0.3697
->>> round(float(powerlaw_strip_moment(2e-3, 5.15e-3, 2e5, 1e-4, 25.0)), 4)  # T5 (the note rounds to 0.7162)
+>>> round(float(powerlaw_strip_moment(2e-3, 5.15e-3, 2e5, 1e-4, 25.0)), 4)  # T5
 0.7161
 >>> round(float(rectangle_roof_moment(2e5, 2e-3, 22.5e-3)) * 0.8952, 5)  # T8: roof × steady-ramp factor
 0.03127

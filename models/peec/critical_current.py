@@ -1,4 +1,4 @@
-"""Sheet critical current Kc(B∥, B⊥) = Jc·d [A/m] of the REBCO layer (em_peec.md §4).
+"""Sheet critical current Kc(B∥, B⊥) = Jc·d [A/m] of the REBCO layer (docs/theory/peec.md §4).
 
 Anisotropic Kim law [PardoGrilli2012]:
 
@@ -14,7 +14,7 @@ References
 [PardoGrilli2012] E. Pardo, F. Grilli, SuST 25, 014008 (2012), arXiv:1109.2747.
 
 >>> kc = KimCriticalCurrent.preset("4.2K")
->>> round(float(kc(5.0 * np.cos(np.deg2rad(18)), 5.0 * np.sin(np.deg2rad(18)))) / 1e5, 2)  # em_peec.md §4: 2.22e5
+>>> round(float(kc(5.0 * np.cos(np.deg2rad(18)), 5.0 * np.sin(np.deg2rad(18)))) / 1e5, 2)  # peec.md §4
 2.22
 >>> round(float(kc(0.0, 0.0)) * 4e-3)   # Ic = Kc0·w at zero field [A]
 1200
@@ -29,7 +29,7 @@ import numpy as np
 
 from ..common.errors import ModelInputError
 
-# Parameter sets of em_peec.md §4: (Kc0 [A/m], B0 [T], alpha [-], k [-])
+# Parameter sets of docs/theory/peec.md §4: (Kc0 [A/m], B0 [T], alpha [-], k [-])
 PRESETS = {
     "77K": (3.0e4, 0.113, 0.787, 0.25),  # Bean Ic = Kc0·w = 120 A; B0, α fitted to MEMEP3Dtool JcBload.txt
     "4.2K": (3.0e5, 3.3, 0.65, 0.25),  # default: lift 10 at B = 0, corridor of the PROCESS 4.2 K fits (±30 %)
@@ -63,7 +63,7 @@ class KimCriticalCurrent:
 
     @classmethod
     def preset(cls, name: str) -> KimCriticalCurrent:
-        """The ``"77K"`` or ``"4.2K"`` parameter set of em_peec.md §4."""
+        """The ``"77K"`` or ``"4.2K"`` parameter set of docs/theory/peec.md §4."""
         if name not in PRESETS:
             raise ModelInputError(f"critical-current preset {name!r} unknown; have {sorted(PRESETS)}")
         return cls(*PRESETS[name])

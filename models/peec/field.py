@@ -1,4 +1,4 @@
-"""External field history: B(t) (cos α ŷ + sin α ẑ), piecewise linear in t (DESIGN.md §1).
+"""External field history: B(t) (cos α ŷ + sin α ẑ), piecewise linear in t (docs/design.md §1).
 
 The field lies in the cross-section plane at angle α to the reference width direction ŷ. Loop k, rotated by θ_k,
 sees the normal component B sin(α − θ_k) and the parallel one B cos(α − θ_k). Before the first table time the

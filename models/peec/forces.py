@@ -1,15 +1,18 @@
-"""Lorentz forces of the sheet currents, torque about the tape axis and the magnetic stiffness kmag (em_peec.md §7).
+"""Lorentz forces of the sheet currents, the torque about the tape axis and the magnetic stiffness kmag.
+
+Theory: docs/theory/peec.md §7.
 
 Bar b carries I_b along d̂_b (x̂ for x-bars, the rotated width direction ŵ for y-bars). In the bar's rotated frame
 the field is B∥ ŵ + B⊥ n̂ (applied field plus the normal self-field; the in-plane self-field averages out across
-the sheet, em_peec.md §1), so
+the sheet, docs/theory/peec.md §1), so
 
 - x-bar: F = I l (B∥ n̂ − B⊥ ŵ)   (B∥ twists the tape, B⊥ pulls the width in-plane)
 - y-bar: F = I l B⊥ x̂
 
 with ŵ = (0, cos θ, sin θ), n̂ = (0, −sin θ, cos θ). Each bar force is applied at its grid-edge midpoint and spread
 onto the two nearest cells with weights that keep the force and its first moment (so the applied-field torque of
-the cells is exactly m × B for uniform θ, em_peec.md T12). Cell k sits at r_k = (x_k, y_k cos θ_k, y_k sin θ_k).
+the cells is exactly m × B for uniform θ, docs/theory/peec.md §5, T12). Cell k sits at
+r_k = (x_k, y_k cos θ_k, y_k sin θ_k).
 
 >>> import numpy as np
 >>> torques(np.array([[0.0, 1e-3, 0.0]]), np.array([[0.0, 0.0, 2.0]]))   # r × F about x: y·Fz − z·Fy
@@ -169,8 +172,8 @@ def kmag(system: LoopSystem, current, theta, b, angle, b_self_bar=None, mode: st
     """Magnetic torsional stiffness −∂τ_k/∂θ_k [N·m/rad], with the flux-conserving (inductive) current response.
 
     A rotation δθ_j changes the flux of loop j by −S_j B cos(α − θ_j) δθ_j; the currents answer inductively,
-    δI = −L⁻¹ δΦ (the unloading, Meissner-like response, em_peec.md §3 — the stiffest one). With the cell torques
-    τ_k = Σ_b A_kb I_b at frozen field (A: spread weight × (r_k × force per ampere)_x),
+    δI = −L⁻¹ δΦ (the unloading, Meissner-like response, docs/theory/peec.md §3.4 — the stiffest one). With the
+    cell torques τ_k = Σ_b A_kb I_b at frozen field (A: spread weight × (r_k × force per ampere)_x),
 
         ∂τ_k/∂θ_j = (A C L⁻¹)_kj S_j B cos(α − θ_j)  +  δ_kj [−y_k ŵ_k·F_k]  +  (self-field rotation of the bars),
 
@@ -179,7 +182,7 @@ def kmag(system: LoopSystem, current, theta, b, angle, b_self_bar=None, mode: st
 
     current : (N,) loop currents [A]; theta : (N,) [rad]; b : applied field magnitude [T]; angle : α [rad]
     b_self_bar : (nb,) normal self-field at the bars [T], or None (no self-field)
-    mode : "cell" — the diagonal −∂τ_k/∂θ_k (DESIGN.md §3); "section" — −Σ_j ∂τ_k/∂θ_j over the cells j of k's
+    mode : "cell" — the diagonal −∂τ_k/∂θ_k (docs/design.md §3.4); "section" — −Σ_j ∂τ_k/∂θ_j over the cells j of k's
         cross-section (the stiffness against turning a whole cross-section; ~230 N·m/(rad·m) at 5 T);
         "dominant" — D_k = Σ_j |∂τ_k/∂θ_j| over all cells j, the absolute row sum of the stiffness matrix K
         (Gershgorin). D − K is then diagonally dominant, so with a spring D in the shell the linearised coupled

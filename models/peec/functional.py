@@ -1,4 +1,4 @@
-"""Power law on the bars and the convex MEMEP functional of one implicit-Euler step (em_peec.md §3).
+"""Power law on the bars and the convex MEMEP functional of one implicit-Euler step (docs/theory/peec.md §3.1).
 
 Bar b (length l_b along its current, width w_b across it) with current I_b and sheet current K_b = I_b/w_b has
 the voltage V_b = l_b Ec (|K_b|/Kc_b)^n sign(I_b) and the dissipation potential
@@ -156,7 +156,7 @@ class NearFieldPreconditioner:
 
     Cells are numbered across the width first (k = j·nw + i), so the near field of a cell — the cells at most
     ``radius`` cross-sections away — lies within the bandwidth b = radius·nw + radius; P keeps every entry of L in
-    that band (em_peec.md §3: a near-field r = 2 preconditioner needs ~8–13 CG iterations at N = 1800). The bar
+    that band (docs/theory/peec.md §3.2: a near-field radius of 2 needs ~10 CG iterations at N = 1800). The bar
     term couples a cell with its neighbours (offsets 1 and nw) only, so it lies inside the band. Factorising P costs
     O(N b²) and applying it O(N b): negligible beside the dense matvec of each CG iteration.
 
@@ -213,7 +213,7 @@ class StepFunctional:
     cache : FactorCache or None — a factor to try first as CG preconditioner (shared between substeps); it lives in
         ``work``, so a cache and its work array go together
     near_field : NearFieldPreconditioner or None — if given, Newton directions come from CG preconditioned with the
-        sparse near-field Hessian (em_peec.md §3, for grids beyond ~2000 cells); dense Cholesky is the fallback
+        sparse near-field Hessian (docs/theory/peec.md §3.2); dense Cholesky is the fallback
     """
 
     def __init__(

@@ -15,8 +15,8 @@ and the four-fold integral over rectangles :math:`[x_1,x_2]\\times[y_1,y_2]` and
 
     F(x, y) = \\tfrac12 x^2 y\\,\\mathrm{asinh}(y/x) + \\tfrac12 x y^2\\,\\mathrm{asinh}(x/y) - (x^2+y^2)^{3/2}/6
 
-(em_peec.md §2). The sum cancels like (R/h)⁴ for distant bars, so beyond ``far`` bar sizes the integral is taken
-with a 2×2 Gauss rule on each rectangle (error ~ (h/R)⁴, below the closed form's rounding there).
+(docs/theory/peec.md §2). The sum cancels like (R/h)⁴ for distant bars, so beyond ``far`` bar sizes the integral
+is taken with a 2×2 Gauss rule on each rectangle (error ~ (h/R)⁴, below the closed form's rounding there).
 
 References
 ----------
@@ -136,7 +136,7 @@ def partial_inductance(
     swapping their x and y coordinates before the call.
 
     >>> m = partial_inductance(np.array([[0.0, 1e-3, 0.0, 1e-4]]))
-    >>> f"{m[0, 0]:.4e}"  # em_peec.md T1: flat bar 1 mm × 0.1 mm
+    >>> f"{m[0, 0]:.4e}"  # docs/theory/peec.md §5, T1: flat bar 1 mm × 0.1 mm
     '7.0573e-10'
     """
     a = np.ascontiguousarray(bars_a, dtype=float)

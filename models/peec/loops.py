@@ -1,4 +1,4 @@
-"""Bars, loop–bar incidence and the loop inductance matrix L = Cᵀ M C of the tape's sheet (em_peec.md §2).
+"""Bars, loop–bar incidence and the loop inductance matrix L = Cᵀ M C of the tape's sheet (docs/theory/peec.md §2).
 
 Each cell k of the :class:`~..common.CouplingGrid` is one minor loop carrying the loop current I_k (the stream
 function T, counter-clockwise about the reference normal +z). Every grid edge is a current bar:
@@ -284,5 +284,8 @@ def loop_system(grid: CouplingGrid, cache_dir: str | pathlib.Path | None = None)
 
 
 def meissner_scale(grid: CouplingGrid) -> float:
-    """πa²/μ0 [m²/(H/m)]: the Meissner moment per unit length and tesla of a strip of half-width a (em_peec.md T2)."""
+    """πa²/μ0 [m²/(H/m)]: the Meissner moment per unit length and tesla of a strip of half-width a.
+
+    T2 of docs/theory/peec.md §5.
+    """
     return np.pi * (0.5 * grid.width) ** 2 / MU0

@@ -1,17 +1,17 @@
-"""PeecModel: the screening currents of the REBCO sheet, integrated by implicit Euler + Newton (DESIGN.md §5).
+"""PeecModel: the screening currents of the REBCO sheet, integrated by implicit Euler + Newton (docs/design.md §5).
 
 The state is the loop-current vector I (N,) on the coupling grid, the flux Φ_k = S_k B(t) sin(α − θ_k) seen at
 the state time, and the θ it was seen with. ``step(t, dt, theta)`` advances t → t + dt in substeps; each substep
 minimises the convex functional of :mod:`.functional` with the flux *difference* between substep ends, so a jump
-of θ between calls induces exactly the flux change it should (DESIGN.md §3).
+of θ between calls induces exactly the flux change it should (docs/design.md §3.3).
 
 Step control: a substep never crosses a breakpoint of the field history; after a breakpoint where the ramp rate
-changes (start, reversal) the first substep obeys ΔB⊥ ≤ ``flux_step``·B_d with B_d = μ0 K̄c/π (em_peec.md §3);
+changes (start, reversal) the first substep obeys ΔB⊥ ≤ ``flux_step``·B_d with B_d = μ0 K̄c/π (docs/theory/peec.md §3.3);
 afterwards the substep grows or shrinks so that the largest change of |K|/Kc per substep stays near
 ``current_change`` (a substep that exceeds it three-fold is redone shorter). In a steady ramp the currents stop
 changing and the substep grows to ``dt_max`` — implicit Euler is exact for the steady state.
 Kc is taken per substep at its end-time applied field, with the self-field of the substep's start (lagged one
-substep, em_peec.md §3).
+substep, docs/theory/peec.md §3.1).
 
 >>> import numpy as np
 >>> from rebcosim.models.common import CouplingGrid
@@ -65,7 +65,7 @@ class PeecConfig:
     """Everything a PeecModel needs besides the grid (SI units).
 
     field : FieldHistory — applied field B(t) and its angle α
-    critical_current : callable (b_par [T], b_perp [T]) → Kc [A/m]; default the 4.2 K Kim set (em_peec.md §4)
+    critical_current : callable (b_par [T], b_perp [T]) → Kc [A/m]; default the 4.2 K Kim set (docs/theory/peec.md §4)
     power_law : PowerLaw — Ec [V/m], n [-]
     dt_max : float — longest substep [s]
     dt_min : float — shortest substep before a ConvergenceError [s]
@@ -194,7 +194,7 @@ _STATE_KEYS = ("t", "current", "flux", "theta", "h", "rate", "kc_bar", "dissipat
 class PeecModel:
     """Loop-current (PEEC) model of the tape's REBCO sheet on a coupling grid.
 
-    grid : CouplingGrid — cells = loops (DESIGN.md §3)
+    grid : CouplingGrid — cells = loops (docs/design.md §3.1)
     config : PeecConfig
     """
 
@@ -460,7 +460,7 @@ class PeecModel:
         return per_amp * self.bar_currents()[:, None]
 
     def cell_forces(self, theta=None) -> np.ndarray:
-        """(N, 3) total Lorentz force per cell in the global frame [N] (DESIGN.md §3 Fx, Fy, Fz)."""
+        """(N, 3) total Lorentz force per cell in the global frame [N] (docs/design.md §3.2: Fx, Fy, Fz)."""
         return np.asarray(_forces.spread_matrix(self.system) @ self.bar_forces(theta))
 
     def cell_torques(self, theta=None) -> np.ndarray:

@@ -1,4 +1,4 @@
-"""SPH mechanics of the tape (DESIGN.md §4)."""
+"""SPH mechanics of the tape (docs/design.md §4, docs/theory/sph.md)."""
 
 from .tape import ShellConfig, ShellModel
 

@@ -1,8 +1,8 @@
-"""Reference solutions the SPH mechanics is tested against (sph_solid.md §3), as code.
+"""Reference solutions the SPH mechanics is tested against (docs/theory/sph.md §6), as code.
 
->>> round(gray_plate_period(0.2, 0.02, 2e6, 0.3975, 1000.0), 4)  # sph_solid.md §3.1: T = 0.2541 s
+>>> round(gray_plate_period(0.2, 0.02, 2e6, 0.3975, 1000.0), 4)  # docs/theory/sph.md §6.1: T = 0.2541 s
 0.2541
->>> round(torsion_beta(4.0), 3)  # St-Venant J = β b t³, b/t = 4 (sph_solid.md §3.3: 0.281)
+>>> round(torsion_beta(4.0), 3)  # St-Venant J = β b t³, b/t = 4 (docs/theory/sph.md §6.3: 0.281)
 0.281
 """
 
@@ -26,7 +26,7 @@ def timoshenko_cantilever_tip(load: float, length: float, young: float, shear: f
 
 def clamped_clamped_midspan(q: float, length: float, young: float, shear: float, inertia: float, area: float,
                             kappa: float = KAPPA_RECT) -> float:  # fmt: skip
-    """Mid-span deflection [m] under a uniform load q [N/m]: δ = qL⁴/(384EI) + qL²/(8κGA) (sph_solid.md §3.3)."""
+    """Mid-span deflection [m] under a uniform load q [N/m]: δ = qL⁴/(384EI) + qL²/(8κGA) (docs/theory/sph.md §6.3)."""
     return q * length**4 / (384.0 * young * inertia) + q * length**2 / (8.0 * kappa * shear * area)
 
 

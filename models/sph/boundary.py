@@ -9,7 +9,7 @@ a shell):
 
 Solvers scale ``value`` and ``force`` by a load factor λ(t) when given one (a ramp), and report reactions
 on the constrained DOFs. Free surfaces need nothing: the TLSPH force is a weak form, so traction-free is
-natural (sph_solid.md §1.4).
+natural (docs/theory/sph.md §2.5).
 
 >>> import numpy as np
 >>> bc = Boundary(4, 2)

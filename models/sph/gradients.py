@@ -6,7 +6,7 @@ reference configuration (TLSPH computes them once). The correction [BonetLok1999
     L_a = [ Σ_b V_b ∇_a W_ab ⊗ (X_b − X_a) ]⁻¹,   ∇̃W_ab = L_a ∇_a W_ab,
 
 makes Σ_b V_b (φ_b − φ_a) ∇̃W_ab exact for every linear field φ, including at free surfaces
-(sph_solid.md §1.3). Internally every vector has 3 components; in 2-D (1-D) the unused rows and columns of
+(docs/theory/sph.md §1.3). Internally every vector has 3 components; in 2-D (1-D) the unused rows and columns of
 L are the identity, so the same 3-D kernels serve all dimensions.
 
 References

@@ -1,11 +1,11 @@
 """The seed's updated-Lagrangian SPH solid: Gray–Monaghan elastic dynamics with J2 radial return
-[Gray2001; Libersky1993] (sph_solid.md §1.2). An option for comparison with the paper's method; TLSPH
+[Gray2001; Libersky1993] (docs/theory/sph.md §3). An option for comparison with the paper's method; TLSPH
 (:mod:`.solid`) is the default.
 
 Per step, with neighbours rebuilt in the current configuration (support radius of the kernel):
 
 - velocity gradient (∇v)_a = −Σ_b (m_b/ρ_b) v_ab ⊗ ∇_a W_ab; ε̇ = sym ∇v, Ω = skew ∇v;
-- Hooke + Jaumann: dS/dt = 2G(ε̇ − ⅓ tr ε̇ I) + S Ωᵀ + Ω S (2G: the seed prints G, DESIGN.md §1);
+- Hooke + Jaumann: dS/dt = 2G(ε̇ − ⅓ tr ε̇ I) + S Ωᵀ + Ω S (2G: the seed prints G, docs/design.md §1);
 - continuity dρ_a/dt = Σ_b m_b v_ab · ∇_a W_ab; EOS p = c₀²(ρ − ρ₀), c₀² = K/ρ₀;
 - momentum dv_a/dt = Σ_b m_b (σ_a/ρ_a² + σ_b/ρ_b² − Π_ab I + f_ab⁴ (R_a + R_b)) · ∇_a W_ab + g_a, σ = −pI + S;
 - Monaghan viscosity Π_ab = (−α c̄ μ + β μ²)/ρ̄ for v_ab·x_ab < 0, μ = h v_ab·x_ab/(r² + 0.01h²);
@@ -193,7 +193,7 @@ class GraySolid:
         self._w_dp = float(kernel_w(self.kernel.kind, self.spacing, self.h, self.dim))
 
     def critical_dt(self, cfl: float = 0.25) -> float:
-        """Δt = C h/(c_P + max|v|) [s] (sph_solid.md §1.2)."""
+        """Δt = C h/(c_P + max|v|) [s] (docs/theory/sph.md §3)."""
         return cfl * self.h / (self.c_p + float(np.sqrt((self.v**2).sum(axis=1)).max()))
 
     def rates(self):

@@ -3,7 +3,7 @@
 Both kernels are written W(r, h) = σ_d / h^d · f(q), q = r/h, with
 
 - Wendland C2 [Wendland1995]: f(q) = (1 − q/2)⁴ (1 + 2q) for q < 2 (support 2h);
-  σ₁ = 3/4, σ₂ = 7/(4π), σ₃ = 21/(16π) (what DualSPHysics calls "quintic"; sph_solid.md §1.1).
+  σ₁ = 3/4, σ₂ = 7/(4π), σ₃ = 21/(16π) (what DualSPHysics calls "quintic"; docs/theory/sph.md §1.1).
 - Quintic spline [Morris1997]: f(q) = (3 − q)⁵ − 6(2 − q)⁵ + 15(1 − q)⁵, each term only while its bracket is
   positive (support 3h); σ₁ = 1/120, σ₂ = 7/(478π), σ₃ = 1/(120π).
 

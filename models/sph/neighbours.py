@@ -1,4 +1,4 @@
-"""Fixed-radius neighbour search: cell-linked list → CSR neighbour lists (sph_solid.md §4).
+"""Fixed-radius neighbour search: cell-linked list → CSR neighbour lists (docs/theory/sph.md §1.2).
 
 Particles are binned into cubic cells of edge ``radius`` (counting sort), then each particle gathers the
 particles of the 3^d surrounding cells whose distance is below ``radius``. Two passes (count, then fill) write

@@ -1,14 +1,14 @@
 """J2 (von Mises) elastic–perfectly-plastic material: radial return in 3-D and in plane stress.
 
-Hooke's law with 2G (DESIGN.md §1: the seed prints G): σ = λ tr(ε_e) I + 2G ε_e, ε_e = ε − ε_p.
-Von Mises stress σ_eq = √(3/2 s:s), s = dev σ (no sum outside the root; DESIGN.md §1).
+Hooke's law with 2G (docs/design.md §1: the seed prints G): σ = λ tr(ε_e) I + 2G ε_e, ε_e = ε − ε_p.
+Von Mises stress σ_eq = √(3/2 s:s), s = dev σ (no sum outside the root; docs/design.md §1).
 
 3-D return [Wilkins1964; SimoHughes1998 §3.3, box 3.1 with H = 0]:
   trial s_tr = 2G dev(ε − ε_p,n); if q_tr = √(3/2 s_tr:s_tr) > σ_y then s = s_tr σ_y/q_tr,
   Δε_p = (s_tr − s)/(2G), Δε̄_p = (q_tr − σ_y)/(3G).
   Consistent tangent: C = K 1⊗1 + 2G β (I_dev − n⊗n), β = σ_y/q_tr, n = s_tr/|s_tr|.
 
-Plane stress return [SimoTaylor1986; SimoHughes1998 §3.4; sph_solid.md §1.4]: Voigt (σ11, σ22, σ12),
+Plane stress return [SimoTaylor1986; SimoHughes1998 §3.4; docs/theory/sph.md §2.3]: Voigt (σ11, σ22, σ12),
 engineering strain (ε11, ε22, γ12). With P = ⅓[[2, −1, 0], [−1, 2, 0], [0, 0, 6]], σᵀPσ = ⅔ σ_eq²;
 σ(Δγ) = Ξ(Δγ) (ε − ε_p,n), Ξ = (C⁻¹ + Δγ P)⁻¹, which is diagonal in the basis σ_A = (σ11+σ22)/√2,
 σ_B = (σ22−σ11)/√2, σ12: σ_A = σ_A^tr/(1 + ΔγE/(3(1−ν))), σ_B = σ_B^tr/(1 + 2GΔγ), σ12 = σ12^tr/(1 + 2GΔγ).

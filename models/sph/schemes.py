@@ -1,4 +1,4 @@
-"""Which equations, corrections and solver make up a discretisation (STYLE.md: the scheme layer).
+"""Which equations, corrections and solver make up a discretisation (docs/contributing.md §1: the scheme layer).
 
 - ``solid``: TLSPH (:mod:`.solid`) — reference-configuration neighbours, Bonet–Lok corrected gradients,
   Ganzenmüller hourglass control, small-strain or St-Venant–Kirchhoff stress, J2 return mapping.
@@ -32,12 +32,12 @@ SOLVERS = {"static": StaticSolver, "relax": RelaxSolver}
 class SolidScheme:
     """TLSPH options: kernel, h/dx, stress model, 2-D assumption, α_hg, equilibrium solver."""
 
-    kernel: str = "wendland_c2"  # Wendland C2 with h = 1.3 dx: sph_solid.md §2.4 (more accurate than quintic)
+    kernel: str = "wendland_c2"  # Wendland C2 with h = 1.3 dx: more accurate than quintic (docs/theory/sph.md §6.2)
     h_factor: float = 1.3
-    stress: str = "svk"  # rotation-invariant (tape rotations reach tenths of a radian, §1.2)
+    stress: str = "svk"  # rotation-invariant (tape rotations reach tenths of a radian, docs/theory/sph.md §3)
     plane: str = "stress"
-    hourglass: float = 0.1  # α_hg (§1.4: 0.05–1 changes the static deflection < 1 %)
-    solver: str = "static"  # DESIGN.md §4: one equilibrium per communication point
+    hourglass: float = 0.1  # α_hg (docs/theory/sph.md §2.4: 0.05–1 changes the static deflection < 1 %)
+    solver: str = "static"  # one equilibrium per communication point (docs/design.md §4)
 
     def __post_init__(self):
         if self.solver not in SOLVERS:

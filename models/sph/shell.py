@@ -1,4 +1,4 @@
-"""Reduced-dimension SPH shell of a flat strip: mid-surface particles with directors (DESIGN.md §4, sph_solid.md §1.5).
+"""Reduced-dimension SPH shell of a flat strip: mid-surface particles with directors (docs/theory/sph.md §4).
 
 Kinematics (Uflyand–Mindlin, total Lagrangian, finite rotations). Particle a sits on the reference mid-plane at
 X_a = (X, Y) with area A_a; its state is the current mid-surface position x_a (3) and the director d_a (3; the
@@ -659,9 +659,9 @@ def shell_tangent_serial(
 
 
 # below this many active particles the parallel kernels are not worth their synchronisation. Measured on 2
-# threads against 1 (2026-12-14, the two-piece kernels of stencil_chunks): the tangent 1.4–1.8× and the forces
-# 1.7–2.3× faster on 672–2 656 active particles, and within the noise (0.9–1.5×) on 36–176. (The nine-colour
-# kernels before them were 1.4× slower on 88.) On one numba thread the serial kernels always run.
+# threads against 1 (the two-piece kernels of stencil_chunks): the tangent 1.4–1.8× and the forces
+# 1.7–2.3× faster on 672–2 656 active particles, and within the noise (0.9–1.5×) on 36–176. (Kernels ordered by
+# nine stencil colours are 1.4× slower on 88.) On one numba thread the serial kernels always run.
 PARALLEL_MIN_PARTICLES = 400
 
 
@@ -678,10 +678,10 @@ def stencil_chunks(ptr, idx, members, chunks=2):
     form that cut's *strip*. Phase 0 runs the pieces less their strips (the cores, whose stencils are then
     disjoint) on one thread each, phase 1 the strips (in parallel where their stencils are disjoint too, else as
     one group). Each thread walks its piece along the tape, so the tangent blocks it adds to stay in cache: the
-    tangent is 20 % faster at 250 µm and 28–33 % at 100 µm than in the order of nine stencil colours (the
-    colouring of sessions 1–7, whose every colour swept all 10.5 MB of blocks at 250 µm; BENCHMARKS.md "Tape
-    shell", session 8). The cuts are placed so that the cores are of equal size; where a piece is too short for its
-    core to be clear of the next cores, fewer pieces are used. Returns (phase_ptr, group_ptr, ids).
+    tangent is 20 % faster at 250 µm and 28–33 % at 100 µm than in the order of nine stencil colours (each
+    colour sweeps all 10.5 MB of blocks at 250 µm; BENCHMARKS.md "Tape shell"). The cuts are placed so that the
+    cores are of equal size; where a piece is too short for its core to be clear of the next cores, fewer pieces are
+    used. Returns (phase_ptr, group_ptr, ids).
 
     >>> import numpy as np
     >>> ptr = np.arange(0, 31, 3); idx = np.array([[max(a - 1, 0), a, min(a + 1, 9)] for a in range(10)]).ravel()

@@ -1,4 +1,4 @@
-"""Explicit time integration of the SPH shell (`dynamic` solver, DESIGN.md §4, sph_solid.md §1.5 and §2).
+"""Explicit time integration of the SPH shell (`dynamic` solver, docs/theory/sph.md §4.4, §5.5).
 
 Equations of motion of the mid-surface particles of :mod:`.shell` (6 DOFs each: position x_a and director d_a):
 
@@ -9,9 +9,9 @@ with the through-thickness integral of the kinetic energy of the Uflyand–Mindl
 
     T = Σ_a ½ ρ t A_a |ẋ_a|² + ½ s ρ (t³/12) A_a |ḋ_a|²,   so  m_a = ρ t A_a,  J_a = s ρ t³ A_a / 12.
 
-Rotary-inertia scaling s ≥ 1 (as explicit shell codes do, e.g. LS-DYNA's scaled rotary inertia; sph_solid.md
-§2.1). Without it the director modes set the step: the director stretch (modulus E) and the transverse shear
-(κ_s G) against the rotary inertia give ω_d² ≈ 12 E/(ρ t² s), far above the membrane modes when t < h
+Rotary-inertia scaling s ≥ 1 (as explicit shell codes do, e.g. LS-DYNA's scaled rotary inertia;
+docs/theory/sph.md §4.4). Without it the director modes set the step: the director stretch (modulus E) and the
+transverse shear (κ_s G) against the rotary inertia give ω_d² ≈ 12 E/(ρ t² s), far above the membrane modes when t < h
 (measured on the shell's tangent: ω_d = √(12 E/(ρ t²)) × 1.006 at s = 1). Scaling J by s lowers those modes by
 √s and leaves the physics of interest alone: the kinetic energy of a bending wave of wavenumber k is almost all
 translational, the rotary part being the fraction s (k t)²/12 of it, so the Rayleigh beam result
@@ -42,7 +42,7 @@ return mapping of :mod:`.shell` with ep_old = the last committed state) and comm
 director and zero velocity.
 
 Load history over a span [t₀, t₀ + T]: ``hold="interpolate"`` ramps f_ext linearly from ``f_ext_old`` to
-``f_ext_new``; ``hold="zoh"`` holds ``f_ext_new`` (FMI zero-order hold, DESIGN.md §3). Energies per span: kinetic
+``f_ext_new``; ``hold="zoh"`` holds ``f_ext_new`` (FMI zero-order hold, docs/design.md §3.3). Energies per span: kinetic
 T, stored strain energy U (elastic with hourglass terms), external work W (trapezoidal rule per step), damping
 and plastic dissipation; ``stats.energy_error`` = (T + U + D_c + D_p)_end − (T + U)_start − W. An optional
 conservative ``extra`` term (the torsional spring of :class:`.tape.ShellModel`) is added to the forces and to U.
@@ -169,7 +169,7 @@ class ShellDynamics:
         ``SERIAL_BELOW`` particles, else numba's setting). The parallel kernel synchronises twice per call (its two
         phases, :func:`.shell.stencil_chunks`); on small shells that costs more than it gains: per step, 2 threads
         against 1 were 0.77× as fast at 288 particles and 1.3–1.4× faster at 720–2 880 (BENCHMARKS.md, "Dynamic
-        solver", session 8)
+        solver")
     """
 
     SERIAL_BELOW = 500

@@ -1,4 +1,4 @@
-"""Equilibrium solvers of the SPH shell (DESIGN.md §4): `static` (Newton) and `relax` (kinetic damping).
+"""Equilibrium solvers of the SPH shell (docs/theory/sph.md §5.3–5.4): `static` (Newton) and `relax` (kinetic damping).
 
 Both find (x, d) of the free particles with R(x, d) = f_int(x, d; ε_p,n) + f_spring − f_ext = 0, the plastic state
 ε_p,n held at its committed value (backward-Euler return mapping: the trial state is a pure function of x, d).
@@ -19,7 +19,7 @@ Both find (x, d) of the free particles with R(x, d) = f_int(x, d; ε_p,n) + f_sp
   3.0e7, CHOLMOD 5.12), and CHOLMOD's supernodal factorisation took 5× longer than dpbtrf (BENCHMARKS.md).
 - :func:`kinetic_relaxation` (`relax`): explicit pseudo-time integration with fictitious masses from the
   Gershgorin bound of the tangent (so Δt = 1 is stable), velocities zeroed at each kinetic-energy peak
-  [Cundall1976; Barnes1999; sph_solid.md §2.2]. A cross-check of the Newton solver.
+  [Cundall1976; Barnes1999; docs/theory/sph.md §5.4]. A cross-check of the Newton solver.
 
 Convergence: ‖R‖ ≤ rtol · max(‖f_ext‖, ‖f_int‖) + atol in the norm that divides the director rows (moments
 [N·m]) by the thickness, so both parts are forces [N].
@@ -327,7 +327,7 @@ class NewtonSolver:
         ``predictor = "searched"``: Π is evaluated at σ = 1 and at the minimiser σ* of the quadratic through Π(0),
         dΠ/dσ(0) = R(x, d)·p(1) and Π(1) (clipped to [0.05, 1.5]); the state of lowest Π of the three is kept. A
         stiffening tape (the trapeze effect) makes each increment shorter than the last, so σ = 1 overshoots.
-        ``"plain"``: the state at σ = 1 where its Π is lower than at the start (the solver of sessions 3–6). The
+        ``"plain"``: the state at σ = 1 where its Π is lower than at the start. The
         kept state's in-plane residual is relaxed by one step on the flat tape's membrane stiffness
         (:class:`_MembraneRelaxation`) where that lowers Π.
         ``predictor``: a callable σ → (du, dw) (n, 3) each, or the pair (du, dw) scaled linearly.
@@ -383,7 +383,7 @@ class NewtonSolver:
         becomes x(α) = x + α Δx + α² (c_rot + c_m), c_m = −K_mm⁻¹ R_xy(x(1)) the relaxation of the full step's
         in-plane residual (:class:`_MembraneRelaxation`; one residual and one membrane solve per Newton step). On
         the membrane-relaxed path the same first step reaches θ = 0.073 rad; the seed's first increment takes 3
-        factorisations instead of 5 (BENCHMARKS.md "Tape shell", session 7).
+        factorisations instead of 5 (BENCHMARKS.md "Tape shell").
         """
         xt, dt_ = path.at(1.0)
         out = residual(xt, dt_, False)
@@ -495,7 +495,7 @@ class _MembraneRelaxation:
 
     A predicted state of the twisting tape carries the trapeze effect's axial stretch of the edges without the
     in-plane displacements that relieve it: its residual is ~90 % axial force in the edge rows (BENCHMARKS.md
-    "Tape shell", session 7). A Newton step from there linearises about an overstressed membrane, whose geometric
+    "Tape shell"). A Newton step from there linearises about an overstressed membrane, whose geometric
     stiffness misleads the twist, and the chord steps after it contract at 0.1–0.9. The step
     Δu_xy = −K_mm⁻¹ R_xy, K_mm the elastic in-plane stiffness of the flat tape over the free particles' x, y
     (factorised once by SuperLU), relaxes that stretch at the cost of one residual; the solver keeps it where it

@@ -1,4 +1,4 @@
-"""Total-Lagrangian SPH (TLSPH) continuum solid in 1, 2 or 3 dimensions (sph_solid.md §1.4).
+"""Total-Lagrangian SPH (TLSPH) continuum solid in 1, 2 or 3 dimensions (docs/theory/sph.md §2).
 
 Reference positions X, volumes V (areas in 2-D, times ``depth`` for mass and force), neighbours found once.
 With ∇W_ab = ∇_a W(X_a − X_b) and the Bonet–Lok matrices L_a (:mod:`.gradients`):
@@ -13,7 +13,7 @@ plus the hourglass penalty f^hg of :mod:`.hourglass`. Stress (``stress=``):
 - ``"svk"``: St-Venant–Kirchhoff, E = ½(FᵀF − I), S = C:(E − E_p), P = F S. A rigid rotation gives zero
   stress; with plasticity it is the small-strain, large-rotation J2 model (return map on S).
 
-C is isotropic Hooke with 2G (DESIGN.md §1); J2 perfect plasticity by radial return (:mod:`.plasticity`).
+C is isotropic Hooke with 2G (docs/design.md §1); J2 perfect plasticity by radial return (:mod:`.plasticity`).
 In 2-D, ``plane="strain"`` (ε33 = 0, 3-D return) or ``plane="stress"`` (σ33 = 0, plane-stress return).
 Every vector and tensor is stored with 3 components (unused ones zero / identity).
 
@@ -300,7 +300,7 @@ class TLSPHSolid:
     x_ref : (N, dim) float — reference particle positions [m], dim = 1, 2 or 3
     spacing : float — particle spacing dx [m]; volumes V = dx^dim unless ``volume`` is given
     material : TapeMaterial — density [kg/m³], E [Pa], G [Pa], σ_y [Pa] (``inf`` for elastic)
-    h : float — smoothing length [m] (default 1.3 dx, sph_solid.md §2.4)
+    h : float — smoothing length [m] (default 1.3 dx, docs/theory/sph.md §1.1)
     kernel : "wendland_c2" (default) or "quintic"
     stress : "linear" (small strain) or "svk" (St-Venant–Kirchhoff, rotation-invariant)
     plane : "strain" or "stress" — the 2-D assumption (ignored in 3-D)
@@ -418,14 +418,14 @@ class TLSPHSolid:
         return np.repeat(self.mass, self.dim)
 
     def wave_speed(self) -> float:
-        """P-wave speed c_P = √((λ + 2G)/ρ) [m/s] (plane stress: √(E/(ρ(1−ν²)))) (sph_solid.md §1.2)."""
+        """P-wave speed c_P = √((λ + 2G)/ρ) [m/s] (plane stress: √(E/(ρ(1−ν²)))) (docs/theory/sph.md §2.6)."""
         m = self.material
         if self.plane == "stress":
             return math.sqrt(m.youngs_modulus / (m.density * (1 - m.poisson_ratio**2)))
         return math.sqrt((self._lam + 2 * self._mu) / m.density)
 
     def critical_dt(self, cfl: float = 0.3) -> float:
-        """Explicit time step cfl·h/c_P [s] (sph_solid.md §1.4: 0.3–0.6)."""
+        """Explicit time step cfl·h/c_P [s] (docs/theory/sph.md §2.6: 0.3–0.6)."""
         return cfl * self.h / self.wave_speed()
 
     def evaluate(self, u) -> np.ndarray:

@@ -4,10 +4,10 @@ Builder: particles on the cell centres of an nx × ny lattice over the tape's re
 (x ∈ [0, L], y ∈ [−b/2, b/2]), nx = round(L/dx), ny = round(b/dx), area A = (L/nx)(b/ny); the particles whose
 centre lies in a clip (x < clip or x > L − clip) have fixed position and director. Particle p = i·ny + j.
 
-Coupling (DESIGN.md §3): a cell force is shared over the cell's particles in proportion to their area
-(:class:`.transfer.CellMap`: force conserved, acting at the cell's material centroid, so the torque is that
-of the cell force at the centroid). θ_k is the least-squares rotation about x of the cell's material from the
-reference to the current configuration, measured in the y–z plane from the mid-surface points *and* the
+Coupling (docs/design.md §3, docs/theory/sph.md §4.3): a cell force is shared over the cell's particles in proportion to
+their area (:class:`.transfer.CellMap`: force conserved, acting at the cell's material centroid, so the torque is that
+of the cell force at the centroid). θ_k is the least-squares rotation about x of the cell's material from the reference
+to the current configuration, measured in the y–z plane from the mid-surface points *and* the
 directors (each particle stands for a patch of width h_y whose own rotation is its director's):
 
     θ_k = atan2(S_x, S_d),  S_x = Σ A_p [a_p z_p − ℓ² d_y,p],  S_d = Σ A_p [a_p y_p + ℓ² d_z,p],
@@ -15,7 +15,7 @@ directors (each particle stands for a patch of width h_y whose own rotation is i
 a_p = Y_p − Ȳ_k the reference offset from the cell's centroid, ℓ² = h_y²/12. A rigid rotation θ₀ (|θ₀| < π)
 gives θ_k = θ₀ exactly, and S_x, S_d are linear in (x, d), which makes the torsional spring's tangent simple.
 
-Torsional spring (DESIGN.md §3, `kmag`): the step adds the energy ½ Σ_k kmag_k (θ_k − θ_ref,k)² to the shell's:
+Torsional spring (docs/design.md §3.4, `kmag`): the step adds the energy ½ Σ_k kmag_k (θ_k − θ_ref,k)² to the shell's:
 its gradient exactly, and its Gauss–Newton tangent Jθᵀ diag(kmag) Jθ (the term with ∂²θ is left out of the
 tangent: it is proportional to θ − θ_ref, which vanishes at the converged coupled state).
 
@@ -121,7 +121,7 @@ class ShellConfig:
         twisting tape)
     blas_threads : int or None — BLAS threads during a step (threadpoolctl): 1 by default, because the idle workers
         of a multi-threaded OpenBLAS call spin and take a core from the parallel forces and tangent (on 2 cores
-        the tangent took 35 ms inside a step against 20 ms; BENCHMARKS.md "Tape shell", session 8); None leaves
+        the tangent took 35 ms inside a step against 20 ms; BENCHMARKS.md "Tape shell"); None leaves
         the BLAS threads as they are
     """
 
@@ -307,7 +307,7 @@ class CellAngles:
 
 
 class ShellModel:
-    """The tape's mechanics as an SPH shell (DESIGN.md §4); one equilibrium per :meth:`step`.
+    """The tape's mechanics as an SPH shell (docs/design.md §4); one equilibrium per :meth:`step`.
 
     Parameters
     ----------

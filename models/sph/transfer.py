@@ -1,4 +1,4 @@
-"""Coupling-grid cells ↔ particles (DESIGN.md §3, §4).
+"""Coupling-grid cells ↔ particles (docs/design.md §3, docs/theory/sph.md §4.3).
 
 - Membership: particle a belongs to the cell of the coupling grid that contains its *reference* (x, y).
 - Spreading: a cell force F_k [N] (optionally with a moment M_k [N·m] about the cell's material centroid) is

@@ -1,5 +1,5 @@
 """Particle snapshots for ParaView: one VTK XML unstructured grid (.vtu, vertex cells) per snapshot, written
-with meshio, and a .pvd collection that lists them with their times (DESIGN.md §4).
+with meshio, and a .pvd collection that lists them with their times (docs/design.md §4).
 
 >>> import tempfile, pathlib, numpy as np
 >>> with tempfile.TemporaryDirectory() as d:

@@ -7,13 +7,13 @@ import pytest
 
 from rebcosim.fmus.build import build_cached
 
-#: a fast field history for tests: 0 → 0.5 T at 0.05 T/s, at the seed's 18° (DESIGN.md §1)
+#: a fast field history for tests: 0 → 0.5 T at 0.05 T/s, at the seed's 18° (docs/design.md §1)
 PEEC_TEST_PARAMETERS = {"field_shape": "ramp", "field_peak": 0.5, "field_rate": 0.05}
 
 
 @pytest.fixture(scope="session")
 def peec_fmu_10x45():
-    """Path of the PEEC FMU on the CI grid 10 × 45 (DESIGN.md §3), default parameters."""
+    """Path of the PEEC FMU on the CI grid 10 × 45 (docs/design.md §3.1), default parameters."""
     return build_cached("peec", "10x45")
 
 

@@ -35,7 +35,7 @@ def _isolated(host: str, *args):
 
 
 def _coupled(peec, sph, peec_parameters):
-    """PEEC F → SPH F, SPH θ → PEEC θ: the coupling contract of DESIGN.md §3, 4N connections."""
+    """PEEC F → SPH F, SPH θ → PEEC θ: the coupling contract of docs/design.md §3.2, 4N connections."""
     units = {"peec": (peec, peec_parameters), "sph": (sph, {})}
     connections = [("peec", f"F{a}[{k}]", "sph", f"F{a}[{k}]") for a in "xyz" for k in range(1, N + 1)]
     connections += [("sph", f"theta[{k}]", "peec", f"theta[{k}]") for k in range(1, N + 1)]

@@ -57,7 +57,7 @@ def test_feedthrough_forces_follow_theta_and_match_the_model(peec_fmu_10x45, pee
             assert unit.step(H) == 0
             model.step(model.t, H, np.zeros(N))
         theta = np.linspace(0.0, 0.05, N)
-        unit.set("theta", theta)  # no step: F must be F(θ) of this instant (cosim_master.md §3)
+        unit.set("theta", theta)  # no step: F must be F(θ) of this instant (docs/theory/coupling.md §5.4)
         expected = model.cell_forces(theta)
         got = np.column_stack([unit.get("Fx"), unit.get("Fy"), unit.get("Fz")])
         scale = np.abs(expected).max()
@@ -104,7 +104,7 @@ def test_rollback_is_bit_identical(peec_fmu_10x45, peec_parameters):
         assert unit.step(H) == 0
         second = unit.outputs()
         for name, values in first.items():
-            assert values.tobytes() == second[name].tobytes(), name  # bit-identical (DESIGN.md §6)
+            assert values.tobytes() == second[name].tobytes(), name  # bit-identical (docs/design.md §6)
     finally:
         unit.close()
 
@@ -251,7 +251,7 @@ def test_master_unit_reports_the_error_and_terminates_cleanly(peec_fmu_10x45, pe
 
 
 def test_interpolated_input_hold_matches_the_model(peec_fmu_10x45, peec_parameters):
-    """input_hold = interpolate: θ set before doStep(t, H) is θ(t + H), reached linearly (DESIGN.md §3)."""
+    """input_hold = interpolate: θ set before doStep(t, H) is θ(t + H), reached linearly (docs/design.md §3.3)."""
     # substeps of at most 0.25 s resolve the θ ramp inside the step; a low constant Kc puts the currents in the
     # dissipative (path-dependent) regime — below Kc the response is inductive, I = −L⁻¹ΔΦ, and the path is moot
     kc = ConstantCriticalCurrent(2e3)

@@ -20,8 +20,8 @@ def test_vector_ports_are_structured_contiguous_and_one_based():
     for port in ("theta", "Fx", "Fy", "Fz", "kmag", "I"):
         vrs = [slave.vars[vr].value_reference for vr in slave.ports[port].vrs]
         names = [slave.vars[vr].name for vr in slave.ports[port].vrs]
-        assert names == [f"{port}[{k}]" for k in range(1, n + 1)]  # DESIGN.md §3: 1-based structured names
-        assert np.all(np.diff(vrs) == 1)  # contiguous value references (cosim_master.md §3)
+        assert names == [f"{port}[{k}]" for k in range(1, n + 1)]  # docs/design.md §3.1: 1-based structured names
+        assert np.all(np.diff(vrs) == 1)  # contiguous value references (docs/theory/coupling.md §5.1)
 
 
 def test_get_real_returns_a_list_and_set_real_is_vectorised():
@@ -30,7 +30,7 @@ def test_get_real_returns_a_list_and_set_real_is_vectorised():
     values = np.linspace(-0.1, 0.1, len(vrs))
     slave.set_real(vrs, values.tolist())
     out = slave.get_real(vrs)
-    assert isinstance(out, list)  # the C++ side calls PyList_GetItem (cosim_master.md §3)
+    assert isinstance(out, list)  # the C++ side calls PyList_GetItem (docs/theory/coupling.md §5.1)
     assert out == values.tolist()  # bit-exact: the store is float64 like fmi2Real
     # the explicit getters and setters of each scalar see the same store
     assert slave.vars[vrs[3]].getter() == values[3]
@@ -49,7 +49,7 @@ def test_setting_an_input_marks_feedthrough_outputs_for_recomputation():
 
 def test_sph_outputs_have_no_feedthrough():
     slave = _slave(SphFmu)
-    assert not slave.has_feedthrough  # θ has no feedthrough (cosim_master.md §2.2 e)
+    assert not slave.has_feedthrough  # θ has no feedthrough (docs/theory/coupling.md §2.6)
     for name in ("theta", "ux", "strain_energy"):
         var = slave.vars[slave.ports[name].vr0]
         assert var.causality == Fmi2Causality.output and var.initial.name == "exact"

@@ -147,7 +147,7 @@ def _bundle_name(fmu) -> str:
 
 
 def test_both_bundles_load_from_the_stable_code_folder(sph_fmu_10x45, peec_fmu_10x45, peec_parameters):
-    """numba keys its cache on the source path (DESIGN.md §6): each FMU's code must be imported from the stable
+    """numba keys its cache on the source path (docs/design.md §6): each FMU's code must be imported from the stable
     per-version folder, also for the second FMU of a process, after pythonfmu has put that FMU's own extraction
     folder first on sys.path — or every run recompiles the shell (minutes)."""
     units = [FmuInstance(peec_fmu_10x45, "peec", peec_parameters), FmuInstance(sph_fmu_10x45, "sph")]

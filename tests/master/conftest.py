@@ -15,7 +15,7 @@ IO_UNITS = Path(__file__).resolve().parent / "io_units"
 
 
 def set_dependencies(fmu: Path, dependencies: dict[str, list[str]]) -> None:
-    """Write the FMI 2.0 ModelStructure pythonfmu leaves out (cosim_master.md §3): for each output, the inputs
+    """Write the FMI 2.0 ModelStructure pythonfmu leaves out (docs/theory/coupling.md §5.4): for each output, the inputs
     it depends on directly (none: a state output, ``initial="exact"``, start 0), and the InitialUnknowns."""
     with zipfile.ZipFile(fmu) as archive:
         entries = {info.filename: archive.read(info.filename) for info in archive.infolist()}

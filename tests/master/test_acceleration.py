@@ -1,4 +1,4 @@
-"""Coupling acceleration (cosim_master.md §2.2 (d), §5 item 6): on linear maps and on the oscillator interface."""
+"""Coupling acceleration (docs/theory/coupling.md §2.5, §6 item 6): on linear maps and on the oscillator interface."""
 
 import numpy as np
 import pytest
@@ -32,7 +32,7 @@ def test_constant_relaxation_is_a_convex_combination():
 @pytest.mark.parametrize("a", [-4.2, -0.9, 0.5, 3.0])
 def test_aitken_scalar_linear_in_three_evaluations(a):
     """G(u) = a u + b: after two residuals Aitken's ω = 1/(1 − a) is exact (Küttler & Wall 2008), even at
-    |a| = 4.2 where plain iteration diverges (§2.2 (d)): 3 evaluations, the third confirming."""
+    |a| = 4.2 where plain iteration diverges (docs/theory/coupling.md §2.5): 3 evaluations, the third confirming."""
     b = 2.0
     k, g = _iterate(Aitken(initial_relaxation=0.1), lambda u: a * u + b, np.array([0.0]))
     assert k <= 3
@@ -159,7 +159,7 @@ DIVERGENT = {"H": 0.3, "params": {"ck": 100.0, "d1": 0.0, "d2": 0.0}}
 
 
 def test_plain_iteration_diverges_on_the_interface(test_fmus):
-    assert abs(analytic.gs_slope(0.3, ck=100.0)) > 1  # §2.2 (d): plain iteration diverges iff |a| > 1
+    assert abs(analytic.gs_slope(0.3, ck=100.0)) > 1  # plain iteration diverges iff |a| > 1 (coupling.md §2.5)
     sim = oscillator(test_fmus, kind="gauss_seidel", iteration="tolerance", max_iterations=12, tol=1e-8, **DIVERGENT)
     sim.initialize(0.0, 1.0)
     with pytest.raises(StepTooSmall, match="did not converge at t = 0.0 s, H = 0.3 s after 12") as info:
@@ -172,7 +172,7 @@ def test_plain_iteration_diverges_on_the_interface(test_fmus):
 
 @pytest.mark.parametrize("acceleration, limit", [("aitken", 3), ("iqn_ils", 3)])
 def test_gs_interface_aitken_and_iqn(test_fmus, acceleration, limit):
-    """One scalar unknown (F): Aitken ≤ 3 evaluations, IQN-ILS ≤ m + 2 = 3 (§5 item 6)."""
+    """One scalar unknown (F): Aitken ≤ 3 evaluations, IQN-ILS ≤ m + 2 = 3 (docs/theory/coupling.md §6 item 6)."""
     sim = oscillator(
         test_fmus,
         kind="gauss_seidel",
@@ -189,7 +189,7 @@ def test_gs_interface_aitken_and_iqn(test_fmus, acceleration, limit):
 
 
 def test_jacobi_interface_iqn_m_plus_2(test_fmus):
-    """Jacobi iteration accelerates all of F, x₁, v₁ (m = 3): ≤ 5 evaluations (the research note saw 5)."""
+    """Jacobi iteration accelerates all of F, x₁, v₁ (m = 3): ≤ m + 2 = 5 evaluations (docs/theory/coupling.md §2.5)."""
     sim = oscillator(
         test_fmus,
         kind="jacobi",

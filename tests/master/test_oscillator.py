@@ -1,4 +1,4 @@
-"""Two-mass oscillator through the master vs the analytic amplification matrices (cosim_master.md §2, §5).
+"""Two-mass oscillator through the master vs the analytic amplification matrices (docs/theory/coupling.md §1–2, §6).
 
 Units step exactly (matrix exponentials), so every scheme is the linear map zₙ₊₁ = M zₙ of
 rebcosim.master.testing.analytic; M̂ fitted to the master's trajectory must match it to round-off.
@@ -12,7 +12,7 @@ from rebcosim.master.testing import analytic
 from rebcosim.master.testing.oscillator import BOND, identified_matrix, oscillator, state, total_energy, trajectory
 from rebcosim.master.units import Unit
 
-PARAMS = {"ck": 10.0, "d1": 0.02, "d2": 0.02}  # c_k/c = 10, d = 0.02: the §2.2 (b) case
+PARAMS = {"ck": 10.0, "d1": 0.02, "d2": 0.02}  # c_k/c = 10, d = 0.02: the case of docs/theory/coupling.md §2.3
 
 
 @pytest.mark.parametrize(
@@ -42,14 +42,17 @@ def test_identified_amplification_matches_analytic(test_fmus, scheme, config):
     zs = trajectory(oscillator(test_fmus, H=H, params=PARAMS, **config), t_stop=60 * H)
     M_hat = identified_matrix(zs)
     M = analytic.amplification(H, scheme, **PARAMS)
-    # cosim_master.md §5 item 1: 1e-6 (the research note saw 1e-8); exact stepping leaves only round-off and the
+    # docs/theory/coupling.md §6 item 1: 1e-6 (1e-8 is typical); exact stepping leaves only round-off and the
     # iteration tolerance (1e-13) in M̂
     assert abs(analytic.spectral_radius(M_hat) - analytic.spectral_radius(M)) < 1e-6
     assert np.max(np.abs(M_hat - M)) < 1e-6
 
 
 def test_algebraic_force_determinant(test_fmus):
-    """1-DOF mass with the algebraic force F = −kθ(tₙ): det M = 1 + (k/c)(1 − cos ωH) (§2.2 (c), §5 item 7)."""
+    """1-DOF mass with the algebraic force F = −kθ(tₙ): det M = 1 + (k/c)(1 − cos ωH).
+
+    docs/theory/coupling.md §2.4, §6 item 7.
+    """
     from rebcosim.master.config import Connection, SchemeConfig, StepConfig
     from rebcosim.master.cosim import CoSimulation
 
@@ -67,7 +70,7 @@ def test_algebraic_force_determinant(test_fmus):
         zs.append([sim.outputs()["mech.x"], sim.outputs()["mech.v"]])
     sim.terminate()
     M_hat = identified_matrix(np.array(zs, dtype=float))
-    expected = 1 + (k / c) * (1 - np.cos(np.sqrt(c / m) * H))  # closed form, §2.2 (c)
+    expected = 1 + (k / c) * (1 - np.cos(np.sqrt(c / m) * H))  # closed form, docs/theory/coupling.md §2.4
     assert abs(analytic.algebraic_det(H, m, c, 0.0, k) - expected) < 1e-10  # the analytic module itself
     assert abs(np.linalg.det(M_hat) - expected) < 1e-8  # fit of 20 exact steps: round-off only
 
@@ -75,7 +78,7 @@ def test_algebraic_force_determinant(test_fmus):
 @pytest.mark.parametrize("kind", ["jacobi", "gauss_seidel"])
 @pytest.mark.parametrize("H", [0.005, 0.01, 0.02])
 def test_port_energy_residuals_sum_to_energy_drift(test_fmus, kind, H):
-    """Undamped: Σ (δE_F + δE_x) over the run equals the total energy drift (§2.3, §5 item 5)."""
+    """Undamped: Σ (δE_F + δE_x) over the run equals the total energy drift (docs/theory/coupling.md §3, §6 item 5)."""
     sim = oscillator(test_fmus, kind=kind, H=H, params={"ck": 10.0, "d1": 0.0, "d2": 0.0}, bonds=(BOND,))
     sim.initialize(0.0, 1.0)
     E0 = total_energy(sim)
@@ -83,8 +86,8 @@ def test_port_energy_residuals_sum_to_energy_drift(test_fmus, kind, H):
     drift = total_energy(sim) - E0
     ports = sum(r.energy_residual for r in sim.records)
     sim.terminate()
-    assert abs(drift) > 1e-4  # the drift is real (ZOH schemes create energy, κ > 0 in §2.2 (a))
-    assert abs(ports - drift) <= 1e-3 * abs(drift)  # §5 item 5: within 1e-3 relative
+    assert abs(drift) > 1e-4  # the drift is real (ZOH schemes create energy, κ > 0 in docs/theory/coupling.md §2.2)
+    assert abs(ports - drift) <= 1e-3 * abs(drift)  # docs/theory/coupling.md §6 item 5: within 1e-3 relative
 
 
 def _error_at(test_fmus, H, T, params, z0, **config):
@@ -132,8 +135,9 @@ def _error_at(test_fmus, H, T, params, z0, **config):
     ],
 )
 def test_convergence_order(test_fmus, config, order):
-    """Global error O(H^{p+1}) for hold degree p (Arnold, Clauß & Schierz 2013; §2.2 (f)): slope 1 ± 0.1 or 2 ± 0.1."""
-    params = {"ck": 1.0, "d1": 0.1, "d2": 0.1}  # stable for every scheme at these H (H*_J-ZOH = 0.134, §2.2 table)
+    """Global error O(H^{p+1}) for hold degree p (Arnold, Clauß & Schierz 2013; docs/theory/coupling.md §2.7): slope
+    1 ± 0.1 or 2 ± 0.1."""
+    params = {"ck": 1.0, "d1": 0.1, "d2": 0.1}  # every scheme stable at these H (H*_J-ZOH = 0.134, coupling.md §2.3)
     z0 = (1.0, 0.0, -0.5, 0.2)
     Hs = np.array([0.02, 0.01, 0.005])
     errors = [_error_at(test_fmus, H, 2.0, params, z0, **config) for H in Hs]
@@ -153,7 +157,8 @@ def zoh_fmus(tmp_path_factory):
 @pytest.mark.parametrize("kind, order", [("jacobi", 2), ("gauss_seidel", 1)])
 def test_extrapolation_without_input_hold(zoh_fmus, kind, order):
     """Units without input_hold get the mean of the extrapolated ramp (holds.py): Jacobi stays second order;
-    Gauss–Seidel holds the fresh values constant and is first order (§2.2 (f): GS with ZOH of new values)."""
+    Gauss–Seidel holds the fresh values constant and is first order (docs/theory/coupling.md §2.7: GS with ZOH of new
+    values)."""
     assert not Unit("u", zoh_fmus["mass"]).has_variable("input_hold")
     params = {"ck": 1.0, "d1": 0.1, "d2": 0.1}
     z0 = (1.0, 0.0, -0.5, 0.2)

@@ -45,7 +45,7 @@ def test_a_missing_builder_is_a_clear_problem_of_that_unit(tmp_path, monkeypatch
 
 
 def test_a_built_peec_unit_validates_connections_and_converts_units(tmp_path):
-    # the PEEC FMU of a 2 × 3 grid (6 cells): theta[1..6] inputs, Fx/Fy/Fz[1..6] outputs (DESIGN.md §3)
+    # the PEEC FMU of a 2 × 3 grid (6 cells): theta[1..6] inputs, Fx/Fy/Fz[1..6] outputs (docs/design.md §3.2)
     doc = {
         "experiment": {"stop": "1 s", "step": "100 ms"},
         "units": {

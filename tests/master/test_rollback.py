@@ -1,4 +1,4 @@
-"""FMU-state rollback (cosim_master.md §3, pitfalls 2 and 4; §5 item 8)."""
+"""FMU-state rollback (docs/theory/coupling.md §5.2, pitfalls 2 and 4; §6 item 8)."""
 
 import io
 import pickle

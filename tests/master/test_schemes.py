@@ -53,7 +53,8 @@ def test_gauss_seidel_primary_is_the_fed_back_slice(graph):
 
 
 def test_energy_residual_of_gs_new_value_hold():
-    """GS holds the *new* x: the start jump gives δE_x = +½ c_k Δx₁ Δx₂ for a linear spring (cosim_master.md §2.3).
+    """GS holds the *new* x: the start jump gives δE_x = +½ c_k Δx₁ Δx₂ for a linear spring
+    (docs/theory/coupling.md §3).
     Spring F = c_k (x₂ − x₁): c_k = 10, x₁: 0 → 0.1, x₂: 0.5 → 0.6, so Fₙ = 5, Fₙ₊₁ = 5, F′⁰ = c_k(0.5 − 0.1) = 4."""
     a = np.array
     ck, x1n, x1, x2n, x2 = 10.0, 0.0, 0.1, 0.5, 0.6
@@ -108,7 +109,7 @@ def _run(sim, steps):
 
 
 def test_outputs_first_passes_the_feedthrough_force_at_the_old_displacement(test_fmus):
-    """Oscillator S2: F = c_k(x₂ − x₁) (cosim_master.md §2.1). After step 1 both orders have stepped from the same
+    """Oscillator S2: F = c_k(x₂ − x₁) (docs/theory/coupling.md §1). After step 1 both orders have stepped from the same
     inputs; inputs_first passes F = c_k(x₂¹ − x₁¹), outputs_first (libcosim's order) F = c_k(x₂¹ − x₁⁰)."""
     kinds = {"s1": "mass", "s2": "coupled"}
     ck, x1_0 = 10.0, 1.0  # the parameters of _two_units

@@ -3,8 +3,8 @@ system back, and libcosim (libcosimpy) and ecos (ecospy) load it and run the sam
 numbers as our master.
 
 The cross-tool run uses Jacobi with zero-order hold and outputs without direct feedthrough (the IO units'
-theta and x are states), where every fixed-step master computes the same sequence (cosim_master.md §5,
-"Cross-tool tests"): any difference beyond rounding means the export lost a connection or a parameter.
+theta and x are states), where every fixed-step master computes the same sequence (docs/theory/coupling.md §6,
+cross-tool): any difference beyond rounding means the export lost a connection or a parameter.
 """
 
 import zipfile

@@ -1,4 +1,4 @@
-"""Stability limits of the coupling schemes (cosim_master.md §2.2 (a), (b); §5 items 2, 3).
+"""Stability limits of the coupling schemes (docs/theory/coupling.md §2.2, §2.3; §6 items 2, 3).
 
 ρ is identified from master trajectories (least-squares M̂) and compared with the closed-form limits
 H* = 4d/(3c_k) (Jacobi-ZOH) and 4d/c_k (GS-ZOH) at c_k/c = 10, d = 0.02.
@@ -24,7 +24,7 @@ def rho_master(fmus, H, kind):
 
 @pytest.mark.parametrize(
     "kind, stable_H, unstable_H",
-    [("jacobi", 0.002, 0.004), ("gauss_seidel", 0.004, 0.010)],  # §5 item 2
+    [("jacobi", 0.002, 0.004), ("gauss_seidel", 0.004, 0.010)],  # docs/theory/coupling.md §6 item 2
 )
 def test_stable_and_unstable_step(test_fmus, kind, stable_H, unstable_H):
     assert rho_master(test_fmus, stable_H, kind) < 1
@@ -35,7 +35,7 @@ def test_stable_and_unstable_step(test_fmus, kind, stable_H, unstable_H):
 @pytest.mark.ci
 @pytest.mark.parametrize("kind, formula", [("jacobi", 4 * D / (3 * CK)), ("gauss_seidel", 4 * D / CK)])
 def test_stability_limit_from_master_runs(test_fmus, kind, formula):
-    """Bisection on ρ̂(H) = 1 over master runs; H* within 2 % of the closed form (§2.2 (b))."""
+    """Bisection on ρ̂(H) = 1 over master runs; H* within 2 % of the closed form (docs/theory/coupling.md §2.3)."""
     low, high = 0.7 * formula, 1.3 * formula
     assert rho_master(test_fmus, low, kind) < 1 < rho_master(test_fmus, high, kind)
     while high - low > 2e-3 * formula:
@@ -45,12 +45,13 @@ def test_stability_limit_from_master_runs(test_fmus, kind, formula):
         else:
             high = mid
     H_star = 0.5 * (low + high)
-    assert abs(H_star - formula) < 0.02 * formula  # the closed form is a first-order (small-ζ) result, §2.2 (b)
+    assert abs(H_star - formula) < 0.02 * formula  # the closed form is a first-order (small-ζ) result (§2.3)
 
 
 @pytest.mark.parametrize("scheme, formula", [("jacobi_zoh", 4 * D / (3 * CK)), ("gs_zoh", 4 * D / CK)])
 def test_analytic_stability_limit(scheme, formula):
-    """The exact H* of the amplification matrix agrees with the delay-as-damping rule within 2 % (§2.2 (b))."""
+    """The exact H* of the amplification matrix agrees with the delay-as-damping rule within 2 %
+    (docs/theory/coupling.md §2.3)."""
     assert abs(analytic.stability_limit(scheme, **PARAMS) - formula) < 0.02 * formula
 
 
@@ -59,7 +60,7 @@ def test_analytic_stability_limit(scheme, formula):
 )
 @pytest.mark.parametrize("ck", [1.0, 10.0, 100.0])
 def test_undamped_growth_coefficient(scheme, kappa, ck):
-    """d = 0: ρ = 1 + κ c_k H²/m + O(H⁴) (§2.2 (a)); κ within 1 % at ωH = 0.01."""
+    """d = 0: ρ = 1 + κ c_k H²/m + O(H⁴) (docs/theory/coupling.md §2.2); κ within 1 % at ωH = 0.01."""
     omega = np.sqrt(1 + 2 * ck)  # out-of-phase mode of equal masses, c = 1
     H = 0.01 / omega
     r = analytic.rho(H, scheme, ck=ck, d1=0.0, d2=0.0)
@@ -67,13 +68,15 @@ def test_undamped_growth_coefficient(scheme, kappa, ck):
 
 
 def test_iterated_interpolation_is_energy_neutral():
-    """d = 0, iterated to convergence with FOH interpolation: |λ| = 1 exactly (trapezoidal-like, §2.2 (a))."""
+    """d = 0, iterated to convergence with FOH interpolation: |λ| = 1 exactly (trapezoidal-like,
+    docs/theory/coupling.md §2.2)."""
     M = analytic.amplification(0.01, "iter_foh", ck=10.0, d1=0.0, d2=0.0)
     assert np.allclose(np.abs(np.linalg.eigvals(M)), 1.0, atol=1e-12)  # round-off of a 4 × 4 eigenproblem
 
 
 def test_gs_iteration_slope_matches_formula(test_fmus):
-    """Plain GS iteration on F with end-value ZOH contracts by a(H) per evaluation (§2.2 (d), §5 item 6)."""
+    """Plain GS iteration on F with end-value ZOH contracts by a(H) per evaluation
+    (docs/theory/coupling.md §2.5, §6 item 6)."""
     H, ck = 0.1, 100.0
     sim = oscillator(
         test_fmus,
@@ -89,6 +92,6 @@ def test_gs_iteration_slope_matches_formula(test_fmus):
     r = np.array(record.residuals)
     ratios = r[1:] / r[:-1]  # |r_{k+1}| / |r_k| of a scalar linear map: |a|
     a = analytic.gs_slope(H, ck=ck)
-    assert abs(a - (-0.2701)) < 1e-3  # the research note's check value at H = 0.1, c_k = 100
+    assert abs(a - (-0.2701)) < 1e-3  # docs/theory/coupling.md §2.5: −0.2701 at H = 0.1, c_k = 100
     assert np.all(np.abs(ratios[:4] - abs(a)) < 0.01 * abs(a))
     assert record.extra["contraction"] == pytest.approx(ratios[-1], rel=1e-12)  # the logged ρ_est

@@ -1,10 +1,10 @@
 """Coupling-scheme studies (`rebcosim study`) verified on problems with an analytic answer.
 
-References (cosim_master.md §2.2):
-- two-mass oscillator, c_k/c = 10, d = 0.02: H*_J-ZOH = 4d/(3c_k), H*_GS-ZOH = 4d/c_k (b); iterated with
-  interpolation: the exact limit of the amplification matrix, ~90× the GS-ZOH one (table of (b));
-- orders of accuracy (f): ZOH schemes 1, GS with only S2 interpolating 1, Jacobi-FOH 2, iterated FOH 2;
-- 1-DOF algebraic force (c): det M = 1 + (k/c)(1 − cos ωH) for d = 0; H* ≈ 2d/k with damping.
+References (docs/theory/coupling.md §2):
+- two-mass oscillator, c_k/c = 10, d = 0.02: H*_J-ZOH = 4d/(3c_k), H*_GS-ZOH = 4d/c_k (§2.3); iterated with
+  interpolation: the exact limit of the amplification matrix, ~90× the GS-ZOH one (table of §2.3);
+- orders of accuracy (§2.7): ZOH schemes 1, GS with only S2 interpolating 1, Jacobi-FOH 2, iterated FOH 2;
+- 1-DOF algebraic force (§2.4): det M = 1 + (k/c)(1 − cos ωH) for d = 0; H* ≈ 2d/k with damping.
 """
 
 import math
@@ -120,8 +120,8 @@ def zoh_map(tmp_path_factory):
 
 @pytest.mark.parametrize("kind, formula", [("jacobi", 4 * D / (3 * CK)), ("gauss_seidel", 4 * D / CK)])
 def test_zoh_stability_limits(zoh_map, kind, formula):
-    """The map's boundary matches 4d/(3c_k) (Jacobi) and 4d/c_k (GS) within 2 % (§2.2 (b): the closed form is
-    a first-order small-ζ result, exact H* differs by < 0.01 %)."""
+    """The map's boundary matches 4d/(3c_k) (Jacobi) and 4d/c_k (GS) within 2 %
+    (docs/theory/coupling.md §2.3: the closed form is a first-order small-ζ result, exact H* differs by < 0.01 %)."""
     b = groups(zoh_map)[f"scheme.kind={kind}"]
     assert b["H_stable"] < formula < b["H_unstable"]
     assert abs(b["H_star"] - formula) < 0.02 * formula
@@ -129,8 +129,9 @@ def test_zoh_stability_limits(zoh_map, kind, formula):
 
 
 def test_identified_rho_matches_amplification_matrix(zoh_map):
-    """ρ̂ from the master's trajectories equals ρ(M(H)) of the exact linear map (§2.1: '8 digits');
-    tolerance 1e-9, far above the fit's round-off and far below the |ρ − 1| that decides a verdict here."""
+    """ρ̂ from the master's trajectories equals ρ(M(H)) of the exact linear map (docs/theory/coupling.md §1: identified
+    to 8 digits); tolerance 1e-9, far above the fit's round-off and far below the |ρ − 1| that decides a verdict
+    here."""
     runs = [r for r in zoh_map.rows if r["group"] != "reference"]
     assert len(runs) == 8 + 2 * 2
     for r in runs:
@@ -170,9 +171,10 @@ def test_adaptive_steps_are_judged_by_the_divergence_checks(tmp_path):
 
 
 def test_error_bound_marks_bounded_but_wrong_runs(tmp_path):
-    """``accurate`` = stable and error ≤ error_bound. GS-ZOH is first order (§2.2 (f)): against the H_ref = 0.002
-    reference the error goes as H − H_ref, a ratio (0.012 − 0.002)/(0.004 − 0.002) = 5 between the two runs (20 %:
-    the O(H²) terms at these H; measured 5.09). A bound at the geometric mean of the two errors splits them."""
+    """``accurate`` = stable and error ≤ error_bound. GS-ZOH is first order (docs/theory/coupling.md §2.7): against
+    the H_ref = 0.002 reference the error goes as H − H_ref, a ratio (0.012 − 0.002)/(0.004 − 0.002) = 5 between the
+    two runs (20 %: the O(H²) terms at these H; measured 5.09). A bound at the geometric mean of the two errors
+    splits them."""
     common = dict(
         scenario=OSCILLATOR,
         axes=(parse_vary("scheme.kind=gauss_seidel"), parse_vary("experiment.step=0.004,0.012")),
@@ -216,7 +218,8 @@ def test_stability_map_overlays_the_analytic_boundary(zoh_map):
 
 def test_iterated_interpolation_limit_is_far_larger(tmp_path):
     """Converged iteration with FOH interpolation (IQN-ILS): boundary at the exact limit of its amplification
-    matrix within 2 %, and ≥ 50× the GS-ZOH limit 4d/c_k (§2.2 (b) table: 0.734 vs 0.008 at c_k/c = 10)."""
+    matrix within 2 %, and ≥ 50× the GS-ZOH limit 4d/c_k
+    (docs/theory/coupling.md §2.3 table: 0.734 vs 0.008 at c_k/c = 10)."""
     exact = analytic.stability_limit("iter_foh", ck=CK, d1=D, d2=D)
     study = Study(
         scenario=OSCILLATOR,
@@ -248,7 +251,7 @@ def _extrapolation_rho(H, ramp_from_last_set):
     ũₙ₊₁ = 2uₙ − uₙ₋₁:
     - ramp_from_last_set=True starts the ramp at the value set last step, ũₙ (master/holds.py). The state is
       (z, uₙ₋₁, ũₙ), 10-D;
-    - False starts it at uₙ (the FOH extrapolation of cosim_master.md §2.2 b). The state is (z, uₙ₋₁), 7-D.
+    - False starts it at uₙ (the J-FOH of docs/theory/coupling.md §2.3). The state is (z, uₙ₋₁), 7-D.
     """
     A1 = np.array([[0.0, 1.0], [-1.0, -D]])
     B1 = np.array([[0.0], [1.0]])
@@ -273,9 +276,10 @@ def _extrapolation_rho(H, ramp_from_last_set):
 
 def test_master_extrapolation_ramps_from_its_last_prediction(tmp_path):
     """The master's Jacobi-extrapolate scheme, with both units ramping, follows the map that starts each ramp at
-    the previous prediction ũₙ: ρ̂ agrees with it to 1e-9 (measured ≤ 4e-12). The note's FOH map ramps from uₙ
-    and gives other ρ: at H = 0.045 s it is stable (0.99976), while the master's scheme is unstable (1.00021).
-    That is why the study finds H* = 0.0397 s, not the note's 0.0573 s (docs/coupling-stability.md).
+    the previous prediction ũₙ: ρ̂ agrees with it to 1e-9 (measured ≤ 4e-12). The J-FOH map of
+    docs/theory/coupling.md §2.3 ramps from uₙ and gives other ρ: at H = 0.045 s it is stable (0.99976), while the
+    master's scheme is unstable (1.00021). That is why the study finds H* = 0.0397 s, not that table's 0.0573 s
+    (docs/coupling-stability.md §1).
     State with two delays: the scheme carries z and two past coupling vectors."""
     study = Study(
         scenario=OSCILLATOR,
@@ -297,7 +301,7 @@ def test_master_extrapolation_ramps_from_its_last_prediction(tmp_path):
 
 
 def test_algebraic_det_without_damping(tmp_path):
-    """d = 0: det M̂ = 1 + (k/c)(1 − cos ωH), ω = √(c/m) (§2.2 (c)) to 1e-10 (fit round-off on exact
+    """d = 0: det M̂ = 1 + (k/c)(1 − cos ωH), ω = √(c/m) (docs/theory/coupling.md §2.4) to 1e-10 (fit round-off on exact
     data); every H unstable."""
     k = 10.0
     study = Study(
@@ -316,7 +320,8 @@ def test_algebraic_det_without_damping(tmp_path):
 
 
 def test_algebraic_limit_with_damping(tmp_path):
-    """d = 0.1, k/c = 10: the boundary at 2d/k within 2 % (§2.2 (c): within 1 % for k/c from 1 to 100)."""
+    """d = 0.1, k/c = 10: the boundary at 2d/k within 2 % (docs/theory/coupling.md §2.4: within 1 % for k/c from 1
+    to 100)."""
     d, k = 0.1, 10.0
     study = Study(
         scenario=algebraic_scenario(tmp_path, d, k),
@@ -435,9 +440,9 @@ SCHEMES = (
 
 
 def test_observed_orders_of_accuracy(tmp_path):
-    """Orders of cosim_master.md §2.2 (f) (Arnold, Clauß & Schierz 2013: O(H^{p+1}) for extrapolation of
+    """Orders of docs/theory/coupling.md §2.7 (Arnold, Clauß & Schierz 2013: O(H^{p+1}) for extrapolation of
     degree p): ZOH 1, GS with only S2 interpolating 1, Jacobi-FOH 2, iterated FOH 2; ±0.1 on the fitted
-    log–log slope (the note measured 1.02–1.06 for ZOH). c_k/c = 1, d = 0.1 so all three H are stable
+    log–log slope (1.02–1.06 measured for ZOH there). c_k/c = 1, d = 0.1 so all three H are stable
     (H*_J-ZOH = 0.134 s); reference: iterated FOH at H/8 (its O(H²) error is 1.6 % of the finest run's)."""
     study = Study(
         scenario=OSCILLATOR,

@@ -1,4 +1,4 @@
-"""The Markdown table of a REBCO map study (docs/coupling-stability.md §3.2).
+"""The Markdown table of a REBCO map study (docs/coupling-stability.md §3.4).
 
     python docs/data/rebco-map/table.py docs/data/rebco-map/map_gs.csv
 

@@ -3,10 +3,10 @@
     v^{n+½} = v^n + ½Δt M⁻¹ (f_int(q^n) + λ(t_n) f_ext),  q^{n+1} = q^n + Δt v^{n+½},
     v^{n+1} = v^{n+½} + ½Δt M⁻¹ (f_int(q^{n+1}) + λ(t_{n+1}) f_ext).
 
-Δt = cfl · h / c_P with the P-wave speed (sph_solid.md §1.2, §1.4: cfl 0.3 default). Constrained DOFs follow
+Δt = cfl · h / c_P with the P-wave speed (docs/theory/sph.md §2.6: cfl 0.3 default). Constrained DOFs follow
 λ(t)·value. The plastic state is committed after every step (explicit: every step is accepted). The run
 records kinetic, elastic, hourglass energy, plastic dissipation and the work of external forces and
-supports, so the energy balance KE + U + D − W = const can be checked (sph_solid.md §3.1: drift < 1 %).
+supports, so the energy balance KE + U + D − W = const can be checked (docs/theory/sph.md §6.1: drift < 1 %).
 """
 
 from __future__ import annotations

@@ -1,10 +1,10 @@
-"""Kinetic-damping dynamic relaxation to static equilibrium [Cundall1976; Barnes1999] (sph_solid.md §2.2).
+"""Kinetic-damping dynamic relaxation to static equilibrium [Cundall1976; Barnes1999] (docs/theory/sph.md §5.4).
 
 Undamped leapfrog on the model's lumped masses, v ← v + Δt M⁻¹(f_int + λ f_ext), q ← q + Δt v; whenever
 the total kinetic energy falls (a peak has passed) every velocity is zeroed and the positions step back by
 ½Δt·v, close to the kinetic-energy peak. No damping parameter; robust with plasticity. Stops when
 ‖R_free‖₂ ≤ rtol · max(‖λ f_ext‖₂, ‖reactions‖₂) and KE ≤ ke_tol · (elastic + hourglass energy)
-(sph_solid.md §2.4: 1e-4 and 1e-6). The plastic state is committed once, at convergence (the trial
+(by default 1e-6 and 1e-6, docs/theory/sph.md §5.4). The plastic state is committed once, at convergence (the trial
 state is always evaluated from the committed one, so the result is one plastic step, as in ``static``).
 
 References

@@ -32,8 +32,8 @@ is relative to (measured on the torsion bar: a factor > 2, which at η = rtol/2 
 The plastic state is evaluated as a trial from the committed one at every residual and committed only
 when the step converges; on failure the model is restored and ``ConvergenceError`` raised.
 
-Stopping: ‖R_free‖₂ ≤ rtol · max(‖λ f_ext‖₂, ‖reactions‖₂) + atol (sph_solid.md §2.4: 1e-6 default there;
-1e-8 here for tests of second-order convergence).
+Stopping: ‖R_free‖₂ ≤ rtol · max(‖λ f_ext‖₂, ‖reactions‖₂) + atol (default 1e-8, tight enough for tests of
+second-order convergence; docs/theory/sph.md §5.3).
 
 References
 ----------

@@ -1,4 +1,4 @@
-"""The coupling grid of DESIGN.md §3: cell numbering, geometry, and errors."""
+"""The coupling grid of docs/design.md §3.1: cell numbering, geometry, and errors."""
 
 import numpy as np
 import pytest
@@ -7,7 +7,7 @@ from rebcosim.models.common import CouplingGrid
 
 
 def test_cell_numbering_is_row_major_across_width():
-    # DESIGN.md §3: k = j·nw + i (0-based here; the FMUs add 1)
+    # docs/design.md §3.1: k = j·nw + i (0-based here; the FMUs add 1)
     g = CouplingGrid(nw=10, nl=45, length=45e-3, width=4e-3)
     k = np.arange(g.n_cells)
     i, j = g.cell_ij(k)

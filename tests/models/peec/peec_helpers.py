@@ -1,4 +1,4 @@
-"""Helpers of the PEEC tests: the tape grid and a perpendicular-field strip at constant Kc (em_peec.md §5)."""
+"""Helpers of the PEEC tests: the tape grid and a perpendicular-field strip at constant Kc (docs/theory/peec.md §5)."""
 
 import numpy as np
 
@@ -6,8 +6,8 @@ from rebcosim.models.common import CouplingGrid
 from rebcosim.models.peec import ConstantCriticalCurrent, PeecConfig, PeecModel
 from rebcosim.models.peec.analytic import penetration_field
 
-KC = 2e5  # A/m (em_peec.md T4–T9)
-RATE = 5.15e-3  # T/s, B⊥ rate of the seed case (em_peec.md §5)
+KC = 2e5  # A/m (docs/theory/peec.md §5, T4–T9)
+RATE = 5.15e-3  # T/s, B⊥ rate of the seed case (docs/theory/peec.md §5)
 A = 2e-3  # half-width [m]
 B_D = penetration_field(KC)
 

@@ -1,4 +1,4 @@
-"""The analytic references as code reproduce the values em_peec.md §5 quotes, and are consistent with each other."""
+"""The analytic references as code reproduce the values docs/theory/peec.md §5 quotes, and agree with each other."""
 
 import numpy as np
 import pytest
@@ -38,7 +38,7 @@ def test_descending_branch_crosses_zero_after_ln3_bd():
     kc, a = 2e5, 2e-3
     b_max = 8 * analytic.penetration_field(kc)
     drop = optimize.brentq(lambda db: analytic.bean_strip_descending(b_max - db, b_max, kc, a), 1e-6, b_max)
-    # saturated start: ΔB = ln 3 · B_d up to tanh(8)-level corrections (em_peec.md §5)
+    # saturated start: ΔB = ln 3 · B_d up to tanh(8)-level corrections (docs/theory/peec.md §5)
     assert drop == pytest.approx(analytic.bean_reversal_drop(kc), rel=1e-5)
 
 

@@ -1,4 +1,4 @@
-"""Kc(B∥, B⊥) laws (em_peec.md §4)."""
+"""Kc(B∥, B⊥) laws (docs/theory/peec.md §4)."""
 
 import numpy as np
 import pytest
@@ -9,17 +9,17 @@ from rebcosim.models.peec.critical_current import ConstantCriticalCurrent, KimCr
 
 def test_42k_preset_reproduces_note_values():
     kc = KimCriticalCurrent.preset("4.2K")
-    # em_peec.md §4: Ic per 4 mm tape at B∥c (B⊥ = B) 882, 659, 485, 337 A at 2, 5, 10, 20 T (rounded to 1 A)
+    # docs/theory/peec.md §4: Ic per 4 mm tape at B∥c (B⊥ = B) 882, 659, 485, 337 A at 2, 5, 10, 20 T (rounded to 1 A)
     ic = kc(np.zeros(4), np.array([2.0, 5.0, 10.0, 20.0])) * 4e-3
     assert np.allclose(ic, [882, 659, 485, 337], atol=0.6)
-    # 5 T at 18°: Kc = 2.22e5 A/m (em_peec.md §4, 3 digits)
+    # 5 T at 18°: Kc = 2.22e5 A/m (docs/theory/peec.md §4, 3 digits)
     a = np.deg2rad(18)
     assert kc(5 * np.cos(a), 5 * np.sin(a)) == pytest.approx(2.22e5, rel=3e-3)
 
 
 def test_77k_preset_gives_bean_ic():
     kc = KimCriticalCurrent.preset("77K")
-    assert kc(0.0, 0.0) * 4e-3 == pytest.approx(120.0, rel=1e-12)  # Ic = Kc0·w = 120 A (em_peec.md §4)
+    assert kc(0.0, 0.0) * 4e-3 == pytest.approx(120.0, rel=1e-12)  # Ic = Kc0·w = 120 A (docs/theory/peec.md §4)
 
 
 def test_kim_is_even_and_decreasing():

@@ -1,4 +1,4 @@
-"""Field histories (DESIGN.md §1)."""
+"""Field histories (docs/design.md §1)."""
 
 import numpy as np
 import pytest

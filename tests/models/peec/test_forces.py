@@ -1,4 +1,4 @@
-"""Forces, torque and the magnetic stiffness kmag against finite differences of the model (em_peec.md §7)."""
+"""Forces, torque and the magnetic stiffness kmag against finite differences of the model (docs/theory/peec.md §7)."""
 
 import numpy as np
 import pytest

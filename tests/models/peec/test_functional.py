@@ -1,4 +1,4 @@
-"""Power law and the MEMEP step functional (em_peec.md §3): derivatives and the Newton minimiser."""
+"""Power law and the MEMEP step functional (docs/theory/peec.md §3.1): derivatives and the Newton minimiser."""
 
 import numpy as np
 import pytest
@@ -26,7 +26,7 @@ def test_power_law_values():
     v, g, u = power_law(
         np.array([-1.0, 0.5]), np.array([1e-3, 1e-3]), np.array([2e-3, 2e-3]), np.array([1e3, 1e3]), 1e-4, 25.0
     )
-    # K = −Kc and Kc/2: V = l Ec (K/Kc)^n sign, G = n l Ec/(w Kc)(K/Kc)^(n−1) (em_peec.md §2)
+    # K = −Kc and Kc/2: V = l Ec (K/Kc)^n sign, G = n l Ec/(w Kc)(K/Kc)^(n−1) (docs/theory/peec.md §2)
     assert v == pytest.approx([-2e-7, 2e-7 * 0.5**25], rel=1e-14)
     assert g == pytest.approx([25 * 2e-3 * 1e-4 / 1.0, 25 * 2e-3 * 1e-4 * 0.5**24], rel=1e-14)
     assert u == pytest.approx(2e-3 * 1e-3 * 1e3 * 1e-4 / 26 * (1 + 0.5**26), rel=1e-14)
@@ -49,7 +49,7 @@ def test_hessian_is_derivative_of_gradient(functional):
     eps = 1e-3
     fd = (f.gradient(current + eps * direction) - f.gradient(current - eps * direction)) / (2 * eps)
     assert f.hessian(current) @ direction == pytest.approx(fd, rel=1e-6, abs=1e-9 * np.abs(fd).max())
-    assert np.all(np.linalg.eigvalsh(f.hessian(current)) > 0)  # SPD (em_peec.md §3)
+    assert np.all(np.linalg.eigvalsh(f.hessian(current)) > 0)  # SPD (docs/theory/peec.md §3.1)
 
 
 def test_newton_reaches_stationary_point_from_far_start(functional):

@@ -1,4 +1,4 @@
-"""Closed-form partial inductances (em_peec.md §2, T1)."""
+"""Closed-form partial inductances (docs/theory/peec.md §2, §5 T1)."""
 
 import numpy as np
 import pytest
@@ -9,7 +9,7 @@ from rebcosim.models.peec.inductance import partial_inductance, rect_pair_integr
 
 
 def _self_term(a, b):
-    """Self term of an a×b rectangle (em_peec.md §2), an independent closed form [m³]."""
+    """Self term of an a×b rectangle (docs/theory/peec.md §2), an independent closed form [m³]."""
     return (
         (2 / 3) * (a**3 + b**3 - (a * a + b * b) ** 1.5)
         + 2 * a * a * b * np.arcsinh(b / a)
@@ -18,7 +18,7 @@ def _self_term(a, b):
 
 
 def test_unit_square_matches_known_value():
-    # 4 ln(1+√2) − (4/3)(√2−1) (em_peec.md §2); rounding only
+    # 4 ln(1+√2) − (4/3)(√2−1) (docs/theory/peec.md §2); rounding only
     expected = 4 * np.log(1 + np.sqrt(2)) - (4 / 3) * (np.sqrt(2) - 1)
     assert rect_pair_integral(0, 1, 0, 1, 0, 1, 0, 1) == pytest.approx(expected, rel=1e-13)
 
@@ -28,9 +28,9 @@ def test_t1_flat_bar_self_inductance():
     m = partial_inductance(np.array([[0.0, l, 0.0, w]]))[0, 0]
     # same quantity from the self-term formula: rounding-level agreement (T1: 1e-6 rel, closed form)
     assert m == pytest.approx(MU0 / (4 * np.pi * w * w) * _self_term(l, w), rel=1e-10)
-    assert m == pytest.approx(7.0573e-10, abs=0.00005e-10)  # em_peec.md T1, given to 5 digits
+    assert m == pytest.approx(7.0573e-10, abs=0.00005e-10)  # docs/theory/peec.md §5 T1, given to 5 digits
     grover = MU0 * l / (2 * np.pi) * (np.log(2 * l / w) + 0.5 + 0.2235 * w / l)
-    assert m == pytest.approx(grover, rel=0.004)  # Grover's bar formula is 0.3 % off at l/w = 10 (em_peec.md §2)
+    assert m == pytest.approx(grover, rel=0.004)  # Grover's formula: 0.3 % off at l/w = 10 (peec.md §2)
 
 
 def test_separated_pair_matches_quadrature():

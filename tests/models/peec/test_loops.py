@@ -1,4 +1,4 @@
-"""Bars, incidence and the loop inductance matrix (em_peec.md §2, T2/T3)."""
+"""Bars, incidence and the loop inductance matrix (docs/theory/peec.md §2, §5 T2/T3)."""
 
 import numpy as np
 import pytest
@@ -19,7 +19,7 @@ def test_bars_tile_the_tape_twice():
     grid = CouplingGrid(nw=3, nl=4, length=4e-3, width=3e-3)
     bars = build_bars(grid)
     area = (bars.rect[:, 1] - bars.rect[:, 0]) * (bars.rect[:, 3] - bars.rect[:, 2])
-    # x-bars tile the tape once, y-bars once (em_peec.md §2)
+    # x-bars tile the tape once, y-bars once (docs/theory/peec.md §2)
     assert area[: bars.n_x].sum() == pytest.approx(12e-6, rel=1e-12)
     assert area[bars.n_x :].sum() == pytest.approx(12e-6, rel=1e-12)
 
@@ -56,7 +56,7 @@ def _meissner(system, b_perp=1e-3):
 
 def test_t2_meissner_mid_length_moment_10x45(system10):
     m_mid, _ = _meissner(system10)
-    # πa²B/μ0 = 1.000e-2 A·m; 4 % at nx = 10 (em_peec.md T2; prototype +3.5 %)
+    # πa²B/μ0 = 1.000e-2 A·m; 4 % at nx = 10 (docs/theory/peec.md §5 T2; the discretisation is +3.5 % there, §2)
     assert m_mid == pytest.approx(np.pi * 4e-6 * 1e-3 / MU0, rel=0.04)
 
 
@@ -65,7 +65,7 @@ def test_t2_meissner_mid_length_moment_10x45(system10):
 def test_t2_t3_meissner_moments_20x90():
     m_mid, m_total = _meissner(loop_system(CouplingGrid(nw=20, nl=90, **TAPE)))
     assert m_mid == pytest.approx(np.pi * 4e-6 * 1e-3 / MU0, rel=0.01)  # T2: 1 % at nx ≥ 20
-    assert m_total == pytest.approx(4.30e-4, rel=0.01)  # T3: prototype regression value, converged to 0.2 %
+    assert m_total == pytest.approx(4.30e-4, rel=0.01)  # T3: a regression value (docs/theory/peec.md §5)
 
 
 def test_cache_returns_same_object_and_disk_roundtrip(tmp_path):

@@ -1,4 +1,4 @@
-"""PeecModel against the analytic strip references (em_peec.md §5, T4–T9) and its stepping contract."""
+"""PeecModel against the analytic strip references (docs/theory/peec.md §5, T4–T9) and its stepping contract."""
 
 import numpy as np
 import pytest
@@ -185,11 +185,11 @@ def test_seed_torque_reverses_near_4p7_tesla():
     i = int(np.argmax(np.array(torques) < 0))
     t_cross = t[i - 1] + (t[i] - t[i - 1]) * torques[i - 1] / (torques[i - 1] - torques[i])
     b_cross = field.b(t_cross)
-    # em_peec.md §7: torque reverses ln 3·B_d/sin α after the peak; B_d from the saturated moment at 5 T
+    # docs/theory/peec.md §7.4: torque reverses ln 3·B_d/sin α after the peak; B_d from the saturated moment at 5 T
     # (Bean-equivalent Kc of the rectangle, roof formula), so the power-law dynamic factor is included: 5 % (T9)
     expected_drop = analytic.bean_reversal_drop(kc_eff) / np.sin(alpha)
     assert 5.0 - b_cross == pytest.approx(expected_drop, rel=0.05)
-    assert 4.6 < b_cross < 4.8  # em_peec.md §7: "near 4.7 T"
+    assert 4.6 < b_cross < 4.8  # docs/theory/peec.md §7.4: "at B ≈ 4.7 T"
 
 
 # ---------------------------------------------------------------- stepping contract

@@ -1,4 +1,4 @@
-"""Static edgewise cantilever (plane stress) vs Timoshenko beam theory (sph_solid.md §3.2)."""
+"""Static edgewise cantilever (plane stress) vs Timoshenko beam theory (docs/theory/sph.md §6.2)."""
 
 import numpy as np
 import pytest
@@ -11,7 +11,7 @@ from rebcosim.models.sph.solvers.static import StaticSolver
 
 E, NU = 1e9, 0.3
 MAT = TapeMaterial(density=1000.0, youngs_modulus=E, shear_modulus=E / (2 * (1 + NU)), yield_stress=np.inf)
-H, L, LOAD = 1.0, 10.0, 1.0  # L/H = 10 as in sph_solid.md §3.2 [m, m, N]
+H, L, LOAD = 1.0, 10.0, 1.0  # L/H = 10 as in docs/theory/sph.md §6.2 [m, m, N]
 
 
 def cantilever(lattice, ny, length=L, material=MAT, clamp_layers=3):
@@ -36,7 +36,7 @@ def tip_ratio(lattice, ny):
 
 
 def test_cantilever_h16_within_the_note_band(lattice):
-    # sph_solid.md §3.2: Wendland C2, h = 1.3 dx, H/dx = 16: δ/δ_T ∈ [1.00, 1.06] (prototype +3.8 %)
+    # docs/theory/sph.md §6.2: Wendland C2, h = 1.3 dx, H/dx = 16: δ/δ_T ∈ [1.00, 1.06] (+3.8 % in its table)
     assert 1.00 <= tip_ratio(lattice, 16) <= 1.06
 
 
@@ -44,9 +44,9 @@ def test_cantilever_h16_within_the_note_band(lattice):
 @pytest.mark.ci
 def test_cantilever_converges_at_second_order(lattice):
     ratios = {ny: tip_ratio(lattice, ny) for ny in (8, 16, 32)}
-    assert 1.00 <= ratios[32] <= 1.02  # sph_solid.md §3.2 band at H/dx = 32
+    assert 1.00 <= ratios[32] <= 1.02  # docs/theory/sph.md §6.2 band at H/dx = 32
     err = np.array([ratios[ny] - 1 for ny in (8, 16, 32)])
     order = -np.polyfit(np.log([8, 16, 32]), np.log(err), 1)[0]
-    # second order (error ≈ 9…11 (dx/H)², §3.2); ±0.3 because the beam-theory reference itself differs from
-    # 2-D elasticity near the clamp by a resolution-independent amount that bends the fitted slope
+    # second order (error ≈ 9…11 (dx/H)², docs/theory/sph.md §6.2); ±0.3 because the beam-theory reference itself
+    # differs from 2-D elasticity near the clamp by a resolution-independent amount that bends the fitted slope
     assert order == pytest.approx(2.0, abs=0.3)

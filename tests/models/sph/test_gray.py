@@ -1,5 +1,5 @@
 """The seed's Gray–Monaghan ULSPH option: Galilean invariance, momentum conservation, Hooke with 2G and the
-Jaumann rate (sph_solid.md §1.2, DESIGN.md §1)."""
+Jaumann rate (docs/theory/sph.md §3, docs/design.md §1)."""
 
 import numpy as np
 import pytest
@@ -59,7 +59,7 @@ def test_pair_forces_conserve_momentum(body):
 
 def test_hooke_rate_uses_2g(body):
     # v = (ε̇ x, 0): interior particles see ∇v exactly (symmetric full neighbourhood), so
-    # dS_xx/dt = 2G(ε̇ − ε̇/3) = (4/3) G ε̇ — the seed prints G, which would give (2/3) G ε̇ (DESIGN.md §1)
+    # dS_xx/dt = 2G(ε̇ − ε̇/3) = (4/3) G ε̇ — the seed prints G, which would give (2/3) G ε̇ (docs/design.md §1)
     solid, x = body
     rate = 1e-2
     solid.v[:, 0] = rate * x[:, 0]

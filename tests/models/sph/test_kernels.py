@@ -1,4 +1,4 @@
-"""Kernel identities: normalisation ∫W dV = 1 and the first moment ∫(x − x₀) ⊗ ∇W dV = −I (STYLE.md, PySPH)."""
+"""Kernel identities: normalisation ∫W dV = 1 and the first moment ∫(x − x₀) ⊗ ∇W dV = −I (docs/contributing.md §5)."""
 
 import numpy as np
 import pytest

@@ -32,7 +32,7 @@ def test_lists_are_symmetric_and_reverse_is_an_involution():
 
 
 def test_lattice_counts_match_the_note():
-    # sph_solid.md §1.1 table: Wendland h = 1.3 dx (support 2.6 dx) has 20 neighbours in 2-D, 80 in 3-D bulk
+    # docs/theory/sph.md §1.1 table: Wendland h = 1.3 dx (support 2.6 dx) has 20 neighbours in 2-D, 80 in 3-D bulk
     g = np.arange(9, dtype=float)
     x2 = np.stack(np.meshgrid(g, g, indexing="ij"), -1).reshape(-1, 2)
     x3 = np.stack(np.meshgrid(g, g, g, indexing="ij"), -1).reshape(-1, 3)

@@ -1,5 +1,5 @@
 """Elastic–perfectly-plastic TLSPH bodies: uniaxial yield plateau to round-off and the cantilever collapse
-load (sph_solid.md §3.4, §3.5)."""
+load (docs/theory/sph.md §6.4, §6.5)."""
 
 import numpy as np
 import pytest
@@ -10,14 +10,14 @@ from rebcosim.models.sph.boundary import Boundary
 from rebcosim.models.sph.solid import TLSPHSolid
 from rebcosim.models.sph.solvers.static import StaticSolver
 
-E, NU, SY = 182e9, 0.319, 800e6  # seed tape (DESIGN.md §1)
+E, NU, SY = 182e9, 0.319, 800e6  # seed tape (docs/design.md §1)
 TAPE = TapeMaterial(density=8890.0, youngs_modulus=E, shear_modulus=E / (2 * (1 + NU)), yield_stress=SY)
 
 
 def test_uniaxial_tension_plateau_in_plane_stress(lattice):
     # Homogeneous tension through grips of 6 prescribed columns at each end (two supports of 2.6 dx: the
     # end layers' correction matrices differ, so a free particle must not see them): σ_xx = E ε up to
-    # ε_y = σ_y/E, then σ_y to round-off (§3.5)
+    # ε_y = σ_y/E, then σ_y to round-off (docs/theory/sph.md §6.5)
     dx = 1e-4
     x = lattice([18, 5], dx)
     body = TLSPHSolid(x, dx, TAPE, plane="stress", depth=50e-6)
@@ -34,7 +34,7 @@ def test_uniaxial_tension_plateau_in_plane_stress(lattice):
         assert np.allclose(sxx, min(E * strain, SY), rtol=1e-8)  # exact: corrected gradients, linear field
         assert np.abs(body.cauchy[:, 1, 1]).max() < 1e-8 * SY
         lateral.append(-body.grad_u[:, 1, 1].mean() / strain)
-    # secant lateral ratio −ε_yy/ε_xx = 0.42 at ε = 1 % (sph_solid.md §3.5, point-wise return map)
+    # secant lateral ratio −ε_yy/ε_xx = 0.42 at ε = 1 % (docs/theory/sph.md §6.5, point-wise return map)
     assert lateral[0] == pytest.approx(NU, rel=1e-6) and lateral[-1] == pytest.approx(0.42, abs=0.005)
 
 
@@ -62,7 +62,7 @@ def collapse_ratio(lattice, ny, length_ratio=5, steps=14):
 
 
 def test_cantilever_collapse_plateau(lattice):
-    # sph_solid.md §3.4: plateau within +0…+7 % of M_p/L at L/H = 5 (prototype 1.036 at H/dx = 8; the
+    # docs/theory/sph.md §6.4: plateau within +0…+7 % of M_p/L at L/H = 5 (1.036 at H/dx = 8 there; the
     # excess is the continuum hinge ≈ 0.3 H from the clamp, so the arm is shorter than L)
     ratio = collapse_ratio(lattice, 8)
     assert 1.00 <= ratio[-1] <= 1.07
@@ -72,5 +72,5 @@ def test_cantilever_collapse_plateau(lattice):
 @pytest.mark.slow
 def test_collapse_plateau_is_mesh_converged(lattice):
     r16, r24 = collapse_ratio(lattice, 16)[-1], collapse_ratio(lattice, 24)[-1]
-    assert abs(r24 / r16 - 1) < 0.01  # sph_solid.md §3.4: change < 1 % between H/dx = 16 and 24
+    assert abs(r24 / r16 - 1) < 0.01  # docs/theory/sph.md §6.4: change < 1 % between H/dx = 16 and 24
     assert 1.00 <= r24 <= 1.07

@@ -1,4 +1,4 @@
-"""J2 return mapping: yield surface, normality, uniaxial plateau (sph_solid.md §3.5) and consistent tangents."""
+"""J2 return mapping: yield surface, normality, uniaxial plateau (docs/theory/sph.md §6.5) and consistent tangents."""
 
 import numpy as np
 import pytest
@@ -14,7 +14,7 @@ from rebcosim.models.sph.plasticity import (
     von_mises,
 )
 
-E, NU, SY = 182e9, 0.319, 800e6  # seed tape (DESIGN.md §1)
+E, NU, SY = 182e9, 0.319, 800e6  # seed tape (docs/design.md §1)
 MU = E / (2 * (1 + NU))
 LAM = E * NU / ((1 + NU) * (1 - 2 * NU))
 
@@ -43,7 +43,7 @@ def test_3d_return_lands_on_the_yield_surface_with_normal_flow():
 
 
 def test_uniaxial_plateau_3d_path():
-    # Uniaxial stress path: σ11 = E ε11 up to ε_y = σ_y/E, then σ11 = σ_y (sph_solid.md §3.5)
+    # Uniaxial stress path: σ11 = E ε11 up to ε_y = σ_y/E, then σ11 = σ_y (docs/theory/sph.md §6.5)
     eps_p = np.zeros((3, 3))
     sig = np.empty((3, 3))
     new = np.empty((3, 3))
@@ -97,7 +97,7 @@ def test_plane_stress_return_on_surface_and_uniaxial_plateau():
     assert np.allclose(seq[plastic], SY, rtol=1e-12)
     # plastic work σ:Δε_p = σ_y Δε̄_p (engineering γ12 pairs with σ12)
     assert np.allclose(np.sum(sig * eps_p, axis=1)[plastic], SY * dep[plastic], rtol=1e-10)
-    # uniaxial strain path with σ22 = 0 solved by Newton on ε22: plateau σ11 = σ_y (sph_solid.md §3.5)
+    # uniaxial strain path with σ22 = 0 solved by Newton on ε22: plateau σ11 = σ_y (docs/theory/sph.md §6.5)
     ep = np.zeros(3)
     s, new = np.empty(3), np.empty(3)
     ratios = []
@@ -113,7 +113,7 @@ def test_plane_stress_return_on_surface_and_uniaxial_plateau():
         assert s[0] == pytest.approx(min(E * e11, SY), rel=1e-8)
         ratios.append(-e22 / e11)
         ep = new.copy()
-    # sph_solid.md §3.5: secant lateral ratio −ε22/ε11 = 0.42 at ε = 1 % (incremental ν → ½ after yield)
+    # docs/theory/sph.md §6.5: secant lateral ratio −ε22/ε11 = 0.42 at ε = 1 % (incremental ν → ½ after yield)
     assert ratios[-1] == pytest.approx(0.42, abs=0.005)
 
 

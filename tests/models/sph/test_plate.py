@@ -1,4 +1,4 @@
-"""Gray (2001) oscillating plate, TLSPH plane strain, no artificial viscosity (sph_solid.md §3.1)."""
+"""Gray (2001) oscillating plate, TLSPH plane strain, no artificial viscosity (docs/theory/sph.md §6.1)."""
 
 import numpy as np
 import pytest
@@ -14,7 +14,7 @@ from rebcosim.models.sph.solvers.static import FDJacobian
 
 L, H, E, NU, RHO = 0.2, 0.02, 2e6, 0.3975, 1000.0  # Gray 2001 / PySPH oscillating_plate
 MAT = TapeMaterial(density=RHO, youngs_modulus=E, shear_modulus=E / (2 * (1 + NU)), yield_stress=np.inf)
-T_THEORY = gray_plate_period(L, H, E, NU, RHO)  # 0.2541 s (sph_solid.md §3.1)
+T_THEORY = gray_plate_period(L, H, E, NU, RHO)  # 0.2541 s (docs/theory/sph.md §6.1)
 
 
 def plate(lattice, ny):
@@ -39,7 +39,7 @@ def discrete_period(body, bc):
 
 @pytest.mark.parametrize(("ny", "band"), [(10, 0.10), (20, 0.04)])
 def test_plate_period_within_the_note_bands(lattice, ny, band):
-    # sph_solid.md §3.1 asserts: |T/T_th − 1| < 10 % at H/dx = 10 and < 4 % at H/dx = 20
+    # docs/theory/sph.md §6.1: |T/T_th − 1| < 10 % at H/dx = 10 and < 4 % at H/dx = 20
     body, bc, _, _ = plate(lattice, ny)
     assert abs(discrete_period(body, bc) / T_THEORY - 1) < band
 
@@ -61,6 +61,6 @@ def test_plate_oscillates_ten_periods_without_decay_or_energy_drift(lattice):
     assert period == pytest.approx(t_disc, rel=0.01)  # the explicit run oscillates at the discrete eigenperiod
     peaks = [np.abs(tip_y[(t > a) & (t < b)]).max() for a, b in zip(tc[:-1], tc[1:], strict=True)]
     assert len(peaks) >= 18
-    assert peaks[-1] / peaks[0] > 0.95  # sph_solid.md §3.1: amplitude decay < 5 % over 10 periods, no AV
+    assert peaks[-1] / peaks[0] > 0.95  # docs/theory/sph.md §6.1: amplitude decay < 5 % over 10 periods, no AV
     total = res.total
     assert (total.max() - total.min()) / total[0] < 0.01  # energy drift < 1 % (symplectic Verlet)

@@ -1,4 +1,4 @@
-"""Schemes honour every option they take (STYLE.md (d)2: a 3-D run gives 3-D gradients)."""
+"""Schemes honour every option they take (docs/contributing.md §5: a 3-D run gives 3-D gradients)."""
 
 import numpy as np
 import pytest

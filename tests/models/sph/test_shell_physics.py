@@ -93,7 +93,7 @@ def test_st_venant_torsion_and_trapeze_effect():
 
 @pytest.mark.slow
 def test_seed_picture_twist_yield_at_the_clips_and_residual_twist():
-    """Opposite out-of-plane line loads on the two edges, growing then removed (sph_solid.md note, DESIGN §1):
+    """Opposite out-of-plane line loads on the two edges, growing then removed (K × B∥, docs/design.md §1):
     the twist grows with the load, the first plastic points lie next to the clips (the largest bending of the
     cross-section's fibres), plastic zones then grow, and the unloaded tape keeps a twist."""
     grid = CouplingGrid(nw=10, nl=45, length=45e-3, width=4e-3)
@@ -209,7 +209,7 @@ def test_fully_plastic_torsion_of_a_thin_strip():
 @pytest.mark.ci
 def test_flatwise_cantilever_collapse_at_the_plastic_moment():
     """Tip-displacement control of a narrow flatwise cantilever (b/t = 1.5, σ_y = 10 MPa: small rotations);
-    the tip reaction levels off at P_c = M_p/L, M_p = σ_y b t²/4 (sph_solid.md §3.4: plateau within +0…+7 %).
+    the tip reaction levels off at P_c = M_p/L, M_p = σ_y b t²/4 (docs/theory/sph.md §6.4: plateau within +0…+7 %).
 
     The clamp holds x, the slope d_x and z on the two centre rows, so the root section may curl across the width
     like a beam's built-in end. A wider strip does not reach M_p: its hinge is held near plane strain by the

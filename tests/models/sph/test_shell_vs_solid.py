@@ -13,7 +13,7 @@ that they do not depend on where the end layer lies.
 Continuum: small-strain TLSPH (Wendland C2, h = 1.3 dx, α_hg = 0.1), n_t = 8 and 12 layers (9 k and 30 k
 particles), solved by matrix-free conjugate gradients on K v = −f_int(v) (exact: the small-strain residual is
 linear in u); the static solver with its assembled tangent and BiCGSTAB took 280 s at n_t = 8, CG 20–95 s.
-TLSPH is too soft in bending at such resolutions (sph_solid.md §3.2: +9…11 (dx/H)²; measured here +17 % at
+TLSPH is too soft in bending at such resolutions (docs/theory/sph.md §6.2: +9…11 (dx/H)²; measured here +17 % at
 n_t = 8), with a second-order error (tests/models/sph/test_cantilever.py, test_torsion.py), so its value at
 dx → 0 is the Richardson extrapolation r∞ = r₁₂ + (r₁₂ − r₈)·8²/(12² − 8²).
 

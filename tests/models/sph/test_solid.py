@@ -1,4 +1,4 @@
-"""TLSPH solid: patch test, rigid rotation, momentum conservation, hourglass, state rollback (sph_solid.md §3.5)."""
+"""TLSPH solid: patch test, rigid rotation, momentum conservation, hourglass, rollback (docs/theory/sph.md §6.5)."""
 
 import numpy as np
 import pytest
@@ -21,7 +21,7 @@ def _rot(dim, theta):
 @pytest.mark.parametrize("stress", ["linear", "svk"])
 def test_linear_patch_test(lattice, dim, stress):
     # Corrected gradients are exact for linear fields (Bonet & Lok 1999): F = I + A on every particle,
-    # surface included, and the interior forces of the uniform stress vanish (sph_solid.md §3.5)
+    # surface included, and the interior forces of the uniform stress vanish (docs/theory/sph.md §6.5)
     dx = 0.1
     x = lattice([7] * dim, dx)
     body = TLSPHSolid(x, dx, ELASTIC, stress=stress)

@@ -119,8 +119,8 @@ def test_tangent_annihilates_rigid_body_modes(lattice):
 
 @pytest.mark.slow
 def test_threaded_tangent_is_bit_identical_to_the_serial_one(lattice, monkeypatch):
-    # each block row is written by one loop iteration in the same order whatever the row blocks (STYLE.md:
-    # parallel only where the result does not depend on the thread count)
+    # each block row is written by one loop iteration in the same order whatever the row blocks
+    # (docs/contributing.md §3: parallel only where the result does not depend on the thread count)
     import numba
 
     from rebcosim.models.sph import solid

@@ -45,10 +45,10 @@ def test_dynamic_slow_ramp_reaches_the_static_solution(lattice):
     # first period from the static tip stiffness and the beam's modal mass (≈ 0.24 m_total, Rayleigh)
     k_tip = 1e3 / abs(a.u[tip, 1].mean())
     period = 2 * np.pi * np.sqrt(0.24 * b.mass.sum() / k_tip)
-    t_ramp = 20 * period  # sph_solid.md §2.2: ramp ≥ 10–20 T₁ for a quasi-static explicit run
+    t_ramp = 20 * period  # docs/theory/sph.md §5.2: ramp ≥ 10–20 T₁ for a quasi-static explicit run
     ramp = lambda t: 0.5 * (1 - np.cos(np.pi * min(t / t_ramp, 1.0)))  # smooth start and end: no shock
     res = run_dynamic(b, bc, t_ramp, cfl=0.5, ramp=ramp, record_every=50)
-    assert res.kinetic[-1] <= 0.05 * res.elastic[-1]  # the Abaqus quasi-static criterion (§2.2)
+    assert res.kinetic[-1] <= 0.05 * res.elastic[-1]  # the Abaqus quasi-static criterion (docs/theory/sph.md §5.2)
     # residual vibration after a C¹ ramp of 20 T₁ is far below 1 % of the static deflection
     assert np.allclose(b.u[tip, 1].mean(), a.u[tip, 1].mean(), rtol=0.01)
     del ramp

@@ -1,4 +1,4 @@
-"""St-Venant torsion of a b/t = 4 bar with the 3-D TLSPH solid: torque vs G J θ′ (sph_solid.md §3.3).
+"""St-Venant torsion of a b/t = 4 bar with the 3-D TLSPH solid: torque vs G J θ′ (docs/theory/sph.md §6.3).
 
 Set-up. A bar of thickness t = 50 µm (the tape's), width b = 4t, n_t particles through the thickness and
 4 n_t across, cell-centred (the particles' volumes tile the cross-section exactly). Its two end zones, each one
@@ -21,7 +21,7 @@ rectangle [TimoshenkoGoodier1970 §109, eq. (170)]:
     β = (1/3) [1 − (192/π⁵)(t/b) Σ_{n odd} tanh(nπb/(2t))/n⁵]  →  β(4) = 0.2808 (their table).
 
 Measured error of the torque (SVK, Wendland C2, h = 1.3 dx, α_hg = 0.1; the bar too soft, as TLSPH is in
-bending, sph_solid.md §3.2): n_t = 4: −35.1 %, 6: −18.5 %, 8: −11.3 %, 12: −5.4 %, 16: −3.1 %.
+bending, docs/theory/sph.md §6.2): n_t = 4: −35.1 %, 6: −18.5 %, 8: −11.3 %, 12: −5.4 %, 16: −3.1 %.
 
 [TimoshenkoGoodier1970] S. P. Timoshenko, J. N. Goodier, *Theory of Elasticity*, 3rd ed., McGraw-Hill (1970).
 """
@@ -34,9 +34,9 @@ from rebcosim.models.sph.boundary import Boundary
 from rebcosim.models.sph.solid import TLSPHSolid
 from rebcosim.models.sph.solvers.static import StaticSolver
 
-THICKNESS = 50e-6  # the tape's thickness [m] (DESIGN.md §1)
+THICKNESS = 50e-6  # the tape's thickness [m] (docs/design.md §1)
 ASPECT = 4  # b/t
-GRIP_LAYERS = 3  # one Wendland C2 support, 2h = 2.6 dx (DESIGN.md §4: clips ≥ one kernel support)
+GRIP_LAYERS = 3  # one Wendland C2 support, 2h = 2.6 dx (docs/theory/sph.md §2.5: clips ≥ one kernel support)
 MAT = TapeMaterial(yield_stress=np.inf)  # E = 182 GPa, G = 69 GPa: the tape's elastic constants
 
 
@@ -86,7 +86,7 @@ def _layer_rotation(x, u, layer, k):
 def _torsion(lattice, n_t, n_free, linear_solver, stress="linear"):
     twist_rate = 2.0  # θ′ [rad/m]: shear strain θ′t ~ 1e-4, far inside the linear range
     body, bc, layer, left, right = _twisted_bar(lattice, n_t, n_free, twist_rate, stress)
-    # rtol 1e-6 of the reaction forces (sph_solid.md §2.4): the torque to ~1e-6, far below the 5 % asserted.
+    # rtol 1e-6 of the reaction forces (docs/theory/sph.md §5.3): the torque to ~1e-6, far below the 5 % asserted.
     # BiCGSTAB with the two-level preconditioner: 51 iterations at n_t = 16 (block Jacobi alone: 168)
     solver = StaticSolver(body, bc, rtol=1e-6, linear_solver=linear_solver, preconditioner="two_level")
     res = solver.solve()
@@ -113,7 +113,7 @@ def test_st_venant_torsion_of_a_b_over_t_4_bar_within_5_percent(lattice):
     # T = G J θ′ within 5 % (issue 4; the TLSPH discretisation error at 16 through the thickness)
     assert stiffness_ratio == pytest.approx(1.0, abs=0.05)
     # and the error is the discretisation's: it falls with the resolution at the order of the bending error
-    # law (sph_solid.md §3.2: ∝ (dx/H)²; measured between n_t = 8 and 16: 1.85); band [1.5, 2.5]
+    # law (docs/theory/sph.md §6.2: ∝ (dx/H)²; measured between n_t = 8 and 16: 1.85); band [1.5, 2.5]
     _, _, coarse = _torsion(lattice, n_t=8, n_free=8, linear_solver="bicgstab")
     order = np.log((1 - coarse) / (1 - stiffness_ratio)) / np.log(2.0)
     assert coarse < stiffness_ratio < 1.0 and 1.5 < order < 2.5

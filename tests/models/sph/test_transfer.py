@@ -8,7 +8,7 @@ from rebcosim.models.sph.transfer import CellMap, cell_membership
 
 
 def _tape_particles(nx=18, ny=8, nz=3, length=45e-3, width=4e-3, thick=50e-6):
-    # cell-centred lattice on the tape, DESIGN.md §1 frame (y centred, z through the thickness)
+    # cell-centred lattice on the tape, docs/design.md §3.1 frame (y centred, z through the thickness)
     xs = (np.arange(nx) + 0.5) * length / nx
     ys = (np.arange(ny) + 0.5) * width / ny - width / 2
     zs = (np.arange(nz) + 0.5) * thick / nz - thick / 2
