@@ -241,7 +241,7 @@ def test_iterated_interpolation_limit_is_far_larger(tmp_path):
     assert abs(b["H_star"] - exact) < 0.02 * exact
     assert b["H_star"] > 50 * 4 * D / CK
     iterated = [r for r in result.rows if r["group"] != "reference"]
-    assert all(r["iterations_mean"] <= 5 + 1e-12 for r in iterated)  # IQN-ILS: ≤ m + 2 for m = 3 (§2.2 (d))
+    assert all(r["iterations_mean"] <= 5 + 1e-12 for r in iterated)  # IQN-ILS: ≤ m + 2 for m = 3 (coupling.md §2.5)
 
 
 def _extrapolation_rho(H, ramp_from_last_set):

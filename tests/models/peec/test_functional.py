@@ -26,7 +26,7 @@ def test_power_law_values():
     v, g, u = power_law(
         np.array([-1.0, 0.5]), np.array([1e-3, 1e-3]), np.array([2e-3, 2e-3]), np.array([1e3, 1e3]), 1e-4, 25.0
     )
-    # K = −Kc and Kc/2: V = l Ec (K/Kc)^n sign, G = n l Ec/(w Kc)(K/Kc)^(n−1) (docs/theory/peec.md §2)
+    # K = −Kc and Kc/2: V = l Ec (K/Kc)^n sign, G = n l Ec/(w Kc)(K/Kc)^(n−1) (docs/theory/peec.md §2, §3.1)
     assert v == pytest.approx([-2e-7, 2e-7 * 0.5**25], rel=1e-14)
     assert g == pytest.approx([25 * 2e-3 * 1e-4 / 1.0, 25 * 2e-3 * 1e-4 * 0.5**24], rel=1e-14)
     assert u == pytest.approx(2e-3 * 1e-3 * 1e3 * 1e-4 / 26 * (1 + 0.5**26), rel=1e-14)
