@@ -273,7 +273,7 @@ class CoSimulation:
                         raise _ErrorTooLarge(H_next, result["error"])
                 else:
                     result = self._substep(self.t, H_try, fmu_states)
-                    H_next = config.H if H >= config.H else min(config.H, H * config.factor_max)
+                    H_next = self._next_fixed_step(H, t_end, rejected)
             except UnitTerminated as exc:
                 shorter = self._ending is None or exc.t_last < self._ending.t_last
                 if fmu_states is not None and self.t < exc.t_last < t_end and shorter:
@@ -423,6 +423,19 @@ class CoSimulation:
         if len(residuals) >= 2 and residuals[-2] > 0:
             extra["contraction"] = residuals[-1] / residuals[-2]
         return extra
+
+    def _next_fixed_step(self, H: float, t_end: float, rejected: int) -> float:
+        """The nominal size of the fixed step after one of nominal size H [s] ended at t_end [s]. Within the first
+        grid interval, a run started at H_start lets its step grow with the time since the start (H_start,
+        H_start, 2·H_start, 4·H_start, …: the step ends t₀ + H_start·2ᵏ, which a run at H_start/4 passes through
+        too); after a cut the step grows by ``factor_max`` per accepted step; never beyond H."""
+        config = self.step_config
+        if H >= config.H:
+            return config.H
+        since_start = t_end - self._grid[0]
+        if not rejected and since_start < config.H * (1 - 1e-12):
+            return min(config.H, max(H, since_start))
+        return min(config.H, H * config.factor_max)
 
     def _step_end(self, H: float, t_stop: float) -> float:
         """End of the next step of nominal size H [s], not past t_stop. Fixed steps land on the grid t₀ + k·H

@@ -109,8 +109,8 @@ class StepControl(Section):
     H_start: Time | None = Field(
         None,
         gt=0,
-        description="first macro-step [s]; a fixed step grows from it by factor_max per accepted step up to H. "
-        "Default: H",
+        description="first macro-step [s]; a fixed step then grows with the time since the start (H_start, "
+        "H_start, 2·H_start, 4·H_start, … up to H). Default: H",
     )
     H_min: Time | None = Field(
         None,

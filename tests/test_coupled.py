@@ -190,7 +190,7 @@ def test_a_resumed_run_equals_the_uninterrupted_one(tmp_path, monkeypatch):
     assert [p.name for p in checkpoints(tmp_path / "cut")] == ["step_000000002.ckpt"]
     resume_run(tmp_path / "cut", quiet=True)
     resumed = read_results(tmp_path / "cut" / "results.h5")
-    assert resumed["time"].tolist() == pytest.approx([0, 1.5, 4.5, 10.5, 12, 24, 36])  # H_start 1.5 s, then 12 s
+    assert resumed["time"].tolist() == pytest.approx([0, 1.5, 3, 6, 12, 24, 36])  # H_start 1.5 s, then 12 s
     # bit-identical: the IQN-ILS columns reused from past steps, the units' states (plastic strain, currents)
     # and the recorder all come back from the checkpoint of step 2
     for key in ("sph.theta", "sph.plastic_strain", "peec.I", "peec.Fz", "peec.kmag"):

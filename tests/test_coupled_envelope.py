@@ -26,13 +26,14 @@ MAX_RETRIED = 4  # attempts of a step tried again in a whole cycle: "a few" (the
 
 
 def _uncut_steps(step, stop):
-    """The macro-steps of a run in which no step is cut [s]: H_start doubling (factor_max) while it stays inside
-    the first grid interval [0, H], the rest of that interval, then H (master/cosim.py, the fixed step's rule)."""
+    """The macro-steps of a run in which no step is cut [s]: from H_start, each step as long as the time since the
+    start, inside the first grid interval [0, H]; then H (master/cosim.py, ``_next_fixed_step``)."""
     sizes, t, h = [], 0.0, step.H_start
     while t < step.H - 1e-9 * step.H:
         h = min(h, step.H - t)
         sizes.append(h)
-        t, h = t + h, h * step.factor_max
+        t = t + h
+        h = max(h, t)
     return np.array(sizes + [step.H] * round((stop - step.H) / step.H))
 
 

@@ -86,10 +86,9 @@ def test_step_config_errors():
         StepConfig(H=-1)
 
 
-def test_first_step_grows_back_to_H(test_fmus):
-    """``H_start``: the first steps are H_start, 2·H_start, … (factor_max = 2) up to H, without crossing the grid
-    t₀ + k·H (the rule of a fixed step growing back after a cut): 0.125, 0.25, 0.5 of H, the rest of the first
-    interval, then H."""
+def test_first_steps_grow_with_the_time_since_the_start(test_fmus):
+    """``H_start``: the steps grow with the time since the start, so the step ends are t₀ + H_start·2ᵏ up to H
+    (nested: a run at H_start/4 passes through each of them), then the grid t₀ + k·H."""
     with pytest.raises(ConfigError, match=r"H_min ≤ H_start ≤ H_max"):
         StepConfig(H=0.08, H_start=0.005, H_min=0.01)
     assert StepConfig(H=0.08).H_start == 0.08
@@ -98,4 +97,9 @@ def test_first_step_grows_back_to_H(test_fmus):
     sim.run()
     sim.terminate()
     ts = [r.t for r in sim.records]
-    assert ts == pytest.approx([0.01, 0.03, 0.07, 0.08, 0.16, 0.24, 0.32, 0.4], abs=1e-12)
+    assert ts == pytest.approx([0.01, 0.02, 0.04, 0.08, 0.16, 0.24, 0.32, 0.4], abs=1e-12)
+    sim = oscillator(test_fmus, kind="jacobi", H=0.06, step_kw={"H_start": 0.01, "H_min": 0.01})
+    sim.initialize(0.0, 0.12)
+    sim.run()
+    sim.terminate()
+    assert [r.t for r in sim.records] == pytest.approx([0.01, 0.02, 0.04, 0.06, 0.12], abs=1e-12)  # 0.08 > H
