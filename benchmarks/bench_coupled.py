@@ -20,12 +20,13 @@ from pathlib import Path
 def run(quick: bool) -> dict:
     import numpy as np
 
+    from rebcosim.master.prepare import prepare
     from rebcosim.master.recorder import read_results
     from rebcosim.master.runner import run_scenario
     from rebcosim.master.scenario import SCENARIO_DIR, load_scenario
 
     overrides = ["experiment.stop=15"] if quick else []
-    resolved = load_scenario(SCENARIO_DIR / "quick.toml", overrides)  # builds (or finds) the FMUs
+    resolved = prepare(load_scenario(SCENARIO_DIR / "quick.toml", overrides))  # builds (or finds) the FMUs
     with tempfile.TemporaryDirectory() as tmp:
         t0 = time.perf_counter()
         run_scenario(resolved, out_dir=Path(tmp), quiet=True)

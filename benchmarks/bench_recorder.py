@@ -20,8 +20,8 @@ from types import SimpleNamespace
 import h5py
 import numpy as np
 
+from rebcosim.master.prepare import Recorded
 from rebcosim.master.recorder import Recorder
-from rebcosim.master.scenario import Recorded
 
 N_VECTOR, N_SCALARS = 1000, 5
 

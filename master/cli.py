@@ -71,6 +71,7 @@ def _summary(result, quiet: bool) -> None:
 
 
 def _run(args) -> int:
+    from .prepare import prepare
     from .runner import run_scenario
     from .scenario import load_scenario
     from .signals import deferred_signals
@@ -80,9 +81,9 @@ def _run(args) -> int:
         overrides.append(f"output.checkpoint_every={args.checkpoint_every}")
     if args.quiet:
         overrides.append("output.progress=false")
-    resolved = load_scenario(args.scenario, overrides)
+    prepared = prepare(load_scenario(args.scenario, overrides))
     with deferred_signals():
-        result = run_scenario(resolved, out_dir=args.out, quiet=args.quiet)
+        result = run_scenario(prepared, out_dir=args.out, quiet=args.quiet)
     _summary(result, args.quiet)
     return EXIT_OK
 
@@ -110,10 +111,11 @@ def _resume(args) -> int:
 
 
 def _export(args) -> int:
+    from .prepare import prepare
     from .scenario import load_scenario
     from .ssp import export_ssp
 
-    path = export_ssp(load_scenario(args.scenario, args.overrides), args.output)
+    path = export_ssp(prepare(load_scenario(args.scenario, args.overrides)), args.output)
     print(f"wrote {path}")
     return EXIT_OK
 

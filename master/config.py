@@ -2,7 +2,8 @@
 
 Each dataclass checks itself in ``__post_init__`` and raises :class:`~rebcosim.master.errors.ConfigError`
 naming the key, the value and the allowed range, so a bad setting fails at set-up, never mid-run.
-Defaults carry their reason in a comment.
+Defaults carry their reason in a comment. They are the only declaration of them: the scenario schema
+(:mod:`rebcosim.master.scenario`, and so docs/scenarios.md) reads its defaults and choices from here.
 
 >>> SchemeConfig(kind="gauss_seidel", order=("s1", "s2")).hold
 'zoh'
@@ -26,7 +27,7 @@ HOLDS = ("zoh", "extrapolate", "interpolate")
 READ_ORDERS = ("inputs_first", "outputs_first")
 PREDICTORS = ("constant", "linear")
 ITERATIONS = ("none", "fixed", "tolerance")
-MEASURES = ("absolute", "relative", "wrms")
+MEASURES = ("wrms", "absolute", "relative")
 ACCELERATIONS = ("none", "constant", "aitken", "iqn_ils")
 STEP_MODES = ("fixed", "adaptive")
 

@@ -84,7 +84,7 @@ class Recorder:
     Parameters
     ----------
     out_dir : Path — the run folder (created)
-    resolved : ResolvedScenario — what to record (``resolved.recorded``) and the scenario to store
+    resolved : Prepared — what to record (``resolved.recorded``) and the scenario to store (master/prepare.py)
     every : int — record the outputs every n-th accepted step (the last step always)
     log : bool — write ``iterations.log``
     resume : dict | None — a :meth:`mark` from a checkpoint: keep that many rows of an existing run, drop the rest

@@ -4,6 +4,7 @@ This is what ``rebcosim run`` and ``rebcosim resume`` do, as functions scripts a
 
     from rebcosim.master.scenario import load_scenario
     result = run_scenario(load_scenario("scenarios/oscillator.toml", ["experiment.stop=2"]), out_dir="out/osc")
+    # run_scenario prepares the scenario (master/prepare.py: builds or finds the FMUs) unless given a Prepared one
     result.results          # Path("out/osc/results.h5")
     resume_run("out/osc")   # after a kill: continue from the newest checkpoint
 
@@ -26,6 +27,7 @@ from pathlib import Path
 from .checkpoint import CHECKPOINT_DIR, Checkpointer, CheckpointError, changed_parameters, latest_checkpoint
 from .cosim import CoSimulation
 from .errors import TooManySteps
+from .prepare import Prepared, prepare
 from .progress import ProgressBar
 from .quantities import UNITS, from_si
 from .recorder import RESULTS, Recorder, ResultsError, results_extent
@@ -69,7 +71,7 @@ def _snapshot_ports(model_description) -> tuple | None:
     return folder, interval
 
 
-def snapshot_parameters(resolved: ResolvedScenario, out_dir) -> dict[str, dict]:
+def snapshot_parameters(resolved: Prepared, out_dir) -> dict[str, dict]:
     """The snapshot parameters ``output.snapshots`` gives each unit, by unit name ({} when it is not set).
 
     A unit that has the String parameter ``snapshot_dir`` and the Real parameter ``snapshot_interval`` gets
@@ -92,13 +94,18 @@ def snapshot_parameters(resolved: ResolvedScenario, out_dir) -> dict[str, dict]:
     return wired
 
 
-def build_simulation(resolved: ResolvedScenario, observers=(), out_dir=None, resuming: bool = False) -> CoSimulation:
-    """The driver for a resolved scenario: one :class:`Unit` per ``[units.<name>]``, its connections and configs.
+def build_simulation(
+    resolved: ResolvedScenario | Prepared, observers=(), out_dir=None, resuming: bool = False
+) -> CoSimulation:
+    """The driver for a scenario: one :class:`Unit` per ``[units.<name>]``, its connections and configs.
+
+    resolved : ResolvedScenario | Prepared — a resolved scenario is prepared first (:func:`~.prepare.prepare`)
 
     out_dir : path | None — the run folder: each unit's log goes to ``units/<unit>.log`` there (appended to when
         ``resuming``), and with ``output.snapshots`` set, the units that can write snapshots write them under it
         (:func:`snapshot_parameters`); None: no logs are kept and no snapshots wired
     """
+    resolved = prepare(resolved)
     wired = snapshot_parameters(resolved, out_dir) if out_dir is not None else {}
     units = {
         name: Unit(name, resolved.fmu_paths[name], {**resolved.parameters.get(name, {}), **wired.get(name, {})})
@@ -131,7 +138,7 @@ class StepBudget:
         pass
 
 
-def _execute(resolved, out_dir: Path, quiet: bool, checkpoint_every: int, resume: tuple | None) -> RunResult:
+def _execute(resolved: Prepared, out_dir: Path, quiet: bool, checkpoint_every: int, resume: tuple | None) -> RunResult:
     output = resolved.model.output
     recorder = Recorder(
         out_dir,
@@ -175,18 +182,21 @@ def _execute(resolved, out_dir: Path, quiet: bool, checkpoint_every: int, resume
 
 
 def run_scenario(
-    resolved: ResolvedScenario, out_dir=None, quiet: bool = False, checkpoint_every: int | None = None
+    resolved: ResolvedScenario | Prepared, out_dir=None, quiet: bool = False, checkpoint_every: int | None = None
 ) -> RunResult:
     """Run a scenario to its stop time, writing its run folder.
 
     Parameters
     ----------
-    resolved : ResolvedScenario — from :func:`~rebcosim.master.scenario.load_scenario`
+    resolved : ResolvedScenario | Prepared — from :func:`~rebcosim.master.scenario.load_scenario`, prepared here
+        (:func:`~rebcosim.master.prepare.prepare`: FMUs built or found, the units instantiated once) before anything
+        is written, or already prepared
     out_dir : path | None — the run folder (default :func:`default_out_dir`); old results (and, with
         ``output.snapshots``, old snapshots) there are replaced
     quiet : bool — no progress bar
     checkpoint_every : int | None — checkpoint every n accepted steps (default ``output.checkpoint_every``; 0: off)
     """
+    resolved = prepare(resolved)
     out_dir = Path(out_dir) if out_dir is not None else default_out_dir(resolved)
     out_dir.mkdir(parents=True, exist_ok=True)
     shutil.rmtree(out_dir / CHECKPOINT_DIR, ignore_errors=True)
@@ -206,7 +216,7 @@ def resume_run(run_dir, quiet: bool = False) -> RunResult:
     value), :class:`~rebcosim.master.scenario.ScenarioError` when its scenario copy no longer resolves.
     """
     run_dir = Path(run_dir)
-    resolved = load_scenario(run_dir / SCENARIO_COPY)
+    resolved = prepare(load_scenario(run_dir / SCENARIO_COPY))
     path, data = latest_checkpoint(run_dir)
     changed = changed_parameters(data, resolved.parameters)
     if changed:

@@ -1,4 +1,4 @@
-"""Scenario files: the TOML schema, its validation, ``--set`` overrides and vector-connection expansion.
+"""Scenario files: the TOML schema, its validation and ``--set`` overrides.
 
 A scenario is a TOML file with the sections ``experiment``, ``units``, ``connections``, ``scheme`` and
 ``output`` (every key, its type, default and meaning: docs/scenarios.md, generated from this schema by
@@ -9,13 +9,12 @@ found on the way is collected into one list and raised once as :class:`ScenarioE
 2. the document is checked against the schema (pydantic models below, unknown keys rejected); quantities
    written with a unit (``"45 mm"``, ``"1 T/min"``, ``"18 deg"``) are converted to SI here, once
    (:mod:`rebcosim.master.quantities`);
-3. the units are resolved to FMU files (:mod:`rebcosim.master.registry`) and everything that refers to a
-   variable — parameters, connections, recorded outputs — is checked against the FMUs' model descriptions:
-   the variable exists, the causality fits (output → input), the types agree. Vector ports are written
-   ``theta[*]`` and expand to ``theta[1] … theta[N]`` in index order.
+3. the driver's configs are made (:mod:`rebcosim.master.config`, whose dataclasses declare the defaults the
+   schema shows), and a built unit whose model would not fit in memory is refused.
 
-The result, :class:`ResolvedScenario`, carries the validated document (SI numbers), the FMU paths and the
-expanded connections in the form the driver takes (:class:`rebcosim.master.cosim.Connection`).
+The result, :class:`ResolvedScenario`, carries the validated document (SI numbers) and the driver's configs.
+Loading touches no FMU: :func:`rebcosim.master.prepare.prepare` builds or finds the FMU files, checks every
+key that names a variable against their model descriptions and instantiates the units once.
 
 >>> doc = parse_overrides(["experiment.stop=2.5", "scheme.kind=gauss_seidel", 'units.s1.parameters."c.k"=3'])
 >>> doc["experiment"], doc["scheme"], doc["units"]["s1"]["parameters"]
@@ -31,20 +30,31 @@ import json
 import math
 import re
 import typing
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, ValidationError, field_validator, model_validator
 
+from .config import (
+    ACCELERATIONS,
+    HOLDS,
+    ITERATIONS,
+    MEASURES,
+    PREDICTORS,
+    READ_ORDERS,
+    SCHEMES,
+    STEP_MODES,
+    AccelerationConfig,
+    ConfigError,
+    ConvergenceConfig,
+    PowerBond,
+    SchemeConfig,
+    StepConfig,
+)
 from .quantities import (
-    BASE_EXPONENTS,
     UNITS,
-    base_exponents,
     describe,
-    describe_exponents,
-    from_si,
-    parse_quantity,
     to_si,
 )
 
@@ -91,6 +101,17 @@ _CONNECTION = re.compile(r"^\s*([^\s.]+)\.(\S+)\s*->\s*([^\s.]+)\.(\S+)\s*$")
 BUILT_KINDS = ("peec", "sph")
 
 
+def _default(config: type, key: str, **constraints):
+    """A schema field whose default is the one the driver's config declares (master/config.py, with its reason):
+    the scenario and the driver have one set of defaults. ``constraints`` go to pydantic's ``Field``.
+
+    >>> _default(StepConfig, "safety", gt=0).default
+    0.9
+    """
+    (declared,) = [f for f in fields(config) if f.name == key]  # a key the config lacks fails here, on import
+    return Field(declared.default, **constraints)
+
+
 class Section(BaseModel):
     """A scenario table: unknown keys are errors, values are checked on assignment too."""
 
@@ -100,31 +121,49 @@ class Section(BaseModel):
 class StepControl(Section):
     """``[experiment.step_control]``: fixed macro-step, or adaptive by step doubling (Richardson error).
 
-    Keys and defaults are those of :class:`rebcosim.master.config.StepConfig` (a test keeps them equal).
+    The keys of :class:`rebcosim.master.config.StepConfig` but H (``experiment.step``), with its defaults.
     """
 
-    mode: Literal["fixed", "adaptive"] = Field(
-        "fixed", description="`fixed`: H = experiment.step (cut only on failure); `adaptive`: step doubling"
+    mode: Literal[STEP_MODES] = _default(
+        StepConfig, "mode", description="`fixed`: H = experiment.step (cut only on failure); `adaptive`: step doubling"
     )
-    H_start: Time | None = Field(
-        None,
+    H_start: Time | None = _default(
+        StepConfig,
+        "H_start",
         gt=0,
         description="first macro-step [s]; a fixed step then grows with the time since the start (H_start, "
         "H_start, 2·H_start, 4·H_start, … up to H). Default: H",
     )
-    H_min: Time | None = Field(
-        None,
+    H_min: Time | None = _default(
+        StepConfig,
+        "H_min",
         gt=0,
         description="smallest macro-step [s]; below it the run aborts. Default: H (fixed), H·1e-6 (adaptive)",
     )
-    H_max: Time | None = Field(None, gt=0, description="largest macro-step [s]. Default: H (fixed), H·1e3 (adaptive)")
-    abs_tol: float = Field(1e-6, gt=0, description="absolute tolerance of the step-doubling error (WRMS)")
-    rel_tol: float = Field(1e-4, ge=0, description="relative tolerance of the step-doubling error (WRMS)")
-    safety: float = Field(0.9, gt=0, le=1, description="safety factor of the step-size update (Hairer–Wanner's 0.9)")
-    factor_min: float = Field(0.2, gt=0, lt=1, description="smallest factor H shrinks by after a rejected step")
-    factor_max: float = Field(2.0, ge=1, description="largest factor H grows by per accepted step")
-    cut_factor: float = Field(0.5, gt=0, lt=1, description="factor H is cut by on fmi2Discard, error or no convergence")
-    order: int = Field(0, ge=0, description="order p of the error estimate; 0: from the hold (1 ZOH, 2 otherwise)")
+    H_max: Time | None = _default(
+        StepConfig, "H_max", gt=0, description="largest macro-step [s]. Default: H (fixed), H·1e3 (adaptive)"
+    )
+    abs_tol: float = _default(
+        StepConfig, "abs_tol", gt=0, description="absolute tolerance of the step-doubling error (WRMS)"
+    )
+    rel_tol: float = _default(
+        StepConfig, "rel_tol", ge=0, description="relative tolerance of the step-doubling error (WRMS)"
+    )
+    safety: float = _default(
+        StepConfig, "safety", gt=0, le=1, description="safety factor of the step-size update (Hairer–Wanner's 0.9)"
+    )
+    factor_min: float = _default(
+        StepConfig, "factor_min", gt=0, lt=1, description="smallest factor H shrinks by after a rejected step"
+    )
+    factor_max: float = _default(
+        StepConfig, "factor_max", ge=1, description="largest factor H grows by per accepted step"
+    )
+    cut_factor: float = _default(
+        StepConfig, "cut_factor", gt=0, lt=1, description="factor H is cut by on fmi2Discard, error or no convergence"
+    )
+    order: int = _default(
+        StepConfig, "order", ge=0, description="order p of the error estimate; 0: from the hold (1 ZOH, 2 otherwise)"
+    )
 
 
 #: default of ``experiment.max_steps``: 10⁸ macro-steps run for days at the master's ~50 µs per step alone
@@ -215,30 +254,42 @@ class UnitSpec(Section):
 class Convergence(Section):
     """``[scheme.convergence]``: when an iterated macro-step has converged (residual r = G(u) − u)."""
 
-    measure: Literal["wrms", "absolute", "relative"] = Field(
-        "wrms",
+    measure: Literal[MEASURES] = _default(
+        ConvergenceConfig,
+        "measure",
         description="`wrms`: sqrt(mean((r_i / (abs_tol + rel_tol·|G(u)_i|))²)) ≤ 1 (MasterSim, CVODE); "
         "`absolute`: ‖r‖₂ ≤ abs_tol; `relative`: ‖r‖₂ ≤ rel_tol·‖G(u)‖₂",
     )
-    abs_tol: float = Field(1e-10, ge=0, description="absolute tolerance (units of the coupled variables)")
-    rel_tol: float = Field(1e-8, ge=0, description="relative tolerance")
+    abs_tol: float = _default(
+        ConvergenceConfig, "abs_tol", ge=0, description="absolute tolerance (units of the coupled variables)"
+    )
+    rel_tol: float = _default(ConvergenceConfig, "rel_tol", ge=0, description="relative tolerance")
 
 
 class Acceleration(Section):
     """``[scheme.acceleration]``: how an iteration's update is relaxed (preCICE's acceleration options)."""
 
-    kind: Literal["none", "constant", "aitken", "iqn_ils"] = Field(
-        "none",
+    kind: Literal[ACCELERATIONS] = _default(
+        AccelerationConfig,
+        "kind",
         description="`none`: u ← G(u); `constant`: u ← u + ω·r; `aitken`: dynamic ω (Küttler & Wall 2008); "
         "`iqn_ils`: interface quasi-Newton (Degroote et al. 2009)",
     )
-    relaxation: float = Field(1.0, gt=0, le=1, description="ω of `constant`")
-    initial_relaxation: float = Field(
-        0.1, gt=0, le=1, description="first ω of `aitken` / `iqn_ils` (a robust start, preCICE acceleration docs)"
+    relaxation: float = _default(AccelerationConfig, "relaxation", gt=0, le=1, description="ω of `constant`")
+    initial_relaxation: float = _default(
+        AccelerationConfig,
+        "initial_relaxation",
+        gt=0,
+        le=1,
+        description="first ω of `aitken` / `iqn_ils` (a robust start, preCICE acceleration docs)",
     )
-    reuse: int = Field(0, ge=0, description="IQN-ILS: past macro-steps whose columns are reused")
-    filter_tol: float = Field(1e-10, gt=0, description="IQN-ILS: QR2 filter limit (preCICE's default)")
-    max_columns: int = Field(100, ge=1, description="IQN-ILS: most columns kept")
+    reuse: int = _default(
+        AccelerationConfig, "reuse", ge=0, description="IQN-ILS: past macro-steps whose columns are reused"
+    )
+    filter_tol: float = _default(
+        AccelerationConfig, "filter_tol", gt=0, description="IQN-ILS: QR2 filter limit (preCICE's default)"
+    )
+    max_columns: int = _default(AccelerationConfig, "max_columns", ge=1, description="IQN-ILS: most columns kept")
 
 
 class Bond(Section):
@@ -253,35 +304,40 @@ class Bond(Section):
 class Scheme(Section):
     """``[scheme]``: the coupling scheme (order, hold, iteration, acceleration)."""
 
-    kind: Literal["jacobi", "gauss_seidel"] = Field(
-        "jacobi",
+    kind: Literal[SCHEMES] = _default(
+        SchemeConfig,
+        "kind",
         description="`jacobi`: all units step from t_n values; `gauss_seidel`: in `order`, each with its "
         "predecessors' new values",
     )
     order: list[str] | None = Field(None, description="unit order for Gauss–Seidel; default the order of [units]")
-    hold: Literal["zoh", "extrapolate", "interpolate"] = Field(
-        "zoh",
+    hold: Literal[HOLDS] = _default(
+        SchemeConfig,
+        "hold",
         description="inputs over the step: zero-order hold, first-order extrapolation (non-iterative), or a "
         "ramp to the value set (the units' `input_hold`; needs iteration or a Gauss–Seidel successor)",
     )
-    iteration: Literal["none", "fixed", "tolerance"] = Field(
-        "none",
+    iteration: Literal[ITERATIONS] = _default(
+        SchemeConfig,
+        "iteration",
         description="`none`: one pass; `fixed`: max_iterations passes with rollback; `tolerance`: until "
         "converged, at most max_iterations",
     )
     max_iterations: int | None = Field(
         None, ge=1, description="evaluations per macro-step; default 1 without iteration, 10 with"
     )
-    predictor: Literal["constant", "linear"] = Field(
-        "constant",
+    predictor: Literal[PREDICTORS] = _default(
+        SchemeConfig,
+        "predictor",
         description="first iterate of an iterated step: `constant` the coupling values at t_n; `linear` extrapolated "
         "from t_(n-1) and t_n to t_(n+1) (fewer evaluations where the coupled state moves smoothly)",
     )
     convergence: Convergence = Field(default_factory=Convergence, description="see [scheme.convergence]")
     acceleration: Acceleration = Field(default_factory=Acceleration, description="see [scheme.acceleration]")
     bonds: list[Bond] = Field(default_factory=list, description="power bonds whose energy residuals are logged")
-    read_order: Literal["inputs_first", "outputs_first"] = Field(
-        "inputs_first",
+    read_order: Literal[READ_ORDERS] = _default(
+        SchemeConfig,
+        "read_order",
         description="when a unit with direct feedthrough is read in a non-iterated pass: `inputs_first` sets the "
         "new inputs, then reads its outputs again (no extra delay); `outputs_first` reads every output right "
         "after the steps, before any input is set (libcosim's and ecos's order; differs only with direct "
@@ -462,45 +518,45 @@ def _describe_error(error: dict) -> str:
 # ------------------------------------------------------------------------------------------------ resolution
 
 
-@dataclass(frozen=True)
-class Recorded:
-    """One recorded dataset: a scalar output (``vars`` of length 1, ``vector`` False) or a vector port."""
-
-    unit: str
-    name: str  # dataset name inside the unit's group: "x1" or "theta"
-    vars: tuple[str, ...]
-    vector: bool
-    kind: str = "Real"  # the variables' FMI type: Real, Integer, Enumeration, Boolean or String
-
-
 @dataclass
 class ResolvedScenario:
-    """A validated scenario, ready to run: SI values, FMU paths, expanded connections and recorded outputs."""
+    """A validated scenario: SI values, defaults filled in, the driver's configs; nothing built or loaded yet.
+
+    :func:`rebcosim.master.prepare.prepare` turns it into a :class:`~rebcosim.master.prepare.Prepared` scenario
+    (the FMU files, their model descriptions, expanded connections, recorded outputs, checked parameters).
+    """
 
     path: Path | None
     name: str
     model: ScenarioModel
-    fmu_paths: dict[str, Path]
-    model_descriptions: dict[str, Any]
-    connections: list  # of rebcosim.master.cosim.Connection
-    recorded: list[Recorded]
-    parameters: dict[str, dict[str, float | int | bool | str]] = field(default_factory=dict)
     scheme: Any = None  # rebcosim.master.config.SchemeConfig
     step: Any = None  # rebcosim.master.config.StepConfig
+    base_dir: Path = field(default_factory=Path.cwd)  # anchor of relative FMU paths: the scenario file's folder
+    overrides: tuple[str, ...] = ()  # the --set assignments merged in (named in the problems they cause)
 
     def document(self) -> dict:
         """The resolved scenario as a plain dict (SI numbers, defaults filled in), e.g. for the results file."""
         return self.model.model_dump(mode="json")
 
-    def to_toml(self) -> str:
-        """The resolved scenario as TOML, with FMU paths made absolute: a run folder can re-run it."""
+    def to_toml(self, fmu_paths: dict[str, Path] | None = None) -> str:
+        """The resolved scenario as TOML, with FMU paths made absolute: a run folder can re-run it.
+
+        ``fmu_paths``: the units' FMU files (:attr:`Prepared.fmu_paths`); default: each ``fmu`` anchored at
+        :attr:`base_dir`."""
         import tomli_w
 
         doc = self.document()
         for name, spec in doc["units"].items():
             if spec.get("fmu"):
-                spec["fmu"] = str(self.fmu_paths[name])
+                path = fmu_paths[name] if fmu_paths else (self.base_dir / Path(spec["fmu"]).expanduser()).resolve()
+                spec["fmu"] = str(path)
         return tomli_w.dumps(_drop_none(doc))
+
+    def blame(self, problems: list[str]) -> ScenarioError:
+        """The :class:`ScenarioError` of ``problems`` (keys of this scenario), each prefixed with the file name and
+        followed by ``(from --set key=value)`` where an override set the key."""
+        where = str(self.path) if self.path is not None else "<scenario>"
+        return ScenarioError([_blame_override(f"{where}: {p}", self.overrides) for p in problems])
 
 
 def _drop_none(value):
@@ -520,120 +576,10 @@ def split_connection(text: str) -> tuple[tuple[str, str], tuple[str, str]]:
     return (a, x), (b, u)
 
 
-_INDEXED = re.compile(r"^(.*)\[(\d+)\]$")
-
-
-def vector_members(model_description, base: str) -> list[str]:
-    """The variables ``base[1] … base[N]`` of a model description, in index order (1-based, FMI structured names).
-
-    Raises ``ValueError`` when none exist or the indices are not 1…N without gaps.
-    """
-    found = {}
-    for variable in model_description.modelVariables:
-        match = _INDEXED.match(variable.name)
-        if match and match.group(1) == base:
-            found[int(match.group(2))] = variable.name
-    if not found:
-        raise ValueError(f"no vector variables {base}[1..N]")
-    indices = sorted(found)
-    if indices != list(range(1, len(indices) + 1)):
-        raise ValueError(f"{base}[…] indices are not 1..{len(indices)} without gaps")
-    return [found[i] for i in indices]
-
-
-def expand_variable(model_description, name: str) -> list[str]:
-    """``theta[*]`` → ``["theta[1]", …]``; a plain name → ``[name]`` (existence is checked by the caller)."""
-    if name.endswith("[*]"):
-        return vector_members(model_description, name[:-3])
-    return [name]
-
-
-_FMI_TYPES = {"Real": (float, int), "Integer": (int,), "Enumeration": (int,), "Boolean": (bool,), "String": (str,)}
-
-
-def _check_parameter(variable, value, key: str, unit_definitions=()) -> tuple[Any, str | None]:
-    """Convert a parameter value to what the variable takes and check it against the variable's declared range
-    (min/max, an enumeration's items); return (value, problem or None).
-
-    A Real value with a unit is checked against the declared unit: by our own table (:data:`UNITS`), else by the
-    BaseUnit exponents of the FMU's UnitDefinitions (FMI 2.0 §2.2.2), and converted to the declared unit."""
-    value, problem = _convert_parameter(variable, value, key, unit_definitions)
-    return value, problem or _range_problem(variable, value, key)
-
-
-def _declared(variable, attribute: str):
-    """An attribute of a variable, else of its declared type (fmpy leaves unset ones None)."""
-    found = getattr(variable, attribute, None)
-    if found is None and variable.declaredType is not None:
-        found = getattr(variable.declaredType, attribute, None)
-    return found
-
-
-def _range_problem(variable, value, key: str) -> str | None:
-    if variable.type == "Enumeration" and variable.declaredType is not None and isinstance(value, int):
-        items = {int(item.value): item.name for item in variable.declaredType.items}
-        if items and value not in items:
-            listed = ", ".join(f"{v} ({n})" for v, n in sorted(items.items()))
-            return f"{key} = {value!r}: not a value of the enumeration {variable.declaredType.name} ({listed})"
-    if variable.type not in ("Real", "Integer", "Enumeration") or isinstance(value, (bool, str)):
-        return None
-    low, high = _declared(variable, "min"), _declared(variable, "max")
-    low, high = (None if low is None else float(low)), (None if high is None else float(high))
-    if (low is not None and value < low) or (high is not None and value > high):
-        unit = _declared(variable, "unit")
-        bounds = f"[{'-inf' if low is None else f'{low:g}'}, {'inf' if high is None else f'{high:g}'}]"
-        return f"{key} = {value!r}: outside the range {bounds}{f' {unit}' if unit else ''} the FMU declares for it"
-    return None
-
-
-def _convert_parameter(variable, value, key: str, unit_definitions) -> tuple[Any, str | None]:
-    if variable.causality not in ("parameter", "input") or variable.variability == "constant":
-        return (
-            value,
-            f"{key}: {variable.name!r} has causality {variable.causality!r} and variability "
-            f"{variable.variability!r}; only parameters and inputs can be given a start value",
-        )
-    if variable.type == "Real" and isinstance(value, str):
-        try:
-            si_value, si_unit = parse_quantity(value)
-        except ValueError as exc:
-            return value, f"{key}: {exc}"
-        declared = getattr(variable, "unit", None) or (variable.declaredType.unit if variable.declaredType else None)
-        if declared in UNITS:
-            declared_si = UNITS[declared][1]
-            if declared_si != si_unit:
-                return (
-                    value,
-                    f"{key} = {value!r}: the FMU declares {variable.name!r} in {declared}, "
-                    f"expected {describe(declared_si)}",
-                )
-            return from_si(si_value, declared), None
-        definition = next((u for u in unit_definitions if u.name == declared), None)
-        if definition is not None and definition.baseUnit is not None:
-            base = definition.baseUnit
-            exponents = base_exponents(base)
-            if exponents != BASE_EXPONENTS.get(si_unit):
-                return (
-                    value,
-                    f"{key} = {value!r}: the FMU declares {variable.name!r} in {declared} "
-                    f"({describe_exponents(exponents)} by its UnitDefinitions), but {value!r} is "
-                    f"{describe(si_unit)} ({describe_exponents(BASE_EXPONENTS[si_unit])})",
-                )
-            return (si_value - float(base.offset or 0.0)) / float(base.factor or 1.0), None
-        return si_value, None
-    expected = _FMI_TYPES.get(variable.type, ())
-    ok = isinstance(value, expected) and not (isinstance(value, bool) and bool not in expected)
-    if not ok:
-        return (
-            value,
-            f"{key} = {value!r}: {variable.name!r} is an FMI {variable.type}, expected "
-            f"{' or '.join(t.__name__ for t in expected)}",
-        )
-    return (float(value) if variable.type == "Real" else value), None
-
-
 def _missing_fmus(doc, base_dir: Path) -> list[str]:
-    """FMU files that do not exist, for units whose own entry is valid (reported beside schema problems)."""
+    """FMU files that do not exist, for units whose own entry is valid: reported beside the schema's problems of a
+    scenario that does not validate (a valid one is not held back by them: :func:`~rebcosim.master.prepare.prepare`
+    finds its FMU files)."""
     from .registry import RegistryError, fmu_file
 
     problems = []
@@ -676,128 +622,8 @@ def _oversized_units(model: ScenarioModel) -> list[str]:
     return problems
 
 
-def _resolve_units(model: ScenarioModel, base_dir: Path, problems: list[str], cache_dir: Path | None):
-    from fmpy import read_model_description
-
-    from .archive import binary_problems
-    from .registry import RegistryError, resolve_unit
-
-    paths, descriptions = {}, {}
-    for name, spec in model.units.items():
-        try:
-            paths[name] = resolve_unit(spec, base_dir, cache_dir=cache_dir)
-        except RegistryError as exc:
-            problems.append(f"units.{name}.{'fmu' if spec.fmu else 'build'}: {exc}")
-            continue
-        try:
-            md = read_model_description(str(paths[name]))
-        except Exception as exc:  # fmpy raises bare Exception / lxml / zipfile errors for a broken FMU
-            problems.append(f"units.{name}.fmu: {paths[name]} is not a readable FMU ({exc})")
-            continue
-        if md.fmiVersion != "2.0" or md.coSimulation is None:
-            problems.append(
-                f"units.{name}: {paths[name].name} is FMI {md.fmiVersion} "
-                f"{'without' if md.coSimulation is None else 'with'} co-simulation; expected an "
-                "FMI 2.0 co-simulation FMU"
-            )
-            continue
-        bad = binary_problems(paths[name], md.coSimulation.modelIdentifier)
-        problems += [f"units.{name}.{'fmu' if spec.fmu else 'build'}: {paths[name].name}: {p}" for p in bad]
-        if bad:
-            continue
-        descriptions[name] = md
-    return paths, descriptions
-
-
-def _variables(md) -> dict[str, Any]:
-    return {v.name: v for v in md.modelVariables}
-
-
-def _resolve_parameters(model, descriptions, problems):
-    resolved = {}
-    for name, spec in model.units.items():
-        if name not in descriptions:
-            continue
-        variables = _variables(descriptions[name])
-        resolved[name] = {}
-        for pname, value in spec.parameters.items():
-            key = f"units.{name}.parameters.{pname}"
-            if pname not in variables:
-                problems.append(f"{key}: {descriptions[name].modelName!r} has no variable {pname!r}")
-                continue
-            value, problem = _check_parameter(variables[pname], value, key, descriptions[name].unitDefinitions)
-            if problem:
-                problems.append(problem)
-            else:
-                resolved[name][pname] = value
-    return resolved
-
-
-def _resolve_connections(model, descriptions, problems):
-    from .config import Connection
-
-    connections, driven = [], {}
-    for index, text in enumerate(model.connections):
-        key = f"connections[{index}]"
-        try:
-            (su, sv), (tu, tv) = split_connection(text)
-        except ValueError as exc:
-            problems.append(f"{key}: {exc}")
-            continue
-        sides = []
-        for unit, var, causality in ((su, sv, "output"), (tu, tv, "input")):
-            if unit not in model.units:
-                problems.append(f"{key} = {text!r}: no unit {unit!r} (units: {', '.join(model.units)})")
-                break
-            if unit not in descriptions:
-                break  # its FMU could not be resolved: already reported
-            md = descriptions[unit]
-            try:
-                names = expand_variable(md, var)
-            except ValueError as exc:
-                problems.append(f"{key} = {text!r}: unit {unit!r} has {exc}")
-                break
-            variables = _variables(md)
-            bad = [n for n in names if n not in variables]
-            if bad:
-                problems.append(f"{key} = {text!r}: unit {unit!r} has no variable {bad[0]!r}")
-                break
-            wrong = [variables[n] for n in names if variables[n].causality != causality]
-            if wrong:
-                problems.append(
-                    f"{key} = {text!r}: {unit}.{wrong[0].name} has causality {wrong[0].causality!r}, "
-                    f"expected {causality!r} (connections go output -> input)"
-                )
-                break
-            sides.append((unit, names, [variables[n].type for n in names]))
-        if len(sides) != 2:
-            continue
-        (su, snames, stypes), (tu, tnames, ttypes) = sides
-        if len(snames) != len(tnames):
-            problems.append(f"{key} = {text!r}: {len(snames)} source variables but {len(tnames)} targets")
-            continue
-        mismatch = [(s, t, a, b) for s, t, a, b in zip(snames, tnames, stypes, ttypes, strict=True) if a != b]
-        if mismatch:
-            s, t, a, b = mismatch[0]
-            problems.append(f"{key} = {text!r}: type mismatch, {su}.{s} is {a} but {tu}.{t} is {b}")
-            continue
-        if su == tu:
-            problems.append(f"{key} = {text!r}: a unit cannot feed itself")
-            continue
-        for t in tnames:
-            if (tu, t) in driven:
-                problems.append(f"{key} = {text!r}: input {tu}.{t} is already driven by connections[{driven[tu, t]}]")
-                break
-            driven[tu, t] = index
-        else:
-            connections.append(Connection(su, tuple(snames), tu, tuple(tnames)))
-    return connections
-
-
-def _driver_configs(model: ScenarioModel, connections: list, problems: list[str]):
+def _driver_configs(model: ScenarioModel, problems: list[str]):
     """The driver's SchemeConfig and StepConfig; their own checks become problems naming the scenario key."""
-    from .config import AccelerationConfig, ConfigError, ConvergenceConfig, PowerBond, SchemeConfig, StepConfig
-
     sch = model.scheme
     scheme = step = None
     try:
@@ -825,114 +651,39 @@ def _driver_configs(model: ScenarioModel, connections: list, problems: list[str]
     return scheme, step
 
 
-def _check_coupling(fmu_paths, parameters, connections, scheme, problems) -> None:
-    """Let the driver check what needs the units together: algebraic loops, power bonds, Real-only ports."""
-    from .errors import ConfigError
-    from .schemes import CouplingGraph, make_scheme
-    from .units import Unit
+def resolve(doc: dict, path: Path | None = None, overrides: tuple[str, ...] = ()) -> ResolvedScenario:
+    """Validate a scenario document (already parsed, overrides merged) and bind it: SI values, the driver's configs.
 
-    try:
-        units = {name: Unit(name, path, parameters.get(name, {})) for name, path in fmu_paths.items()}
-        make_scheme(CouplingGraph(units, connections), scheme)
-    except ConfigError as exc:
-        problems.append(f"connections / scheme: {exc}")
-
-
-def _group_outputs(unit: str, kinds: dict[str, str]) -> list[Recorded]:
-    """Group ``x[1] … x[N]`` of one FMI type into one vector dataset; every other output is a scalar dataset.
-
-    ``kinds``: the outputs' FMI types by name."""
-    groups: dict[str, list[tuple[int, str]]] = {}
-    recorded = []
-    for name, kind in kinds.items():
-        match = _INDEXED.match(name)
-        if match:
-            groups.setdefault(match.group(1), []).append((int(match.group(2)), name))
-        else:
-            recorded.append(Recorded(unit, name, (name,), False, kind))
-    for base, members in groups.items():
-        members.sort()
-        if len({kinds[n] for _, n in members}) == 1:
-            recorded.append(Recorded(unit, base, tuple(n for _, n in members), True, kinds[members[0][1]]))
-        else:  # a vector of mixed types: each element on its own
-            recorded += [Recorded(unit, n, (n,), False, kinds[n]) for _, n in members]
-    return recorded
-
-
-def _resolve_recorded(model, descriptions, problems):
-    def outputs(md):
-        return {v.name: v.type for v in md.modelVariables if v.causality == "output"}
-
-    if model.output.variables is None:
-        return [r for name, md in descriptions.items() for r in _group_outputs(name, outputs(md))]
-    recorded = []
-    for index, text in enumerate(model.output.variables):
-        key = f"output.variables[{index}] = {text!r}"
-        unit, dot, var = text.partition(".")
-        if not dot or unit not in model.units:
-            problems.append(f"{key}: expected `unit.variable` with a unit of [units] ({', '.join(model.units)})")
-            continue
-        if unit not in descriptions:
-            continue
-        md = descriptions[unit]
-        if var == "*":
-            recorded += _group_outputs(unit, outputs(md))
-            continue
-        try:
-            names = expand_variable(md, var)
-        except ValueError as exc:
-            problems.append(f"{key}: unit {unit!r} has {exc}")
-            continue
-        variables = _variables(md)
-        bad = [n for n in names if n not in variables]
-        if bad:
-            problems.append(f"{key}: unit {unit!r} has no variable {bad[0]!r}")
-            continue
-        kinds = sorted({variables[n].type for n in names})
-        if len(kinds) > 1:
-            problems.append(f"{key}: the variables are of several FMI types ({', '.join(kinds)}); name them one by one")
-            continue
-        vector = var.endswith("[*]")
-        recorded.append(Recorded(unit, var[:-3] if vector else var, tuple(names), vector, kinds[0]))
-    return recorded
-
-
-def resolve(doc: dict, path: Path | None = None, cache_dir: Path | None = None) -> ResolvedScenario:
-    """Validate a scenario document (already parsed, overrides merged) and resolve it against its FMUs.
+    Nothing is built, loaded or instantiated (that is :func:`rebcosim.master.prepare.prepare`): FMU files need not
+    exist yet.
 
     Parameters
     ----------
     doc : dict — the parsed TOML document
     path : Path | None — the file it came from: names it in errors, anchors relative FMU paths
-    cache_dir : Path | None — where built units are cached (default: the registry's cache)
+    overrides : tuple[str, ...] — the ``--set`` assignments merged into ``doc`` (for :meth:`~ResolvedScenario.blame`)
 
     Raises :class:`ScenarioError` listing every problem, each prefixed with the file name.
     """
     where = str(path) if path is not None else "<scenario>"
+    base_dir = path.parent if path is not None else Path.cwd()
     try:
         model = ScenarioModel.model_validate(doc)
     except ValidationError as exc:
         problems = [_describe_error(e) for e in exc.errors()]
-        problems += _missing_fmus(doc, path.parent if path is not None else Path.cwd())
+        problems += _missing_fmus(doc, base_dir)
         raise ScenarioError([f"{where}: {p}" for p in problems]) from None
     problems: list[str] = _check_names(model)
     oversized = _oversized_units(model)
     if oversized:  # refused before any unit is built (building one would take minutes, then run out of memory)
         raise ScenarioError([f"{where}: {p}" for p in problems + oversized])
-    base_dir = path.parent if path is not None else Path.cwd()
-    fmu_paths, descriptions = _resolve_units(model, base_dir, problems, cache_dir)
-    parameters = _resolve_parameters(model, descriptions, problems)
-    connections = _resolve_connections(model, descriptions, problems)
-    recorded = _resolve_recorded(model, descriptions, problems)
-    scheme, step = _driver_configs(model, connections, problems)
-    if not problems:
-        _check_coupling(fmu_paths, parameters, connections, scheme, problems)
+    scheme, step = _driver_configs(model, problems)
     if problems:
         raise ScenarioError([f"{where}: {p}" for p in problems])
     name = model.name or (path.stem if path is not None else "scenario")
     if model.name is None and run_name_problem(name):  # a file named "..toml"
         raise ScenarioError([f"{where}: name (from the file name): {run_name_problem(name)}"])
-    return ResolvedScenario(path, name, model, fmu_paths, descriptions, connections, recorded, parameters, scheme, step)
+    return ResolvedScenario(path, name, model, scheme, step, base_dir, tuple(overrides))
 
 
 def read_toml(path: str | Path) -> dict:
@@ -950,10 +701,11 @@ def read_toml(path: str | Path) -> dict:
         raise ScenarioError([f"{path}: not valid TOML ({exc})"]) from None
 
 
-def load_scenario(path: str | Path | None = None, overrides: list[str] = (), cache_dir: Path | None = None):
+def load_scenario(path: str | Path | None = None, overrides: list[str] = ()) -> ResolvedScenario:
     """Read, override, validate and resolve a scenario file (default: :data:`DEFAULT_SCENARIO`).
 
-    Returns a :class:`ResolvedScenario`; raises :class:`ScenarioError` with every problem found.
+    Returns a :class:`ResolvedScenario` without building, loading or instantiating any FMU
+    (:func:`rebcosim.master.prepare.prepare` does that); raises :class:`ScenarioError` with every problem found.
     """
     path = Path(path) if path is not None else DEFAULT_SCENARIO
     doc = read_toml(path)
@@ -962,7 +714,7 @@ def load_scenario(path: str | Path | None = None, overrides: list[str] = (), cac
     except ScenarioError as exc:
         raise ScenarioError([f"{path}: {p}" for p in exc.problems]) from None
     try:
-        return resolve(doc, path.resolve(), cache_dir=cache_dir)
+        return resolve(doc, path.resolve(), tuple(overrides))
     except ScenarioError as exc:
         raise ScenarioError([_blame_override(p, overrides) for p in exc.problems]) from None
 

@@ -72,7 +72,7 @@ def _component(parent, name: str, md, connectors: dict[str, str], parameters: di
 
 
 def system_structure(resolved) -> bytes:
-    """The ``SystemStructure.ssd`` of a :class:`~rebcosim.master.scenario.ResolvedScenario`, as UTF-8 XML."""
+    """The ``SystemStructure.ssd`` of a :class:`~rebcosim.master.prepare.Prepared` scenario, as UTF-8 XML."""
     model = resolved.model
     root = ET.Element(_q(SSD, "SystemStructureDescription"), {"version": "1.0", "name": resolved.name})
     system = ET.SubElement(root, _q(SSD, "System"), {"name": resolved.name})
@@ -116,9 +116,13 @@ def export_ssp(resolved, path: str | Path) -> Path:
 
     Parameters
     ----------
-    resolved : ResolvedScenario — a validated scenario (:func:`rebcosim.master.scenario.load_scenario`)
+    resolved : ResolvedScenario | Prepared — a validated scenario (:func:`rebcosim.master.scenario.load_scenario`),
+        prepared here (:func:`rebcosim.master.prepare.prepare`) unless it is already
     path : str | Path — the archive to write; its folder is created
     """
+    from .prepare import prepare
+
+    resolved = prepare(resolved)
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     with zipfile.ZipFile(path, "w", compression=zipfile.ZIP_DEFLATED) as archive:

@@ -610,13 +610,14 @@ def execute_run(study: Study, spec: RunSpec, reference: dict | None = None) -> d
 
 
 def _execute_run(study: Study, spec: RunSpec, reference: dict | None) -> dict:
+    from .prepare import prepare
     from .runner import build_simulation
     from .scenario import ScenarioError, load_scenario
 
     start = time.perf_counter()
     overrides = [*study.base, *spec.overrides, "output.progress=false"]
-    try:
-        resolved = load_scenario(study.scenario, overrides)
+    try:  # validated first, with nothing built: then its FMUs built or found and checked together
+        resolved = prepare(load_scenario(study.scenario, overrides))
     except ScenarioError as exc:
         return _row(spec, verdict="invalid", reason=" / ".join(exc.problems), wall=time.perf_counter() - start)
     H = resolved.step.H

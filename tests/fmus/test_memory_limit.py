@@ -97,7 +97,8 @@ def test_a_limit_that_is_not_a_number_is_a_scenario_error(tmp_path, monkeypatch)
     from rebcosim.master.scenario import ScenarioError, load_scenario
 
     monkeypatch.setenv(MEMORY_LIMIT_VARIABLE, "16 GB")
+    monkeypatch.setenv("REBCOSIM_FMU_CACHE", str(tmp_path))
     with pytest.raises(ScenarioError) as info:
-        load_scenario(QUICK, cache_dir=tmp_path)
+        load_scenario(QUICK)
     assert info.value.problems == [f"{QUICK}: {MEMORY_LIMIT_VARIABLE} = '16 GB': expected a positive number of bytes"]
     assert not any(tmp_path.iterdir())  # nothing built

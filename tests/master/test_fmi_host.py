@@ -517,10 +517,11 @@ def test_a_start_value_is_checked_against_the_model_description(probe_fmu, tmp_p
 def test_a_value_in_a_unit_of_the_right_dimension_is_converted_by_its_definition(probe_fmu, tmp_path):
     """degC is not in our own table; its UnitDefinitions BaseUnit (K = 1, offset 273.15) takes "300 K" to
     300 − 273.15 degC (the same subtraction in the test: exact equality)."""
+    from rebcosim.master.prepare import prepare
     from rebcosim.master.scenario import load_scenario
 
     path = scenario(tmp_path / "ok.toml", {"p": (probe_fmu(), {"T_cold": "300 K", "t_end": "2 min"})})
-    assert load_scenario(path).parameters["p"] == {"T_cold": 300.0 - 273.15, "t_end": 120.0}
+    assert prepare(load_scenario(path)).parameters["p"] == {"T_cold": 300.0 - 273.15, "t_end": 120.0}
 
 
 # -- item 7, on the tape's own unit -----------------------------------------------------------------------------

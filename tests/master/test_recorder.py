@@ -19,6 +19,7 @@ import numpy as np
 import pytest
 import tomli_w
 
+from rebcosim.master.prepare import prepare
 from rebcosim.master.recorder import LOG, Recorder, read_results
 from rebcosim.master.scenario import load_scenario
 
@@ -91,7 +92,7 @@ def io_doc(io_fmus, **output):
 def resolved_io(tmp_path, io_fmus, **output):
     path = tmp_path / "io.toml"
     path.write_text(tomli_w.dumps(io_doc(io_fmus, **output)))
-    return load_scenario(path)
+    return prepare(load_scenario(path))
 
 
 @pytest.mark.parametrize("every", [1, 3])

@@ -7,6 +7,7 @@ import zipfile
 import pytest
 import tomli_w
 
+from rebcosim.master.prepare import prepare
 from rebcosim.master.registry import RegistryError, resolve_unit
 from rebcosim.master.scenario import ScenarioError, UnitSpec, load_scenario
 
@@ -39,7 +40,7 @@ def test_a_missing_builder_is_a_clear_problem_of_that_unit(tmp_path, monkeypatch
     path = tmp_path / "s.toml"
     path.write_text(tomli_w.dumps(doc))
     with pytest.raises(ScenarioError) as info:
-        load_scenario(path)
+        prepare(load_scenario(path))
     (problem,) = info.value.problems
     assert "units.em.build: the FMU builder rebcosim.fmus.build is not available yet" in problem
 
@@ -59,7 +60,7 @@ def test_a_built_peec_unit_validates_connections_and_converts_units(tmp_path):
     }
     path = tmp_path / "peec.toml"
     path.write_text(tomli_w.dumps(doc))
-    resolved = load_scenario(path)
+    resolved = prepare(load_scenario(path))
     params = resolved.parameters["em"]
     assert math.isclose(params["field_angle"], math.radians(18.0), rel_tol=1e-15)  # 18° = π/10 rad
     assert math.isclose(params["field_rate"], 1.0 / 60.0, rel_tol=1e-15)  # 1 T/min = 1/60 T/s

@@ -13,10 +13,10 @@ import tomli_w
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from rebcosim.master.prepare import expand_variable, prepare
 from rebcosim.master.scenario import (
     ScenarioError,
     apply_overrides,
-    expand_variable,
     load_scenario,
     parse_overrides,
     resolve,
@@ -46,17 +46,22 @@ def write(tmp_path: Path, doc: dict, name: str = "case.toml") -> Path:
     return path
 
 
+def ready(path, overrides=()):
+    """Load and prepare a scenario: validated, its FMUs read, its units instantiated once (master/prepare.py)."""
+    return prepare(load_scenario(path, overrides))
+
+
 def problems_of(tmp_path, doc) -> list[str]:
     path = write(tmp_path, doc)
     with pytest.raises(ScenarioError) as info:
-        load_scenario(path)
+        ready(path)
     for problem in info.value.problems:
         assert problem.startswith(str(path.resolve())) or problem.startswith(str(path)), problem
     return info.value.problems
 
 
 def test_valid_scenario_resolves_with_vector_connections(tmp_path, io_fmus):
-    resolved = load_scenario(write(tmp_path, base_doc(io_fmus)))
+    resolved = ready(write(tmp_path, base_doc(io_fmus)))
     first, second = resolved.connections
     # the IO units declare theta[1..4] and F[1..4] (tests/master/io_units, N = 4)
     assert (first.source_unit, first.target_unit) == ("src", "snk")
@@ -79,7 +84,7 @@ def test_quantities_are_converted_to_si_once(tmp_path, io_fmus):
     doc = base_doc(io_fmus)
     doc["experiment"] = {"start": "0 s", "stop": "2 min", "step": "500 ms"}
     doc["units"]["src"]["parameters"]["offset"] = "45 mm"  # no unit declared by the FMU: SI value passed
-    resolved = load_scenario(write(tmp_path, doc))
+    resolved = ready(write(tmp_path, doc))
     exp = resolved.model.experiment
     assert (exp.start, exp.stop, exp.step) == (0.0, 120.0, 0.5)  # 2 min = 120 s, 500 ms = 0.5 s (exact)
     assert math.isclose(resolved.parameters["src"]["offset"], 0.045, rel_tol=1e-15)  # 45 mm = 0.045 m
@@ -159,7 +164,7 @@ BAD_CASES = [
 def test_each_bad_scenario_gives_one_clear_problem(tmp_path, io_fmus, where, value, expected):
     doc = _set(base_doc(io_fmus), where, value)
     if expected is None:
-        load_scenario(write(tmp_path, doc))  # must be accepted
+        ready(write(tmp_path, doc))  # must be accepted
         return
     problems = problems_of(tmp_path, doc)
     assert len(problems) == 1, problems
@@ -208,6 +213,72 @@ def test_several_problems_are_collected_into_one_error(tmp_path, io_fmus):
     assert "3 problem(s)" in str(ScenarioError(problems))
 
 
+# ---------------------------------------------------------------------------------------------- load, then prepare
+
+
+@pytest.fixture
+def nothing_built(monkeypatch):
+    """Builders, FMU readers and instantiation that fail the test if loading a scenario calls them."""
+    import fmpy
+
+    from rebcosim.master import registry, units
+
+    def forbidden(what):
+        def call(*args, **kwargs):
+            raise AssertionError(f"load_scenario called {what}")
+
+        return call
+
+    for module, name in (
+        (registry, "_build_oscillator"),
+        (registry, "_build_tape_unit"),
+        (registry, "fmu_file"),
+        (fmpy, "read_model_description"),
+    ):
+        monkeypatch.setattr(module, name, forbidden(f"{module.__name__}.{name}"))
+    monkeypatch.setattr(units.Unit, "__init__", forbidden("Unit(...)"))
+    return monkeypatch
+
+
+def test_loading_builds_and_loads_nothing(tmp_path, io_fmus, nothing_built):
+    doc = base_doc(io_fmus)
+    doc["units"]["src"]["fmu"] = "not_built_yet.fmu"  # does not exist (yet)
+    doc["units"]["osc"] = {"build": "oscillator.mass", "parameters": {"m": 2.0}}
+    doc["units"]["em"] = {"build": "peec", "grid": "2x3"}
+    doc["scheme"]["order"] = ["src", "snk", "osc", "em"]
+    resolved = load_scenario(write(tmp_path, doc), ["scheme.iteration=tolerance"])
+    assert resolved.name == "io" and set(resolved.model.units) == {"src", "snk", "osc", "em"}
+    assert resolved.scheme.order == ("src", "snk", "osc", "em") and resolved.scheme.max_iterations == 10
+    assert resolved.step.H == 0.1 and resolved.step.H_min == 0.1  # fixed step: H_min defaults to H
+    assert resolved.to_toml().count(str((tmp_path / "not_built_yet.fmu").resolve())) == 1  # a run folder's copy
+
+
+def test_prepare_reports_what_loading_left_to_it(tmp_path, io_fmus, monkeypatch):
+    from rebcosim.master import registry
+
+    def failing_build(kind, grid, options, cache_dir):
+        raise registry.RegistryError(f"{kind} ({grid}): the build failed")
+
+    monkeypatch.setattr(registry, "_build_tape_unit", failing_build)
+    doc = base_doc(io_fmus)
+    doc["units"]["src"]["fmu"] = "not_built_yet.fmu"
+    doc["units"]["em"] = {"build": "peec", "grid": "2x3"}
+    doc["scheme"]["order"] = ["src", "snk", "em"]
+    path = write(tmp_path, doc)
+    resolved = load_scenario(path, ["units.snk.parameters.k=x"])  # a String for a Real: only its FMU can tell
+    with pytest.raises(ScenarioError) as info:
+        prepare(resolved)
+    where = str(path.resolve())
+    assert info.value.problems == [
+        f"{where}: units.src.fmu: no FMU file at {(tmp_path / 'not_built_yet.fmu').resolve()}",
+        f"{where}: units.em.build: peec (2x3): the build failed",
+        f"{where}: units.snk.parameters.k: 'x' is not '<number> <unit>' (e.g. '45 mm', '1 T/min', '18 deg') "
+        "(from --set units.snk.parameters.k=x)",
+    ]
+    prepared = prepare(ready(write(tmp_path, base_doc(io_fmus), "ok.toml")))
+    assert prepare(prepared) is prepared  # prepared once: run_scenario and build_simulation take either
+
+
 def test_missing_and_broken_files(tmp_path):
     with pytest.raises(ScenarioError, match="no such scenario file"):
         load_scenario(tmp_path / "absent.toml")
@@ -250,7 +321,7 @@ def test_set_rejects_malformed_assignments(text):
 
 def test_set_overrides_and_its_errors_name_the_key(tmp_path, io_fmus):
     path = write(tmp_path, base_doc(io_fmus))
-    resolved = load_scenario(path, ["experiment.stop=3", "units.snk.parameters.k=5", "scheme.kind=jacobi"])
+    resolved = ready(path, ["experiment.stop=3", "units.snk.parameters.k=5", "scheme.kind=jacobi"])
     assert resolved.model.experiment.stop == 3.0
     assert resolved.parameters["snk"]["k"] == 5.0
     assert resolved.model.scheme.kind == "jacobi"
@@ -318,7 +389,7 @@ def test_mutated_scenarios_fail_only_with_scenario_error(io_fmus, mutations):
         except (KeyError, IndexError, TypeError):
             continue  # the path no longer exists in this mutated document
     try:
-        resolve(doc, Path("/tmp/mutated.toml"))
+        prepare(resolve(doc, Path("/tmp/mutated.toml")))
     except ScenarioError as exc:
         assert exc.problems and all(p.startswith("/tmp/mutated.toml: ") for p in exc.problems)
 
@@ -333,31 +404,42 @@ def test_committed_key_table_matches_the_schema():
 
 def test_shipped_scenarios_are_valid():
     for path in sorted((ROOT / "scenarios").glob("*.toml")):
-        load_scenario(path)
+        load_scenario(path)  # validated without building anything (test_loading_builds_and_loads_nothing)
 
 
-def test_schema_defaults_are_the_drivers_defaults():
-    # the scenario documents each default where it is declared; the driver's configs declare them too
+@pytest.mark.slow
+def test_shipped_scenarios_prepare():
+    # their FMUs built (or taken from the cache) and instantiated together: every port they name exists
+    for path in sorted((ROOT / "scenarios").glob("*.toml")):
+        ready(path)
+
+
+def test_schema_sections_are_the_drivers_configs():
+    # the driver's configs declare the defaults (master/config.py); the schema reads them, so they cannot differ.
+    # What is left to keep in step is which keys there are: a section holds its config's keys.
     from dataclasses import fields
 
-    from rebcosim.master.config import AccelerationConfig, ConvergenceConfig, StepConfig
-    from rebcosim.master.scenario import Acceleration, Convergence, StepControl
+    from rebcosim.master.config import AccelerationConfig, ConvergenceConfig, SchemeConfig, StepConfig
+    from rebcosim.master.scenario import Acceleration, Convergence, Scheme, StepControl
 
-    for schema, config in (
-        (Convergence, ConvergenceConfig),
-        (Acceleration, AccelerationConfig),
-        (StepControl, StepConfig),
+    for schema, config, besides in (
+        (Convergence, ConvergenceConfig, set()),
+        (Acceleration, AccelerationConfig, set()),
+        (StepControl, StepConfig, {"H"}),  # H is experiment.step
+        (Scheme, SchemeConfig, set()),
     ):
+        keys = {f.name for f in fields(config)} - besides
+        assert set(schema.model_fields) == keys, schema.__name__
         defaults = {f.name: f.default for f in fields(config)}
         for name, info in schema.model_fields.items():
-            if info.default is not None:  # None: "the driver's mode-dependent default" (H_min, H_max)
+            if info.default is not None and info.default_factory is None:  # None: a default the scenario derives
                 assert info.default == defaults[name], f"{schema.__name__}.{name}"
 
 
 def test_output_patterns_select_units_and_vectors(tmp_path, io_fmus):
     doc = base_doc(io_fmus)
     doc["output"] = {"variables": ["src.*", "snk.F[*]", "snk.x[2]"]}
-    resolved = load_scenario(write(tmp_path, doc))
+    resolved = ready(write(tmp_path, doc))
     got = {(r.unit, r.name, r.vars) for r in resolved.recorded}
     assert got == {
         ("src", "theta", tuple(f"theta[{i}]" for i in range(1, 5))),
@@ -394,7 +476,7 @@ def test_parameters_are_converted_to_the_unit_the_fmu_declares(tmp_path, io_fmus
     fmu = _with_units(io_fmus["source"], tmp_path / "units.fmu", {"offset": "mm", "gain": "rad"})
     doc = base_doc(io_fmus)
     doc["units"]["src"] = {"fmu": str(fmu), "parameters": {"offset": "4.5 cm", "gain": "18 deg", "omega": 2.0}}
-    params = load_scenario(write(tmp_path, doc)).parameters["src"]
+    params = ready(write(tmp_path, doc)).parameters["src"]
     assert params["offset"] == 45.0  # 4.5 cm in the FMU's declared mm (4.5 · 1e-2 m · 1e3 mm/m, exact here)
     assert math.isclose(params["gain"], math.pi / 10, rel_tol=1e-15)  # 18° = π/10 rad
     assert params["omega"] == 2.0  # a plain number goes to the FMU as written

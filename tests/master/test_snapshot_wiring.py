@@ -10,6 +10,7 @@ import textwrap
 import pytest
 import tomli_w
 
+from rebcosim.master.prepare import prepare
 from rebcosim.master.progress import ProgressBar
 from rebcosim.master.runner import SNAPSHOT_DIR, resume_run, run_scenario, snapshot_parameters
 from rebcosim.master.scenario import ScenarioError, load_scenario
@@ -103,7 +104,7 @@ def test_snapshots_key_takes_a_time(tmp_path, io_fmus, value, expected):
 
 def test_snapshots_default_off(tmp_path, io_fmus):
     path = write_scenario(tmp_path, {"src": {"fmu": str(io_fmus["source"])}}, {})
-    resolved = load_scenario(path)
+    resolved = prepare(load_scenario(path))
     assert resolved.model.output.snapshots is None
     assert snapshot_parameters(resolved, tmp_path) == {}
 
@@ -131,7 +132,7 @@ def test_bad_snapshots_values_name_the_key(tmp_path, io_fmus, value, message):
 def test_units_without_snapshot_parameters_get_nothing(tmp_path, io_fmus):
     units = {"src": {"fmu": str(io_fmus["source"])}, "snk": {"fmu": str(io_fmus["sink"])}}
     path = write_scenario(tmp_path, units, {"snapshots": 0.2})
-    resolved = load_scenario(path)
+    resolved = prepare(load_scenario(path))
     assert snapshot_parameters(resolved, tmp_path / "run") == {}
     run_scenario(resolved, out_dir=tmp_path / "run", quiet=True)
     assert not (tmp_path / "run" / SNAPSHOT_DIR).exists()
@@ -140,7 +141,7 @@ def test_units_without_snapshot_parameters_get_nothing(tmp_path, io_fmus):
 def test_a_unit_with_snapshot_parameters_writes_into_the_run_folder(tmp_path, snap_fmu, io_fmus):
     units = {"a": {"fmu": str(snap_fmu)}, "src": {"fmu": str(io_fmus["source"])}}
     path = write_scenario(tmp_path, units, {"snapshots": "0.3 s"})
-    resolved = load_scenario(path)
+    resolved = prepare(load_scenario(path))
     out = tmp_path / "run"
     wired = snapshot_parameters(resolved, out)
     assert wired == {"a": {"snapshot_dir": str((out / SNAPSHOT_DIR / "a").resolve()), "snapshot_interval": 0.3}}
@@ -158,7 +159,7 @@ def test_a_unit_with_snapshot_parameters_writes_into_the_run_folder(tmp_path, sn
 def test_a_snapshot_dir_the_scenario_sets_wins(tmp_path, snap_fmu):
     own = tmp_path / "mine"
     units = {"a": {"fmu": str(snap_fmu), "parameters": {"snapshot_dir": str(own), "snapshot_interval": 0.5}}}
-    resolved = load_scenario(write_scenario(tmp_path, units, {"snapshots": 0.2}))
+    resolved = prepare(load_scenario(write_scenario(tmp_path, units, {"snapshots": 0.2})))
     assert snapshot_parameters(resolved, tmp_path / "run") == {}
     run_scenario(resolved, out_dir=tmp_path / "run", quiet=True)
     assert [t for t, _ in snapshots_of(own)] == pytest.approx([0.0, 0.5, 1.0], abs=1e-9)

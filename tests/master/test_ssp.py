@@ -14,6 +14,7 @@ import pytest
 import tomli_w
 from fmpy.ssp.ssd import read_ssd
 
+from rebcosim.master.prepare import prepare
 from rebcosim.master.recorder import read_results
 from rebcosim.master.runner import run_scenario
 from rebcosim.master.scenario import load_scenario
@@ -36,7 +37,7 @@ def resolved(tmp_path, io_fmus):
     }
     path = tmp_path / "io_ssp.toml"
     path.write_text(tomli_w.dumps(doc))
-    return load_scenario(path)
+    return prepare(load_scenario(path))
 
 
 def test_export_round_trips_through_fmpys_ssd_reader(tmp_path, resolved):
