@@ -27,6 +27,8 @@ True
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from scipy.linalg import expm
 
@@ -155,3 +157,56 @@ def gs_slope(H: float, m1: float = 1.0, m2: float = 1.0, c1: float = 1.0, c2: fl
     a = −(c_k/c₁)(1 − cos ω₁H)·[1 − c_k(1 − cos ω₂H)/(c₂ + c_k)], ω₁² = c₁/m₁, ω₂² = (c₂ + c_k)/m₂."""
     w1, w2 = np.sqrt(c1 / m1), np.sqrt((c2 + ck) / m2)
     return float(-(ck / c1) * (1 - np.cos(w1 * H)) * (1 - ck * (1 - np.cos(w2 * H)) / (c2 + ck)))
+
+
+def scenario_model(builds: dict, parameters, scheme, step):
+    """(ρ(H) function, hashable key of the model and its parameters, 1/ω of its fastest mode [s]) of a scenario made
+    of these units, when its scheme has a known amplification matrix here, else None.
+
+    - units ``oscillator.mass`` + ``oscillator.coupled`` (d_k = 0): Jacobi-ZOH, GS-ZOH (mass first),
+      GS with the coupled unit interpolating, and converged iteration with ZOH or interpolation;
+    - units ``oscillator.mass`` + ``oscillator.algebraic``: the 1-DOF algebraic force without iteration
+      (docs/theory/coupling.md §2.4).
+
+    Parameters
+    ----------
+    builds : dict[str, str | None] — each unit's ``build`` by unit name (None: an FMU file, not one of these units)
+    parameters : callable — ``parameters(unit)``: the unit's Real parameters by name [SI] (start values, then the
+        scenario's own)
+    scheme : SchemeConfig | None, step : StepConfig | None — the scenario's (rebcosim.master.config)
+    """
+    by_kind = {b: n for n, b in builds.items() if b}
+    s = scheme
+    if s is None or step is None or step.mode != "fixed" or set(builds.values()) - set(by_kind):
+        return None
+    if s.read_order != "inputs_first":  # the analytic maps read feedthrough outputs after the new inputs
+        return None
+    if set(by_kind) == {"oscillator.mass", "oscillator.coupled"}:
+        p1 = parameters(by_kind["oscillator.mass"])
+        p2 = parameters(by_kind["oscillator.coupled"])
+        if p2.get("dk", 0.0) != 0.0:
+            return None
+        mass_first = tuple(s.order) and s.order[0] == by_kind["oscillator.mass"]
+        name = None
+        if s.iteration == "none":
+            if s.kind == "jacobi" and s.hold == "zoh":
+                name = "jacobi_zoh"
+            elif s.kind == "gauss_seidel" and mass_first and s.hold in ("zoh", "interpolate"):
+                name = "gs_zoh" if s.hold == "zoh" else "gs_interp"
+        elif s.iteration == "tolerance" and s.hold in ("zoh", "interpolate"):
+            name = "iter_zoh" if s.hold == "zoh" else "iter_foh"
+        if name is None:
+            return None
+        params = dict(m1=p1["m"], c1=p1["c"], d1=p1["d"], m2=p2["m"], c2=p2["c"], d2=p2["d"], ck=p2["ck"])
+        K = np.array([[params["c1"] + params["ck"], -params["ck"]], [-params["ck"], params["c2"] + params["ck"]]])
+        omega = math.sqrt(max(np.linalg.eigvals(K / np.array([[params["m1"]], [params["m2"]]])).real))
+        return (lambda H: rho(H, name, **params)), (name, tuple(sorted(params.items()))), 1 / omega
+    if set(by_kind) == {"oscillator.mass", "oscillator.algebraic"} and s.iteration == "none" and s.hold == "zoh":
+        p1 = parameters(by_kind["oscillator.mass"])
+        k = parameters(by_kind["oscillator.algebraic"])["k"]
+
+        def rho_algebraic(H):
+            return spectral_radius(algebraic_amplification(H, p1["m"], p1["c"], p1["d"], k))
+
+        return rho_algebraic, ("algebraic", p1["m"], p1["c"], p1["d"], k), math.sqrt(p1["m"] / (p1["c"] + k))
+    return None

@@ -8,6 +8,7 @@ References (docs/theory/coupling.md §2):
 """
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -26,7 +27,7 @@ from rebcosim.master.studies import (
 from rebcosim.master.study_plots import ANALYTIC_GID, plot_stability_map
 from rebcosim.master.testing import analytic
 
-OSCILLATOR = str(studies.Path(__file__).resolve().parents[2] / "scenarios" / "oscillator.toml")
+OSCILLATOR = str(Path(__file__).resolve().parents[2] / "scenarios" / "oscillator.toml")
 STATE = ("s1.x", "s1.v", "s2.x", "s2.v")
 CK, D = 10.0, 0.02  # scenarios/oscillator.toml
 
@@ -397,7 +398,7 @@ def test_crashing_task_is_kept_as_failed(tmp_path, monkeypatch):
             raise RuntimeError("worker lost")
         return real(study, spec, reference)
 
-    monkeypatch.setattr(studies, "execute_run", flaky)
+    monkeypatch.setattr(studies.run, "execute_run", flaky)  # what run_study calls
     study = Study(
         scenario=OSCILLATOR,
         axes=(parse_vary("experiment.step=0.002,0.004"),),  # GS-ZOH, stable below 4d/c_k = 0.008
