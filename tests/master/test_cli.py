@@ -59,6 +59,17 @@ def test_too_many_planned_steps_are_refused_before_the_run(tmp_path, capsys):
     assert not out.exists()  # refused before the run folder was made
 
 
+def test_a_unit_the_preparation_cannot_build_is_refused_before_the_run(tmp_path, capsys):
+    # loading validates the scenario without building anything; prepare() then builds and reports the failure
+    out = tmp_path / "run"
+    argv = ["run", *SHORT, "--out", str(out), "--set", "units.s2.build_options.bogus=1.0"]
+    assert main(argv) == EXIT_USAGE
+    err = capsys.readouterr().err
+    assert err.startswith("rebcosim: error: invalid scenario:") and "Traceback" not in err, err
+    assert "units.s2.build: oscillator.coupled: test FMU 'coupled': unknown parameter(s) ['bogus']" in err, err
+    assert not out.exists()  # refused before the run folder was made
+
+
 def test_a_run_whose_steps_are_cut_stops_at_max_steps(tmp_path, capsys):
     # 20 planned steps of 1 ms; s1 discards every step longer than 0.5 ms, so the run needs more and stops at 25
     cuts = ["units.s1.parameters.discard_start=0", "units.s1.parameters.discard_stop=1",
