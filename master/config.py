@@ -218,7 +218,8 @@ class StepConfig:
       ``order`` p: 0 → from the hold (1 for ZOH, 2 for extrapolation/interpolation).
 
     ``H_start``: the first step [s] (default H); a fixed step then grows with the time since the start (H_start,
-    H_start, 2·H_start, 4·H_start, … up to H: its ends t₀ + H_start·2ᵏ are ends of a run at H_start/4 too). Times in s. ``H_min`` default: H (fixed: no cuts), H·1e-6 (adaptive).
+    H_start, 2·H_start, 4·H_start, … up to H: its ends t₀ + H_start·2ᵏ are ends of a run at H_start/4 too).
+    Times in s. ``H_min`` default: H (fixed: no cuts), H·1e-6 (adaptive).
     """
 
     mode: str = "fixed"
