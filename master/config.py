@@ -30,6 +30,7 @@ ITERATIONS = ("none", "fixed", "tolerance")
 MEASURES = ("wrms", "absolute", "relative")
 ACCELERATIONS = ("none", "constant", "aitken", "iqn_ils")
 STEP_MODES = ("fixed", "adaptive")
+STEP_ERRORS = ("none", "hold")  # the error estimate of a fixed step (StepConfig.error)
 
 
 def _choice(key: str, value, allowed) -> None:
@@ -220,6 +221,12 @@ class StepConfig:
     ``H_start``: the first step [s] (default H); a fixed step then grows with the time since the start (H_start,
     H_start, 2·H_start, 4·H_start, … up to H: its ends t₀ + H_start·2ᵏ are ends of a run at H_start/4 too).
     Times in s. ``H_min`` default: H (fixed: no cuts), H·1e-6 (adaptive).
+
+    ``error = "hold"`` (fixed steps): after each step the error of the held coupled input is estimated from the last
+    three communication points (:meth:`~rebcosim.master.step_control.StepController.hold_error`, WRMS with
+    ``abs_tol``/``rel_tol``); above 1 the step is taken again shorter, H·clip(safety·e^{−1/2}, factor_min, 1), not
+    below H_min (where it is accepted with its estimate recorded); accepted steps grow back by ``factor_max`` up to H
+    without crossing the grid.
     """
 
     mode: str = "fixed"
@@ -234,9 +241,13 @@ class StepConfig:
     factor_max: float = 2.0  # at most doubling per accepted step
     cut_factor: float = 0.5  # step cut after a failed step
     order: int = 0
+    error: str = "none"
 
     def __post_init__(self):
         _choice("step.mode", self.mode, STEP_MODES)
+        _choice("step.error", self.error, STEP_ERRORS)
+        if self.error != "none" and self.mode != "fixed":
+            raise ConfigError(f"step.error = {self.error!r} applies to fixed steps (mode = 'fixed'), not {self.mode!r}")
         _positive("step.H", self.H)
         if self.H_min is None:
             object.__setattr__(self, "H_min", self.H if self.mode == "fixed" else self.H * 1e-6)

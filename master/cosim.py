@@ -273,7 +273,11 @@ class CoSimulation:
                         raise _ErrorTooLarge(H_next, result["error"])
                 else:
                     result = self._substep(self.t, H_try, fmu_states)
-                    H_next = self._next_fixed_step(H, t_end, rejected)
+                    if config.error == "hold":
+                        result["error"] = self._hold_error(snapshot, H_try)
+                        if fmu_states is not None and result["error"] > 1.0 and H_try > config.H_min * (1 + 1e-12):
+                            raise _ErrorTooLarge(self.controller.shorter(H_try, result["error"]), result["error"])
+                    H_next = self._next_fixed_step(H, t_end, rejected, result.get("error"))
             except UnitTerminated as exc:
                 shorter = self._ending is None or exc.t_last < self._ending.t_last
                 if fmu_states is not None and self.t < exc.t_last < t_end and shorter:
@@ -424,18 +428,22 @@ class CoSimulation:
             extra["contraction"] = residuals[-1] / residuals[-2]
         return extra
 
-    def _next_fixed_step(self, H: float, t_end: float, rejected: int) -> float:
+    def _next_fixed_step(self, H: float, t_end: float, rejected: int, error: float | None) -> float:
         """The nominal size of the fixed step after one of nominal size H [s] ended at t_end [s]. Within the first
         grid interval, a run started at H_start lets its step grow with the time since the start (H_start,
         H_start, 2·H_start, 4·H_start, …: the step ends t₀ + H_start·2ᵏ, which a run at H_start/4 passes through
-        too); after a cut the step grows by ``factor_max`` per accepted step; never beyond H."""
+        too); after a cut the step grows by ``factor_max`` per accepted step, or with ``error = "hold"`` by
+        clip(safety·e^{−1/2}, 1, factor_max) for the step's hold error e; never beyond H."""
         config = self.step_config
         if H >= config.H:
             return config.H
         since_start = t_end - self._grid[0]
         if not rejected and since_start < config.H * (1 - 1e-12):
             return min(config.H, max(H, since_start))
-        return min(config.H, H * config.factor_max)
+        grow = config.factor_max
+        if error is not None and error > 0:
+            grow = min(config.factor_max, max(1.0, config.safety * error**-0.5))
+        return min(config.H, H * grow)
 
     def _step_end(self, H: float, t_stop: float) -> float:
         """End of the next step of nominal size H [s], not past t_stop. Fixed steps land on the grid t₀ + k·H
@@ -452,6 +460,21 @@ class CoSimulation:
         if t_end > t_stop or t_stop - t_end < 1e-6 * H:  # never step past t_stop, never leave a sliver
             t_end = t_stop
         return t_end
+
+    def _hold_error(self, before: CouplingState | None, H: float) -> float:
+        """The hold error (:meth:`StepController.hold_error`) of the step just taken from ``before``, on the Real
+        primary data (what an iteration feeds back; every Real value without one); 0 without two earlier points."""
+        if before is None or before.previous is None or not before.H_prev:
+            return 0.0
+        scheme = self.scheme
+        if self.scheme_config.iterative:
+            pick = lambda y: y[scheme.primary_index][scheme.primary_real]
+        else:
+            pick = lambda y: y[scheme.graph.real_index]
+        return self.controller.hold_error(
+            pick(self.state.current), pick(before.current), pick(before.previous), H, before.H_prev,
+            self.scheme_config.hold,
+        )
 
     def _doubling_step(self, H, fmu_states, snapshot) -> dict:
         """Step doubling: coarse H, then two H/2 from the same state; returns the fine result + error."""

@@ -44,6 +44,7 @@ from .config import (
     PREDICTORS,
     READ_ORDERS,
     SCHEMES,
+    STEP_ERRORS,
     STEP_MODES,
     AccelerationConfig,
     ConfigError,
@@ -163,6 +164,12 @@ class StepControl(Section):
     )
     order: int = _default(
         StepConfig, "order", ge=0, description="order p of the error estimate; 0: from the hold (1 ZOH, 2 otherwise)"
+    )
+    error: Literal[STEP_ERRORS] = _default(
+        StepConfig,
+        "error",
+        description="`hold` (fixed steps): a step whose held coupled input deviates from the parabola through the "
+        "last three communication points by more than abs_tol/rel_tol (WRMS) is taken again shorter",
     )
 
 

@@ -103,3 +103,50 @@ def test_first_steps_grow_with_the_time_since_the_start(test_fmus):
     sim.run()
     sim.terminate()
     assert [r.t for r in sim.records] == pytest.approx([0.01, 0.02, 0.04, 0.06, 0.12], abs=1e-12)  # 0.08 > H
+
+
+def _hold_error_run(test_fmus, abs_tol):
+    sim = oscillator(
+        test_fmus,
+        kind="gauss_seidel",
+        hold="interpolate",
+        iteration="tolerance",
+        max_iterations=20,
+        tol=1e-10,
+        H=0.05,
+        step_kw={"error": "hold", "abs_tol": abs_tol, "rel_tol": 0.0, "H_min": 1e-5},
+    )
+    sim.initialize(0.0, 2.0)
+    sim.run()
+    sim.terminate()
+    return sim.records
+
+
+def test_hold_error_shortens_the_steps_as_the_square_root_of_the_tolerance(test_fmus):
+    """``error = "hold"``: every accepted step's estimate is ≤ 1, the steps stay on the grid t₀ + k·H (an H step
+    never straddles a grid point), and since the chord's miss scales as H²|u''|, a 100× tighter tolerance shortens
+    the steps by about 100^{1/2} = 10 (within the controller's quantisation: safety 0.9, doubling growth)."""
+    mean_H = {}
+    for tol in (1e-3, 1e-5):
+        records = _hold_error_run(test_fmus, tol)
+        assert all(r.error <= 1.0 for r in records)
+        assert sum(r.rejected for r in records) >= 1
+        ends = np.array([r.t for r in records])
+        grid = np.arange(0.05, 2.0 + 1e-9, 0.05)
+        assert np.all(np.min(np.abs(ends[:, None] - grid[None, :]), axis=0) < 1e-9)  # every grid point is a step end
+        mean_H[tol] = 2.0 / len(records)
+    ratio = mean_H[1e-3] / mean_H[1e-5]
+    assert 5 < ratio < 20
+
+
+def test_hold_error_of_a_parabola():
+    """The estimate against the exact chord miss: u = t²/2 (u'' = 1) over H = 1 after a step of 2: the chord misses
+    the parabola by H²/8 at mid-step; the extrapolated line misses u(tₙ₊₁) by H(H + H_prev)/2; ZOH by the step."""
+    c = StepController(StepConfig(H=1.0, abs_tol=1.0, rel_tol=0.0), order=2)
+    u = lambda t: np.array([0.5 * t**2])
+    args = (u(3.0), u(2.0), u(0.0), 1.0, 2.0)
+    assert c.hold_error(*args, "interpolate") == pytest.approx(1 / 8)
+    assert c.hold_error(*args, "extrapolate") == pytest.approx(1.0 * 3.0 / 2)
+    assert c.hold_error(*args, "zoh") == pytest.approx(2.5)
+    with pytest.raises(ConfigError, match="applies to fixed steps"):
+        StepConfig(H=1.0, mode="adaptive", error="hold")
