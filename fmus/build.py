@@ -37,6 +37,7 @@ from pathlib import Path
 
 from fmpy.validation import validate_fmu
 
+from ..models.common.grid import parse_grid as parse_spelling
 from .modelstructure import rewrite_fmu
 from .shim import SOURCE as SHIM_SOURCE
 from .shim import ShimBuildError, install_shim
@@ -55,14 +56,12 @@ class FmuBuildError(RuntimeError):
 
 
 def parse_grid(grid) -> tuple[int, int]:
-    """(nw, nl) from ``"NWxNL"``, a ``(nw, nl)`` pair or a ``CouplingGrid``."""
+    """(nw, nl) from ``"NWxNL"`` (:func:`rebcosim.models.common.grid.parse_grid`), a ``(nw, nl)`` pair or a
+    ``CouplingGrid``."""
     if hasattr(grid, "nw") and hasattr(grid, "nl"):
         nw, nl = grid.nw, grid.nl
     elif isinstance(grid, str):
-        try:
-            nw, nl = (int(part) for part in grid.lower().split("x"))
-        except ValueError:
-            raise ValueError(f"grid must be written NWxNL (e.g. '10x45'), got {grid!r}") from None
+        return parse_spelling(grid)
     else:
         try:
             nw, nl = (int(v) for v in grid)

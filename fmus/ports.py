@@ -56,6 +56,16 @@ def hold_forever(obj) -> None:
 STATE_FORMAT = 1  # version of the serialised-state layout written by :func:`state_to_bytes`
 
 
+def structured_names(base: str, size: int) -> list[str]:
+    """The FMI structured names ``base[1] … base[size]`` of a vector port (FMI 2.0 §2.2.9, 1-based): the slaves' one
+    spelling of them.
+
+    >>> structured_names("theta", 3)
+    ['theta[1]', 'theta[2]', 'theta[3]']
+    """
+    return [f"{base}[{k}]" for k in range(1, size + 1)]
+
+
 @dataclass(frozen=True)
 class Parameter:
     """One FMU parameter: its FMI type, default, SI unit and meaning.
@@ -126,7 +136,7 @@ class Port:
         """FMI names of the elements: ``name[1]`` … ``name[size]`` (or ``name`` for a scalar port)."""
         if self.size == 1 and "[" not in self.name:
             return [self.name]
-        return [f"{self.name}[{k}]" for k in range(1, self.size + 1)]
+        return structured_names(self.name, self.size)
 
 
 class VectorSlave(Fmi2Slave):
@@ -201,7 +211,7 @@ class VectorSlave(Fmi2Slave):
     def _add_block(self, name, size, causality, description, start, initial, variability, structured):
         vr0 = self._grow(size)
         port = Port(name, vr0, size)
-        names = [f"{name}[{k}]" for k in range(1, size + 1)] if structured else [name]
+        names = structured_names(name, size) if structured else [name]
         for offset, var_name in enumerate(names):
             vr = vr0 + offset
             self.real[vr] = start

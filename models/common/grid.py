@@ -13,13 +13,32 @@ width, z = 0 the tape's mid-plane. The tape axis (rotation axis of θ) is the li
 (450, 23)
 >>> float(round(g.cell_areas().sum() * 1e6, 9))  # mm², the tape's area
 180.0
+>>> parse_grid("10x45")
+(10, 45)
 """
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass
 
 import numpy as np
+
+_SPELLING = re.compile(r"^\s*(\d+)\s*[xX]\s*(\d+)\s*$")
+
+
+def parse_grid(text: str) -> tuple[int, int]:
+    """(nw, nl) from the spelling ``"NWxNL"`` of the CLI, the scenarios and the FMU names (e.g. ``"10x45"``).
+
+    The one parser of that spelling; ``ValueError`` saying how to write it, or that a count is zero.
+    """
+    match = _SPELLING.match(text) if isinstance(text, str) else None
+    if match is None:
+        raise ValueError(f"grid must be written NWxNL (e.g. '10x45'), got {text!r}")
+    nw, nl = int(match.group(1)), int(match.group(2))
+    if nw < 1 or nl < 1:
+        raise ValueError(f"grid {nw}x{nl}: both cell counts must be ≥ 1")
+    return nw, nl
 
 
 @dataclass(frozen=True)
@@ -51,11 +70,9 @@ class CouplingGrid:
 
     @classmethod
     def parse(cls, text: str, length: float, width: float) -> CouplingGrid:
-        """Build a grid from ``"NWxNL"`` (e.g. ``"10x45"``), the spelling of the CLI and scenarios."""
-        try:
-            nw, nl = (int(part) for part in text.lower().split("x"))
-        except ValueError:
-            raise ValueError(f"grid must be written NWxNL (e.g. '10x45'), got {text!r}") from None
+        """Build a grid from ``"NWxNL"`` (e.g. ``"10x45"``, :func:`parse_grid`), the spelling of the CLI and
+        scenarios."""
+        nw, nl = parse_grid(text)
         return cls(nw=nw, nl=nl, length=length, width=width)
 
     @property
