@@ -31,6 +31,7 @@ of an FMU built without a C compiler; the slave then compensates pythonfmu's ref
 
 from __future__ import annotations
 
+import hashlib
 import shutil
 import subprocess
 import sysconfig
@@ -130,3 +131,20 @@ def install_shim_if_possible(fmu_path: str | Path, model_identifier: str) -> boo
     except ShimBuildError:
         return False
     return True
+
+
+class Linux64Binary:
+    """This wrapper as the linux64 model binary of pythonfmu FMUs that others build (the master's linear units):
+    registered under the entry-point group ``rebcosim.fmu_binaries`` as ``linux64`` (pyproject.toml)."""
+
+    @property
+    def version(self) -> str:
+        """SHA-256 of ``fmi2_python.c``: part of the cache key of an FMU that carries the wrapper."""
+        return hashlib.sha256(SOURCE.read_bytes()).hexdigest()
+
+    def install_if_possible(self, fmu_path: str | Path, model_identifier: str) -> bool:
+        """:func:`install_shim_if_possible`."""
+        return install_shim_if_possible(fmu_path, model_identifier)
+
+
+LINUX64 = Linux64Binary()

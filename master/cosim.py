@@ -29,7 +29,7 @@ One macro-step [t, t + H]:
    back stands past it, the run ends at the step's start and :attr:`CoSimulation.ended` says so;
 6. after fmi2Fatal no instance of that FMU is called again (FMI 2.0 §2.1.3), not even to free it.
 
-Example (two units of the two-mass oscillator built by :mod:`rebcosim.master.testing`)::
+Example (two units of the two-mass oscillator built by :mod:`rebcosim.master.oscillator_units`)::
 
     units = {"s1": Unit("s1", build_test_fmu("mass", out)), "s2": Unit("s2", build_test_fmu("coupled", out))}
     connections = [Connection("s2", ("F",), "s1", ("F",)),

@@ -98,11 +98,11 @@ def analytic_model(prepared):
     """(ρ(H) function, hashable key of the model and its parameters, 1/ω of its fastest mode [s]) when the
     scenario's units have a known amplification matrix under its scheme, else None.
 
-    The units that have one say so (:func:`rebcosim.master.testing.analytic.scenario_model`: the two-mass
+    The units that have one say so (:func:`rebcosim.master.oscillator_units.analytic.scenario_model`: the two-mass
     oscillator and the 1-DOF algebraic force of the master's test units); this function hands them the units'
     builds and Real parameters (the FMU's start values with the scenario's own), and the scheme.
     """
-    from ..testing.analytic import scenario_model  # the units that have an analytic model
+    from ..oscillator_units.analytic import scenario_model  # the units that have an analytic model
 
     builds = {name: spec.build for name, spec in prepared.model.units.items()}
     return scenario_model(builds, lambda unit: _unit_parameters(prepared, unit), prepared.scheme, prepared.step)

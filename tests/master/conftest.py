@@ -69,8 +69,8 @@ def io_fmus(tmp_path_factory) -> dict[str, Path]:
 
 @pytest.fixture(scope="session")
 def test_fmus(tmp_path_factory) -> dict[str, Path]:
-    """CORE's linear test units (rebcosim.master.testing), built once per session: mass, coupled, algebraic."""
-    from rebcosim.master.testing import KINDS, build_test_fmu
+    """CORE's linear test units (rebcosim.master.oscillator_units), built once per session: mass, coupled, algebraic."""
+    from rebcosim.master.oscillator_units import KINDS, build_test_fmu
 
     out = tmp_path_factory.mktemp("core_fmus")
     return {kind: build_test_fmu(kind, out) for kind in KINDS}

@@ -6,8 +6,8 @@ import pytest
 from rebcosim.master.acceleration import IQNILS, Aitken, ConstantRelaxation, make_acceleration
 from rebcosim.master.config import AccelerationConfig
 from rebcosim.master.errors import ConfigError, DivergenceError, StepTooSmall
-from rebcosim.master.testing import analytic
-from rebcosim.master.testing.oscillator import oscillator, state
+from rebcosim.master.oscillator_units import analytic
+from rebcosim.master.oscillator_units.oscillator import oscillator, state
 
 
 def _iterate(acc, G, u0, tol=1e-12, max_it=50):

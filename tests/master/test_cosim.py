@@ -7,7 +7,7 @@ from rebcosim.master.checkpoint import from_bytes, to_bytes
 from rebcosim.master.config import AccelerationConfig, Connection, SchemeConfig, StepConfig
 from rebcosim.master.cosim import CoSimulation
 from rebcosim.master.errors import ConfigError
-from rebcosim.master.testing.oscillator import BOND, CONNECTIONS, oscillator, state
+from rebcosim.master.oscillator_units.oscillator import BOND, CONNECTIONS, oscillator, state
 from rebcosim.master.units import Unit
 
 ITERATED = {

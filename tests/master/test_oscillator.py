@@ -1,15 +1,22 @@
 """Two-mass oscillator through the master vs the analytic amplification matrices (docs/theory/coupling.md §1–2, §6).
 
 Units step exactly (matrix exponentials), so every scheme is the linear map zₙ₊₁ = M zₙ of
-rebcosim.master.testing.analytic; M̂ fitted to the master's trajectory must match it to round-off.
+rebcosim.master.oscillator_units.analytic; M̂ fitted to the master's trajectory must match it to round-off.
 """
 
 import numpy as np
 import pytest
 from scipy.linalg import expm
 
-from rebcosim.master.testing import analytic
-from rebcosim.master.testing.oscillator import BOND, identified_matrix, oscillator, state, total_energy, trajectory
+from rebcosim.master.oscillator_units import analytic
+from rebcosim.master.oscillator_units.oscillator import (
+    BOND,
+    identified_matrix,
+    oscillator,
+    state,
+    total_energy,
+    trajectory,
+)
 from rebcosim.master.units import Unit
 
 PARAMS = {"ck": 10.0, "d1": 0.02, "d2": 0.02}  # c_k/c = 10, d = 0.02: the case of docs/theory/coupling.md §2.3
@@ -148,7 +155,7 @@ def test_convergence_order(test_fmus, config, order):
 @pytest.fixture(scope="module")
 def zoh_fmus(tmp_path_factory):
     """The oscillator's units without the input_hold parameter: plain ZOH units like other tools' FMUs."""
-    from rebcosim.master.testing import build_test_fmu
+    from rebcosim.master.oscillator_units import build_test_fmu
 
     out = tmp_path_factory.mktemp("zoh_fmus")
     return {kind: build_test_fmu(kind, out, input_hold=False) for kind in ("mass", "coupled")}

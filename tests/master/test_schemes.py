@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 
 from rebcosim.master.config import Connection, SchemeConfig
+from rebcosim.master.oscillator_units.oscillator import CONNECTIONS
 from rebcosim.master.schemes import BondRecord, CouplingGraph, energy_residuals, make_scheme
-from rebcosim.master.testing.oscillator import CONNECTIONS
 from rebcosim.master.units import Unit
 
 

@@ -1,9 +1,10 @@
 """Signals sent to a child ``rebcosim run`` while a unit is inside doStep (master/signals.py, master/cli.py).
 
-The oscillator's mass unit waits 50 ms of wall time in every doStep (``step_wall``, master/testing/linear_slave.py),
-so a signal arrives inside doStep with a probability above 99 %: the master's own work per step is ~0.1 ms. Rows
-are flushed only at the end (``output.flush_interval = 100 s``), so rows in the file after the signal show the
-flush on the way out; the FMUs are extracted into the child's own TMPDIR, which must be empty after it.
+The oscillator's mass unit waits 50 ms of wall time in every doStep (``step_wall``,
+master/oscillator_units/linear_slave.py), so a signal arrives inside doStep with a probability above 99 %: the
+master's own work per step is ~0.1 ms. Rows are flushed only at the end (``output.flush_interval = 100 s``), so rows
+in the file after the signal show the flush on the way out; the FMUs are extracted into the child's own TMPDIR,
+which must be empty after it.
 """
 
 import os

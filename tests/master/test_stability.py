@@ -7,8 +7,8 @@ H* = 4d/(3c_k) (Jacobi-ZOH) and 4d/c_k (GS-ZOH) at c_k/c = 10, d = 0.02.
 import numpy as np
 import pytest
 
-from rebcosim.master.testing import analytic
-from rebcosim.master.testing.oscillator import identified_matrix, oscillator, trajectory
+from rebcosim.master.oscillator_units import analytic
+from rebcosim.master.oscillator_units.oscillator import identified_matrix, oscillator, trajectory
 
 CK, D = 10.0, 0.02
 PARAMS = {"ck": CK, "d1": D, "d2": D}

@@ -5,8 +5,8 @@ import pytest
 
 from rebcosim.master.config import StepConfig
 from rebcosim.master.errors import ConfigError, StepTooSmall
+from rebcosim.master.oscillator_units.oscillator import oscillator
 from rebcosim.master.step_control import StepController
-from rebcosim.master.testing.oscillator import oscillator
 
 WINDOW = {"discard_start": 0.3, "discard_stop": 0.35, "discard_max_step": 0.004}  # s1 discards H > 4 ms there
 

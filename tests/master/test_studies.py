@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 
 from rebcosim.master import studies
+from rebcosim.master.oscillator_units import analytic
 from rebcosim.master.recorder import read_results
 from rebcosim.master.studies import (
     Study,
@@ -25,7 +26,6 @@ from rebcosim.master.studies import (
     trajectory_error,
 )
 from rebcosim.master.study_plots import ANALYTIC_GID, plot_stability_map
-from rebcosim.master.testing import analytic
 
 OSCILLATOR = str(Path(__file__).resolve().parents[2] / "scenarios" / "oscillator.toml")
 STATE = ("s1.x", "s1.v", "s2.x", "s2.v")

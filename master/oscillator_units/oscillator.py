@@ -1,8 +1,8 @@
 """The two-mass oscillator as a CoSimulation (docs/theory/coupling.md §1): units, wiring, trajectories.
 
 Shared by the master's tests and the stability study: ``oscillator(fmus, kind=..., hold=..., H=...)`` wires
-the ``mass`` unit (S1) and the ``coupled`` unit (S2) built by :func:`rebcosim.master.testing.build_test_fmu`
-with the parameter names of :func:`rebcosim.master.testing.analytic.amplification`.
+the ``mass`` unit (S1) and the ``coupled`` unit (S2) built by :func:`rebcosim.master.oscillator_units.build_test_fmu`
+with the parameter names of :func:`rebcosim.master.oscillator_units.analytic.amplification`.
 """
 
 from __future__ import annotations

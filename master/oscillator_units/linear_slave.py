@@ -1,6 +1,6 @@
 """pythonfmu slave template of the master's linear test units, stepped exactly by matrix exponentials.
 
-The builder (:func:`rebcosim.master.testing.build_test_fmu`) writes a copy of this file with ``KIND``,
+The builder (:func:`rebcosim.master.oscillator_units.build_test_fmu`) writes a copy of this file with ``KIND``,
 ``DEFAULTS`` and the class name filled in, under a module name unique to the build (two pythonfmu FMUs
 whose scripts share a module name cannot live in one process, docs/theory/coupling.md §5.5).
 
