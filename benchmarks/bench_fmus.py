@@ -28,7 +28,7 @@ import time
 import numpy as np
 
 from rebcosim.fmus.build import build_cached
-from rebcosim.fmus.host import FmuInstance
+from rebcosim.master.host import FmuInstance
 
 PEEC_PARAMETERS = {"field_shape": "ramp", "field_peak": 0.5, "field_rate": 0.05}
 H = 1.0
@@ -182,7 +182,7 @@ def adapter_work(kind: str, grid: str, params: dict) -> dict:
 _INSTANTIATE = """
 import json, sys, time
 t0 = time.perf_counter()
-from rebcosim.fmus.host import FmuInstance
+from rebcosim.master.host import FmuInstance
 t1 = time.perf_counter()
 unit = FmuInstance(sys.argv[1], "warm", json.loads(sys.argv[2]))
 unit.initialize(0.0)
@@ -244,7 +244,7 @@ def shim_overhead(path, params, repeat: int, rounds: int = 5) -> dict:
 
 _PAIR = """
 import json, sys, time
-from rebcosim.fmus.host import FmuInstance
+from rebcosim.master.host import FmuInstance
 peec, sph, params = sys.argv[1], sys.argv[2], json.loads(sys.argv[3])
 t0 = time.perf_counter()
 a = FmuInstance(peec, "peec", params)

@@ -136,6 +136,17 @@ class Port:
     strings: StringTable | None = field(default=None, repr=False)  # a String port's codes
 
 
+def split_structured(name: str) -> tuple[str, int] | None:
+    """``(base, index)`` of a structured name ``base[index]`` (FMI 2.0 §2.2.9, 1-based), None for a plain name: the
+    master's one reading of ``F[1] … F[N]``.
+
+    >>> split_structured("Fx[12]"), split_structured("torque")
+    (('Fx', 12), None)
+    """
+    match = _STRUCTURED.match(name)
+    return (match["base"], int(match["index"])) if match else None
+
+
 def group_structured(names: list[str]) -> dict[str, list[str]]:
     """Group structured names ``F[1] … F[N]`` under their base name, in index order; scalars stay alone.
 
@@ -144,8 +155,7 @@ def group_structured(names: list[str]) -> dict[str, list[str]]:
     """
     groups: dict[str, list[tuple[int, str]]] = {}
     for name in names:
-        match = _STRUCTURED.match(name)
-        key, index = (match["base"], int(match["index"])) if match else (name, 0)
+        key, index = split_structured(name) or (name, 0)
         groups.setdefault(key, []).append((index, name))
     return {key: [n for _, n in sorted(items)] for key, items in groups.items()}
 

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from rebcosim.fmus.host import FmuInstance
+from rebcosim.master.host import FmuInstance
 
 
 def run_plain(units, connections, inputs, record, h: float, n_steps: int) -> tuple[dict, dict]:

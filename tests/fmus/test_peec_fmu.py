@@ -13,7 +13,7 @@ import pytest
 from fmpy import read_model_description
 from fmpy.validation import validate_fmu, validate_model_description
 
-from rebcosim.fmus.host import FmuInstance
+from rebcosim.master.host import FmuInstance
 from rebcosim.master.units import free_instance
 from rebcosim.models.common import CouplingGrid
 from rebcosim.models.peec import ConstantCriticalCurrent, FieldHistory, PeecConfig, PeecModel
@@ -112,7 +112,7 @@ def test_rollback_is_bit_identical(peec_fmu_10x45, peec_parameters):
 _CHILD = """
 import json, sys
 import numpy as np
-from rebcosim.fmus.host import FmuInstance
+from rebcosim.master.host import FmuInstance
 path, params, state_file, out_file = sys.argv[1], json.loads(sys.argv[2]), sys.argv[3], sys.argv[4]
 unit = FmuInstance(path, "child", params)
 unit.initialize(0.0)

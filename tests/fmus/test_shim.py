@@ -19,8 +19,8 @@ import zipfile
 import numpy as np
 import pytest
 
-from rebcosim.fmus.host import FmuInstance
 from rebcosim.fmus.shim import WRAPPED, shim_binary_name, without_shim
+from rebcosim.master.host import FmuInstance
 from rebcosim.master.units import free_instance
 
 pytestmark = pytest.mark.skipif(sys.platform != "linux", reason="rebcosim's binary is built for linux64 only")

@@ -16,8 +16,8 @@ import pytest
 from fmpy import read_model_description
 from fmpy.validation import validate_fmu, validate_model_description
 
-from rebcosim.fmus.host import FmuInstance
 from rebcosim.fmus.ports import state_from_bytes
+from rebcosim.master.host import FmuInstance
 from rebcosim.master.units import free_instance
 from rebcosim.models.common import CouplingGrid
 from rebcosim.models.sph.tape import ShellModel

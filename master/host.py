@@ -2,16 +2,13 @@
 
 The master's :class:`rebcosim.master.units.Unit` is the production path; this class is the plain
 reference: fmpy ``FMU2Slave`` plus, per vector port, a cached ctypes value-reference array and a numpy
-buffer (the same fast path), and every FMI log message kept in ``messages``.
-
-    >>> port_names(["theta[1]", "theta[2]", "B", "Fx[1]"])
-    {'theta': ['theta[1]', 'theta[2]'], 'B': ['B'], 'Fx': ['Fx[1]']}
+buffer (the same fast path), and every FMI log message kept in ``messages``. Structured names ``F[1] … F[N]``
+are grouped into ports by :func:`.units.group_structured`.
 """
 
 from __future__ import annotations
 
 import ctypes
-import re
 import shutil
 from pathlib import Path
 
@@ -19,20 +16,9 @@ import numpy as np
 from fmpy import extract, read_model_description
 from fmpy.fmi2 import FMU2Slave, defaultCallbacks, fmi2CallbackFunctions, fmi2CallbackLoggerTYPE, fmi2FMUstate
 
-from rebcosim.master.units import free_instance
+from .units import free_instance, group_structured
 
-_INDEXED = re.compile(r"^(.*)\[(\d+)\]$")
 _DOUBLE_P = ctypes.POINTER(ctypes.c_double)
-
-
-def port_names(names) -> dict[str, list[str]]:
-    """Group structured names ``F[1]``, ``F[2]`` … by their base name, in element order."""
-    groups: dict[str, list[tuple[int, str]]] = {}
-    for name in names:
-        match = _INDEXED.match(name)
-        base, index = (match.group(1), int(match.group(2))) if match else (name, 0)
-        groups.setdefault(base, []).append((index, name))
-    return {base: [n for _, n in sorted(items)] for base, items in groups.items()}
 
 
 class FmuInstance:
@@ -48,7 +34,7 @@ class FmuInstance:
         self.path = Path(path)
         self.md = read_model_description(str(self.path))
         self.variables = {v.name: v for v in self.md.modelVariables}
-        self.ports = port_names([v.name for v in self.md.modelVariables if v.type == "Real"])
+        self.ports = group_structured([v.name for v in self.md.modelVariables if v.type == "Real"])
         self.messages: list[tuple[int, str, str]] = []  # (status, category, message)
         self._own_dir = unzip_dir is None
         self.unzip_dir = unzip_dir or extract(str(self.path))
@@ -99,7 +85,7 @@ class FmuInstance:
         try:
             self.fmu.terminate()
         finally:
-            free_instance(self.fmu)  # keeps the binary loaded (rebcosim.master.units.free_instance)
+            free_instance(self.fmu)  # keeps the binary loaded (.units.free_instance)
             if self._own_dir:
                 shutil.rmtree(self.unzip_dir, ignore_errors=True)
 
