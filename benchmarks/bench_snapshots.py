@@ -4,7 +4,7 @@ report, against the baseline of one static load step of the same shell (what a m
 The tape is the seed's (45 × 4 mm, clips 10 mm) at 250 µm (CI) and, without ``--quick``, 100 µm (production),
 loaded by opposite out-of-plane edge line loads of 30 N/m (elastic, the K × B∥ pattern of docs/design.md §1).
 Figures per resolution: wall time of one load step, of :meth:`ShellModel.write_snapshot` (one .vtu + the .pvd rewritten,
-median of 5) and of :func:`rebcosim.models.tape_report.read_surface_map` (median of 5), the .vtu size, and the
+median of 5) and of :func:`rebcosim.fmus.tape_report.read_surface_map` (median of 5), the .vtu size, and the
 write time as a fraction of the step.
 Run: ``python benchmarks/run.py snapshots`` (``--quick``: 250 µm only).
 """
@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from rebcosim.models import tape_report
+from rebcosim.fmus import tape_report
 from rebcosim.models.common import CouplingGrid
 from rebcosim.models.sph import ShellConfig, ShellModel
 

@@ -25,11 +25,11 @@ from types import SimpleNamespace
 import numpy as np
 from matplotlib.figure import Figure
 
+from rebcosim.fmus.tape_report import _grid, tape_units
 from rebcosim.master.recorder import read_results
 from rebcosim.master.report import _parameters_to_si
 from rebcosim.models.peec.loops import build_bars
 from rebcosim.models.peec.plot import cell_sheet_current, plot_current_distribution
-from rebcosim.models.tape_report import _grid, tape_units
 
 SEED_TIMES = (60.0, 120.0, 180.0, 240.0, 300.0, 360.0, 420.0)
 

@@ -21,12 +21,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from rebcosim.fmus import tape_report
 from rebcosim.master.checkpoint import checkpoints
 from rebcosim.master.progress import ProgressBar
 from rebcosim.master.recorder import read_results
 from rebcosim.master.runner import resume_run, run_scenario
 from rebcosim.master.scenario import SCENARIO_DIR, load_scenario
-from rebcosim.models import tape_report
 
 QUICK = SCENARIO_DIR / "quick.toml"
 NW, NL = 10, 45  # scenarios/quick.toml grid
@@ -132,7 +132,7 @@ def test_work_of_the_lorentz_forces_is_strain_energy_plus_dissipation(quick_run)
     balance = tape_report.energy_balance(quick_run)
     assert balance is not None
     # issue 8: W (the Lorentz forces' work on the shell, incl. the kmag spring, which exerts nothing at the
-    # converged θ_ref = θ) = U + D_p within 2 %; mismatch = (W − U − D_p)/max|W| (models/tape_report.py).
+    # converged θ_ref = θ) = U + D_p within 2 %; mismatch = (W − U − D_p)/max|W| (fmus/tape_report.py).
     # Measured 0.14 % throughout (the increment work is Simpson's rule on the rotating path, BENCHMARKS.md).
     assert np.all(np.abs(balance["mismatch"]) < 0.02), balance["mismatch"]
 

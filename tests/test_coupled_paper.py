@@ -11,10 +11,10 @@ Slow (≈ 1 min warm on the 2-core machine).
 import numpy as np
 import pytest
 
+from rebcosim.fmus import tape_report
 from rebcosim.master.recorder import read_results
 from rebcosim.master.runner import run_scenario
 from rebcosim.master.scenario import SCENARIO_DIR, load_scenario
-from rebcosim.models import tape_report
 
 CI_RESOLUTIONS = ["units.peec.grid=10x45", "units.sph.grid=10x45", "units.sph.parameters.dx=250 um"]
 NW, NL = 10, 45

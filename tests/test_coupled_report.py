@@ -1,13 +1,13 @@
-"""``rebcosim report DIR`` (master/report.py, models/tape_report.py) on a short oscillator run (fast) and on the
+"""``rebcosim report DIR`` (master/report.py, fmus/tape_report.py) on a short oscillator run (fast) and on the
 coupled tape run (slow: the figures of the REBCO case)."""
 
 import numpy as np
 import pytest
 
+from rebcosim.fmus import tape_report
 from rebcosim.master.cli import main
 from rebcosim.master.recorder import read_results
 from rebcosim.master.scenario import SCENARIO_DIR
-from rebcosim.models import tape_report
 
 
 @pytest.fixture(scope="module")

@@ -1,6 +1,7 @@
-"""Figures of a coupled REBCO-tape run (PEEC unit ↔ shell unit) for ``rebcosim report`` (master/report.py).
+"""Figures of a coupled REBCO-tape run (PEEC unit ↔ shell unit) for ``rebcosim report`` (master/report.py), which
+finds this module under the entry-point group ``rebcosim.report_figures``.
 
-Works on the dict of :func:`rebcosim.master.recorder.read_results`; the EM unit is the one with outputs
+Works on the dict of ``rebcosim.master.recorder.read_results``; the EM unit is the one with outputs
 ``I``, ``Fx``, ``torque``, ``B``; the mechanics unit the one with ``theta``, ``ux``, ``strain_energy``.
 Figures (each returned as ``(title, file name, caption)``):
 
@@ -20,8 +21,11 @@ read back with :func:`read_series` and :func:`read_surface_map`.
 Two runs of the same scenario (e.g. plastic and elastic: ``--set units.sph.parameters.plasticity=false``) are
 set side by side by :func:`compare_figures` (``rebcosim report DIR --compare OTHER``, the seed's Fig. 9).
 
->>> _grid_shape("10x45")
-(10, 45)
+A setting the scenario leaves out is the FMU's own default (:func:`_default`), the grid the kinds' default
+(:data:`.kinds.DEFAULT_GRID`).
+
+>>> _default("peec", "width")
+0.004
 """
 
 from __future__ import annotations
@@ -33,14 +37,17 @@ from xml.etree import ElementTree
 
 import numpy as np
 
-from .common import CouplingGrid
-from .peec.loops import build_bars
-from .peec.plot import plot_current_distribution
+from ..models.common.grid import CouplingGrid, parse_grid
+from ..models.peec.loops import build_bars
+from ..models.peec.plot import plot_current_distribution
+from .kinds import DEFAULT_GRID
 
 
-def _grid_shape(text: str) -> tuple[int, int]:
-    nw, nl = (int(v) for v in str(text).lower().split("x"))
-    return nw, nl
+def _default(kind: str, name: str):
+    """The default of parameter ``name`` of the ``kind`` FMU (its declaration in fmus/<kind>_fmu.py)."""
+    from .build import slave_class
+
+    return next(p.default for p in slave_class(kind).PARAMETERS if p.name == name)
 
 
 def _find_unit(outputs: dict, names: tuple[str, ...]) -> str | None:
@@ -63,10 +70,11 @@ def tape_units(results: dict) -> tuple[str, str] | None:
 def _grid(results: dict, unit: str, n_cells: int) -> CouplingGrid:
     spec = results["scenario"].get("units", {}).get(unit, {})
     params = spec.get("parameters", {}) or {}
-    nw, nl = _grid_shape(spec.get("grid") or "10x45")
+    nw, nl = parse_grid(spec.get("grid") or DEFAULT_GRID)
     if nw * nl != n_cells:
         raise ValueError(f"unit {unit}: grid {nw}x{nl} does not match the {n_cells} recorded cells")
-    length, width = float(params.get("length", 45e-3)), float(params.get("width", 4e-3))
+    length = float(params.get("length", _default("peec", "length")))
+    width = float(params.get("width", _default("peec", "width")))
     return CouplingGrid(nw=nw, nl=nl, length=length, width=width)
 
 
@@ -114,7 +122,7 @@ def figures(results: dict, out_dir: Path) -> list[tuple[str, str, str]]:
     grid = _grid(results, em, theta.shape[1])
     nw, nl = grid.nw, grid.nl
     params = results["scenario"]["units"][em].get("parameters", {}) or {}
-    alpha = float(params.get("field_angle", np.deg2rad(18.0)))
+    alpha = float(params.get("field_angle", _default("peec", "field_angle")))
     xc = grid.centroids()[:, 0].reshape(nl, nw)[:, 0]
     columns = np.mean(theta.reshape(len(time), nl, nw), axis=2)
 
@@ -350,12 +358,12 @@ def shell_series(results: dict, unit: str) -> list[tuple[float, Path]]:
 
 
 def _tape_facts(results: dict, mech: str) -> SimpleNamespace:
-    """Length, clip length, yield stress of the mechanics unit (its parameters, else the seed's values)."""
+    """Length, clip length, yield stress of the mechanics unit (its parameters, else the FMU's defaults)."""
     params = results["scenario"].get("units", {}).get(mech, {}).get("parameters", {}) or {}
     return SimpleNamespace(
-        length=float(params.get("length", 45e-3)),
-        clip=float(params.get("clip_length", 10e-3)),
-        yield_stress=float(params.get("yield_stress", 800e6)),
+        length=float(params.get("length", _default("sph", "length"))),
+        clip=float(params.get("clip_length", _default("sph", "clip_length"))),
+        yield_stress=float(params.get("yield_stress", _default("sph", "yield_stress"))),
     )
 
 
@@ -558,7 +566,7 @@ def compare_figures(a: dict, b: dict, labels: tuple[str, str], out_dir: Path) ->
     styles = ({"ls": "-"}, {"ls": "--"})
 
     params = a["scenario"]["units"][em].get("parameters", {}) or {}
-    alpha = float(params.get("field_angle", np.deg2rad(18.0)))
+    alpha = float(params.get("field_angle", _default("peec", "field_angle")))
     fig = _figure(11.0, 3.8)
     axes = fig.subplots(1, 2, sharey=True)
     for ax, (where, j) in zip(axes, _columns_near(grid, facts).items(), strict=True):
