@@ -3,7 +3,8 @@
     rebcosim run [SCENARIO] [--set section.key=value ...] [--out DIR] [--quiet] [--checkpoint-every N]
     rebcosim resume DIR [--quiet]
     rebcosim export-ssp SCENARIO -o FILE.ssp [--set ...]
-    rebcosim fmu ...                       (build / inspect the tape's FMUs: rebcosim.fmus.cli)
+    rebcosim <command> ...                 (a command registered under the entry-point group rebcosim.commands,
+                                            e.g. ``rebcosim fmu``: build / inspect the tape's FMUs)
 
 Without a scenario, ``run`` runs :data:`~rebcosim.master.scenario.DEFAULT_SCENARIO`. A bad scenario, a
 failed run or a missing checkpoint prints one message to stderr (no traceback) and exits non-zero:
@@ -22,6 +23,7 @@ import traceback
 import warnings
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
+_OWN_COMMANDS = ("run", "resume", "export-ssp", "study", "report")
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -55,7 +57,9 @@ def _parser() -> argparse.ArgumentParser:
     export.add_argument("-o", "--output", required=True, metavar="FILE.ssp", help="archive to write")
     export.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
 
-    sub.add_parser("fmu", help="build or inspect the tape's FMUs (see `rebcosim fmu --help`)", add_help=False)
+    for name, point in sorted(_registered_commands().items()):
+        if name not in _OWN_COMMANDS:
+            sub.add_parser(name, help=f"{point.value} (see `rebcosim {name} --help`)", add_help=False)
     sub.add_parser("study", help="sweep a scenario over schemes and steps (`rebcosim study --help`)", add_help=False)
     return parser
 
@@ -120,13 +124,23 @@ def _export(args) -> int:
     return EXIT_OK
 
 
-def _fmu(argv: list[str]) -> int:
+#: entry-point group of further commands: ``rebcosim <name> ARGS`` calls the registered ``main(ARGS) -> status``
+COMMANDS = "rebcosim.commands"
+
+
+def _registered_commands() -> dict:
+    from importlib.metadata import entry_points
+
+    return {point.name: point for point in entry_points(group=COMMANDS)}
+
+
+def _registered(point, argv: list[str]) -> int:
     try:
-        from rebcosim.fmus.cli import main as fmu_main
+        command = point.load()
     except ImportError as exc:
-        print(f"rebcosim fmu: the FMU tools (rebcosim.fmus.cli) are not available: {exc}", file=sys.stderr)
+        print(f"rebcosim {point.name}: the command ({point.value}) is not available: {exc}", file=sys.stderr)
         return EXIT_USAGE
-    return int(fmu_main(argv) or 0)
+    return int(command(argv) or 0)
 
 
 def _error(message: str) -> None:
@@ -136,8 +150,9 @@ def _error(message: str) -> None:
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``rebcosim`` console script; returns the exit status."""
     argv = list(sys.argv[1:] if argv is None else argv)
-    if argv[:1] == ["fmu"]:
-        return _fmu(argv[1:])
+    registered = _registered_commands()
+    if argv and argv[0] in registered and argv[0] not in _OWN_COMMANDS:
+        return _registered(registered[argv[0]], argv[1:])
     if argv[:1] == ["study"]:  # coupling-scheme studies: rebcosim.master.studies parses its own options
         from .studies import main as study_main
 

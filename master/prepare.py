@@ -24,13 +24,13 @@ with the wording :func:`~rebcosim.master.scenario.load_scenario` uses (file, key
 
 from __future__ import annotations
 
-import re
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from .quantities import BASE_EXPONENTS, UNITS, base_exponents, describe, describe_exponents, from_si, parse_quantity
 from .scenario import ResolvedScenario, ScenarioModel, split_connection
+from .units import split_structured
 
 
 @dataclass
@@ -114,9 +114,6 @@ class Recorded:
     kind: str = "Real"  # the variables' FMI type: Real, Integer, Enumeration, Boolean or String
 
 
-_INDEXED = re.compile(r"^(.*)\[(\d+)\]$")
-
-
 def vector_members(model_description, base: str) -> list[str]:
     """The variables ``base[1] … base[N]`` of a model description, in index order (1-based, FMI structured names).
 
@@ -124,9 +121,9 @@ def vector_members(model_description, base: str) -> list[str]:
     """
     found = {}
     for variable in model_description.modelVariables:
-        match = _INDEXED.match(variable.name)
-        if match and match.group(1) == base:
-            found[int(match.group(2))] = variable.name
+        parts = split_structured(variable.name)
+        if parts and parts[0] == base:
+            found[parts[1]] = variable.name
     if not found:
         raise ValueError(f"no vector variables {base}[1..N]")
     indices = sorted(found)
@@ -364,9 +361,9 @@ def _group_outputs(unit: str, kinds: dict[str, str]) -> list[Recorded]:
     groups: dict[str, list[tuple[int, str]]] = {}
     recorded = []
     for name, kind in kinds.items():
-        match = _INDEXED.match(name)
-        if match:
-            groups.setdefault(match.group(1), []).append((int(match.group(2)), name))
+        parts = split_structured(name)
+        if parts:
+            groups.setdefault(parts[0], []).append((parts[1], name))
         else:
             recorded.append(Recorded(unit, name, (name,), False, kind))
     for base, members in groups.items():

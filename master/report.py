@@ -7,9 +7,10 @@ Generic figures, for any scenario (the master knows nothing about the units it r
   iterated step (``/steps/residuals``) and the macro-step H;
 - ``energy_residual.png`` — the per-bond energy residuals (Sadjina et al. 2017), when the scenario has bonds.
 
-Units that provide their own figures add them through :data:`FIGURE_PROVIDERS` (module paths of functions
-``figures(results, out_dir) -> list[(title, file name, caption)]``); the REBCO tape's are in
-:mod:`rebcosim.models.tape_report`. A provider that does not recognise the run returns an empty list; a
+Units that provide their own figures register a module under the entry-point group :data:`FIGURE_PROVIDERS`
+(``[project.entry-points."rebcosim.report_figures"]`` in pyproject.toml) with a function
+``figures(results, out_dir) -> list[(title, file name, caption)]``; rebcosim registers the REBCO tape's
+(``rebcosim.fmus.tape_report``). A provider that does not recognise the run returns an empty list; a
 figure it cannot draw (e.g. no snapshots) comes with file name None and its caption says why.
 The page ``report.md`` lists the run's facts (scenario, steps, iterations, wall times), the units' snapshot
 series (``output.snapshots``: ParaView ``.pvd`` files, other snapshot files counted) and every figure.
@@ -24,9 +25,9 @@ the report of DIR gets a comparison section from each provider's ``compare(a, b,
 
 from __future__ import annotations
 
-import importlib
 import os
 import traceback
+from importlib.metadata import entry_points
 from pathlib import Path
 
 import numpy as np
@@ -35,8 +36,8 @@ from .quantities import parse_quantity
 from .recorder import RESULTS, read_results
 from .runner import SNAPSHOT_DIR
 
-#: modules with a ``figures(results, out_dir)`` function adding unit-specific figures to the report
-FIGURE_PROVIDERS = ("rebcosim.models.tape_report",)
+#: entry-point group of the modules with a ``figures(results, out_dir)`` function adding units' own figures
+FIGURE_PROVIDERS = "rebcosim.report_figures"
 
 
 def _finite(values) -> np.ndarray:
@@ -260,9 +261,9 @@ def check_comparable(a: dict, b: dict, labels: tuple[str, str]) -> None:
 
 
 def _providers():
-    for module in FIGURE_PROVIDERS:
+    for point in sorted(entry_points(group=FIGURE_PROVIDERS), key=lambda p: p.name):
         try:
-            yield importlib.import_module(module)
+            yield point.load()
         except ImportError:
             continue
 

@@ -98,8 +98,6 @@ Time = _quantity("s")
 ParameterValue = float | int | bool | str
 _NAME = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
 _CONNECTION = re.compile(r"^\s*([^\s.]+)\.(\S+)\s*->\s*([^\s.]+)\.(\S+)\s*$")
-#: the unit kinds this project builds (registry.py) besides the test FMUs ``oscillator.<name>``
-BUILT_KINDS = ("peec", "sph")
 
 
 def _default(config: type, key: str, **constraints):
@@ -220,13 +218,14 @@ class UnitSpec(Section):
     )
     build: str | None = Field(
         None,
-        description="a unit this project builds: `peec`, `sph`, or `oscillator.<name>` "
-        "(the test FMUs of master/testing)",
+        description="a unit of a registered kind (entry-point group `rebcosim.unit_kinds`, master/registry.py): "
+        "rebcosim registers `peec` and `sph` (the tape's units, fmus/kinds.py) and `oscillator.<name>` (the linear "
+        "units of master/oscillator_units)",
     )
     grid: str | None = Field(
         None,
-        description="coupling grid `NWxNL` of a built peec/sph unit (structural: one "
-        "FMU per grid); default `10x45` (docs/design.md §3.1)",
+        description="the grid of a built unit whose kind takes one (structural: one FMU per grid); the tape's "
+        "units take their coupling grid `NWxNL`, default `10x45` (docs/design.md §3.1)",
     )
     build_options: dict[str, ParameterValue] = Field(
         default_factory=dict,
@@ -242,19 +241,18 @@ class UnitSpec(Section):
     @model_validator(mode="after")
     def _one_source(self):
         if (self.fmu is None) == (self.build is None):
-            raise ValueError(
-                'give exactly one of `fmu = "path/to/unit.fmu"` or `build = "peec" | "sph" | "oscillator.<name>"`'
-            )
+            from .registry import unit_kinds
+
+            kinds = " | ".join(f'"{kind.spelling.strip("`")}"' for kind in unit_kinds().values()) or '"<kind>"'
+            raise ValueError(f'give exactly one of `fmu = "path/to/unit.fmu"` or `build = {kinds}`')
         if self.build is not None:
-            kind, _, sub = self.build.partition(".")
-            if not ((kind in BUILT_KINDS and not sub) or (kind == "oscillator" and _NAME.match(sub))):
-                raise ValueError(f"build = {self.build!r}: expected `peec`, `sph` or `oscillator.<name>`")
-            if self.grid is not None and kind not in BUILT_KINDS:
-                raise ValueError(f"grid = {self.grid!r} applies only to built peec/sph units")
+            from .registry import kind_problem
+
+            problem = kind_problem(self.build, self.grid)
+            if problem:
+                raise ValueError(problem)
         elif self.grid is not None or self.build_options:
             raise ValueError("grid and build_options apply only to built units (`build = ...`), not to `fmu`")
-        if self.grid is not None and not re.match(r"^\d+x\d+$", self.grid):
-            raise ValueError(f"grid = {self.grid!r}: expected `NWxNL`, e.g. `10x45`")
         return self
 
 

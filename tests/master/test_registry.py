@@ -8,7 +8,7 @@ import pytest
 import tomli_w
 
 from rebcosim.master.prepare import prepare
-from rebcosim.master.registry import RegistryError, resolve_unit
+from rebcosim.master.registry import RegistryError, kind_problem, resolve_unit, unit_kinds
 from rebcosim.master.scenario import ScenarioError, UnitSpec, load_scenario
 
 
@@ -42,7 +42,18 @@ def test_a_missing_builder_is_a_clear_problem_of_that_unit(tmp_path, monkeypatch
     with pytest.raises(ScenarioError) as info:
         prepare(load_scenario(path))
     (problem,) = info.value.problems
-    assert "units.em.build: the FMU builder rebcosim.fmus.build is not available yet" in problem
+    assert "units.em.build: the builder of `peec` units is not available" in problem
+    assert "rebcosim.fmus.build" in problem  # the module that is missing
+
+
+def test_the_kinds_come_from_the_entry_points():
+    # pyproject.toml registers the tape's kinds (fmus/kinds.py) and the linear units (master/oscillator_units)
+    kinds = unit_kinds()
+    assert list(kinds) == sorted(kinds) and {"peec", "sph", "oscillator"} <= set(kinds)
+    assert kinds["peec"].default_grid == kinds["sph"].default_grid == "10x45"  # docs/design.md §3.1
+    assert kind_problem("oscillator.mass", None) is None and kind_problem("peec", "20x90") is None
+    assert "expected `NWxNL`" in kind_problem("sph", "20*90")
+    assert "applies only to built peec/sph units" in kind_problem("oscillator.mass", "2x3")
 
 
 def test_a_built_peec_unit_validates_connections_and_converts_units(tmp_path):
