@@ -59,7 +59,8 @@ def _parser() -> argparse.ArgumentParser:
 
     for name, point in sorted(_registered_commands().items()):
         if name not in _OWN_COMMANDS:
-            sub.add_parser(name, help=f"{point.value} (see `rebcosim {name} --help`)", add_help=False)
+            module = point.value.partition(":")[0]
+            sub.add_parser(name, help=f"registered by {module} (see `rebcosim {name} --help`)", add_help=False)
     sub.add_parser("study", help="sweep a scenario over schemes and steps (`rebcosim study --help`)", add_help=False)
     return parser
 

@@ -229,12 +229,9 @@ def nothing_built(monkeypatch):
 
         return call
 
-    for module, name in (
-        (registry, "_build_oscillator"),
-        (registry, "_build_tape_unit"),
-        (registry, "fmu_file"),
-        (fmpy, "read_model_description"),
-    ):
+    for name, kind in registry.unit_kinds().items():  # the registered builders (entry points)
+        monkeypatch.setattr(kind, "build", forbidden(f"the build of {name} units"))
+    for module, name in ((registry, "fmu_file"), (fmpy, "read_model_description")):
         monkeypatch.setattr(module, name, forbidden(f"{module.__name__}.{name}"))
     monkeypatch.setattr(units.Unit, "__init__", forbidden("Unit(...)"))
     return monkeypatch
@@ -256,10 +253,10 @@ def test_loading_builds_and_loads_nothing(tmp_path, io_fmus, nothing_built):
 def test_prepare_reports_what_loading_left_to_it(tmp_path, io_fmus, monkeypatch):
     from rebcosim.master import registry
 
-    def failing_build(kind, grid, options, cache_dir):
-        raise registry.RegistryError(f"{kind} ({grid}): the build failed")
+    def failing_build(variant, grid, options, cache_dir):
+        raise RuntimeError(f"peec ({grid}): the build failed")
 
-    monkeypatch.setattr(registry, "_build_tape_unit", failing_build)
+    monkeypatch.setattr(registry.unit_kinds()["peec"], "build", failing_build)
     doc = base_doc(io_fmus)
     doc["units"]["src"]["fmu"] = "not_built_yet.fmu"
     doc["units"]["em"] = {"build": "peec", "grid": "2x3"}
