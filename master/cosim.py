@@ -15,6 +15,9 @@ One macro-step [t, t + H]:
 2. evaluate; with iteration, restore the states and evaluate again with the accelerated iterate until the
    convergence measure holds (``tolerance``) or k evaluations are done (``fixed``);
 3. adaptive: the same from the same states with two steps H/2; the Richardson error accepts or rejects;
+   The acceleration's columns reused from earlier steps are dropped when H differs from the last step's: the
+   coupled map, and so its secants, depend on H (measured on quick.toml's start steps: 4.0 evaluations per step
+   with no failed attempt, against 4.5 and one failed attempt when kept).
    An iteration that stagnates next to convergence (its best residual within ``STAGNATION_NEAR`` × the
    tolerance, and ``STAGNATION`` evaluations since without a lower one) is restarted from its best evaluation
    without what the acceleration has learnt (:meth:`~rebcosim.master.acceleration.Acceleration.restart`): a
@@ -515,6 +518,8 @@ class CoSimulation:
             if cfg.predictor == "linear" and state.previous is not None and state.H_prev:
                 # the line through tₙ₋₁, tₙ at tₙ₊₁
                 u[real] += (H / state.H_prev) * (u[real] - state.previous[index][real])
+            if state.H_prev and abs(H - state.H_prev) > 1e-9 * H:
+                self.acceleration.forget()  # reused columns are differences of the coupled map of another H
             self.acceleration.start_step()
             evaluations = 0
             best, worse = None, 0  # (norm, u, g) of the step's best evaluation; evaluations since it

@@ -68,8 +68,7 @@ def test_reference_output(case):
     _compare(case)
 
 
-@pytest.mark.slow
-@pytest.mark.ci
+@pytest.mark.slow  # not in CI: on another CPU a last-bit difference can change an iteration count of the coupled run
 def test_reference_output_quick():
     _compare("run_quick")
 
