@@ -144,7 +144,7 @@ def test_halving_the_macro_step_changes_theta_by_less_than_the_stated_accuracy(q
     assert np.max(np.abs(_at(fine, times) - _mid_theta(quick_run))) < THETA_ACCURACY
 
 
-def test_a_converged_jacobi_run_agrees_with_gauss_seidel(quick_run, tmp_path):
+def test_a_converged_jacobi_run_agrees_with_gauss_seidel(tmp_path):
     # Jacobi's residual is the WRMS over every coupled value — forces, the N·nw spring blocks, kmag, θ_ref and θ:
     # 9 450 values of which θ is 450 — so at the same tolerance its θ residual is diluted about 20×; the claim is
     # the fixed point, so the Jacobi run iterates to a 10× tighter tolerance (two steps: Jacobi needs 2–3× the
@@ -158,11 +158,20 @@ def test_a_converged_jacobi_run_agrees_with_gauss_seidel(quick_run, tmp_path):
             "scheme.convergence.abs_tol=1e-5",
             "scheme.convergence.rel_tol=1e-4",
             "scheme.max_iterations=30",
+            # quick.toml's first IQN update, a plain pass (ω = 1), relies on the Gauss–Seidel pass contracting with
+            # the block spring (docs/coupling-stability.md §3.1); a Jacobi pass is another map: it starts at ω = 0.5,
+            # and from t = 0 with one 12 s step, because from quick.toml's 1.5 s first step the Jacobi iteration
+            # does not converge (measured: residual 5.55, then 69, 128, 69, 128, … for 30 evaluations, with ω = 1
+            # and 0.5 alike; open, docs/coupling-stability.md §3.2)
+            "scheme.acceleration.initial_relaxation=0.5",
+            "experiment.step_control.H_start=12 s",
         ],
     )
+    # Gauss–Seidel with the same steps (12 and 24 s), so that only the scheme differs
+    gauss_seidel = _run(tmp_path / "gs", ["experiment.stop=24 s", "experiment.step_control.H_start=12 s"])
     # the same fixed point per step up to the coupling tolerance, inside 0.1°
     times = jacobi["time"]
-    assert np.max(np.abs(_mid_theta(jacobi) - _at(quick_run, times))) < THETA_ACCURACY
+    assert np.max(np.abs(_mid_theta(jacobi) - _at(gauss_seidel, times))) < THETA_ACCURACY
 
 
 def test_same_scenario_twice_is_identical(tmp_path):

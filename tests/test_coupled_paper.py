@@ -34,7 +34,9 @@ def paper_to_4_4_T(tmp_path_factory) -> dict:
 def test_every_step_past_4_T_converges_at_the_full_macro_step(paper_to_4_4_T):
     steps = paper_to_4_4_T["steps"]
     assert steps["t"][-1] == pytest.approx(264.0)  # 4.4 T at 1 T/min: past the step 4.0 → 4.2 T that stopped
-    assert np.allclose(steps["H"], 12.0)  # scenarios/paper.toml experiment.step; a cut would show as H < 12 s
+    # scenarios/paper.toml: the start steps ending at 1.5, 3, 6 and 12 s (H_start), then experiment.step; a cut
+    # would show as a shorter step
+    assert np.allclose(steps["H"], [1.5, 1.5, 3.0, 6.0] + [12.0] * (len(steps["H"]) - 4))
     assert np.all(steps["rejected"] == 0)
     assert np.all(steps["iterations"] <= paper_to_4_4_T["max_iterations"])
 
