@@ -90,8 +90,8 @@ def test_every_case_of_the_envelope_completes_its_cycle(envelope):
 @pytest.mark.slow
 @pytest.mark.xfail(
     strict=True,
-    reason="open (docs/coupling-stability.md §3.2): fast_3T 0.17°, angle_30_5T 0.38°, kc_77K 0.86° from their "
-    "references at quick.toml's coupling tolerance",
+    reason="open (docs/coupling-stability.md §3.2): angle_30_5T 0.23° and kc_77K 0.86° from their references at "
+    "quick.toml's coupling tolerance",
 )
 def test_mid_span_theta_of_the_reference_cases_is_within_the_stated_accuracy(envelope):
     study, result = envelope
