@@ -225,8 +225,8 @@ class StepConfig:
     ``error = "hold"`` (fixed steps): after each step the error of the held coupled input is estimated from the last
     three communication points (:meth:`~rebcosim.master.step_control.StepController.hold_error`, WRMS with
     ``abs_tol``/``rel_tol``); above 1 the step is taken again shorter, H·clip(safety·e^{−1/2}, factor_min, 1), not
-    below H_min (where it is accepted with its estimate recorded); accepted steps grow back by ``factor_max`` up to H
-    without crossing the grid.
+    below H_min (where it is accepted with its estimate recorded); accepted steps grow back by
+    clip(safety·e^{−1/2}, 1, factor_max) up to H without crossing the grid.
     """
 
     mode: str = "fixed"

@@ -256,6 +256,23 @@ def _resolve_units(model: ScenarioModel, base_dir: Path, problems: list[str], ca
     return paths, descriptions
 
 
+
+def _named_variables(md, unit: str, var: str, where: str, problems: list[str]):
+    """The names ``var`` stands for in ``unit``'s model description (a name, or ``F[*]`` for the vector) and the
+    description's variables by name; None, with the problem appended under ``where``, when ``var`` names no
+    variable there or one the description lacks."""
+    try:
+        names = expand_variable(md, var)
+    except ValueError as exc:
+        problems.append(f"{where}: unit {unit!r} has {exc}")
+        return None
+    variables = _variables(md)
+    bad = [n for n in names if n not in variables]
+    if bad:
+        problems.append(f"{where}: unit {unit!r} has no variable {bad[0]!r}")
+        return None
+    return names, variables
+
 def _variables(md) -> dict[str, Any]:
     return {v.name: v for v in md.modelVariables}
 
@@ -298,17 +315,10 @@ def _resolve_connections(model, descriptions, problems):
                 break
             if unit not in descriptions:
                 break  # its FMU could not be resolved: already reported
-            md = descriptions[unit]
-            try:
-                names = expand_variable(md, var)
-            except ValueError as exc:
-                problems.append(f"{key} = {text!r}: unit {unit!r} has {exc}")
+            found = _named_variables(descriptions[unit], unit, var, f"{key} = {text!r}", problems)
+            if found is None:
                 break
-            variables = _variables(md)
-            bad = [n for n in names if n not in variables]
-            if bad:
-                problems.append(f"{key} = {text!r}: unit {unit!r} has no variable {bad[0]!r}")
-                break
+            names, variables = found
             wrong = [variables[n] for n in names if variables[n].causality != causality]
             if wrong:
                 problems.append(
@@ -394,16 +404,10 @@ def _resolve_recorded(model, descriptions, problems):
         if var == "*":
             recorded += _group_outputs(unit, outputs(md))
             continue
-        try:
-            names = expand_variable(md, var)
-        except ValueError as exc:
-            problems.append(f"{key}: unit {unit!r} has {exc}")
+        found = _named_variables(md, unit, var, key, problems)
+        if found is None:
             continue
-        variables = _variables(md)
-        bad = [n for n in names if n not in variables]
-        if bad:
-            problems.append(f"{key}: unit {unit!r} has no variable {bad[0]!r}")
-            continue
+        names, variables = found
         kinds = sorted({variables[n].type for n in names})
         if len(kinds) > 1:
             problems.append(f"{key}: the variables are of several FMI types ({', '.join(kinds)}); name them one by one")
