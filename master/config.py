@@ -28,6 +28,7 @@ READ_ORDERS = ("inputs_first", "outputs_first")
 PREDICTORS = ("constant", "linear")
 ITERATIONS = ("none", "fixed", "tolerance")
 MEASURES = ("wrms", "absolute", "relative")
+CRITERIA = ("residual", "error")  # what a converged iteration bounds (ConvergenceConfig.criterion)
 ACCELERATIONS = ("none", "constant", "aitken", "iqn_ils")
 STEP_MODES = ("fixed", "adaptive")
 STEP_ERRORS = ("none", "hold")  # the error estimate of a fixed step (StepConfig.error)
@@ -97,14 +98,27 @@ class ConvergenceConfig:
     - ``absolute``: ‖r‖₂ ≤ abs_tol;
     - ``relative``: ‖r‖₂ ≤ rel_tol·‖G(u)‖₂;
     - ``wrms`` (MasterSim, CVODE): sqrt(mean((rᵢ / (abs_tol + rel_tol·|G(u)ᵢ|))²)) ≤ 1.
+
+    ``criterion`` says what must be within the tolerance for the step to be accepted:
+
+    - ``residual``: r;
+    - ``error``: r, and the acceleration's estimate of the error left in the accepted values G(u), the distance
+      u⁺ − G(u) to the iterate it would try next (docs/theory/coupling.md §2.5). For a linear map of Jacobian J
+      the accepted values miss the fixed point by −J(I − J)⁻¹r, which is what a secant model predicts once it has
+      seen the slow modes (Aitken: (ω − 1)·r → λ/(1 − λ)·r along a mode contracting by λ). Near λ = 1 that is many
+      times r, so a residual within the tolerance can leave an error that is not; ``error`` bounds it, at the cost
+      of the evaluations it takes. Without a secant model (``none``, or IQN-ILS's first update relaxed by 1) the
+      estimate is (ω − 1)·r and adds nothing at ω = 1.
     """
 
     measure: str = "wrms"
     abs_tol: float = 1e-10  # below the 1e-8 displacement scale of the tape; MasterSim's default absTol is 1e-6
     rel_tol: float = 1e-8
+    criterion: str = "residual"  # preCICE's and MasterSim's test
 
     def __post_init__(self):
         _choice("convergence.measure", self.measure, MEASURES)
+        _choice("convergence.criterion", self.criterion, CRITERIA)
         _positive("convergence.abs_tol", self.abs_tol, allow_zero=self.measure == "relative")
         _positive("convergence.rel_tol", self.rel_tol, allow_zero=self.measure == "absolute")
 

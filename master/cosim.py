@@ -521,6 +521,7 @@ class CoSimulation:
             if state.H_prev and abs(H - state.H_prev) > 1e-9 * H:
                 self.acceleration.forget()  # reused columns are differences of the coupled map of another H
             self.acceleration.start_step()
+            error_check = cfg.convergence.criterion == "error"
             evaluations = 0
             best, worse = None, 0  # (norm, u, g) of the step's best evaluation; evaluations since it
             while True:
@@ -535,8 +536,19 @@ class CoSimulation:
                 if cfg.iteration == "fixed":
                     if evaluations >= cfg.max_iterations:
                         break
-                elif norm <= self.measure.limit and settled:
+                elif norm <= self.measure.limit and settled and not error_check:
                     break
+                elif norm <= self.measure.limit and settled:
+                    # criterion = "error": the acceleration's next iterate says how far G(u) is from the fixed
+                    # point; accept G(u) if that is within the tolerance too, else go on from that iterate
+                    x = self.acceleration.accelerate(u[real], g[real])
+                    if self.measure.norm(x - g[real], g[real]) <= self.measure.limit:
+                        break
+                    if evaluations >= cfg.max_iterations:
+                        raise DivergenceError(t, H, evaluations, residuals, self._error_left(x, g))
+                    u = g.copy()
+                    u[real] = x
+                    continue
                 elif evaluations >= cfg.max_iterations:
                     raise DivergenceError(t, H, evaluations, residuals, "" if settled else self._unsettled(u, g))
                 if best is None or norm < best[0]:
@@ -560,6 +572,14 @@ class CoSimulation:
         energy = self._energy(info, state)
         self.state = CouplingState(current=info.y, previous=state.current, H_prev=H, applied=info.applied)
         return {"iterations": evaluations, "residuals": residuals, "energy": energy}
+
+    def _error_left(self, x: np.ndarray, g: np.ndarray) -> str:
+        """Why a step whose residual converged is not accepted under ``criterion = "error"``."""
+        real = self.scheme.primary_real
+        return (
+            f"the residual is within the tolerance but the acceleration's estimate of the error left is not "
+            f"({self.measure.norm(x - g[real], g[real]):.3g} × the tolerance)"
+        )
 
     def _unsettled(self, u: np.ndarray, g: np.ndarray) -> str:
         """Which discrete value of the primary data the last evaluation changed: no fixed point was reached."""

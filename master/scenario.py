@@ -38,6 +38,7 @@ from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, ValidationEr
 
 from .config import (
     ACCELERATIONS,
+    CRITERIA,
     HOLDS,
     ITERATIONS,
     MEASURES,
@@ -269,6 +270,12 @@ class Convergence(Section):
         ConvergenceConfig, "abs_tol", ge=0, description="absolute tolerance (units of the coupled variables)"
     )
     rel_tol: float = _default(ConvergenceConfig, "rel_tol", ge=0, description="relative tolerance")
+    criterion: Literal[CRITERIA] = _default(
+        ConvergenceConfig,
+        "criterion",
+        description="`residual`: the residual r is within the tolerance; `error`: r and the acceleration's estimate "
+        "of the error left in the accepted values (the distance to its next iterate) both are",
+    )
 
 
 class Acceleration(Section):

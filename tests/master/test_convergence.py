@@ -34,3 +34,56 @@ def test_make_measure_and_errors():
         ConvergenceConfig(measure="max")
     with pytest.raises(ConfigError, match="convergence.abs_tol = -1"):
         ConvergenceConfig(abs_tol=-1)
+
+
+# -- criterion = "error" on a loop with a slow mode (docs/theory/coupling.md §2.5) ----------------------------------
+def _slow_loop_step(test_fmus, criterion):
+    """One Gauss–Seidel step em → mech of the 1-DOF mass (m = c = 1, x₀ = 1, at rest) under the algebraic force
+    F = −kθ, held over H = 1 s: θ ↦ x(H) = x₀ cos ωH + λθ with λ = −k(1 − cos ωH)/c (docs/theory/coupling.md §2.4).
+    k < 0 makes λ = 0.9: a slow mode. Aitken starting at ω = 1; an absolute tolerance of 0.95·|r₁| lets the
+    second evaluation (|r₂| = λ|r₁|) pass the residual test. Returns (accepted x, fixed point x*, tolerance)."""
+    from rebcosim.master.config import AccelerationConfig, Connection, SchemeConfig, StepConfig
+    from rebcosim.master.cosim import CoSimulation
+    from rebcosim.master.units import Unit
+
+    lam, H, x0 = 0.9, 1.0, 1.0
+    k = -lam / (1 - np.cos(H))
+    r1 = x0 * (np.cos(H) + lam - 1)  # x(H) − x₀ of the first pass (θ = x₀)
+    tol = 0.95 * abs(r1)
+    units = {
+        "em": Unit("em", test_fmus["algebraic"], {"k": k}),
+        "mech": Unit("mech", test_fmus["mass"], {"m": 1.0, "c": 1.0, "d": 0.0, "x0": x0, "v0": 0.0}),
+    }
+    conns = [Connection("em", ("F",), "mech", ("F",)), Connection("mech", ("x",), "em", ("theta",))]
+    scheme = SchemeConfig(
+        kind="gauss_seidel",
+        order=("em", "mech"),
+        iteration="tolerance",
+        max_iterations=10,
+        convergence=ConvergenceConfig(measure="absolute", abs_tol=tol, criterion=criterion),
+        acceleration=AccelerationConfig(kind="aitken", initial_relaxation=1.0),
+    )
+    sim = CoSimulation(units, conns, scheme, StepConfig(H=H))
+    sim.initialize(0.0, H)
+    sim.advance()
+    x = sim.outputs()["mech.x"]
+    sim.terminate()
+    return x, x0 * np.cos(H) / (1 - lam), tol
+
+
+def test_the_residual_criterion_leaves_an_error_many_times_the_tolerance(test_fmus):
+    # accepted after 2 evaluations: the error left is λ/(1 − λ)·|r₂| = 9·0.9|r₁| = 8.5 × the tolerance
+    x, x_star, tol = _slow_loop_step(test_fmus, "residual")
+    assert abs(x - x_star) == pytest.approx(0.9 / 0.1 * 0.9 / 0.95 * tol, rel=1e-9)
+
+
+def test_the_error_criterion_bounds_the_error_left(test_fmus):
+    # Aitken's ω after two residuals is 1/(1 − λ), exact on a scalar linear map: the third evaluation is at the
+    # fixed point, to round-off
+    x, x_star, tol = _slow_loop_step(test_fmus, "error")
+    assert abs(x - x_star) <= 1e-9 * tol
+
+
+def test_an_unknown_criterion_is_refused():
+    with pytest.raises(ConfigError, match="convergence.criterion = 'maybe'"):
+        ConvergenceConfig(criterion="maybe")
