@@ -475,7 +475,11 @@ class CoSimulation:
         else:
             pick = lambda y: y[scheme.graph.real_index]
         return self.controller.hold_error(
-            pick(self.state.current), pick(before.current), pick(before.previous), H, before.H_prev,
+            pick(self.state.current),
+            pick(before.current),
+            pick(before.previous),
+            H,
+            before.H_prev,
             self.scheme_config.hold,
         )
 

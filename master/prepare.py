@@ -256,7 +256,6 @@ def _resolve_units(model: ScenarioModel, base_dir: Path, problems: list[str], ca
     return paths, descriptions
 
 
-
 def _named_variables(md, unit: str, var: str, where: str, problems: list[str]):
     """The names ``var`` stands for in ``unit``'s model description (a name, or ``F[*]`` for the vector) and the
     description's variables by name; None, with the problem appended under ``where``, when ``var`` names no
@@ -272,6 +271,7 @@ def _named_variables(md, unit: str, var: str, where: str, problems: list[str]):
         problems.append(f"{where}: unit {unit!r} has no variable {bad[0]!r}")
         return None
     return names, variables
+
 
 def _variables(md) -> dict[str, Any]:
     return {v.name: v for v in md.modelVariables}

@@ -92,8 +92,10 @@ def test_fresh_get_free_pairs_do_not_grow_the_process(test_fmus, tmp_path):
     ours = call_isolated("rebcosim.master.testing.leaks", "state_pair_growth", str(test_fmus["coupled"]), parameters)
     stock = without_shim(test_fmus["coupled"], tmp_path / "stock.fmu", "RebcosimCoupled")
     control = call_isolated("rebcosim.master.testing.leaks", "state_pair_growth", str(stock), parameters)
-    print(f"RSS growth [MB]: ours fresh {ours['fresh']:.2f} reused {ours['reused']:.2f}; pythonfmu's binary "
-          f"fresh {control['fresh']:.2f} reused {control['reused']:.2f}")
+    print(
+        f"RSS growth [MB]: ours fresh {ours['fresh']:.2f} reused {ours['reused']:.2f}; pythonfmu's binary "
+        f"fresh {control['fresh']:.2f} reused {control['reused']:.2f}"
+    )
     assert ours["fresh"] < 2.0, f"fresh get/free pairs grew RSS by {ours['fresh']:.1f} MB"
     assert ours["reused"] < 2.0, f"a reused state handle grew RSS by {ours['reused']:.1f} MB"
     assert control["fresh"] < 2.0, f"fresh get/free pairs (pythonfmu's binary) grew RSS by {control['fresh']:.1f} MB"
