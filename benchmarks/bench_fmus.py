@@ -122,7 +122,7 @@ def step_overhead(kind: str, path, grid: str, steps: int, sph_parameters: dict |
                 model.step(t, H, theta)
                 model.cell_forces(theta)
         else:
-            from rebcosim.models.sph.tape import ShellConfig, ShellModel
+            from rebcosim.models.sph.shell.model import ShellConfig, ShellModel
 
             model = ShellModel(cells, config=ShellConfig(dx=float(params.get("dx", 250e-6))))
             forces = np.zeros((n, 3))

@@ -9,7 +9,7 @@ triangular solves) measured in the same run, and the cases run interleaved in ro
 each reporting its fastest round, all rounds' walls and the CPU time the hypervisor stole from the machine during
 each round (`steal`, /proc/stat: the share of the noise that is not this process's own). Baselines in the same
 run, on the same histories: the band factorised whole by LAPACK dpbtrf (one core) in place of the two-way
-dissection of models/sph/band.py (two halves on two threads); the same code on one numba thread (serial kernels
+dissection of models/sph/shell/band.py (two halves on two threads); the same code on one numba thread (serial kernels
 and halves: bit-identical results); at 250 µm the solver without the corotated chord steps (``corotate=False,
 chord_policy="rate", line_search="residual"``); the solver without its searched predictor (``predictor="plain",
 relax_membrane=False``: the full continuation of the last increment, no search along it, no membrane relaxation of it or
@@ -104,8 +104,8 @@ def _operation_costs(grid, dx, repeats=5):
 def _timed_operations(grid, dx, repeats):
     from threadpoolctl import threadpool_limits
 
-    from rebcosim.models.sph import shell_solvers
-    from rebcosim.models.sph.band import SplitBandCholesky
+    from rebcosim.models.sph.shell.band import SplitBandCholesky
+    from rebcosim.models.sph.solvers import shell_newton
 
     model = ShellModel(grid, config=ShellConfig(dx=dx))
     disc = model.disc
@@ -116,7 +116,7 @@ def _timed_operations(grid, dx, repeats):
     w[disc.fixed] = 0.0
     k = disc.tangent(u, w, model._ep)[4]
     workspace, workspace_whole = {}, {}
-    factor = shell_solvers._factorise(k)
+    factor = shell_newton._factorise(k)
     rhs = np.ones(k.shape[0])
 
     def whole_band():
@@ -136,7 +136,7 @@ def _timed_operations(grid, dx, repeats):
     return {
         "tangent_s": median(lambda: disc.tangent(u, w, model._ep)),
         "residual_s": median(lambda: disc.forces(u, w, model._ep)),
-        "factorise_s": median(lambda: shell_solvers._factorise(k, workspace), 3),
+        "factorise_s": median(lambda: shell_newton._factorise(k, workspace), 3),
         "factorise_whole_band_s": median(lambda: whole_band(), 3),
         "solve_s": median(lambda: factor.solve(rhs)),
         "solve_whole_band_s": median(lambda: whole.solve(rhs)),
@@ -148,7 +148,8 @@ def run(quick: bool) -> dict:
     import numba
     from threadpoolctl import threadpool_limits
 
-    from rebcosim.models.sph import band, shell_solvers
+    from rebcosim.models.sph.shell import band
+    from rebcosim.models.sph.solvers import shell_newton
 
     grid_ci = CouplingGrid(nw=10, nl=45, length=45e-3, width=4e-3)
     result = {"q_max_N_per_m": Q_MAX, "numba_threads_available": numba.config.NUMBA_NUM_THREADS}
@@ -156,7 +157,7 @@ def run(quick: bool) -> dict:
     threads_before = numba.get_num_threads()
     grid_prod = CouplingGrid(nw=20, nl=90, length=45e-3, width=4e-3)
     # (label, dx, grid, increments, numba threads, config overrides, factorisation); "whole band": LAPACK
-    # dpbtrf of the whole band (the factorisation before the two-way dissection of models/sph/band.py)
+    # dpbtrf of the whole band (the factorisation before the two-way dissection of models/sph/shell/band.py)
     cases = [
         ("250um_2thr", 250e-6, grid_ci, n_steps, 2, {}, "dissection"),
         ("250um_1thr", 250e-6, grid_ci, n_steps, 1, {}, "dissection"),
@@ -173,7 +174,7 @@ def run(quick: bool) -> dict:
             ("100um_session6-solver_2thr", 100e-6, grid_prod, 10, 2, SESSION6, "dissection"),
             ("100um_blas-unlimited_2thr", 100e-6, grid_prod, 10, 2, {"blas_threads": None}, "dissection"),
         ]
-    dissection = shell_solvers._factorise
+    dissection = shell_newton._factorise
 
     def whole_band(k, workspace=None):
         try:
@@ -201,11 +202,11 @@ def run(quick: bool) -> dict:
                 if dx < 2e-4 and rnd >= 3:
                     continue  # 100 µm: three rounds (~20 s a history)
                 numba.set_num_threads(min(threads, numba.config.NUMBA_NUM_THREADS))
-                shell_solvers._factorise = whole_band if factorisation == "whole band" else dissection
+                shell_newton._factorise = whole_band if factorisation == "whole band" else dissection
                 try:
                     model, rows = _history(grid, dx, steps, **overrides)
                 finally:
-                    shell_solvers._factorise = dissection
+                    shell_newton._factorise = dissection
                 res_cost = costs[label.split("_")[0]]
                 entry = _summary(rows, res_cost)
                 previous = result.get(f"static_{label}")
@@ -229,18 +230,18 @@ def run(quick: bool) -> dict:
         # the same Newton iterations on a sparse LU (SuperLU, fill-reducing order) instead of the banded
         # Cholesky, 250 µm, 3 increments, 2 threads
         numba.set_num_threads(min(2, numba.config.NUMBA_NUM_THREADS))
-        banded = shell_solvers._factorise
+        banded = shell_newton._factorise
 
         def sparse_lu(k, workspace=None):
-            factor = shell_solvers._SparseLU(k)
+            factor = shell_newton._SparseLU(k)
             factor.kd = band.bandwidth(k)  # the band's cost figure, so the chord decisions are the same
             return factor
 
-        shell_solvers._factorise = sparse_lu
+        shell_newton._factorise = sparse_lu
         try:
             model, rows = _history(grid_ci, 250e-6, 3)
         finally:
-            shell_solvers._factorise = banded
+            shell_newton._factorise = banded
         result["baseline_sparse_lu_250um_3steps_2thr"] = _summary(rows)
         model, rows = _history(grid_ci, 250e-6, 3)
         result["band_cholesky_250um_3steps_2thr"] = _summary(rows)

@@ -15,7 +15,7 @@ import numpy as np
 
 from rebcosim.models.common import CouplingGrid, TapeGeometry
 from rebcosim.models.sph import ShellConfig, ShellModel
-from rebcosim.models.sph.shell_dynamic import ShellDynamics
+from rebcosim.models.sph.solvers.shell_dynamic import ShellDynamics
 
 
 def _tape(quick):

@@ -27,9 +27,9 @@ import numpy as np
 from numba import njit, prange
 
 from rebcosim.models.common import TapeMaterial
-from rebcosim.models.sph.boundary import Boundary
-from rebcosim.models.sph.kernels import WENDLAND_C2, kernel_dw
-from rebcosim.models.sph.solid import TLSPHSolid, _force_pass, _force_rows, _stress_pass, _stress_rows
+from rebcosim.models.sph.core.boundary import Boundary
+from rebcosim.models.sph.core.kernels import WENDLAND_C2, kernel_dw
+from rebcosim.models.sph.solid.tlsph import TLSPHSolid, _force_pass, _force_rows, _stress_pass, _stress_rows
 from rebcosim.models.sph.solvers.dynamic import run_dynamic
 
 CACHE = pathlib.Path(os.environ.get("XDG_CACHE_HOME", pathlib.Path.home() / ".cache")) / "rebcosim" / "bench_sph"
@@ -132,13 +132,13 @@ def our_plate(n_particles: int, steps: int, parallel: bool = False) -> dict:
     """Our TLSPH Gray plate (plane strain, SVK, Wendland C2 h = 1.3 dx, dx = 2 mm as PySPH) with ≈ n_particles.
 
     parallel : force the threaded row kernels (the model runs problems this small serially by default,
-    ``solid.PARALLEL_MIN_PAIRS``).
+    ``tlsph.PARALLEL_MIN_PAIRS``).
     """
-    from rebcosim.models.sph import solid
     from rebcosim.models.sph.analytic import gray_plate_velocity
+    from rebcosim.models.sph.solid import tlsph
 
-    saved_threshold = solid.PARALLEL_MIN_PAIRS
-    solid.PARALLEL_MIN_PAIRS = 0 if parallel else saved_threshold
+    saved_threshold = tlsph.PARALLEL_MIN_PAIRS
+    tlsph.PARALLEL_MIN_PAIRS = 0 if parallel else saved_threshold
     dx, ny = 0.002, 11  # PySPH's plate: dx = 2 mm, 11 particle rows across H = 0.02 m
     nl = max(4, int(round(n_particles / ny)))
     axes = [(np.arange(nl) - 3 + 0.5) * dx, (np.arange(ny) + 0.5) * dx - ny * dx / 2]
@@ -154,7 +154,7 @@ def our_plate(n_particles: int, steps: int, parallel: bool = False) -> dict:
     t0 = time.perf_counter()
     run_dynamic(body, bc, steps * dt, dt=dt, record_every=10**9)
     wall = time.perf_counter() - t0
-    solid.PARALLEL_MIN_PAIRS = saved_threshold
+    tlsph.PARALLEL_MIN_PAIRS = saved_threshold
     rate = body.n * steps / wall
     threaded = parallel or body.nbrs.n_pairs >= saved_threshold
     return {"particles": body.n, "steps": steps, "wall_s": wall, "particle_steps_per_s": rate,

@@ -23,8 +23,8 @@ import numpy as np
 from pythonfmu import Fmi2Causality, Fmi2Initial
 
 from ..models.common import CouplingGrid, TapeGeometry, TapeMaterial
-from ..models.sph.tape import ShellConfig, ShellModel, lattice_shape
-from ..models.sph.tape import memory_estimate as shell_memory_estimate
+from ..models.sph.shell.model import ShellConfig, ShellModel, lattice_shape
+from ..models.sph.shell.model import memory_estimate as shell_memory_estimate
 from .ports import Parameter
 from .slave import COMMON_PARAMETERS, CouplingSlave, refuse_oversized
 

@@ -136,7 +136,7 @@ def _lattice(counts, dx, origin=None):
 
 
 def solid_patch_3d():
-    from rebcosim.models.sph.solid import TLSPHSolid
+    from rebcosim.models.sph.solid.tlsph import TLSPHSolid
 
     dx = 0.1
     x = _lattice([7, 7, 7], dx)
@@ -147,8 +147,8 @@ def solid_patch_3d():
 
 
 def solid_cantilever():
-    from rebcosim.models.sph.boundary import Boundary
-    from rebcosim.models.sph.solid import TLSPHSolid
+    from rebcosim.models.sph.core.boundary import Boundary
+    from rebcosim.models.sph.solid.tlsph import TLSPHSolid
     from rebcosim.models.sph.solvers.static import StaticSolver
 
     height, length, load, ny, clamp = 1.0, 10.0, 1.0, 8, 3

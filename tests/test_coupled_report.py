@@ -72,7 +72,7 @@ def small_tape():
     """A 9 × 2 mm tape (36 × 8 particles, clips of 2 mm) twisted past a low yield stress (60 MPa: 30 N/m edge
     loads give σ_vM ≈ 100 MPa elastically, so the sections next to the clips yield)."""
     from rebcosim.models.common import CouplingGrid, TapeGeometry, TapeMaterial
-    from rebcosim.models.sph.tape import ShellConfig, ShellModel
+    from rebcosim.models.sph.shell.model import ShellConfig, ShellModel
 
     grid = CouplingGrid(nw=4, nl=9, length=9e-3, width=2e-3)
     geometry = TapeGeometry(length=9e-3, width=2e-3, thickness=50e-6, clip_length=2e-3)
@@ -127,7 +127,7 @@ def test_a_rolled_back_or_resumed_shell_continues_its_series(small_tape, tmp_pat
     # the series is part of the shell's state: a step repeated after rollback rewrites its own entry, and a fresh
     # model restored from serialised bytes (a resumed run) continues the series instead of starting it again
     from rebcosim.fmus.ports import state_from_bytes, state_to_bytes
-    from rebcosim.models.sph.tape import ShellModel
+    from rebcosim.models.sph.shell.model import ShellModel
 
     m = small_tape
     saved_series = list(m._snapshots)

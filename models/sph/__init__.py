@@ -1,5 +1,5 @@
 """SPH mechanics of the tape (docs/design.md §4, docs/theory/sph.md)."""
 
-from .tape import ShellConfig, ShellModel
+from .shell.model import ShellConfig, ShellModel
 
 __all__ = ["ShellConfig", "ShellModel"]

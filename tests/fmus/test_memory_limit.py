@@ -14,7 +14,7 @@ from rebcosim.fmus.slave import MEMORY_LIMIT_VARIABLE, memory_limit
 from rebcosim.fmus.sph_fmu import SphFmu
 from rebcosim.models.common import TapeGeometry
 from rebcosim.models.peec.model import memory_estimate as peec_estimate
-from rebcosim.models.sph.tape import memory_estimate as shell_estimate
+from rebcosim.models.sph.shell.model import memory_estimate as shell_estimate
 
 QUICK = Path(__file__).resolve().parents[2] / "scenarios" / "quick.toml"
 

@@ -20,7 +20,7 @@ from rebcosim.fmus.ports import state_from_bytes
 from rebcosim.master.host import FmuInstance
 from rebcosim.master.units import free_instance
 from rebcosim.models.common import CouplingGrid
-from rebcosim.models.sph.tape import ShellModel
+from rebcosim.models.sph.shell.model import ShellModel
 
 N = 450
 H = 1.0

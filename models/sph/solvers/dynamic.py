@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ...common.errors import ModelInputError
-from ..boundary import Boundary
+from ..core.boundary import Boundary
 
 
 @dataclass

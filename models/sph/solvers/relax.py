@@ -22,7 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ...common.errors import ConvergenceError, ModelInputError
-from ..boundary import Boundary
+from ..core.boundary import Boundary
 
 
 @dataclass

@@ -1,10 +1,10 @@
 """Static equilibrium by Newton's method with a sparse tangent and a reused factorisation.
 
 Solves R(q) = f_int(q) + λ f_ext = 0 on the free DOFs, the constrained ones set to λ·value
-(:class:`..boundary.Boundary`). The tangent J = ∂f_int/∂q (``tangent=``) is
+(:class:`..core.boundary.Boundary`). The tangent J = ∂f_int/∂q (``tangent=``) is
 
 - ``"analytic"``: the model's consistent tangent ``model.tangent(q)`` (for the TLSPH solid
-  :mod:`..solid_tangent`: material, geometric and hourglass parts, consistent return-map tangent);
+  :mod:`..solid.tangent`: material, geometric and hourglass parts, consistent return-map tangent);
 - ``"fd"``: finite differences with graph colouring [CurtisPowellReid1974]: particles whose 2-rings of the
   neighbour graph do not overlap share a colour, so one residual evaluation per colour and DOF component
   gives every column of that colour (exact for a linear residual up to round-off);
@@ -54,7 +54,7 @@ import scipy.sparse.linalg as spla
 from numba import njit
 
 from ...common.errors import ConvergenceError, ModelInputError
-from ..boundary import Boundary
+from ..core.boundary import Boundary
 
 
 @njit(cache=True)
@@ -344,7 +344,7 @@ class StaticSolver:
 
     Parameters
     ----------
-    model : a model with the solver interface of :class:`..solid.TLSPHSolid`
+    model : a model with the solver interface of :class:`..solid.tlsph.TLSPHSolid`
     boundary : Boundary — constraints and external forces
     rtol, atol : relative tolerance [-], absolute tolerance [N]
     max_iter : Newton iterations per solve

@@ -10,8 +10,8 @@ from scipy.linalg import lapack
 
 from rebcosim.models.common import TapeMaterial
 from rebcosim.models.sph import ShellConfig
-from rebcosim.models.sph.band import SplitBandCholesky, bandwidth
-from rebcosim.models.sph.tape import strip_shell
+from rebcosim.models.sph.shell.band import SplitBandCholesky, bandwidth
+from rebcosim.models.sph.shell.model import strip_shell
 
 
 @pytest.fixture(scope="module")

@@ -5,8 +5,8 @@ import pytest
 
 from rebcosim.models.common import TapeMaterial
 from rebcosim.models.sph.analytic import timoshenko_cantilever_tip
-from rebcosim.models.sph.boundary import Boundary
-from rebcosim.models.sph.solid import TLSPHSolid
+from rebcosim.models.sph.core.boundary import Boundary
+from rebcosim.models.sph.solid.tlsph import TLSPHSolid
 from rebcosim.models.sph.solvers.static import StaticSolver
 
 E, NU = 1e9, 0.3

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from rebcosim.models.common import ModelInputError, TapeMaterial
-from rebcosim.models.sph.gray import GraySolid
+from rebcosim.models.sph.solid.gray import GraySolid
 
 E, NU, RHO = 2e6, 0.3975, 1000.0
 G = E / (2 * (1 + NU))

@@ -5,7 +5,7 @@ import pytest
 from scipy import integrate
 
 from rebcosim.models.common import ModelInputError
-from rebcosim.models.sph.kernels import QUINTIC_SPLINE, WENDLAND, get_kernel
+from rebcosim.models.sph.core.kernels import QUINTIC_SPLINE, WENDLAND, get_kernel
 
 KERNELS = [WENDLAND, QUINTIC_SPLINE]
 H = 0.7  # an arbitrary smoothing length [m]: the identities hold for every h

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from rebcosim.models.common import CouplingGrid, TapeGeometry
-from rebcosim.models.sph.tape import ShellConfig, ShellModel, memory_estimate
+from rebcosim.models.sph.shell.model import ShellConfig, ShellModel, memory_estimate
 
 
 def _twist(nw, nl, dx):

@@ -5,7 +5,7 @@ import pytest
 from scipy.spatial.distance import cdist
 
 from rebcosim.models.common import ModelInputError
-from rebcosim.models.sph.neighbours import find_neighbours
+from rebcosim.models.sph.core.neighbours import find_neighbours
 
 
 @pytest.mark.parametrize("dim", [1, 2, 3])

@@ -6,8 +6,8 @@ import pytest
 
 from rebcosim.models.common import TapeMaterial
 from rebcosim.models.sph.analytic import plastic_moment
-from rebcosim.models.sph.boundary import Boundary
-from rebcosim.models.sph.solid import TLSPHSolid
+from rebcosim.models.sph.core.boundary import Boundary
+from rebcosim.models.sph.solid.tlsph import TLSPHSolid
 from rebcosim.models.sph.solvers.static import StaticSolver
 
 E, NU, SY = 182e9, 0.319, 800e6  # seed tape (docs/design.md §1)

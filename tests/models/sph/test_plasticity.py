@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from rebcosim.models.common import ModelInputError
-from rebcosim.models.sph.plasticity import (
+from rebcosim.models.sph.core.plasticity import (
     radial_return,
     radial_return_plane_stress,
     return_map_3d,

@@ -7,8 +7,8 @@ import scipy.sparse.linalg as spla
 
 from rebcosim.models.common import TapeMaterial
 from rebcosim.models.sph.analytic import gray_plate_period, gray_plate_velocity
-from rebcosim.models.sph.boundary import Boundary
-from rebcosim.models.sph.solid import TLSPHSolid
+from rebcosim.models.sph.core.boundary import Boundary
+from rebcosim.models.sph.solid.tlsph import TLSPHSolid
 from rebcosim.models.sph.solvers.dynamic import run_dynamic
 from rebcosim.models.sph.solvers.static import FDJacobian
 

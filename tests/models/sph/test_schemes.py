@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 
 from rebcosim.models.common import ModelInputError, TapeMaterial
-from rebcosim.models.sph.boundary import Boundary
-from rebcosim.models.sph.schemes import make_scheme
+from rebcosim.models.sph.core.boundary import Boundary
+from rebcosim.models.sph.solid.schemes import make_scheme
 from rebcosim.models.sph.solvers.relax import RelaxSolver
 from rebcosim.models.sph.solvers.static import StaticSolver
 

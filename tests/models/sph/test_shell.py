@@ -8,8 +8,8 @@ import pytest
 
 from rebcosim.models.common import ConvergenceError, CouplingGrid, ModelInputError, TapeGeometry, TapeMaterial
 from rebcosim.models.sph import ShellConfig, ShellModel
-from rebcosim.models.sph.shell import lobatto_rule
-from rebcosim.models.sph.tape import strip_shell
+from rebcosim.models.sph.shell.discretisation import lobatto_rule
+from rebcosim.models.sph.shell.model import strip_shell
 
 TAPE = TapeMaterial()
 
@@ -382,7 +382,7 @@ def test_snapshot_and_cross_section_plot(tmp_path):
     assert gap == pytest.approx(np.full(nx * ny, geometry.thickness), rel=1e-3)
     assert (tmp_path / "shell.pvd").read_text().count("<DataSet") == 2
 
-    from rebcosim.models.sph.shell_plot import plot_cross_sections
+    from rebcosim.models.sph.shell.plot import plot_cross_sections
 
     ax = plot_cross_sections(m, [4.5e-3, 6e-3])
     assert len(ax.get_legend().get_texts()) == 2

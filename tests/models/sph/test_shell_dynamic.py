@@ -7,9 +7,9 @@ import scipy.sparse.linalg as sla
 
 from rebcosim.models.common import CouplingGrid, ModelInputError, TapeGeometry, TapeMaterial
 from rebcosim.models.sph import ShellConfig, ShellModel
-from rebcosim.models.sph.shell_dynamic import ShellDynamics, auto_rotary_scale
-from rebcosim.models.sph.shell_solvers import NewtonSolver
-from rebcosim.models.sph.tape import strip_shell
+from rebcosim.models.sph.shell.model import strip_shell
+from rebcosim.models.sph.solvers.shell_dynamic import ShellDynamics, auto_rotary_scale
+from rebcosim.models.sph.solvers.shell_newton import NewtonSolver
 
 E = 182e9
 # ν = 0 (G = E/2): no anticlastic curvature, so the plate-strip and the beam frequency coincide (as in

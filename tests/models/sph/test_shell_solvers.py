@@ -8,9 +8,10 @@ import scipy.sparse.linalg as sla
 
 from rebcosim.models.common import TapeMaterial
 from rebcosim.models.sph import ShellConfig
-from rebcosim.models.sph.band import SplitBandCholesky
-from rebcosim.models.sph.shell import stencil_chunks
-from rebcosim.models.sph.shell_solvers import (
+from rebcosim.models.sph.shell.band import SplitBandCholesky
+from rebcosim.models.sph.shell.discretisation import stencil_chunks
+from rebcosim.models.sph.shell.model import _rotate, _screw_path, strip_shell
+from rebcosim.models.sph.solvers.shell_newton import (
     NewtonSolver,
     _BandLU,
     _factorise,
@@ -20,7 +21,6 @@ from rebcosim.models.sph.shell_solvers import (
     _unit_directors,
     _update_directors,
 )
-from rebcosim.models.sph.tape import _rotate, _screw_path, strip_shell
 
 TAPE = TapeMaterial()
 
@@ -180,14 +180,14 @@ def test_forces_and_tangent_are_bit_identical_with_one_and_two_threads_and_seria
     # the phases run in order and the groups of a phase touch disjoint entries, so every sum is formed in the
     # same order: the parallel kernels on 2 threads and the serial ones (small shells, or one numba thread)
     # agree bit for bit
-    from rebcosim.models.sph import shell
+    from rebcosim.models.sph.shell import discretisation
 
     disc, u, w = strip
     ep = np.zeros((disc.n, disc.n_points, 3))
     before = numba.get_num_threads()
     out = {}
     try:
-        monkeypatch.setattr(shell, "PARALLEL_MIN_PARTICLES", 0)
+        monkeypatch.setattr(discretisation, "PARALLEL_MIN_PARTICLES", 0)
         for nt in (1, 2):
             numba.set_num_threads(nt)
             r, energy, status, _, k = disc.tangent(u, w, ep)
@@ -195,7 +195,7 @@ def test_forces_and_tangent_are_bit_identical_with_one_and_two_threads_and_seria
             out[nt] = (r.copy(), energy, k.data.copy(), rf.copy(), energy_f)
     finally:
         numba.set_num_threads(before)
-    monkeypatch.setattr(shell, "PARALLEL_MIN_PARTICLES", 10**9)
+    monkeypatch.setattr(discretisation, "PARALLEL_MIN_PARTICLES", 10**9)
     r, energy, status, _, k = disc.tangent(u, w, ep)
     rf, energy_f, _, _ = disc.forces(u, w, ep)
     out["serial"] = (r, energy, k.data, rf, energy_f)

@@ -40,9 +40,9 @@ import scipy.sparse.linalg as sla
 
 from rebcosim.models.common import TapeMaterial
 from rebcosim.models.sph.analytic import torsion_beta
-from rebcosim.models.sph.kernels import get_kernel
-from rebcosim.models.sph.shell import ShellDiscretisation
-from rebcosim.models.sph.solid import TLSPHSolid
+from rebcosim.models.sph.core.kernels import get_kernel
+from rebcosim.models.sph.shell.discretisation import ShellDiscretisation
+from rebcosim.models.sph.solid.tlsph import TLSPHSolid
 
 T = 50e-6  # thickness [m] (the tape's)
 B, L = 4 * T, 4 * T  # width, free length [m]

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from rebcosim.models.common import ModelInputError, TapeMaterial
-from rebcosim.models.sph.solid import TLSPHSolid
+from rebcosim.models.sph.solid.tlsph import TLSPHSolid
 
 E, NU = 1e9, 0.3
 ELASTIC = TapeMaterial(density=1000.0, youngs_modulus=E, shear_modulus=E / (2 * (1 + NU)), yield_stress=np.inf)

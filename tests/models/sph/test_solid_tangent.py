@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from rebcosim.models.common import TapeMaterial
-from rebcosim.models.sph.solid import TLSPHSolid
+from rebcosim.models.sph.solid.tlsph import TLSPHSolid
 from rebcosim.models.sph.solvers.static import FDJacobian
 
 E, NU = 1e9, 0.3
@@ -123,7 +123,7 @@ def test_threaded_tangent_is_bit_identical_to_the_serial_one(lattice, monkeypatc
     # (docs/contributing.md §3: parallel only where the result does not depend on the thread count)
     import numba
 
-    from rebcosim.models.sph import solid
+    from rebcosim.models.sph.solid import tlsph
 
     if numba.config.NUMBA_NUM_THREADS < 2:
         pytest.skip("needs NUMBA_NUM_THREADS ≥ 2")
@@ -132,7 +132,7 @@ def test_threaded_tangent_is_bit_identical_to_the_serial_one(lattice, monkeypatc
     serial = body.tangent(u)
     op = body.tangent_operator(u)
     jv, diag = op.matvec(v), op.block_diagonal()
-    monkeypatch.setattr(solid, "PARALLEL_MIN_PAIRS", 0)  # force the threaded row kernels on this small body
+    monkeypatch.setattr(tlsph, "PARALLEL_MIN_PAIRS", 0)  # force the threaded row kernels on this small body
     numba.set_num_threads(2)
     threaded = body.tangent(u)
     op = body.tangent_operator(u)

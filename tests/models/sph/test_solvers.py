@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 
 from rebcosim.models.common import ConvergenceError, ModelInputError, TapeMaterial
-from rebcosim.models.sph.boundary import Boundary
-from rebcosim.models.sph.solid import TLSPHSolid
+from rebcosim.models.sph.core.boundary import Boundary
+from rebcosim.models.sph.solid.tlsph import TLSPHSolid
 from rebcosim.models.sph.solvers.dynamic import run_dynamic
 from rebcosim.models.sph.solvers.relax import relax
 from rebcosim.models.sph.solvers.static import StaticSolver

@@ -30,8 +30,8 @@ import numpy as np
 import pytest
 
 from rebcosim.models.common import TapeMaterial
-from rebcosim.models.sph.boundary import Boundary
-from rebcosim.models.sph.solid import TLSPHSolid
+from rebcosim.models.sph.core.boundary import Boundary
+from rebcosim.models.sph.solid.tlsph import TLSPHSolid
 from rebcosim.models.sph.solvers.static import StaticSolver
 
 THICKNESS = 50e-6  # the tape's thickness [m] (docs/design.md §1)

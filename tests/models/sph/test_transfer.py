@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from rebcosim.models.common import CouplingGrid, ModelInputError
-from rebcosim.models.sph.transfer import CellMap, cell_membership
+from rebcosim.models.sph.shell.transfer import CellMap, cell_membership
 
 
 def _tape_particles(nx=18, ny=8, nz=3, length=45e-3, width=4e-3, thick=50e-6):

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from rebcosim.models.common import ModelInputError
-from rebcosim.models.sph.vtk import SnapshotSeries
+from rebcosim.models.sph.core.snapshots import SnapshotSeries
 
 
 def test_series_roundtrip(tmp_path):
@@ -38,8 +38,8 @@ def test_bad_snapshot_input(tmp_path):
 
 def test_solid_snapshot_fields(tmp_path, lattice):
     from rebcosim.models.common import TapeMaterial
-    from rebcosim.models.sph.solid import TLSPHSolid
-    from rebcosim.models.sph.vtk import solid_point_data
+    from rebcosim.models.sph.core.snapshots import solid_point_data
+    from rebcosim.models.sph.solid.tlsph import TLSPHSolid
 
     x = lattice([5, 4], 1e-4)
     body = TLSPHSolid(x, 1e-4, TapeMaterial(), plane="stress")

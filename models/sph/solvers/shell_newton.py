@@ -3,9 +3,9 @@
 Both find (x, d) of the free particles with R(x, d) = f_int(x, d; ε_p,n) + f_spring − f_ext = 0, the plastic state
 ε_p,n held at its committed value (backward-Euler return mapping: the trial state is a pure function of x, d).
 
-- :class:`NewtonSolver` (`static`): Newton on the consistent tangent of :mod:`.shell` (plus a term's own
+- :class:`NewtonSolver` (`static`): Newton on the consistent tangent of :mod:`..shell.discretisation` (plus a term's own
   tangent, e.g. the magnetic torsional spring), factorised by a banded Cholesky (the particles are numbered along
-  the tape, so the tangent is a narrow band; two halves at once on two threads, :mod:`.band`, each by LAPACK
+  the tape, so the tangent is a narrow band; two halves at once on two threads, :mod:`..shell.band`, each by LAPACK
   dpbtrf, whose band Cholesky does not parallelise by itself) and reused for chord steps while they cost less than
   a new one; the chord steps are corotated (each particle's residual turned into the frame of the factorised
   tangent, :func:`_corotation`). An increment starts from the lowest potential found along its predictor,
@@ -45,9 +45,9 @@ import scipy.sparse.linalg as sla
 from numba import njit
 from scipy.linalg import lapack
 
-from ..common.errors import ConvergenceError
-from ..common.threads import blas_limit
-from .band import SplitBandCholesky, bandwidth
+from ...common.errors import ConvergenceError
+from ...common.threads import blas_limit
+from ..shell.band import SplitBandCholesky, bandwidth
 
 LINE_SEARCHES = ("residual", "energy")
 CHORD_POLICIES = ("rate", "cost")
@@ -89,7 +89,7 @@ class NewtonSolver:
 
     Parameters
     ----------
-    disc : :class:`.shell.ShellDiscretisation`
+    disc : :class:`..shell.discretisation.ShellDiscretisation`
     rtol : float — relative residual tolerance [-]
     atol : float — absolute residual tolerance [N]
     max_iter : int — linear solves (Newton and chord steps) per equilibrium solve
@@ -736,7 +736,7 @@ def _factorise(k, workspace=None):
     """Banded Cholesky of the scaled tangent; banded LU with partial pivoting where the tangent is not positive
     definite (a buckling or softening state); sparse LU if even that fails (a singular band).
 
-    The band Cholesky is the two-way dissection of :class:`.band.SplitBandCholesky` (its halves on two threads
+    The band Cholesky is the two-way dissection of :class:`..shell.band.SplitBandCholesky` (its halves on two threads
     where numba has ≥ 2), each half on one BLAS thread: LAPACK's dpbtrf gains nothing from a second BLAS thread
     (measured: the same time and a bit-identical factor at 100 µm) and loses several times over on a loaded
     machine. ``workspace``: a dict in which the band

@@ -16,7 +16,7 @@ from xml.sax.saxutils import quoteattr
 
 import numpy as np
 
-from ..common.errors import ModelInputError
+from ...common.errors import ModelInputError
 
 
 class SnapshotSeries:
@@ -74,7 +74,7 @@ class SnapshotSeries:
 
 
 def solid_point_data(body) -> dict:
-    """The standard snapshot fields of a :class:`..solid.TLSPHSolid`: displacement [m], von Mises [Pa],
+    """The standard snapshot fields of a :class:`..solid.tlsph.TLSPHSolid`: displacement [m], von Mises [Pa],
     equivalent plastic strain [-]."""
     return {
         "displacement": body.u,

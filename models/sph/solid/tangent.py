@@ -4,7 +4,7 @@ The deformation gradient of particle a is linear in the displacements of its ste
 
     H_a = F_a − I = Σ_{c ∈ S(a)} u_c ⊗ w_ac,   w_ab = V_b L_a ∇W_ab (b ∈ N(a)),   w_aa = −Σ_b w_ab,
 
-and the stress part of the force is f_c = −∂Π/∂u_c with Π = Σ_a V_a ψ(F_a) (:mod:`.solid`), so
+and the stress part of the force is f_c = −∂Π/∂u_c with Π = Σ_a V_a ψ(F_a) (:mod:`.tlsph`), so
 
     J_cd,ik = −Σ_a V_a Σ_jl A_a,ijkl w_ac,j w_ad,l,    A = ∂P/∂F,                                   (1)
 
@@ -26,7 +26,7 @@ where δH_a X_ba = Σ_{c ∈ S(a)} δu_c (w_ac · X_ba). The hourglass force is 
 
 J is assembled row by row (a particle's 3×3 block row is written by one loop iteration only, so the
 threaded version is race-free and its result does not depend on the number of threads) into the CSR block
-pattern of :meth:`.solid.TLSPHSolid.block_pattern`, and returned as a scipy BSR matrix of dim×dim blocks.
+pattern of :meth:`.tlsph.TLSPHSolid.block_pattern`, and returned as a scipy BSR matrix of dim×dim blocks.
 
 References
 ----------
@@ -42,7 +42,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, prange
 
-from .plasticity import return_map_3d, return_map_plane_stress, tangent_3d, tangent_plane_stress
+from ..core.plasticity import return_map_3d, return_map_plane_stress, tangent_3d, tangent_plane_stress
 
 LINEAR = 0  # the stress modes of .solid (kept equal)
 SVK = 1

@@ -37,7 +37,7 @@ import math
 import numpy as np
 from numba import njit, prange
 
-from ..common.errors import ModelInputError
+from ...common.errors import ModelInputError
 
 OK = 0
 NO_CONVERGENCE = 1  # the plane-stress scalar Newton did not converge

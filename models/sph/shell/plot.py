@@ -24,7 +24,7 @@ def _hexahedra(nx: int, ny: int) -> np.ndarray:
 
 
 def write_vtu_series(model, directory: pathlib.Path, t: float, series: list) -> pathlib.Path:
-    """Write ``shell_NNNNN.vtu`` for ``model`` (a :class:`.tape.ShellModel`) at time t [s] and rewrite
+    """Write ``shell_NNNNN.vtu`` for ``model`` (a :class:`.model.ShellModel`) at time t [s] and rewrite
     ``shell.pvd``; ``series`` is the model's list of (t, file name), appended to. Returns the .vtu path."""
     import meshio
 

@@ -26,8 +26,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..common.errors import ModelInputError
-from ..common.grid import CouplingGrid
+from ...common.errors import ModelInputError
+from ...common.grid import CouplingGrid
 
 
 def cell_membership(grid: CouplingGrid, x_ref) -> np.ndarray:

@@ -20,7 +20,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, prange
 
-from ..common.errors import ModelInputError
+from ...common.errors import ModelInputError
 from .kernels import get_kernel, kernel_dw, kernel_w
 from .neighbours import Neighbours
 

@@ -33,11 +33,11 @@ import time
 import numpy as np
 import scipy.sparse as sp
 
-from ..common import ConvergenceError, CouplingGrid, ModelInputError, TapeGeometry, TapeMaterial
-from ..common.threads import blas_limit
-from .kernels import get_kernel
-from .shell import ShellDiscretisation
-from .shell_solvers import CHORD_POLICIES, LINE_SEARCHES, PREDICTORS, NewtonSolver, kinetic_relaxation
+from ...common import ConvergenceError, CouplingGrid, ModelInputError, TapeGeometry, TapeMaterial
+from ...common.threads import blas_limit
+from ..core.kernels import get_kernel
+from ..solvers.shell_newton import CHORD_POLICIES, LINE_SEARCHES, PREDICTORS, NewtonSolver, kinetic_relaxation
+from .discretisation import ShellDiscretisation
 from .transfer import CellMap
 
 SOLVERS = ("static", "relax", "dynamic")
@@ -88,36 +88,38 @@ class ShellConfig:
         centre, so dx ≤ the cell size (250 µm suits the 10 × 45 grid, 100 µm the 20 × 90 grid)
     n_thickness_points : int — Gauss–Lobatto points through the thickness (≥ 5; the ends are the surfaces)
     solver : str — "static" (Newton, default), "relax" (kinetic-damping dynamic relaxation) or "dynamic"
-        (explicit velocity Verlet in time, :mod:`.shell_dynamic`: the tape's inertia with scaled rotary inertia)
+        (explicit velocity Verlet in time, :mod:`..solvers.shell_dynamic`: the tape's inertia with scaled rotary
+        inertia)
     plasticity : bool — J2 elastic–perfectly-plastic (else linear elastic)
     h_factor : float — smoothing length h = h_factor·dx [-] (0.98: the Wendland support 1.96 dx holds the 8
         nearest lattice neighbours, so the tangent couples particles ≤ 2 columns apart; BENCHMARKS.md)
     kernel : str — "wendland_c2" (default) or "quintic"
-    alpha_membrane, alpha_bending : float — hourglass coefficients [-] (shell.py)
+    alpha_membrane, alpha_bending : float — hourglass coefficients [-] (:mod:`.discretisation`)
     rtol : float — relative residual tolerance of the equilibrium [-]
     max_iter : int — Newton iterations per load increment
     max_load_cuts : int — halvings of a load increment Newton may try before it gives up
     relax_rtol : float — residual tolerance of `relax` [-]
     relax_max_steps : int — pseudo-time steps of `relax` per increment
-    rotary_scale : float or "auto" — `dynamic`: rotary-inertia scale s ≥ 1 of the directors (:mod:`.shell_dynamic`;
-        "auto" lifts the director modes to the membrane step)
+    rotary_scale : float or "auto" — `dynamic`: rotary-inertia scale s ≥ 1 of the directors
+        (:mod:`..solvers.shell_dynamic`; "auto" lifts the director modes to the membrane step)
     damping : float — `dynamic`: mass-proportional damping c [1/s]
     cfl : float — `dynamic`: step as a fraction of the stability estimate [-]
     reuse_factorisation : bool — start each step with chord steps on the factorisation the previous step left
         (faster on smooth load histories; a step repeated after :meth:`ShellModel.set_state` then agrees with the
         first run to the solver tolerance, not bit for bit). False factorises at the start of every step.
     corotate : bool — chord steps turn each particle's residual into the frame of the factorised tangent and the
-        update back (:func:`.shell_solvers._corotation`; fewer factorisations on a twisting tape)
+        update back (:func:`..solvers.shell_newton._corotation`; fewer factorisations on a twisting tape)
     chord_policy : str — when a slowly contracting chord iteration gets a new tangent: "rate" (contraction above
         0.25) or "cost" (when the chord steps still needed cost more than a new factorisation;
-        :meth:`.shell_solvers.NewtonSolver._refresh`)
+        :meth:`..solvers.shell_newton.NewtonSolver._refresh`)
     line_search : str — Newton steps: "residual" (backtracking on the residual and the potential) or "energy"
-        (the stationary point of the incremental potential along the step; :meth:`.NewtonSolver._energy_search`)
+        (the stationary point of the incremental potential along the step;
+        :meth:`..solvers.shell_newton.NewtonSolver._energy_search`)
     predictor : str — the start of an increment from the last one continued (:meth:`ShellModel._predictor`):
-        "searched" (the lowest potential along it; :meth:`.NewtonSolver._predicted_start`) or "plain" (the full
-        continuation where it lowers the potential)
+        "searched" (the lowest potential along it; :meth:`..solvers.shell_newton.NewtonSolver._predicted_start`) or
+        "plain" (the full continuation where it lowers the potential)
     relax_membrane : bool — relax the in-plane stretch of the predicted start and along each Newton step with the
-        flat tape's membrane stiffness (:class:`.shell_solvers._MembraneRelaxation`; fewer factorisations on a
+        flat tape's membrane stiffness (:class:`..solvers.shell_newton._MembraneRelaxation`; fewer factorisations on a
         twisting tape)
     blas_threads : int or None — BLAS threads during a step (threadpoolctl): 1 by default, because the idle workers
         of a multi-threaded OpenBLAS call spin and take a core from the parallel forces and tangent (on 2 cores
@@ -214,7 +216,7 @@ def build_lattice(geometry: TapeGeometry, dx: float):
 
 
 def strip_shell(length, width, thickness, material: TapeMaterial, config: ShellConfig, fixed=None):
-    """A :class:`.shell.ShellDiscretisation` of a flat strip (tests, benchmarks, other geometries).
+    """A :class:`.discretisation.ShellDiscretisation` of a flat strip (tests, benchmarks, other geometries).
 
     fixed : callable (X (n, 2)) → bool mask of the clamped particles (default: none). Returns (disc, shape).
     """
@@ -343,7 +345,7 @@ class ShellModel:
         )  # fmt: skip
         self.dynamics = None
         if c.solver == "dynamic":
-            from .shell_dynamic import ShellDynamics
+            from ..solvers.shell_dynamic import ShellDynamics
 
             self.dynamics = ShellDynamics(self.disc, m.density, c.rotary_scale, c.damping, c.cfl)
         self.X = X
@@ -521,7 +523,7 @@ class ShellModel:
         return report
 
     def _advance_dynamic(self, f_new, extra, t, dt, hold, report):
-        """`dynamic`: integrate the tape's motion over [t, t + dt] (:class:`.shell_dynamic.ShellDynamics`)."""
+        """`dynamic`: integrate the tape's motion over [t, t + dt] (:class:`..solvers.shell_dynamic.ShellDynamics`)."""
         u, w, v, ep, depbar, st = self.dynamics.advance(
             self._u, self._w, self._v, self._ep, self._f, f_new, dt, hold=hold, t=t, extra=extra
         )
@@ -596,11 +598,11 @@ class ShellModel:
         midpoint) on a path that turns the particles' neighbourhoods instead of cutting across the rotation:
         p(s) = p₀ + s Δp + 4 s (1 − s) C, where C moves the straight midpoint onto the rotated one (directors: the
         great-circle midpoint; positions: −¼ of the second-order rotation correction of
-        :class:`.shell_solvers._RotationCorrection`, shared with the solver). The straight path would stretch the
-        membrane and shorten the directors at its midpoint by O(Δθ²) and cross the yield surface there. For an
-        elastic increment Π_n is a quartic polynomial of the state, so Simpson's rule is exact; the trapezoidal
-        rule on the applied forces, ½ (f_old + f_new)·Δx, overestimates the work of a stiffening twisted tape by
-        38 % in one increment and 6 % in four (BENCHMARKS.md "Tape shell").
+        :class:`..solvers.shell_newton._RotationCorrection`, shared with the solver). The straight path would
+        stretch the membrane and shorten the directors at its midpoint by O(Δθ²) and cross the yield surface there.
+        For an elastic increment Π_n is a quartic polynomial of the state, so Simpson's rule is exact; the
+        trapezoidal rule on the applied forces, ½ (f_old + f_new)·Δx, overestimates the work of a stiffening twisted
+        tape by 38 % in one increment and 6 % in four (BENCHMARKS.md "Tape shell").
         """
         disc, ep = self.disc, self._ep
         d0 = self._w.copy()
@@ -635,8 +637,8 @@ class ShellModel:
         last displacement increment turned by R(φ)). The plain extrapolation u + τ Δu stretches every rotating bond
         at second order, which the stiff membrane answers with a residual ~10⁴ × the load increment; so does
         scaling a rotated increment linearly, R(τφ) τ Δu, for τ ≠ 1. Returns a callable σ → (du, dw) (n, 3) each
-        (the solver searches σ, :meth:`.shell_solvers.NewtonSolver._predicted_start`), or None without a previous
-        increment.
+        (the solver searches σ, :meth:`..solvers.shell_newton.NewtonSolver._predicted_start`), or None without a
+        previous increment.
         """
         df_prev = self._prev[2]
         norm2 = float(np.sum(df_prev * df_prev))
@@ -715,6 +717,6 @@ class ShellModel:
     def write_snapshot(self, directory, t) -> pathlib.Path:
         """Write the deformed tape (mid-surface ± t/2 along the directors, hexahedra) as VTK XML and update the
         ``.pvd`` series in ``directory``; point data: displacement, von Mises and ε̄_p of the nearest surface."""
-        from .shell_plot import write_vtu_series
+        from .plot import write_vtu_series
 
         return write_vtu_series(self, pathlib.Path(directory), float(t), self._snapshots)

@@ -16,7 +16,7 @@ are exact for linear fields. At the through-thickness point ζ the deformation g
 
 Stored energy Π = Σ_a A_a ∫ W dζ (Gauss–Lobatto rule in ζ, so the top and bottom surfaces are integration
 points), W = ½ (e_m − e_p)ᵀ C_ps (e_m − e_p) + ½ κ_s G (γ13² + γ23²) + ½ E E33², with plane-stress Hooke C_ps
-and the plane-stress J2 return mapping of :mod:`.plasticity` (small strain, large rotation: a rigid motion gives
+and the plane-stress J2 return mapping of :mod:`..core.plasticity` (small strain, large rotation: a rigid motion gives
 zero stress). The second Piola–Kirchhoff stress S and its tangent give the exact gradient and Hessian of Π with
 respect to (x, d) — the residual and the Newton tangent are consistent.
 
@@ -35,7 +35,7 @@ References
 [Wu2023] D. Wu, C. Zhang, X. Tang, X. Hu, "An essentially non-hourglass formulation for total Lagrangian
     smoothed particle hydrodynamics" (CMAME 2023) and C. Zhang et al., "A reduced-dimensional SPH formulation
     for quasi-static and dynamic analyses of plate and shell structures" (SPHinXsys thin_structure_dynamics).
-[SimoTaylor1986] J. C. Simo, R. L. Taylor, IJNME 22 (1986) 649–670 (plane-stress return, :mod:`.plasticity`).
+[SimoTaylor1986] J. C. Simo, R. L. Taylor, IJNME 22 (1986) 649–670 (plane-stress return, :mod:`..core.plasticity`).
 
 >>> xi, w = lobatto_rule(5)
 >>> [round(float(v), 6) for v in xi], round(float(w.sum()), 12)
@@ -48,7 +48,7 @@ import numba
 import numpy as np
 from numba import njit, prange
 
-from .plasticity import OK, return_map_plane_stress, tangent_plane_stress
+from ..core.plasticity import OK, return_map_plane_stress, tangent_plane_stress
 
 PLASTIC_FAILED = 2  # the plane-stress return mapping did not converge at some point
 
@@ -756,7 +756,7 @@ class ShellDiscretisation:
     fixed : (n,) bool — particles whose position and director are fixed (clips)
     thickness : float — shell thickness t [m]
     youngs_modulus, poisson_ratio, yield_stress : E [Pa], ν [-], σ_y [Pa]
-    h : float — smoothing length [m]; kernel : a :class:`.kernels.Kernel`
+    h : float — smoothing length [m]; kernel : a :class:`..core.kernels.Kernel`
     n_points : int — through-thickness Gauss–Lobatto points (≥ 3)
     alpha_membrane, alpha_bending : hourglass coefficients [-] (module docstring)
     plastic : bool — J2 plasticity on (else linear elastic plane stress)
@@ -783,7 +783,7 @@ class ShellDiscretisation:
         shear_correction=5.0 / 6.0,
         kernel_chunks=2,
     ):
-        from .neighbours import find_neighbours
+        from ..core.neighbours import find_neighbours
 
         X = np.ascontiguousarray(X, dtype=float)
         n = X.shape[0]

@@ -32,7 +32,7 @@ import math
 import numpy as np
 from numba import njit, prange
 
-from ..common.errors import ModelInputError
+from ...common.errors import ModelInputError
 
 WENDLAND_C2 = 0
 QUINTIC = 1

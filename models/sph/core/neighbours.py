@@ -22,7 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit, prange
 
-from ..common.errors import ModelInputError
+from ...common.errors import ModelInputError
 
 OK = 0
 NONFINITE = 1  # a coordinate is NaN or infinite

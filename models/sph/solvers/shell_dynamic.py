@@ -1,6 +1,7 @@
 """Explicit time integration of the SPH shell (`dynamic` solver, docs/theory/sph.md §4.4, §5.5).
 
-Equations of motion of the mid-surface particles of :mod:`.shell` (6 DOFs each: position x_a and director d_a):
+Equations of motion of the mid-surface particles of :mod:`..shell.discretisation` (6 DOFs each: position x_a and
+director d_a):
 
     m_a ẍ_a = f_ext,a − ∂Π/∂x_a − c m_a ẋ_a,      J_a d̈_a = g_ext,a − ∂Π/∂d_a − c J_a ḋ_a,
 
@@ -37,20 +38,20 @@ scheme is the classical damped central difference
 v_{n+½} = [(1 − cΔt/2) v_{n−½} + Δt M⁻¹ f_n] / (1 + cΔt/2); symplectic (energy error bounded, no drift) at c = 0.
 
 Plasticity: every step evaluates the forces at the new configuration from the committed plastic state (the
-return mapping of :mod:`.shell` with ep_old = the last committed state) and commits the new state at once
-(explicit dynamics takes every step as accepted). Clamped particles (``disc.fixed``) keep their position,
+return mapping of :mod:`..shell.discretisation` with ep_old = the last committed state) and commits the new state
+at once (explicit dynamics takes every step as accepted). Clamped particles (``disc.fixed``) keep their position,
 director and zero velocity.
 
 Load history over a span [t₀, t₀ + T]: ``hold="interpolate"`` ramps f_ext linearly from ``f_ext_old`` to
 ``f_ext_new``; ``hold="zoh"`` holds ``f_ext_new`` (FMI zero-order hold, docs/design.md §3.3). Energies per span: kinetic
 T, stored strain energy U (elastic with hourglass terms), external work W (trapezoidal rule per step), damping
 and plastic dissipation; ``stats.energy_error`` = (T + U + D_c + D_p)_end − (T + U)_start − W. An optional
-conservative ``extra`` term (the torsional spring of :class:`.tape.ShellModel`) is added to the forces and to U.
+conservative ``extra`` term (the torsional spring of :class:`..shell.model.ShellModel`) is added to the forces and to U.
 
 Verified (tests/models/sph/test_shell_dynamic.py; figures in BENCHMARKS.md, "Tape shell"): the step estimate
 against the exact 2/ω_max of (K, M); the first cantilever frequency against the discrete eigenfrequency (−0.16 %)
 and Euler–Bernoulli (−4.3 % at L/dx = 36, first-order convergence); energy conservation (7e-7 over 3 periods);
-the damped slow ramp against the Newton solution of :class:`.tape.ShellModel` (θ to 7e-10); the plastic energy
+the damped slow ramp against the Newton solution of :class:`..shell.model.ShellModel` (θ to 7e-10); the plastic energy
 balance (4e-8 with 55 % of the work dissipated).
 
 References
@@ -74,8 +75,8 @@ import numba
 import numpy as np
 from numba import njit
 
-from ..common.errors import ConvergenceError, ModelInputError
-from .shell import M_E, M_NU, M_SY, M_T, shell_forces
+from ...common.errors import ConvergenceError, ModelInputError
+from ..shell.discretisation import M_E, M_NU, M_SY, M_T, shell_forces
 
 HOLDS = ("interpolate", "zoh")
 _OK = 0
@@ -156,7 +157,7 @@ def _commit_kick(v, free, active, inv_m, f_b, r, dt, damping, ep, ep_new, epbar_
 
 
 class ShellDynamics:
-    """Explicit dynamics of a :class:`.shell.ShellDiscretisation` (module docstring).
+    """Explicit dynamics of a :class:`..shell.discretisation.ShellDiscretisation` (module docstring).
 
     Parameters
     ----------
@@ -167,9 +168,9 @@ class ShellDynamics:
     cfl : float in (0, 1] — safety factor on the step estimate Δt_est [-]
     threads : int or None — numba threads of the force kernel during :meth:`advance` (None: 1 below
         ``SERIAL_BELOW`` particles, else numba's setting). The parallel kernel synchronises twice per call (its two
-        phases, :func:`.shell.stencil_chunks`); on small shells that costs more than it gains: per step, 2 threads
-        against 1 were 0.77× as fast at 288 particles and 1.3–1.4× faster at 720–2 880 (BENCHMARKS.md, "Dynamic
-        solver")
+        phases, :func:`..shell.discretisation.stencil_chunks`); on small shells that costs more than it gains: per
+        step, 2 threads against 1 were 0.77× as fast at 288 particles and 1.3–1.4× faster at 720–2 880
+        (BENCHMARKS.md, "Dynamic solver")
     """
 
     SERIAL_BELOW = 500
@@ -261,7 +262,7 @@ class ShellDynamics:
         hold : "interpolate" (linear ramp) or "zoh" (f_ext_new over the whole span)
         t : start time [s], only for error messages
         extra : optional conservative term, called as ``extra(u, w, False) -> (r (n, 6) [N, N·m], _, energy [J])``
-            every step (the signature of the torsional spring of :class:`.tape.ShellModel`); r is added to the
+            every step (the signature of the torsional spring of :class:`..shell.model.ShellModel`); r is added to the
             internal forces and its energy to U
         depbar : (n, ng) equivalent plastic strain accumulated over the span [-]; stats : :class:`DynamicStats`.
         Raises ModelInputError on bad inputs, ConvergenceError if the return mapping fails (a step far too large).

@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..common.errors import ModelInputError
+from ...common.errors import ModelInputError
 
 
 class Boundary:

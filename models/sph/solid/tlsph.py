@@ -1,7 +1,7 @@
 """Total-Lagrangian SPH (TLSPH) continuum solid in 1, 2 or 3 dimensions (docs/theory/sph.md §2).
 
 Reference positions X, volumes V (areas in 2-D, times ``depth`` for mass and force), neighbours found once.
-With ∇W_ab = ∇_a W(X_a − X_b) and the Bonet–Lok matrices L_a (:mod:`.gradients`):
+With ∇W_ab = ∇_a W(X_a − X_b) and the Bonet–Lok matrices L_a (:mod:`..core.gradients`):
 
     F_a = I + [Σ_b V_b (u_b − u_a) ⊗ ∇W_ab] L_aᵀ                                   (deformation gradient)
     f_a = V_a Σ_b V_b (P_a L_a + P_b L_b) ∇W_ab  + f_a^hg                          (internal force)
@@ -13,13 +13,13 @@ plus the hourglass penalty f^hg of :mod:`.hourglass`. Stress (``stress=``):
 - ``"svk"``: St-Venant–Kirchhoff, E = ½(FᵀF − I), S = C:(E − E_p), P = F S. A rigid rotation gives zero
   stress; with plasticity it is the small-strain, large-rotation J2 model (return map on S).
 
-C is isotropic Hooke with 2G (docs/design.md §1); J2 perfect plasticity by radial return (:mod:`.plasticity`).
+C is isotropic Hooke with 2G (docs/design.md §1); J2 perfect plasticity by radial return (:mod:`..core.plasticity`).
 In 2-D, ``plane="strain"`` (ε33 = 0, 3-D return) or ``plane="stress"`` (σ33 = 0, plane-stress return).
 Every vector and tensor is stored with 3 components (unused ones zero / identity).
 
-The model offers the generic interface the solvers use (:mod:`.solvers`): ``q`` (displacement DOFs,
+The model offers the generic interface the solvers use (:mod:`..solvers`): ``q`` (displacement DOFs,
 flat), ``v`` (velocities), ``dof_mass()``, ``internal_forces(q)`` (trial plastic state), ``tangent(q)``
-(the consistent ∂f/∂q of :mod:`.solid_tangent`), ``commit()``, ``critical_dt(cfl)``, ``energy()``,
+(the consistent ∂f/∂q of :mod:`.tangent`), ``commit()``, ``critical_dt(cfl)``, ``energy()``,
 ``block_pattern()``, ``get_state()/set_state()``.
 
 References
@@ -37,14 +37,14 @@ import numpy as np
 import scipy.sparse as sp
 from numba import njit, prange
 
-from ..common.errors import ModelInputError
-from ..common.materials import TapeMaterial
-from .gradients import as3, correction_matrices, pair_kernel
+from ...common.errors import ModelInputError
+from ...common.materials import TapeMaterial
+from ..core.gradients import as3, correction_matrices, pair_kernel
+from ..core.kernels import get_kernel
+from ..core.neighbours import Neighbours, find_neighbours
+from ..core.plasticity import return_map_3d, return_map_plane_stress
 from .hourglass import hourglass_pair
-from .kernels import get_kernel
-from .neighbours import Neighbours, find_neighbours
-from .plasticity import return_map_3d, return_map_plane_stress
-from .solid_tangent import (
+from .tangent import (
     _assemble_pass,
     _assemble_rows,
     _diag_block_pass,
@@ -486,7 +486,7 @@ class TLSPHSolid:
         """Consistent tangent J = ∂f_int/∂q (n_dof × n_dof, BSR of dim×dim blocks) [N/m] at flat q [m].
 
         Exact derivative of :meth:`internal_forces` (trial plastic state from the committed one, consistent
-        return-map tangent; :mod:`.solid_tangent`), on the 2-ring pattern of :meth:`block_pattern`. Leaves the
+        return-map tangent; :mod:`.tangent`), on the 2-ring pattern of :meth:`block_pattern`. Leaves the
         model's trial state at q. Raises ``ModelInputError`` as :meth:`evaluate` does.
         """
         t = self._material_tangent(q)
@@ -589,6 +589,6 @@ class TLSPHSolid:
 
     def von_mises(self) -> np.ndarray:
         """(N,) von Mises stress of the last evaluation [Pa]."""
-        from .plasticity import von_mises
+        from ..core.plasticity import von_mises
 
         return von_mises(self.cauchy)

@@ -1,6 +1,6 @@
 """The seed's updated-Lagrangian SPH solid: Gray–Monaghan elastic dynamics with J2 radial return
 [Gray2001; Libersky1993] (docs/theory/sph.md §3). An option for comparison with the paper's method; TLSPH
-(:mod:`.solid`) is the default.
+(:mod:`.tlsph`) is the default.
 
 Per step, with neighbours rebuilt in the current configuration (support radius of the kernel):
 
@@ -31,11 +31,11 @@ import math
 import numpy as np
 from numba import njit, prange
 
-from ..common.errors import ModelInputError
-from ..common.materials import TapeMaterial
-from .gradients import as3, pair_kernel
-from .kernels import get_kernel, kernel_w
-from .neighbours import find_neighbours
+from ...common.errors import ModelInputError
+from ...common.materials import TapeMaterial
+from ..core.gradients import as3, pair_kernel
+from ..core.kernels import get_kernel, kernel_w
+from ..core.neighbours import find_neighbours
 
 
 @njit(cache=True)

@@ -1,12 +1,12 @@
 """Which equations, corrections and solver make up a discretisation (docs/contributing.md §1: the scheme layer).
 
-- ``solid``: TLSPH (:mod:`.solid`) — reference-configuration neighbours, Bonet–Lok corrected gradients,
+- ``solid``: TLSPH (:mod:`.tlsph`) — reference-configuration neighbours, Bonet–Lok corrected gradients,
   Ganzenmüller hourglass control, small-strain or St-Venant–Kirchhoff stress, J2 return mapping.
 - ``gray``: the seed's updated-Lagrangian Gray–Monaghan SPH (:mod:`.gray`), explicit only.
 
-(The reduced-dimension ``shell`` of the tape lives in :mod:`.shell`.) A scheme is a validated, frozen
+(The reduced-dimension ``shell`` of the tape lives in :mod:`..shell`.) A scheme is a validated, frozen
 set of options; ``build`` makes the model and ``solver`` the equilibrium solver (``static`` or ``relax``;
-``dynamic`` is :func:`.solvers.dynamic.run_dynamic`).
+``dynamic`` is :func:`..solvers.dynamic.run_dynamic`).
 
 >>> s = make_scheme("solid", stress="linear", hourglass=0.05)
 >>> s.stress, s.hourglass, s.kernel
@@ -17,13 +17,13 @@ from __future__ import annotations
 
 from dataclasses import dataclass, fields
 
-from ..common.errors import ModelInputError
-from ..common.materials import TapeMaterial
-from .boundary import Boundary
+from ...common.errors import ModelInputError
+from ...common.materials import TapeMaterial
+from ..core.boundary import Boundary
+from ..solvers.relax import RelaxSolver
+from ..solvers.static import StaticSolver
 from .gray import GraySolid
-from .solid import TLSPHSolid
-from .solvers.relax import RelaxSolver
-from .solvers.static import StaticSolver
+from .tlsph import TLSPHSolid
 
 SOLVERS = {"static": StaticSolver, "relax": RelaxSolver}
 
