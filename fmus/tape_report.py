@@ -301,7 +301,7 @@ def read_series(pvd) -> list[tuple[float, Path]]:
 
 
 def read_surface_map(vtu, t: float = float("nan")) -> SurfaceMap:
-    """Read a shell snapshot written by :func:`.sph.shell_plot.write_vtu_series` back onto its lattice.
+    """Read a shell snapshot (:func:`rebcosim.models.sph.shell.snapshots.write_snapshot`) back onto its lattice.
 
     The file holds the bottom surface (n points, particle p = i·ny + j) followed by the top one, with the
     mid-surface displacement on both; the reference mid-surface is (bottom + top)/2 − displacement, from which

@@ -1,5 +1,9 @@
-"""Particle snapshots for ParaView: one VTK XML unstructured grid (.vtu, vertex cells) per snapshot, written
-with meshio, and a .pvd collection that lists them with their times (docs/design.md §4).
+"""The snapshot writer of every SPH model: one VTK XML unstructured grid (.vtu) per snapshot, written with meshio,
+and a .pvd collection that lists them with their times, for ParaView (docs/design.md §4).
+
+What a model writes is its own: the continuum's particles as vertex cells with
+:func:`..solid.snapshots.solid_point_data`, the shell's extruded tape as hexahedra
+(:func:`..shell.snapshots.write_snapshot`).
 
 >>> import tempfile, pathlib, numpy as np
 >>> with tempfile.TemporaryDirectory() as d:
@@ -20,27 +24,31 @@ from ...common.errors import ModelInputError
 
 
 class SnapshotSeries:
-    """A .pvd time series of particle snapshots in ``folder``.
+    """A .pvd time series of snapshots in ``folder``.
 
-    folder : str or Path — created if missing; name : str — file stem (``name.pvd``, ``name_00000.vtu`` ...)
+    folder : str or Path — created if missing; name : str — file stem (``name.pvd``, ``name_00000.vtu`` ...);
+    entries : list of (t [s], .vtu file name) already in the series, appended to in place (default: a new list), so
+        a model can keep its series across calls and in its state
     """
 
-    def __init__(self, folder, name: str = "sph"):
+    def __init__(self, folder, name: str = "sph", entries: list | None = None):
         if not name or any(c in name for c in "/\\"):
             raise ModelInputError(f"snapshot name must be a plain file stem, got {name!r}")
         self.folder = pathlib.Path(folder)
         self.folder.mkdir(parents=True, exist_ok=True)
         self.name = name
-        self.entries: list[tuple[float, str]] = []
+        self.entries: list[tuple[float, str]] = [] if entries is None else entries
 
     @property
     def pvd_path(self) -> pathlib.Path:
         return self.folder / f"{self.name}.pvd"
 
-    def write(self, t: float, points, point_data: dict | None = None) -> pathlib.Path:
-        """Write one snapshot at time t [s]: points (N, 2 or 3) [m] and point arrays (N,) or (N, k); returns its path.
+    def write(self, t: float, points, point_data: dict | None = None, cells=None) -> pathlib.Path:
+        """Write one snapshot at time t [s] and return its path.
 
-        The .pvd file is rewritten after every snapshot, so a run that stops early leaves a readable series.
+        points : (N, 2 or 3) [m]; point_data : name → (N,) or (N, k) array; cells : meshio cell blocks, e.g.
+        ``[("hexahedron", (m, 8) int)]`` (default: one vertex cell per point). The .pvd file is rewritten after
+        every snapshot, so a run that stops early leaves a readable series.
         """
         import meshio
 
@@ -57,27 +65,17 @@ class SnapshotSeries:
             if arr.ndim == 2 and arr.shape[1] == 2:  # ParaView shows vectors with 3 components
                 arr = np.column_stack([arr, np.zeros(arr.shape[0])])
             data[key] = arr
+        if cells is None:
+            cells = [("vertex", np.arange(points.shape[0], dtype=np.int64)[:, None])]
         fname = f"{self.name}_{len(self.entries):05d}.vtu"
-        cells = [("vertex", np.arange(points.shape[0], dtype=np.int64)[:, None])]
         meshio.write_points_cells(self.folder / fname, points, cells, point_data=data, binary=True)
         self.entries.append((float(t), fname))
         self._write_pvd()
         return self.folder / fname
 
     def _write_pvd(self):
-        lines = ['<?xml version="1.0"?>', '<VTKFile type="Collection" version="0.1" byte_order="LittleEndian">',
-                 "  <Collection>"]  # fmt: skip
+        lines = ['<?xml version="1.0"?>', '<VTKFile type="Collection" version="0.1">', "  <Collection>"]
         for t, fname in self.entries:
             lines.append(f'    <DataSet timestep="{t!r}" group="" part="0" file={quoteattr(fname)}/>')
         lines += ["  </Collection>", "</VTKFile>", ""]
         self.pvd_path.write_text("\n".join(lines))
-
-
-def solid_point_data(body) -> dict:
-    """The standard snapshot fields of a :class:`..solid.tlsph.TLSPHSolid`: displacement [m], von Mises [Pa],
-    equivalent plastic strain [-]."""
-    return {
-        "displacement": body.u,
-        "von_mises": body.von_mises(),
-        "plastic_strain": body.eps_bar,
-    }

@@ -1,4 +1,4 @@
-"""The tape as an SPH shell: builder, coupling-cell mapping and the :class:`ShellModel` driver the FMU wraps.
+"""The tape as an SPH shell: the lattice builder and the :class:`ShellModel` driver the FMU wraps.
 
 Builder: particles on the cell centres of an nx × ny lattice over the tape's reference mid-plane
 (x ∈ [0, L], y ∈ [−b/2, b/2]), nx = round(L/dx), ny = round(b/dx), area A = (L/nx)(b/ny); the particles whose
@@ -6,14 +6,8 @@ centre lies in a clip (x < clip or x > L − clip) have fixed position and direc
 
 Coupling (docs/design.md §3, docs/theory/sph.md §4.3): a cell force is shared over the cell's particles in proportion to
 their area (:class:`.transfer.CellMap`: force conserved, acting at the cell's material centroid, so the torque is that
-of the cell force at the centroid). θ_k is the least-squares rotation about x of the cell's material from the reference
-to the current configuration, measured in the y–z plane from the mid-surface points *and* the
-directors (each particle stands for a patch of width h_y whose own rotation is its director's):
-
-    θ_k = atan2(S_x, S_d),  S_x = Σ A_p [a_p z_p − ℓ² d_y,p],  S_d = Σ A_p [a_p y_p + ℓ² d_z,p],
-
-a_p = Y_p − Ȳ_k the reference offset from the cell's centroid, ℓ² = h_y²/12. A rigid rotation θ₀ (|θ₀| < π)
-gives θ_k = θ₀ exactly, and S_x, S_d are linear in (x, d), which makes the torsional spring's tangent simple.
+of the cell force at the centroid); θ_k is the least-squares rotation about x of the cell's material, measured from the
+mid-surface points and the directors (:class:`.transfer.CellAngles`, linear sums S_x, S_d of (x, d)).
 
 Torsional spring (docs/design.md §3.4, `kmag`): the step adds the energy ½ Σ_k kmag_k (θ_k − θ_ref,k)² to the shell's:
 its gradient exactly, and its Gauss–Newton tangent Jθᵀ diag(kmag) Jθ (the term with ∂²θ is left out of the
@@ -36,9 +30,10 @@ import scipy.sparse as sp
 from ...common import ConvergenceError, CouplingGrid, ModelInputError, TapeGeometry, TapeMaterial
 from ...common.threads import blas_limit
 from ..core.kernels import get_kernel
-from ..solvers.shell_newton import CHORD_POLICIES, LINE_SEARCHES, PREDICTORS, NewtonSolver, kinetic_relaxation
+from ..solvers.shell_newton import CHORD_POLICIES, LINE_SEARCHES, PREDICTORS, NewtonSolver
+from ..solvers.shell_relax import kinetic_relaxation
 from .discretisation import ShellDiscretisation
-from .transfer import CellMap
+from .transfer import CellAngles
 
 SOLVERS = ("static", "relax", "dynamic")
 HOLDS = ("zoh", "interpolate")
@@ -264,48 +259,6 @@ def _screw_path(last, d_old, d, s):
         return du, dw
 
     return path
-
-
-class CellAngles:
-    """θ per coupling cell from mid-surface points and directors (module docstring) and its Jacobian."""
-
-    def __init__(self, grid: CouplingGrid, X, area, hy: float):
-        self.cells = CellMap(grid, X, area)
-        k = self.cells.cell_of
-        n = X.shape[0]
-        w = area
-        ybar = np.bincount(k, weights=w * X[:, 1], minlength=grid.n_cells) / self.cells.cell_mass
-        a = X[:, 1] - ybar[k]
-        ell2 = hy * hy / 12.0
-        p = np.arange(n)
-        # S = J·(u, w) + S_ref: the reference part of S_d is Σ A (a Y + ℓ²) (S_x has none)
-        self.sd_ref = np.bincount(k, weights=w * (a * X[:, 1] + ell2), minlength=grid.n_cells)
-        rows = np.concatenate([k, k])
-        self.jx = sp.csr_matrix(
-            (np.concatenate([w * a, -w * ell2]), (rows, np.concatenate([6 * p + 2, 6 * p + 4]))),
-            shape=(grid.n_cells, 6 * n),
-        )
-        self.jd = sp.csr_matrix(
-            (np.concatenate([w * a, w * ell2]), (rows, np.concatenate([6 * p + 1, 6 * p + 5]))),
-            shape=(grid.n_cells, 6 * n),
-        )
-
-    def sums(self, u, w):
-        """(S_x, S_d) (N,) [m⁴] at displacements u (n, 3) [m] and director changes w = d − ẑ (n, 3)."""
-        v = np.column_stack([u, w]).ravel()
-        return self.jx @ v, self.jd @ v + self.sd_ref
-
-    def theta(self, u, w):
-        """(N,) θ_k [rad]."""
-        sx, sd = self.sums(u, w)
-        return np.arctan2(sx, sd)
-
-    def jacobian(self, u, w):
-        """(θ (N,), ∂θ/∂(u, w) as a sparse (N, 6n) matrix)."""
-        sx, sd = self.sums(u, w)
-        rho2 = sx * sx + sd * sd
-        jt = sp.diags(sd / rho2) @ self.jx - sp.diags(sx / rho2) @ self.jd
-        return np.arctan2(sx, sd), jt.tocsr()
 
 
 class ShellModel:
@@ -717,6 +670,6 @@ class ShellModel:
     def write_snapshot(self, directory, t) -> pathlib.Path:
         """Write the deformed tape (mid-surface ± t/2 along the directors, hexahedra) as VTK XML and update the
         ``.pvd`` series in ``directory``; point data: displacement, von Mises and ε̄_p of the nearest surface."""
-        from .plot import write_vtu_series
+        from .snapshots import write_snapshot
 
-        return write_vtu_series(self, pathlib.Path(directory), float(t), self._snapshots)
+        return write_snapshot(self, pathlib.Path(directory), float(t), self._snapshots)

@@ -9,7 +9,16 @@
 - Rotation: θ_k about the x axis is the least-squares rotation in the y–z plane of the cell's material from
   reference p_a to current q_a (both relative to their mass centroids): it minimises Σ m_a |R(θ) p_a − q_a|²,
   θ = atan2(Σ m_a p_a × q_a, Σ m_a p_a · q_a) (2-D Procrustes / Kabsch). A rigid rotation θ₀ with
-  |θ₀| < π returns θ₀ exactly.
+  |θ₀| < π returns θ₀ exactly (:meth:`CellMap.rotations`).
+- Rotation of a shell's cell (:class:`CellAngles`, the θ_k of the tape's coupling): the least-squares rotation about x
+  of the cell's material from the reference to the current configuration, measured in the y–z plane from the
+  mid-surface points *and* the directors (each particle stands for a patch of width h_y whose own rotation is its
+  director's):
+
+      θ_k = atan2(S_x, S_d),  S_x = Σ A_p [a_p z_p − ℓ² d_y,p],  S_d = Σ A_p [a_p y_p + ℓ² d_z,p],
+
+  a_p = Y_p − Ȳ_k the reference offset from the cell's centroid, ℓ² = h_y²/12. A rigid rotation θ₀ (|θ₀| < π)
+  gives θ_k = θ₀ exactly, and S_x, S_d are linear in (x, d), which makes the torsional spring's tangent simple.
 
 >>> import numpy as np
 >>> from rebcosim.models.common import CouplingGrid
@@ -25,6 +34,7 @@
 from __future__ import annotations
 
 import numpy as np
+import scipy.sparse as sp
 
 from ...common.errors import ModelInputError
 from ...common.grid import CouplingGrid
@@ -155,3 +165,45 @@ def _as3(x):
     if x.shape[1] == 3:
         return x
     return np.column_stack([x, np.zeros(x.shape[0])])
+
+
+class CellAngles:
+    """θ per coupling cell of a shell from mid-surface points and directors (module docstring) and its Jacobian."""
+
+    def __init__(self, grid: CouplingGrid, X, area, hy: float):
+        self.cells = CellMap(grid, X, area)
+        k = self.cells.cell_of
+        n = X.shape[0]
+        w = area
+        ybar = np.bincount(k, weights=w * X[:, 1], minlength=grid.n_cells) / self.cells.cell_mass
+        a = X[:, 1] - ybar[k]
+        ell2 = hy * hy / 12.0
+        p = np.arange(n)
+        # S = J·(u, w) + S_ref: the reference part of S_d is Σ A (a Y + ℓ²) (S_x has none)
+        self.sd_ref = np.bincount(k, weights=w * (a * X[:, 1] + ell2), minlength=grid.n_cells)
+        rows = np.concatenate([k, k])
+        self.jx = sp.csr_matrix(
+            (np.concatenate([w * a, -w * ell2]), (rows, np.concatenate([6 * p + 2, 6 * p + 4]))),
+            shape=(grid.n_cells, 6 * n),
+        )
+        self.jd = sp.csr_matrix(
+            (np.concatenate([w * a, w * ell2]), (rows, np.concatenate([6 * p + 1, 6 * p + 5]))),
+            shape=(grid.n_cells, 6 * n),
+        )
+
+    def sums(self, u, w):
+        """(S_x, S_d) (N,) [m⁴] at displacements u (n, 3) [m] and director changes w = d − ẑ (n, 3)."""
+        v = np.column_stack([u, w]).ravel()
+        return self.jx @ v, self.jd @ v + self.sd_ref
+
+    def theta(self, u, w):
+        """(N,) θ_k [rad]."""
+        sx, sd = self.sums(u, w)
+        return np.arctan2(sx, sd)
+
+    def jacobian(self, u, w):
+        """(θ (N,), ∂θ/∂(u, w) as a sparse (N, 6n) matrix)."""
+        sx, sd = self.sums(u, w)
+        rho2 = sx * sx + sd * sd
+        jt = sp.diags(sd / rho2) @ self.jx - sp.diags(sx / rho2) @ self.jd
+        return np.arctan2(sx, sd), jt.tocsr()

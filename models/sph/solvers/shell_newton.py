@@ -1,7 +1,8 @@
-"""Equilibrium solvers of the SPH shell (docs/theory/sph.md §5.3–5.4): `static` (Newton) and `relax` (kinetic damping).
+"""The `static` equilibrium solver of the SPH shell (docs/theory/sph.md §5.3): Newton on the consistent tangent.
 
-Both find (x, d) of the free particles with R(x, d) = f_int(x, d; ε_p,n) + f_spring − f_ext = 0, the plastic state
-ε_p,n held at its committed value (backward-Euler return mapping: the trial state is a pure function of x, d).
+It finds (x, d) of the free particles with R(x, d) = f_int(x, d; ε_p,n) + f_spring − f_ext = 0, the plastic state
+ε_p,n held at its committed value (backward-Euler return mapping: the trial state is a pure function of x, d);
+:mod:`.shell_relax` finds the same equilibrium by kinetic damping (`relax`).
 
 - :class:`NewtonSolver` (`static`): Newton on the consistent tangent of :mod:`..shell.discretisation` (plus a term's own
   tangent, e.g. the magnetic torsional spring), factorised by a banded Cholesky (the particles are numbered along
@@ -17,18 +18,12 @@ Both find (x, d) of the free particles with R(x, d) = f_int(x, d; ε_p,n) + f_sp
   There is no fill-reducing sparse Cholesky: on the tape's lattice (40 particles across at 100 µm, 6 DOFs each,
   2-ring tangent) METIS and AMD orderings give as many non-zeros in L as the band (2.8e7 and 2.7e7 against
   3.0e7, CHOLMOD 5.12), and CHOLMOD's supernodal factorisation took 5× longer than dpbtrf (BENCHMARKS.md).
-- :func:`kinetic_relaxation` (`relax`): explicit pseudo-time integration with fictitious masses from the
-  Gershgorin bound of the tangent (so Δt = 1 is stable), velocities zeroed at each kinetic-energy peak
-  [Cundall1976; Barnes1999; docs/theory/sph.md §5.4]. A cross-check of the Newton solver.
 
 Convergence: ‖R‖ ≤ rtol · max(‖f_ext‖, ‖f_int‖) + atol in the norm that divides the director rows (moments
 [N·m]) by the thickness, so both parts are forces [N].
 
 References
 ----------
-[Cundall1976] P. A. Cundall, "Explicit finite difference methods in geomechanics", Proc. 2nd Int. Conf. Numer.
-    Methods Geomech. (1976).
-[Barnes1999] M. R. Barnes, "Form finding and analysis of tension structures by dynamic relaxation", IJSS 14 (1999).
 [Crisfield1991] M. A. Crisfield, "Non-linear Finite Element Analysis of Solids and Structures", vol. 1, Wiley
     (1991): line searches on the energy along the Newton direction.
 """
@@ -823,66 +818,3 @@ class _SparseLU:
 
     def solve(self, rhs):
         return self.scale * self.lu.solve(self.scale * rhs)
-
-
-def kinetic_relaxation(disc, x, d, ep_old, f_ext, extra=None, rtol=1e-6, max_steps=200_000, t=None, dt=None):
-    """Kinetic-damping dynamic relaxation to ‖R‖ ≤ rtol·max(‖f_ext‖, ‖f_int‖); returns (x, d, pts, stats).
-
-    Fictitious masses m_i = ½ Σ_j |K_ij| (Gershgorin: the undamped central-difference scheme is then stable with
-    Δt = 1), from the tangent at the start; at each peak of the kinetic energy the velocities are zeroed and the
-    positions moved back by ½ v (the peak lies half a step behind) [Barnes1999].
-    """
-    free = disc.free_ids
-    x = x.copy()
-    d = d.copy()
-    stats = SolveStats()
-    fx = np.zeros((disc.n, 6))
-    fx[:, :3] = f_ext
-    scale = np.tile(np.r_[np.ones(3), np.full(3, 1.0 / disc.thickness)], free.size)
-
-    def residual(xc, dc, want_tangent):
-        if want_tangent:
-            r, _, status, pts, k = disc.tangent(xc, dc, ep_old)
-        else:
-            r, _, status, pts = disc.forces(xc, dc, ep_old)
-            k = None
-        fint = float(np.linalg.norm(r[free].ravel() * scale))
-        r = r - fx
-        if extra is not None:
-            re, ke, _ = extra(xc, dc, want_tangent)
-            r = r + re
-            if k is not None and ke is not None:
-                k = k.tocsr() + ke
-        return r[free].ravel(), status, pts, k, fint
-
-    res, status, pts, k, fint = residual(x, d, True)
-    mass = 0.5 * np.asarray(abs(sp.csr_matrix(k)).sum(axis=1)).ravel()
-    mass = np.maximum(mass, 1e-30)
-    fnorm = float(np.linalg.norm(fx[free].ravel() * scale))
-    v = np.zeros_like(res)
-    ke_old = 0.0
-    for step in range(max_steps):
-        rnorm = float(np.linalg.norm(res * scale))
-        stats.residual = rnorm
-        if status != 0 or not np.isfinite(rnorm):
-            break
-        if rnorm <= rtol * max(fnorm, fint) + 1e-300:
-            stats.iterations = step
-            return x, d, pts, stats
-        v -= res / mass
-        ke = float(0.5 * np.dot(mass, v * v))
-        if ke < ke_old:
-            # kinetic-energy peak passed: step back half a step and restart from rest
-            back = -0.5 * v
-            v[:] = 0.0
-            ke = 0.0
-            u = back.reshape(-1, 6)
-        else:
-            u = v.reshape(-1, 6)
-        ke_old = ke
-        x[free] += u[:, :3]
-        d[free] += u[:, 3:]
-        res, status, pts, _, fint = residual(x, d, False)
-    raise ConvergenceError(
-        f"shell relaxation did not converge: |R| = {stats.residual:.3e} after {max_steps} steps", t=t, dt=dt
-    )

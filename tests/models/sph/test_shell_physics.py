@@ -137,7 +137,7 @@ def test_seed_picture_twist_yield_at_the_clips_and_residual_twist():
 def test_relax_agrees_with_static():
     """Kinetic-damping relaxation reaches the Newton equilibrium of the same small strip (elastic, bending and
     twist): both stop on their residual tolerances (relax 1e-6, Newton 1e-8), so they agree to ~1e-6."""
-    from rebcosim.models.sph.solvers.shell_newton import kinetic_relaxation
+    from rebcosim.models.sph.solvers.shell_relax import kinetic_relaxation
 
     cfg = ShellConfig(dx=0.5e-3, plasticity=False)
     disc, (_, _, hx, _) = strip_shell(6e-3, 2e-3, 50e-6, TapeMaterial(), cfg, fixed=lambda X: X[:, 0] < 1e-3)

@@ -38,7 +38,7 @@ def test_bad_snapshot_input(tmp_path):
 
 def test_solid_snapshot_fields(tmp_path, lattice):
     from rebcosim.models.common import TapeMaterial
-    from rebcosim.models.sph.core.snapshots import solid_point_data
+    from rebcosim.models.sph.solid.snapshots import solid_point_data
     from rebcosim.models.sph.solid.tlsph import TLSPHSolid
 
     x = lattice([5, 4], 1e-4)
