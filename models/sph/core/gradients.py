@@ -1,13 +1,25 @@
-"""Kernel values, kernel gradients and the Bonet–Lok gradient correction on a fixed neighbour list.
+"""Kernel values, kernel gradients and the Bonet–Lok gradient correction on a fixed neighbour list: the corrected
+gradients of every SPH discretisation here (the solid, the Gray scheme, the shell).
 
 For each stored pair (a, b): W_ab = W(|X_a − X_b|, h) and ∇_a W_ab = dW/dr · (X_a − X_b)/r, in the
-reference configuration (TLSPH computes them once). The correction [BonetLok1999; RandlesLibersky1996]
+reference configuration (TLSPH and the shell compute them once; :func:`pair_kernel`). The correction
+[BonetLok1999; RandlesLibersky1996]
 
     L_a = [ Σ_b V_b ∇_a W_ab ⊗ (X_b − X_a) ]⁻¹,   ∇̃W_ab = L_a ∇_a W_ab,
 
 makes Σ_b V_b (φ_b − φ_a) ∇̃W_ab exact for every linear field φ, including at free surfaces
-(docs/theory/sph.md §1.3). Internally every vector has 3 components; in 2-D (1-D) the unused rows and columns of
-L are the identity, so the same 3-D kernels serve all dimensions.
+(docs/theory/sph.md §1.3). Two forms of it:
+
+- :func:`correction_matrices`: the (N, 3, 3) matrices L_a, for kernels that apply them per pair (the solid). Every
+  vector has 3 components; in 2-D (1-D) the unused rows and columns of L are the identity, so the same 3-D kernels
+  serve all dimensions. numba, closed-form 3 × 3 inverse.
+- :func:`corrected_gradients`: the (nnz, d) weights V_b ∇̃W_ab of every pair, for a discretisation that stores them
+  (the shell's c_ab). numpy, with L_a = M_a⁻ᵀ, M_a = Σ_b V_b (X_b − X_a) ⊗ ∇_a W_ab inverted by LAPACK.
+
+The two give the same L_a up to the last bits (the products of the moment sums are formed in another order and the
+inverses differ by a few ulps), which is why each discretisation keeps its own: the solid's and the shell's results
+are pinned bit for bit by tests/reference_outputs.py. Both refuse a neighbourhood that cannot correct the gradient
+(det M_a ≤ 1e-8 in magnitude) with the same error.
 
 References
 ----------
@@ -117,6 +129,44 @@ def correction_matrices(x_ref, vol, nbrs: Neighbours, gradw, dim: int | None = N
     lmat = np.zeros((n, 3, 3))
     det = np.empty(n)
     _correction(as3(x_ref), np.asarray(vol, dtype=float), nbrs.nbr_ptr, nbrs.nbr_idx, gradw, int(dim), lmat, det)
+    _refuse_singular(det, x_ref, nbrs)
+    return lmat
+
+
+def corrected_gradients(x_ref, vol, nbrs: Neighbours, gradw) -> np.ndarray:
+    """(nnz, d) corrected kernel gradients times the neighbour's volume, V_b L_a ∇_a W_ab, on the pairs of ``nbrs``.
+
+    With these weights Σ_b (φ_b − φ_a) V_b L_a ∇_a W_ab is the exact gradient of every linear φ. x_ref : (N, d)
+    reference positions [m]; vol : (N,) particle volumes (areas in 2-D) [m^d]; gradw : (nnz, 3) from
+    :func:`pair_kernel` (its first d components are used). L_a = M_a⁻ᵀ, M_a = Σ_b V_b (X_b − X_a) ⊗ ∇_a W_ab
+    (module docstring). Raises ``ModelInputError`` as :func:`correction_matrices` does.
+
+    >>> from rebcosim.models.sph.core.neighbours import find_neighbours
+    >>> x = np.stack(np.meshgrid(np.arange(5.0), np.arange(5.0), indexing="ij"), -1).reshape(-1, 2)
+    >>> nbrs = find_neighbours(x, 2.6)
+    >>> c = corrected_gradients(x, np.ones(25), nbrs, pair_kernel(x, nbrs, 1.3)[1])
+    >>> phi = x @ np.array([2.0, -3.0])  # a linear field: its gradient (2, −3) everywhere, edges included
+    >>> a = nbrs.owners()
+    >>> grad = np.zeros((25, 2))
+    >>> np.add.at(grad, a, (phi[nbrs.nbr_idx] - phi[a])[:, None] * c)
+    >>> bool(np.allclose(grad, [2.0, -3.0], rtol=0, atol=1e-12))
+    True
+    """
+    x_ref = np.asarray(x_ref, dtype=float)
+    n, dim = x_ref.shape
+    owner = nbrs.owners()
+    xba = x_ref[nbrs.nbr_idx] - x_ref[owner]
+    grad = np.ascontiguousarray(np.asarray(gradw, dtype=float)[:, :dim])
+    vb = np.asarray(vol, dtype=float)[nbrs.nbr_idx][:, None]
+    mom = np.zeros((n, dim, dim))
+    np.add.at(mom, owner, vb[:, :, None] * xba[:, :, None] * grad[:, None, :])
+    _refuse_singular(np.linalg.det(mom), x_ref, nbrs)
+    minv_t = np.transpose(np.linalg.inv(mom), (0, 2, 1))
+    return vb * np.einsum("pij,pj->pi", minv_t[owner], grad)
+
+
+def _refuse_singular(det, x_ref, nbrs: Neighbours) -> None:
+    """``ModelInputError`` naming the first particle whose moment matrix has |det| ≤ 1e-8 (or is not finite)."""
     bad = np.flatnonzero(~(np.abs(det) > 1e-8))
     if bad.size:
         a = int(bad[0])
@@ -124,4 +174,3 @@ def correction_matrices(x_ref, vol, nbrs: Neighbours, gradw, dim: int | None = N
             f"{bad.size} particle(s) have a singular gradient-correction matrix (first: particle {a} at "
             f"{x_ref[a].tolist()} m with {int(nbrs.counts()[a])} neighbours); increase h or fill the gap"
         )
-    return lmat

@@ -3,6 +3,7 @@
 Kinematics (Uflyand–Mindlin, total Lagrangian, finite rotations). Particle a sits on the reference mid-plane at
 X_a = (X, Y) with area A_a; its state is the current mid-surface position x_a (3) and the director d_a (3; the
 reference director is ẑ). Corrected SPH gradients in the reference plane [BonetLok1999]
+(:func:`..core.gradients.corrected_gradients`)
 
     c_ab = A_b M_a⁻ᵀ ∇_a W_ab,   M_a = Σ_b A_b (X_b − X_a) ⊗ ∇_a W_ab,   c_aa = −Σ_b c_ab,
     G_a = Σ_b x_b ⊗ c_ab (3×2, ∂x/∂X),   H_a = Σ_b d_b ⊗ c_ab (3×2, ∂d/∂X),
@@ -783,6 +784,7 @@ class ShellDiscretisation:
         shear_correction=5.0 / 6.0,
         kernel_chunks=2,
     ):
+        from ..core.gradients import corrected_gradients, pair_kernel
         from ..core.neighbours import find_neighbours
 
         X = np.ascontiguousarray(X, dtype=float)
@@ -805,21 +807,11 @@ class ShellDiscretisation:
         rest[first] = False
         idx[rest] = nb.nbr_idx
         xba = X[idx] - X[owner]
-        r = np.sqrt((xba**2).sum(axis=1))
-        dw = np.zeros_like(r)
-        wab = np.zeros_like(r)
-        dw[rest] = kernel.dw(r[rest], h, 2)
-        wab[rest] = kernel.w(r[rest], h, 2) * self.area[idx[rest]]
-        grad = np.zeros_like(xba)  # ∇_a W_ab = dW/dr (X_a − X_b)/r
-        grad[rest] = -(dw[rest] / r[rest])[:, None] * xba[rest]
-        vb = self.area[idx][:, None]
-        mom = np.zeros((n, 2, 2))
-        np.add.at(mom, owner, vb[:, :, None] * xba[:, :, None] * grad[:, None, :])
-        det = np.linalg.det(mom)
-        if np.any(np.abs(det) < 1e-8):
-            raise ValueError("shell stencil: a particle has too few neighbours for a corrected gradient")
-        minv_t = np.transpose(np.linalg.inv(mom), (0, 2, 1))
-        coef = vb * np.einsum("pij,pj->pi", minv_t[owner], grad)
+        w, gradw = pair_kernel(X, nb, h, kernel, dim=2)  # on the pairs of nb: the stencil less its self entries
+        wab = np.zeros(ptr[-1])
+        wab[rest] = w * self.area[nb.nbr_idx]
+        coef = np.zeros((ptr[-1], 2))  # c_ab = A_b M_a⁻ᵀ ∇_a W_ab (module docstring), c_aa = −Σ_b c_ab
+        coef[rest] = corrected_gradients(X, self.area, nb, gradw)
         coef[first] = -np.add.reduceat(np.where(rest[:, None], coef, 0.0), first, axis=0)
         self.ptr, self.idx, self.owner = ptr, idx, owner
         self.coef = np.ascontiguousarray(coef)
