@@ -2,7 +2,7 @@
 
 The seed tape (45 × 4 mm, 50 µm, clips 10 mm) at dx = 250 µm (quick: a 9 × 2 mm tape at 500 µm), free vibration
 from a small twist. Baseline in the same run: the physical rotary inertia (s = 1), whose step the director modes
-set; ours: the 'auto' rotary scale (module docstring of ``models/sph/shell_dynamic.py``); both with the serial
+set; ours: the 'auto' rotary scale (module docstring of ``models/sph/solvers/shell_dynamic.py``); both with the serial
 force kernel (threads = 1) and, for 'auto', also with numba's thread count.
 """
 

@@ -1,4 +1,4 @@
-"""Two-way dissection of the band Cholesky (models/sph/band.py) against LAPACK's whole-band factorisation."""
+"""Two-way dissection of the band Cholesky (models/sph/shell/band.py) against LAPACK's whole-band factorisation."""
 
 import os
 import signal

@@ -389,10 +389,10 @@ def test_snapshot_and_cross_section_plot(tmp_path):
 
 
 def test_dynamic_solver_through_the_shell_model_balances_energy_and_rolls_back():
-    # ShellConfig(solver="dynamic") integrates the tape's motion (models/sph/shell_dynamic.py, verified there against
-    # frequencies and the static solution); through ShellModel: undamped, the work of the ramped edge loads equals
-    # strain + kinetic energy (symplectic Verlet with thousands of steps per span: measured 1e-6 relative; asserted
-    # 1e-3), and a step repeated after set_state is bit-identical (the velocities are part of the state)
+    # ShellConfig(solver="dynamic") integrates the tape's motion (models/sph/solvers/shell_dynamic.py, verified there
+    # against frequencies and the static solution); through ShellModel: undamped, the work of the ramped edge loads
+    # equals strain + kinetic energy (symplectic Verlet with thousands of steps per span: measured 1e-6 relative;
+    # asserted 1e-3), and a step repeated after set_state is bit-identical (the velocities are part of the state)
     grid = CouplingGrid(nw=4, nl=9, length=9e-3, width=2e-3)
     geometry = TapeGeometry(length=9e-3, width=2e-3, thickness=50e-6, clip_length=2e-3)
     m = ShellModel(grid, geometry=geometry, config=ShellConfig(dx=0.5e-3, solver="dynamic"))
