@@ -138,10 +138,13 @@ def test_work_of_the_lorentz_forces_is_strain_energy_plus_dissipation(quick_run)
 
 
 def test_halving_the_macro_step_changes_theta_by_less_than_the_stated_accuracy(quick_run, tmp_path):
-    fine = _run(tmp_path / "half", ["experiment.step=6 s"])
+    fine = _run(tmp_path / "half", ["experiment.step=3 s"])
     times = quick_run["time"]
     # measured 0.048° (at 48 s) against the stated 0.1°
     assert np.max(np.abs(_at(fine, times) - _mid_theta(quick_run))) < THETA_ACCURACY
+
+
+TWO_12_S_STEPS = ("experiment.step=12 s", "experiment.step_control.H_start=12 s")
 
 
 def test_a_converged_jacobi_run_agrees_with_gauss_seidel(tmp_path):
@@ -160,15 +163,15 @@ def test_a_converged_jacobi_run_agrees_with_gauss_seidel(tmp_path):
             "scheme.max_iterations=30",
             # quick.toml's first IQN update, a plain pass (ω = 1), relies on the Gauss–Seidel pass contracting with
             # the block spring (docs/coupling-stability.md §3.1); a Jacobi pass is another map: it starts at ω = 0.5,
-            # and from t = 0 with one 12 s step, because from quick.toml's 1.5 s first step the Jacobi iteration
+            # and from t = 0 with two 12 s steps, because from quick.toml's 1.5 s first step the Jacobi iteration
             # does not converge (measured: residual 5.55, then 69, 128, 69, 128, … for 30 evaluations, with ω = 1
             # and 0.5 alike; open, docs/coupling-stability.md §3.2)
             "scheme.acceleration.initial_relaxation=0.5",
-            "experiment.step_control.H_start=12 s",
+            *TWO_12_S_STEPS,
         ],
     )
     # Gauss–Seidel with the same steps (12 and 24 s), so that only the scheme differs
-    gauss_seidel = _run(tmp_path / "gs", ["experiment.stop=24 s", "experiment.step_control.H_start=12 s"])
+    gauss_seidel = _run(tmp_path / "gs", ["experiment.stop=24 s", *TWO_12_S_STEPS])
     # the same fixed point per step up to the coupling tolerance, inside 0.1°
     times = jacobi["time"]
     assert np.max(np.abs(_mid_theta(jacobi) - _at(gauss_seidel, times))) < THETA_ACCURACY
@@ -199,7 +202,7 @@ def test_a_resumed_run_equals_the_uninterrupted_one(tmp_path, monkeypatch):
     assert [p.name for p in checkpoints(tmp_path / "cut")] == ["step_000000002.ckpt"]
     resume_run(tmp_path / "cut", quiet=True)
     resumed = read_results(tmp_path / "cut" / "results.h5")
-    assert resumed["time"].tolist() == pytest.approx([0, 1.5, 3, 6, 12, 24, 36])  # H_start 1.5 s, then 12 s
+    assert resumed["time"].tolist() == pytest.approx([0, 1.5, 3, 6, 12, 18, 24, 30, 36])  # H_start 1.5 s, then 6 s
     # bit-identical: the IQN-ILS columns reused from past steps, the units' states (plastic strain, currents)
     # and the recorder all come back from the checkpoint of step 2
     for key in ("sph.theta", "sph.plastic_strain", "peec.I", "peec.Fz", "peec.kmag"):

@@ -61,7 +61,7 @@ def envelope(tmp_path_factory):
     study = Study(
         scenario=str(QUICK),
         axes=(),
-        reference=("experiment.step=3", "scheme.convergence.abs_tol=1e-6", "scheme.convergence.rel_tol=1e-5"),
+        reference=("experiment.step=1.5", "scheme.convergence.abs_tol=1e-6", "scheme.convergence.rel_tol=1e-5"),
         base=("output.snapshots=0",),
         compare=("sph.theta",),
         stability="bound",
@@ -107,6 +107,6 @@ def test_mid_span_theta_of_the_reference_cases_is_within_the_stated_accuracy(env
         # reference's steps too): interpolating the reference between its points would add its own chord error
         common = np.isclose(mine["time"][:, None], fine["time"][None, :], rtol=0, atol=1e-9)
         keep = common.any(axis=1)
-        assert keep.sum() >= round(mine["time"][-1] / 12.0) + 1, case.name  # at least every 12 s grid point
+        assert keep.sum() >= round(mine["time"][-1] / 6.0) + 1, case.name  # at least every 6 s grid point
         at = mid[1][np.argmax(common[keep], axis=1)]
         assert np.max(np.abs(mid[0][keep] - at)) < THETA_ACCURACY, case.name

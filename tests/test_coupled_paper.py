@@ -1,7 +1,7 @@
 """scenarios/paper.toml at the CI resolutions past 4 T, where the former per-cell springs stopped converging
 (docs/seed-comparison.md, "The 4 T wall"; docs/coupling-stability.md §3.1). Checked on the ramp to 4.4 T (264 s):
 
-- every macro-step converged at the full H = 12 s, none retried, within the scenario's max_iterations;
+- every macro-step converged at the full H = 6 s, none retried, within the scenario's max_iterations;
 - the torque is positive while the field rises, and mid-span θ stays at the field angle once aligned;
 - the loads' work on the shell equals its strain energy plus plastic dissipation within 2 %.
 
@@ -34,9 +34,9 @@ def paper_to_4_4_T(tmp_path_factory) -> dict:
 def test_every_step_past_4_T_converges_at_the_full_macro_step(paper_to_4_4_T):
     steps = paper_to_4_4_T["steps"]
     assert steps["t"][-1] == pytest.approx(264.0)  # 4.4 T at 1 T/min: past the step 4.0 → 4.2 T that stopped
-    # scenarios/paper.toml: the start steps ending at 1.5, 3, 6 and 12 s (H_start), then experiment.step; a cut
+    # scenarios/paper.toml: the start steps ending at 1.5, 3 and 6 s (H_start), then experiment.step; a cut
     # would show as a shorter step
-    assert np.allclose(steps["H"], [1.5, 1.5, 3.0, 6.0] + [12.0] * (len(steps["H"]) - 4))
+    assert np.allclose(steps["H"], [1.5, 1.5, 3.0] + [6.0] * (len(steps["H"]) - 3))
     assert np.all(steps["rejected"] == 0)
     assert np.all(steps["iterations"] <= paper_to_4_4_T["max_iterations"])
 
