@@ -1,8 +1,8 @@
 """SPH mechanics of the tape (docs/design.md §4, docs/theory/sph.md).
 
 - ``core/``: what every discretisation uses: ``kernels``, ``neighbours``, ``gradients`` (kernel gradients and the
-  Bonet–Lok correction), ``plasticity`` (J2 return mapping), ``boundary`` (constraints and loads of the continuum)
-  and ``snapshots`` (the VTK / .pvd writer);
+  Bonet–Lok correction), ``plasticity`` (J2 return mapping), ``boundary`` (constraints and loads of the continuum),
+  ``parallel`` (the parallel and serial driver of one kernel body) and ``snapshots`` (the VTK / .pvd writer);
 - ``shell/``: the tape's production model: ``model`` (:class:`ShellModel`, :class:`ShellConfig`),
   ``discretisation`` (its equations), ``band`` (the band Cholesky of its tangent), ``transfer`` (cells ↔ particles,
   θ per cell), ``snapshots`` and ``plot``;

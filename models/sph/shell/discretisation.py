@@ -45,10 +45,13 @@ References
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numba
 import numpy as np
 from numba import njit, prange
 
+from ..core.parallel import parallel_and_serial
 from ..core.plasticity import OK, return_map_plane_stress, tangent_plane_stress
 
 PLASTIC_FAILED = 2  # the plane-stress return mapping did not converge at some point
@@ -380,6 +383,48 @@ def _scatter_gq(a, ptr, idx, coef, gq, r):
         r[a, 3 + i] += gq[12 + i]
 
 
+class ShellStencil(NamedTuple):
+    """What the force and tangent kernels read of a discretisation: fixed once it is built.
+
+    phase_ptr, group_ptr, ids : the active particles (those whose stencil holds a free particle; the others are
+        rigid and stress-free) in groups, the groups in phases (:func:`stencil_chunks`): group g is
+        ids[group_ptr[g]:group_ptr[g + 1]], run in order on one thread; phase p holds the groups
+        phase_ptr[p]..phase_ptr[p + 1] − 1, whose stencils do not overlap, run in parallel; the phases in order.
+        Every sum is therefore formed in the same order whatever the thread count (bit-identical results with 1 or
+        N threads)
+    ptr, idx : CSR stencil, each row starting with the particle itself
+    coef : (nnz, 2) corrected gradient weights c_ab [1/m]; xba : (nnz, 2) X_b − X_a [m]; wab : (nnz,) A_b W_ab [-]
+    xi, wq : through-thickness rule on [−1, 1]
+    mat : material vector (M_*); area : (n,) A_a [m²]
+    bm_ptr, bm_idx : for particle a, bm_idx[bm_ptr[a] + m1·M + m2] is the tangent's 6×6 block of (stencil m1,
+        stencil m2), or −1 where either particle is fixed
+    """
+
+    phase_ptr: np.ndarray
+    group_ptr: np.ndarray
+    ids: np.ndarray
+    ptr: np.ndarray
+    idx: np.ndarray
+    coef: np.ndarray
+    xba: np.ndarray
+    wab: np.ndarray
+    xi: np.ndarray
+    wq: np.ndarray
+    mat: np.ndarray
+    area: np.ndarray
+    bm_ptr: np.ndarray
+    bm_idx: np.ndarray
+
+
+class PointState(NamedTuple):
+    """The trial state at the through-thickness points, written by the kernels (n particles, ng points)."""
+
+    sig: np.ndarray  # (n, ng, 6) 2nd Piola–Kirchhoff stress (S11, S22, S12, S13, S23, S33) [Pa]
+    ep_new: np.ndarray  # (n, ng, 3) plastic strain (E11, E22, γ12) [-]
+    dep: np.ndarray  # (n, ng) equivalent plastic strain increment Δε̄_p [-]
+    dgam: np.ndarray  # (n, ng) plastic multiplier Δγ [1/Pa]
+
+
 @njit(cache=True)
 def _forces_one(a, ptr, idx, coef, xba, wab, x, d, xi, wq, ep_old, mat, area, r, sig, ep_new, dep, dgam):
     """Particle a's share of :func:`shell_forces`: adds to r on a's stencil; returns (Π_a, status)."""
@@ -401,31 +446,37 @@ def _forces_one(a, ptr, idx, coef, xba, wab, x, d, xi, wq, ep_old, mat, area, r,
     return energy, status
 
 
-@njit(cache=True, parallel=True)
-def shell_forces(
-    phase_ptr, group_ptr, ids, ptr, idx, coef, xba, wab, x, d, xi, wq, ep_old, mat, area, r, sig, ep_new, dep, dgam
-):
+@njit(cache=True)
+def _sum_parts(e_part, s_part):
+    """(Σ_t e_part[t] in the order of t, the last status that is not OK, else OK)."""
+    energy = 0.0
+    status = OK
+    for t in range(e_part.size):
+        energy += e_part[t]
+        if s_part[t] != OK:
+            status = s_part[t]
+    return energy, status
+
+
+def shell_forces(st, x, d, ep_old, r, pts):
     """Internal forces r = ∂Π/∂(x, d) (n, 6) [N, N·m] and the incremental potential Π [J].
 
     Π = stored elastic energy (with hourglass terms) + σ_y Σ Δε̄_p V, whose gradient is the internal force of the
     backward-Euler return mapping; for an elastic step it is the stored energy.
 
-    phase_ptr, group_ptr, ids : the active particles (those whose stencil holds a free particle; the others are
-        rigid and stress-free) in groups, the groups in phases (:func:`stencil_chunks`): group g is
-        ids[group_ptr[g]:group_ptr[g + 1]], run in order on one thread; phase p holds the groups
-        phase_ptr[p]..phase_ptr[p + 1] − 1, whose stencils do not overlap, run in parallel; the phases in order.
-        Every sum is therefore formed in the same order whatever the thread count (bit-identical results with 1 or
-        N threads)
-    ptr, idx : CSR stencil, each row starting with the particle itself
-    coef : (nnz, 2) corrected gradient weights c_ab [1/m]; xba : (nnz, 2) X_b − X_a [m]; wab : (nnz,) A_b W_ab [-]
+    st : :class:`ShellStencil` (the groups and phases of the active particles, the stencil and the material)
     x, d : (n, 3) displacements x − X [m] and director changes d − ẑ [-]
-    xi, wq : through-thickness rule on [−1, 1]
-    ep_old : (n, ng, 3) committed plastic strain; mat : material vector (M_*); area : (n,) A_a [m²]
-    r : (n, 6) written; sig : (n, ng, 6) 2nd PK stress per point [Pa]; ep_new, dep, dgam : trial plastic state
+    ep_old : (n, ng, 3) committed plastic strain
+    r : (n, 6) written; pts : :class:`PointState`, written (the trial point state)
 
-    Returns (Π, status).
+    Returns (Π, status). ``shell_forces_serial`` is the same body on one thread (:mod:`..core.parallel`).
     """
     r[:, :] = 0.0
+    # the fields taken out once: taking them out per particle (a reference count per array and particle) made
+    # the forces 8 % slower at 250 µm
+    phase_ptr, group_ptr, ids = st.phase_ptr, st.group_ptr, st.ids
+    ptr, idx, coef, xba, wab, xi, wq, mat, area = st.ptr, st.idx, st.coef, st.xba, st.wab, st.xi, st.wq, st.mat, st.area
+    sig, ep_new, dep, dgam = pts.sig, pts.ep_new, pts.dep, pts.dgam
     n_act = ids.size
     e_part = np.zeros(n_act)
     s_part = np.zeros(n_act, dtype=np.int64)
@@ -434,18 +485,15 @@ def shell_forces(
         for gl in prange(phase_ptr[ph + 1] - first):
             g = first + gl
             for t in range(group_ptr[g], group_ptr[g + 1]):
-                ea, st = _forces_one(
+                ea, sa = _forces_one(
                     ids[t], ptr, idx, coef, xba, wab, x, d, xi, wq, ep_old, mat, area, r, sig, ep_new, dep, dgam
                 )
                 e_part[t] = ea
-                s_part[t] = st
-    energy = 0.0
-    status = OK
-    for t in range(n_act):
-        energy += e_part[t]
-        if s_part[t] != OK:
-            status = s_part[t]
-    return energy, status
+                s_part[t] = sa
+    return _sum_parts(e_part, s_part)
+
+
+shell_forces, shell_forces_serial = parallel_and_serial(shell_forces)
 
 
 @njit(cache=True)
@@ -540,41 +588,19 @@ def _tangent_one(
     return energy, status
 
 
-@njit(cache=True, parallel=True)
-def shell_tangent(
-    phase_ptr,
-    group_ptr,
-    ids,
-    ptr,
-    idx,
-    coef,
-    xba,
-    wab,
-    x,
-    d,
-    xi,
-    wq,
-    ep_old,
-    mat,
-    area,
-    bm_ptr,
-    bm_idx,
-    kdata,
-    r,
-    sig,
-    ep_new,
-    dep,
-    dgam,
-):
+def shell_tangent(st, x, d, ep_old, kdata, r, pts):
     """Internal forces (as :func:`shell_forces`) and the consistent tangent ∂²Π/∂(x, d)² into BSR blocks.
 
-    bm_ptr, bm_idx : for particle a, bm_idx[bm_ptr[a] + m1·M + m2] is the 6×6 block of (stencil m1, stencil m2)
-    in ``kdata`` (nblocks, 6, 6), or −1 where either particle is fixed. kdata is zeroed and filled. Groups and
-    phases as in :func:`shell_forces` (a block is written only by particles whose stencils overlap). Returns
-    (Π, status).
+    kdata : (nblocks, 6, 6), zeroed and filled: the blocks of ``st.bm_idx`` (a block is written only by particles
+    whose stencils overlap, so the groups of one phase write disjoint blocks). Returns (Π, status);
+    ``shell_tangent_serial`` is the same body on one thread (:mod:`..core.parallel`).
     """
     r[:, :] = 0.0
     kdata[:, :, :] = 0.0
+    phase_ptr, group_ptr, ids = st.phase_ptr, st.group_ptr, st.ids  # taken out once (see shell_forces)
+    ptr, idx, coef, xba, wab, xi, wq, mat, area = st.ptr, st.idx, st.coef, st.xba, st.wab, st.xi, st.wq, st.mat, st.area
+    bm_ptr, bm_idx = st.bm_ptr, st.bm_idx
+    sig, ep_new, dep, dgam = pts.sig, pts.ep_new, pts.dep, pts.dgam
     n_act = ids.size
     e_part = np.zeros(n_act)
     s_part = np.zeros(n_act, dtype=np.int64)
@@ -583,80 +609,16 @@ def shell_tangent(
         for gl in prange(phase_ptr[ph + 1] - first):
             g = first + gl
             for t in range(group_ptr[g], group_ptr[g + 1]):
-                ea, st = _tangent_one(
+                ea, sa = _tangent_one(
                     ids[t], ptr, idx, coef, xba, wab, x, d, xi, wq, ep_old, mat, area, bm_ptr, bm_idx, kdata, r,
                     sig, ep_new, dep, dgam,
                 )  # fmt: skip
                 e_part[t] = ea
-                s_part[t] = st
-    energy = 0.0
-    status = OK
-    for t in range(n_act):
-        energy += e_part[t]
-        if s_part[t] != OK:
-            status = s_part[t]
-    return energy, status
+                s_part[t] = sa
+    return _sum_parts(e_part, s_part)
 
 
-@njit(cache=True)
-def shell_forces_serial(
-    phase_ptr, group_ptr, ids, ptr, idx, coef, xba, wab, x, d, xi, wq, ep_old, mat, area, r, sig, ep_new, dep, dgam
-):
-    """:func:`shell_forces` on one thread (small shells: no per-phase synchronisation); the same sums in the
-    same order (the particles in the order of ``ids``), so bit-identical to the parallel version."""
-    r[:, :] = 0.0
-    energy = 0.0
-    status = OK
-    for t in range(ids.size):
-        ea, st = _forces_one(
-            ids[t], ptr, idx, coef, xba, wab, x, d, xi, wq, ep_old, mat, area, r, sig, ep_new, dep, dgam
-        )
-        energy += ea
-        if st != OK:
-            status = st
-    return energy, status
-
-
-@njit(cache=True)
-def shell_tangent_serial(
-    phase_ptr,
-    group_ptr,
-    ids,
-    ptr,
-    idx,
-    coef,
-    xba,
-    wab,
-    x,
-    d,
-    xi,
-    wq,
-    ep_old,
-    mat,
-    area,
-    bm_ptr,
-    bm_idx,
-    kdata,
-    r,
-    sig,
-    ep_new,
-    dep,
-    dgam,
-):
-    """:func:`shell_tangent` on one thread (bit-identical to it, see :func:`shell_forces_serial`)."""
-    r[:, :] = 0.0
-    kdata[:, :, :] = 0.0
-    energy = 0.0
-    status = OK
-    for t in range(ids.size):
-        ea, st = _tangent_one(
-            ids[t], ptr, idx, coef, xba, wab, x, d, xi, wq, ep_old, mat, area, bm_ptr, bm_idx, kdata, r, sig,
-            ep_new, dep, dgam,
-        )  # fmt: skip
-        energy += ea
-        if st != OK:
-            status = st
-    return energy, status
+shell_tangent, shell_tangent_serial = parallel_and_serial(shell_tangent)
 
 
 # below this many active particles the parallel kernels are not worth their synchronisation. Measured on 2
@@ -838,6 +800,10 @@ class ShellDiscretisation:
         mat[M_PLASTIC] = 1.0 if plastic else 0.0
         self.mat = mat
         self._build_pattern()
+        self.stencil = ShellStencil(
+            self.phase_ptr, self.group_ptr, self.group_ids, self.ptr, self.idx, self.coef, self.xba, self.wab,
+            self.xi, self.wq, self.mat, self.area, self.bm_ptr, self.bm_idx,
+        )  # fmt: skip
 
     def _build_pattern(self):
         """BSR pattern of the free particles' 6×6 blocks and the stencil → block map."""
@@ -869,9 +835,10 @@ class ShellDiscretisation:
         self.n_blocks = uniq.size
 
     def new_point_arrays(self):
-        """Zeroed per-point arrays: (sig (n, ng, 6), ep (n, ng, 3), dep (n, ng), dgam (n, ng))."""
+        """Zeroed per-point arrays, a :class:`PointState`: sig (n, ng, 6), ep_new (n, ng, 3), dep (n, ng),
+        dgam (n, ng)."""
         ng = self.n_points
-        return (
+        return PointState(
             np.zeros((self.n, ng, 6)),
             np.zeros((self.n, ng, 3)),
             np.zeros((self.n, ng)),
@@ -887,32 +854,26 @@ class ShellDiscretisation:
         return x, d
 
     def forces(self, u, w, ep_old, out=None):
-        """Internal forces (n, 6), energy Π [J], status and the trial point state (sig, ep_new, dep, dgam).
+        """Internal forces (n, 6), energy Π [J], status and the trial point state (a :class:`PointState`).
 
         u : (n, 3) displacements [m]; w : (n, 3) director changes d − ẑ [-] (the state is kept as increments
         from the reference so that small strains keep their precision).
         """
         r = np.empty((self.n, 6)) if out is None else out
-        sig, ep_new, dep, dgam = self.new_point_arrays()
+        pts = self.new_point_arrays()
         kernel = shell_forces if _parallel(self.group_ids.size) else shell_forces_serial
-        energy, status = kernel(
-            self.phase_ptr, self.group_ptr, self.group_ids, self.ptr, self.idx, self.coef, self.xba, self.wab, u, w,
-            self.xi, self.wq, ep_old, self.mat, self.area, r, sig, ep_new, dep, dgam,
-        )  # fmt: skip
-        return r, energy, status, (sig, ep_new, dep, dgam)
+        energy, status = kernel(self.stencil, u, w, ep_old, r, pts)
+        return r, energy, status, pts
 
     def tangent(self, u, w, ep_old):
         """As :meth:`forces`, plus the tangent over the free particles' DOFs as a scipy BSR matrix (6 per particle)."""
         import scipy.sparse as sp
 
         r = np.empty((self.n, 6))
-        sig, ep_new, dep, dgam = self.new_point_arrays()
+        pts = self.new_point_arrays()
         kdata = np.empty((self.n_blocks, 6, 6))
         kernel = shell_tangent if _parallel(self.group_ids.size) else shell_tangent_serial
-        energy, status = kernel(
-            self.phase_ptr, self.group_ptr, self.group_ids, self.ptr, self.idx, self.coef, self.xba, self.wab, u, w,
-            self.xi, self.wq, ep_old, self.mat, self.area, self.bm_ptr, self.bm_idx, kdata, r, sig, ep_new, dep, dgam,
-        )  # fmt: skip
+        energy, status = kernel(self.stencil, u, w, ep_old, kdata, r, pts)
         nf = self.free_ids.size
         k = sp.bsr_matrix((kdata, self.bsr_indices, self.bsr_indptr), shape=(6 * nf, 6 * nf))
-        return r, energy, status, (sig, ep_new, dep, dgam), k
+        return r, energy, status, pts, k

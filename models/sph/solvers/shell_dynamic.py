@@ -206,9 +206,6 @@ class ShellDynamics:
         self.inv_mass = 1.0 / self.mass
         self.free = np.ascontiguousarray(np.flatnonzero(~disc.fixed).astype(np.int64))
         self._vol_w = np.ascontiguousarray(area[:, None] * 0.5 * t * disc.wq[None, :])
-        # leading arguments of the force kernel: the active particles in groups and phases (shell.stencil_chunks)
-        self._kernel_args = (disc.phase_ptr, disc.group_ptr, disc.group_ids, disc.ptr, disc.idx, disc.coef, disc.xba,
-                             disc.wab)  # fmt: skip
         self.wave_speed = math.sqrt(young / (self.density * (1.0 - nu * nu)))
         self.omega_membrane = 2.0 * self.wave_speed / disc.h
         self.omega_director = math.sqrt((12.0 * young / (self.density * t * t) + self.omega_membrane**2) / rotary_scale)
@@ -288,11 +285,11 @@ class ShellDynamics:
         nsteps = max(1, int(math.ceil(t_span / self.dt * (1.0 - 1e-12))))
         dt = t_span / nsteps
         r = np.empty((disc.n, 6))
-        sig, ep_new, dep, dgam = disc.new_point_arrays()
+        pts = disc.new_point_arrays()
+        sig, ep_new, dep, dgam = pts
 
         def forces(ep_old):
-            energy, status = shell_forces(*self._kernel_args, u, w, disc.xi, disc.wq, ep_old, disc.mat, disc.area, r,
-                                          sig, ep_new, dep, dgam)  # fmt: skip
+            energy, status = shell_forces(disc.stencil, u, w, ep_old, r, pts)
             if extra is not None:
                 r_extra, _, e_extra = extra(u, w, False)
                 r[:] += r_extra
