@@ -9,7 +9,7 @@
 - ``solid/``: the continuum: ``tlsph`` (the total-Lagrangian solid) with its ``tangent`` and ``hourglass`` control,
   ``gray`` (the seed's updated-Lagrangian scheme), ``schemes`` and ``snapshots``;
 - ``solvers/``: ``static``, ``relax`` and ``dynamic`` for the continuum, ``shell_newton``, ``shell_relax`` and
-  ``shell_dynamic`` for the shell;
+  ``shell_dynamic`` for the shell, ``newton_strategies`` (line searches, chord policies, predictors);
 - ``analytic``: the closed-form references the tests compare with.
 """
 

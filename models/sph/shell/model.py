@@ -30,7 +30,16 @@ import scipy.sparse as sp
 from ...common import ConvergenceError, CouplingGrid, ModelInputError, TapeGeometry, TapeMaterial
 from ...common.threads import blas_limit
 from ..core.kernels import get_kernel
-from ..solvers.shell_newton import CHORD_POLICIES, LINE_SEARCHES, PREDICTORS, NewtonSolver
+from ..solvers.shell_newton import (
+    CHORD_POLICIES,
+    LINE_SEARCHES,
+    PREDICTORS,
+    CorotatedChords,
+    MembraneRelaxation,
+    NewtonSolver,
+    NoMembraneRelaxation,
+    PlainChords,
+)
 from ..solvers.shell_relax import kinetic_relaxation
 from .discretisation import ShellDiscretisation
 from .transfer import CellAngles
@@ -103,18 +112,19 @@ class ShellConfig:
         (faster on smooth load histories; a step repeated after :meth:`ShellModel.set_state` then agrees with the
         first run to the solver tolerance, not bit for bit). False factorises at the start of every step.
     corotate : bool — chord steps turn each particle's residual into the frame of the factorised tangent and the
-        update back (:func:`..solvers.shell_newton._corotation`; fewer factorisations on a twisting tape)
+        update back (:class:`..solvers.shell_newton.CorotatedChords`; fewer factorisations on a twisting tape)
     chord_policy : str — when a slowly contracting chord iteration gets a new tangent: "rate" (contraction above
-        0.25) or "cost" (when the chord steps still needed cost more than a new factorisation;
-        :meth:`..solvers.shell_newton.NewtonSolver._refresh`)
-    line_search : str — Newton steps: "residual" (backtracking on the residual and the potential) or "energy"
-        (the stationary point of the incremental potential along the step;
-        :meth:`..solvers.shell_newton.NewtonSolver._energy_search`)
+        0.25, :class:`..solvers.newton_strategies.RateRule`) or "cost" (when the chord steps still needed cost
+        more than a new factorisation, :class:`..solvers.newton_strategies.CostRule`)
+    line_search : str — Newton steps: "residual" (backtracking on the residual and the potential,
+        :class:`..solvers.newton_strategies.ResidualBacktracking`) or "energy" (the stationary point of the
+        incremental potential along the step, :class:`..solvers.newton_strategies.EnergySearch`)
     predictor : str — the start of an increment from the last one continued (:meth:`ShellModel._predictor`):
-        "searched" (the lowest potential along it; :meth:`..solvers.shell_newton.NewtonSolver._predicted_start`) or
-        "plain" (the full continuation where it lowers the potential)
+        "searched" (the lowest potential along it, :class:`..solvers.newton_strategies.SearchedPredictor`) or
+        "plain" (the full continuation where it lowers the potential,
+        :class:`..solvers.newton_strategies.PlainPredictor`)
     relax_membrane : bool — relax the in-plane stretch of the predicted start and along each Newton step with the
-        flat tape's membrane stiffness (:class:`..solvers.shell_newton._MembraneRelaxation`; fewer factorisations on a
+        flat tape's membrane stiffness (:class:`..solvers.shell_newton.MembraneRelaxation`; fewer factorisations on a
         twisting tape)
     blas_threads : int or None — BLAS threads during a step (threadpoolctl): 1 by default, because the idle workers
         of a multi-threaded OpenBLAS call spin and take a core from the parallel forces and tangent (on 2 cores
@@ -175,11 +185,11 @@ class ShellConfig:
         if not 0.0 < self.cfl <= 1.0:
             problems.append(f"cfl = {self.cfl!r}: expected a value in (0, 1]")
         if self.chord_policy not in CHORD_POLICIES:
-            problems.append(f"chord_policy = {self.chord_policy!r}: expected one of {CHORD_POLICIES}")
+            problems.append(f"chord_policy = {self.chord_policy!r}: expected one of {tuple(CHORD_POLICIES)}")
         if self.line_search not in LINE_SEARCHES:
-            problems.append(f"line_search = {self.line_search!r}: expected one of {LINE_SEARCHES}")
+            problems.append(f"line_search = {self.line_search!r}: expected one of {tuple(LINE_SEARCHES)}")
         if self.predictor not in PREDICTORS:
-            problems.append(f"predictor = {self.predictor!r}: expected one of {PREDICTORS}")
+            problems.append(f"predictor = {self.predictor!r}: expected one of {tuple(PREDICTORS)}")
         if self.blas_threads is not None and (
             isinstance(self.blas_threads, bool) or int(self.blas_threads) != self.blas_threads or self.blas_threads < 1
         ):
@@ -293,8 +303,10 @@ class ShellModel:
         )  # fmt: skip
         self.angles = CellAngles(grid, X, area, hy)
         self.newton = NewtonSolver(
-            self.disc, rtol=c.rtol, max_iter=c.max_iter, corotate=c.corotate, chord_policy=c.chord_policy,
-            line_search=c.line_search, predictor=c.predictor, relax_membrane=c.relax_membrane,
+            self.disc, rtol=c.rtol, max_iter=c.max_iter, line_search=LINE_SEARCHES[c.line_search](),
+            chord_policy=CHORD_POLICIES[c.chord_policy](), chords=CorotatedChords() if c.corotate else PlainChords(),
+            predictor=PREDICTORS[c.predictor](),
+            membrane=MembraneRelaxation(self.disc) if c.relax_membrane else NoMembraneRelaxation(),
         )  # fmt: skip
         self.dynamics = None
         if c.solver == "dynamic":
@@ -590,7 +602,7 @@ class ShellModel:
         last displacement increment turned by R(φ)). The plain extrapolation u + τ Δu stretches every rotating bond
         at second order, which the stiff membrane answers with a residual ~10⁴ × the load increment; so does
         scaling a rotated increment linearly, R(τφ) τ Δu, for τ ≠ 1. Returns a callable σ → (du, dw) (n, 3) each
-        (the solver searches σ, :meth:`..solvers.shell_newton.NewtonSolver._predicted_start`), or None without a
+        (the solver searches σ, :class:`..solvers.newton_strategies.SearchedPredictor`), or None without a
         previous increment.
         """
         df_prev = self._prev[2]

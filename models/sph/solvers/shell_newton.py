@@ -12,12 +12,17 @@ It finds (x, d) of the free particles with R(x, d) = f_int(x, d; ε_p,n) + f_spr
   tangent, :func:`_corotation`). An increment starts from the lowest potential found along its predictor,
   with the membrane stretch of that state relaxed on the flat tape's membrane stiffness
   (:meth:`NewtonSolver._predicted_start`), and each Newton step follows a path whose membrane stretch is relaxed
-  the same way (:meth:`NewtonSolver._relax_path`). A banded LU with partial pivoting (dgbtrf) where the tangent is
+  the same way (:class:`MembraneRelaxation`). A banded LU with partial pivoting (dgbtrf) where the tangent is
   not positive definite. Line search: to the stationary point of the incremental potential along the
   rotation-consistent path [Crisfield1991], or backtracking on the residual norm and the potential.
   There is no fill-reducing sparse Cholesky: on the tape's lattice (40 particles across at 100 µm, 6 DOFs each,
   2-ring tangent) METIS and AMD orderings give as many non-zeros in L as the band (2.8e7 and 2.7e7 against
   3.0e7, CHOLMOD 5.12), and CHOLMOD's supernodal factorisation took 5× longer than dpbtrf (BENCHMARKS.md).
+
+The parts with alternatives are strategy objects that :class:`NewtonSolver` composes: the line search, the chord
+policy and the predictor of :mod:`.newton_strategies`, and the shell's own :class:`PlainChords` /
+:class:`CorotatedChords` and :class:`MembraneRelaxation` / :class:`NoMembraneRelaxation`. The solve sees its
+residual through :class:`_Problem`, whose evaluations are :class:`.newton_strategies.Evaluation` tuples.
 
 Convergence: ‖R‖ ≤ rtol · max(‖f_ext‖, ‖f_int‖) + atol in the norm that divides the director rows (moments
 [N·m]) by the thickness, so both parts are forces [N].
@@ -43,10 +48,19 @@ from scipy.linalg import lapack
 from ...common.errors import ConvergenceError
 from ...common.threads import blas_limit
 from ..shell.band import SplitBandCholesky, bandwidth
+from .newton_strategies import (
+    CostRule,
+    EnergySearch,
+    Evaluation,
+    PlainPredictor,
+    RateRule,
+    ResidualBacktracking,
+    SearchedPredictor,
+)
 
-LINE_SEARCHES = ("residual", "energy")
-CHORD_POLICIES = ("rate", "cost")
-PREDICTORS = ("searched", "plain")
+LINE_SEARCHES = {"residual": ResidualBacktracking, "energy": EnergySearch}
+CHORD_POLICIES = {"rate": RateRule, "cost": CostRule}
+PREDICTORS = {"searched": SearchedPredictor, "plain": PlainPredictor}
 
 
 @dataclasses.dataclass
@@ -70,17 +84,143 @@ class SolveStats:
     energy: float = 0.0  # incremental potential Π_n of the internal forces at the solution [J]
 
 
+class PlainChords:
+    """Chord steps solve with the factorised tangent as it is."""
+
+    def frame(self, d_free):
+        """What a new factorisation keeps of the state (unit directors d_free (n_free, 3)) for its chord steps."""
+        return None
+
+    def solve(self, factor, res, d_free):
+        """K₀⁻¹ res for a chord step at the directors d_free (n_free, 3) on the factorisation K₀."""
+        return factor.solve(res)
+
+
+class CorotatedChords(PlainChords):
+    """Chord steps on a corotated factorisation: Qᵀ K₀⁻¹ Q res, each particle's residual turned into the frame of
+    the factorised tangent and the update back (Q: :func:`_corotation`; fewer factorisations on a twisting tape)."""
+
+    def frame(self, d_free):
+        return _unit_directors(d_free)
+
+    def solve(self, factor, res, d_free):
+        frame = getattr(factor, "frame", None)
+        if frame is None:
+            return factor.solve(res)
+        axis, angle = _corotation(_unit_directors(d_free), frame)
+        back = _rotate_blocks(np.ascontiguousarray(res).reshape(-1, 6), axis, angle)
+        return _rotate_blocks(factor.solve(back.ravel()).reshape(-1, 6), axis, -angle).ravel()
+
+
+class NoMembraneRelaxation:
+    """The predicted start and the Newton steps' paths as they are."""
+
+    def relax_start(self, problem, x, d, out, merit):
+        """Displacements (n, 3) [m] of the predicted start (x, d), whose evaluation is ``out`` and potential
+        ``merit`` [J]."""
+        return x
+
+    def relax_path(self, problem, path):
+        """Add to a Newton step's path a second-order term (nothing here)."""
+
+
+class MembraneRelaxation(NoMembraneRelaxation):
+    """Relax the in-plane stretch of the predicted start and along each Newton step's path with the flat tape's
+    membrane stiffness (:class:`_MembraneRelaxation`, built on first use: one tangent and one factorisation).
+
+    The start: its in-plane residual is relaxed by one step, kept where that lowers the incremental potential.
+    The path: a Newton step of the flat or lightly twisted tape is a twist without the in-plane displacements that
+    relieve the edges' axial stretch ½ y² θ′² (the trapeze effect), so the incremental potential along it rises as
+    θ′⁴ and the line search stops early: the first step of the seed tape stopped at θ = 0.026 rad against 0.094 at
+    equilibrium. That stretch is quadratic in the step length α, and so is its linear membrane response: the path
+    becomes x(α) = x + α Δx + α² (c_rot + c_m), c_m = −K_mm⁻¹ R_xy(x(1)) the relaxation of the full step's in-plane
+    residual (one residual and one membrane solve per Newton step). On the membrane-relaxed path the same first
+    step reaches θ = 0.073 rad; the seed's first increment takes 3 factorisations instead of 5 (BENCHMARKS.md
+    "Tape shell").
+    """
+
+    def __init__(self, disc):
+        self.disc = disc
+        self._step = None
+
+    @property
+    def step(self):
+        """The flat tape's membrane relaxation (:class:`_MembraneRelaxation`)."""
+        if self._step is None:
+            self._step = _MembraneRelaxation(self.disc)
+        return self._step
+
+    def relax_start(self, problem, x, d, out, merit):
+        xt = self.step.relax(x, out.res)
+        out = problem.evaluate(xt, d)
+        if out.status == 0 and out.merit < merit:
+            problem.stats.history.append(("membrane", 1.0))
+            return xt
+        return x
+
+    def relax_path(self, problem, path):
+        xt, dt_ = path.at(1.0)
+        out = problem.evaluate(xt, dt_)
+        if out.status != 0 or not np.isfinite(out.merit):
+            return
+        extra = self.step.relax(xt, out.res) - xt
+        path.corr = extra if path.corr is None else path.corr + extra
+
+
+class _Problem:
+    """One equilibrium solve's residual: the discretisation at the committed plastic state ep_old, the loads fx
+    (n, 6) [N], the added term ``extra`` and the unknown DOFs ``unk`` (the others held); counts into ``stats``."""
+
+    def __init__(self, solver, ep_old, fx, extra, unk, stats):
+        self.solver, self.disc, self.ep_old, self.fx, self.extra = solver, solver.disc, ep_old, fx, extra
+        self.unk, self.sliced, self.stats = unk, not np.all(unk), stats
+        self.free = solver.disc.free_ids
+
+    def evaluate(self, xc, dc, want_tangent=False):
+        """The :class:`.newton_strategies.Evaluation` at displacements xc and director changes dc (n, 3)."""
+        disc, stats, fx, free = self.disc, self.stats, self.fx, self.free
+        t0 = time.perf_counter()
+        if want_tangent:
+            r, energy, status, pts, k = disc.tangent(xc, dc, self.ep_old)
+            stats.time_assemble += time.perf_counter() - t0
+            stats.tangents += 1
+        else:
+            r, energy, status, pts = disc.forces(xc, dc, self.ep_old)
+            k = None
+            stats.time_residual += time.perf_counter() - t0
+            stats.residuals += 1
+        fint = self.solver._norm(r[free].ravel())
+        internal = (r, energy)
+        r = r - fx
+        merit = energy - float(np.sum(fx[:, :3] * xc))
+        if self.extra is not None:
+            re, ke, ee = self.extra(xc, dc, want_tangent)
+            r = r + re
+            merit += ee
+            if want_tangent and ke is not None:
+                k = k.tocsr() + ke
+        if k is not None and self.sliced:
+            k = k.tocsr()[self.unk][:, self.unk]
+        return Evaluation(r[free].ravel(), status, pts, k, fint, merit, internal)
+
+    def norm(self, res):
+        """‖res‖ over the unknown DOFs, moment rows divided by the thickness [N] (res: (6 n_free,))."""
+        return self.solver._norm_sub(res[self.unk], self.unk)
+
+
 class NewtonSolver:
     """Newton–Raphson with chord steps on a banded Cholesky factorisation (see module docstring).
 
     Each factorisation of the tangent K(x) is used for a full Newton step and then for chord steps
-    x ← x − K(x_0)⁻¹ R(x) while they contract the residual by at least ``chord_rate`` per step (``chord_policy =
-    "cost"``: or while the chord steps still needed cost less than a new tangent); a chord step that
-    contracts less triggers a new tangent at the current iterate, one that does not decrease the residual is
-    discarded and replaced by a fresh Newton step. A chord step costs a residual and two triangular solves, about
-    a sixth of a tangent assembly and factorisation, and it removes what a full step of a rotating shell leaves
-    behind: the second-order membrane stretch of a linearised rotation, which the (nearly linear) membrane part
-    of any nearby tangent resolves in one step.
+    x ← x − K(x_0)⁻¹ R(x) while the chord policy keeps it (:class:`.newton_strategies.RateRule`: while they contract
+    the residual by at least its rate per step); a chord step the policy rejects triggers a new tangent at the
+    current iterate, one that does not decrease the residual is discarded and replaced by a fresh Newton step. A
+    chord step costs a residual and two triangular solves, about a sixth of a tangent assembly and factorisation,
+    and it removes what a full step of a rotating shell leaves behind: the second-order membrane stretch of a
+    linearised rotation, which the (nearly linear) membrane part of any nearby tangent resolves in one step.
+
+    The parts with alternatives are strategy objects, chosen here (:mod:`.newton_strategies`; ``LINE_SEARCHES``,
+    ``CHORD_POLICIES`` and ``PREDICTORS`` map :class:`..shell.model.ShellConfig`'s names to them).
 
     Parameters
     ----------
@@ -88,18 +228,15 @@ class NewtonSolver:
     rtol : float — relative residual tolerance [-]
     atol : float — absolute residual tolerance [N]
     max_iter : int — linear solves (Newton and chord steps) per equilibrium solve
-    chord_rate : float — contraction ‖R_new‖/‖R_old‖ below which a chord step keeps its factorisation [-]
-    line_search : str — "residual" (backtracking on ‖R‖ and an Armijo test on the potential, two unconditional
-        full steps per solve) or "energy" (:meth:`_energy_search`)
-    energy_eta : float — the energy search stops at |dΠ/dα| ≤ η |dΠ/dα(0)| [-]
-    energy_max_evals : int — residual evaluations of the energy search beyond the full step
-    corotate : bool — corotated chord steps (:func:`_corotation`)
-    chord_policy : str — "rate" (a new tangent when a chord step contracts less than ``chord_rate``) or "cost"
-        (:meth:`_refresh`)
-    predictor : str — how a solve given a predictor starts (:meth:`_predicted_start`): "searched" (the lowest
-        potential found on the predictor's path) or "plain" (the full predictor, if it lowers the potential)
-    relax_membrane : bool — relax the in-plane stretch of the predicted start and along each Newton step's path
-        (:class:`_MembraneRelaxation`, :meth:`_relax_path`)
+    line_search : the line search of a Newton step (default :class:`.newton_strategies.ResidualBacktracking`;
+        :class:`.newton_strategies.EnergySearch`)
+    chord_policy : when a chord iteration gets a new tangent (default :class:`.newton_strategies.RateRule` at 0.25;
+        :class:`.newton_strategies.CostRule`)
+    chords : how a chord step solves (default :class:`PlainChords`; :class:`CorotatedChords`)
+    predictor : how a solve given a predictor starts (default :class:`.newton_strategies.SearchedPredictor`;
+        :class:`.newton_strategies.PlainPredictor`)
+    membrane : relaxation of the predicted start and of each Newton step's path (default
+        :class:`MembraneRelaxation`; :class:`NoMembraneRelaxation`)
     """
 
     def __init__(
@@ -108,40 +245,23 @@ class NewtonSolver:
         rtol=1e-8,
         atol=None,
         max_iter=40,
-        chord_rate=0.25,
-        line_search="residual",
-        energy_eta=0.5,
-        energy_max_evals=6,
-        corotate=False,
-        chord_policy="rate",
-        predictor="searched",
-        relax_membrane=True,
+        line_search=None,
+        chord_policy=None,
+        chords=None,
+        predictor=None,
+        membrane=None,
     ):
         self.disc = disc
-        self.relax_membrane = bool(relax_membrane)
-        if predictor not in PREDICTORS:
-            raise ValueError(f"predictor = {predictor!r}: expected one of {PREDICTORS}")
-        self.predictor = predictor
-        self._membrane = None
-        if line_search not in LINE_SEARCHES:
-            raise ValueError(f"line_search = {line_search!r}: expected one of {LINE_SEARCHES}")
-        if not 0.0 < energy_eta < 1.0:
-            raise ValueError(f"energy_eta = {energy_eta!r}: expected a fraction in (0, 1)")
-        self.line_search = line_search
-        self.corotate = bool(corotate)
-        if chord_policy not in CHORD_POLICIES:
-            raise ValueError(f"chord_policy = {chord_policy!r}: expected one of {CHORD_POLICIES}")
-        self.chord_policy = chord_policy
-        self.energy_eta = float(energy_eta)
-        self.energy_max_evals = int(energy_max_evals)
+        self.line_search = ResidualBacktracking() if line_search is None else line_search
+        self.chord_policy = RateRule() if chord_policy is None else chord_policy
+        self.chords = PlainChords() if chords is None else chords
+        self.predictor = SearchedPredictor() if predictor is None else predictor
+        self.membrane = MembraneRelaxation(disc) if membrane is None else membrane
         self.rtol = float(rtol)
         mat = disc.mat
         # default absolute floor: a force of 1e-12 of E·t·dx (round-off level of the internal forces)
         self.atol = float(atol) if atol is not None else 1e-12 * mat[0] * disc.thickness * np.sqrt(disc.area.max())
         self.max_iter = int(max_iter)
-        if not 0.0 < chord_rate < 1.0:
-            raise ValueError(f"chord_rate = {chord_rate!r}: expected a contraction factor in (0, 1)")
-        self.chord_rate = float(chord_rate)
         self._factor = None
         self._workspace = {}
         self._rotation = None
@@ -178,7 +298,7 @@ class NewtonSolver:
         added conservative term (e.g. the torsional spring), in the residual, the tangent and the line search.
         predictor : optional guess of the increment: a callable σ → (du, dw) (n, 3) each, the guess scaled by σ
         along its path (e.g. the previous increment continued as a rotation), or the pair (du, dw) (scaled
-        linearly); the start is the point of lowest incremental potential found on it (:meth:`_predicted_start`)
+        linearly); the start is chosen on it by the predictor strategy (:meth:`_predicted_start`)
         start : optional (internal forces (n, 6), energy [J]) of ``disc.forces`` at the given (x, d) (saves an
         evaluation the caller has made anyway)
         refactorise : start from a tangent at the given state (the result is then a function of the inputs alone,
@@ -195,119 +315,65 @@ class NewtonSolver:
         stats = SolveStats()
         fx = np.zeros((disc.n, 6))
         fx[:, :3] = f_ext
-
         unk = np.ones(6 * free.size, dtype=bool) if held is None else ~np.asarray(held, dtype=bool)
         if unk.shape != (6 * free.size,):
             raise ValueError(f"held must be a mask of the {6 * free.size} free DOFs, got shape {unk.shape}")
-        sliced = not np.all(unk)
+        problem = _Problem(self, ep_old, fx, extra, unk, stats)
+        sliced = problem.sliced
         fnorm = self._norm(fx[free].ravel())
-
-        def residual(xc, dc, want_tangent):
-            t0 = time.perf_counter()
-            if want_tangent:
-                r, energy, status, pts, k = disc.tangent(xc, dc, ep_old)
-                stats.time_assemble += time.perf_counter() - t0
-                stats.tangents += 1
-            else:
-                r, energy, status, pts = disc.forces(xc, dc, ep_old)
-                k = None
-                stats.time_residual += time.perf_counter() - t0
-                stats.residuals += 1
-            fint = self._norm(r[free].ravel())
-            internal = (r, energy)
-            r = r - fx
-            merit = energy - float(np.sum(fx[:, :3] * xc))
-            if extra is not None:
-                re, ke, ee = extra(xc, dc, want_tangent)
-                r = r + re
-                merit += ee
-                if want_tangent and ke is not None:
-                    k = k.tocsr() + ke
-            if k is not None and sliced:
-                k = k.tocsr()[unk][:, unk]
-            return r[free].ravel(), status, pts, k, fint, merit, internal
-
+        self.line_search.start_solve()
         if predictor is not None:
-            x, d = self._predicted_start(x, d, predictor, residual, start, fx, extra, stats, sliced)
+            x, d = self._predicted_start(problem, x, d, predictor, start)
         factor = self._factor if (self._factor is not None and self._factor.shape[0] == int(unk.sum())) else None
-        res, status, pts, k, fint, merit, internal = residual(x, d, factor is None)
-        free_passes = 2
+        ev = problem.evaluate(x, d, factor is None)
         for _ in range(self.max_iter + 1):
-            stats.residual_vector = res
-            res_u = res[unk] if sliced else res
+            stats.residual_vector = ev.res
+            res_u = ev.res[unk] if sliced else ev.res
             rnorm = self._norm_sub(res_u, unk)
-            tol = self.rtol * max(fnorm, fint) + self.atol
+            tol = self.rtol * max(fnorm, ev.fint) + self.atol
             stats.residual = rnorm
             stats.history.append((rnorm, tol))
-            if status != 0 or not np.isfinite(rnorm):
+            if ev.status != 0 or not np.isfinite(rnorm):
                 break
             if rnorm <= tol:
                 self._factor = factor
-                stats.internal_forces, stats.energy = internal
-                return x, d, pts, stats
+                stats.internal_forces, stats.energy = ev.internal
+                return x, d, ev.pts, stats
             if stats.iterations == self.max_iter:
                 break
             fresh = factor is None
             if fresh:
-                if k is None:
-                    res, status, pts, k, fint, merit, internal = residual(x, d, True)
-                t1 = time.perf_counter()
-                factor = _factorise(k, self._workspace)
-                factor.frame = _unit_directors(d[free]) if self.corotate and not sliced else None
-                k = None
-                stats.factorisations += 1
-                stats.time_factorise += time.perf_counter() - t1
+                if ev.k is None:
+                    ev = problem.evaluate(x, d, True)
+                factor = self._factorise(ev.k, d, sliced, stats)
+                ev = ev._replace(k=None)
             stats.iterations += 1
             t2 = time.perf_counter()
             du = np.zeros(unk.size)
-            du[unk] = -self._linear_solve(factor, res_u, d, fresh, sliced)
+            chord = not (fresh or sliced)
+            du[unk] = -(self.chords.solve(factor, res_u, d[free]) if chord else factor.solve(res_u))
             stats.time_solve += time.perf_counter() - t2
             slope = float(np.sum(res_u * du[unk]))
-            du = du.reshape(-1, 6)
-            path = self._path(x, d, du, unk, sliced)
-            if fresh and self.relax_membrane and not sliced:
-                self._relax_path(path, residual)
-            alpha = 1.0
-            accepted = False
-            if fresh and self.line_search == "energy" and slope < 0:
-                found = self._energy_search(path, residual, slope, merit, unk, sliced)
-                if found is not None:
-                    accepted = True
-                    alpha, (xt, dt_), (res_t, status_t, pts_t, _, fint_t, merit_t, internal_t) = found
-                    rn_t = self._norm_sub(res_t[unk], unk)
-            for _ls in range(0 if accepted else (10 if fresh else 1)):
-                xt, dt_ = path.at(alpha)
-                res_t, status_t, pts_t, _, fint_t, merit_t, internal_t = residual(xt, dt_, False)
-                rn_t = self._norm_sub(res_t[unk], unk)
-                ok = status_t == 0 and np.isfinite(rn_t)
-                if not fresh:
-                    accepted = ok and rn_t < rnorm
-                    break
-                # accept on a decrease of the residual, or an Armijo decrease of the potential along a descent step;
-                # a full step that raises both is still taken twice per solve (non-monotone "watchdog": a linear
-                # step of a rotating shell stretches it at second order, which the next (chord) step removes)
-                if ok and (rn_t < rnorm or (slope < 0 and merit_t <= merit + 1e-4 * alpha * slope)):
-                    accepted = True
-                    break
-                if ok and alpha == 1.0 and free_passes > 0 and rn_t < 1e4 * rnorm:
-                    free_passes -= 1
-                    accepted = True
-                    break
-                alpha *= 0.5
-            if not accepted:
+            path = self._path(x, d, du.reshape(-1, 6), unk, sliced)
+            if fresh:
+                if not sliced:
+                    self.membrane.relax_path(problem, path)
+                found = self.line_search.search(problem, path, slope, ev.merit, rnorm)
+            else:
+                found = _chord_step(problem, path, rnorm)
+            if found is None:
                 if fresh:
                     break  # even a backtracked Newton step does not help: give up
                 factor = None  # the stale factorisation gave a poor direction: new tangent at x, Newton step
                 continue
+            alpha, (x, d), ev, rn_t = found
             if fresh:
                 stats.history.append(("alpha", alpha))
             else:
                 stats.chord_iterations += 1
                 stats.history.append(("chord", rn_t / rnorm))
-                if self._refresh(rn_t / rnorm, rn_t / tol, factor):
+                if self.chord_policy.refresh(rn_t / rnorm, rn_t / tol, factor):
                     factor = None  # contracting too slowly: refresh the tangent at the new iterate
-            x, d = xt, dt_
-            res, status, pts, fint, merit, internal = res_t, status_t, pts_t, fint_t, merit_t, internal_t
         raise ConvergenceError(
             f"shell static solve did not converge: |R| = {stats.residual:.3e} after {stats.iterations} linear "
             f"solves ({stats.factorisations} factorisations; tolerance {self.rtol:g} relative)",
@@ -315,160 +381,52 @@ class NewtonSolver:
             dt=dt,
         )
 
-    def _predicted_start(self, x, d, predictor, residual, start, fx, extra, stats, sliced):
-        """The start of an increment from its predictor: the point of lowest incremental potential Π found on the
-        predictor's path σ ↦ (x, d) + p(σ), its membrane stretch then relaxed (``relax_membrane``).
+    def _factorise(self, k, d, sliced, stats):
+        """The factorisation of the tangent k at the directors d (:func:`_factorise`), with its chord frame."""
+        t1 = time.perf_counter()
+        factor = _factorise(k, self._workspace)
+        factor.frame = None if sliced else self.chords.frame(d[self.disc.free_ids])
+        stats.factorisations += 1
+        stats.time_factorise += time.perf_counter() - t1
+        return factor
 
-        ``predictor = "searched"``: Π is evaluated at σ = 1 and at the minimiser σ* of the quadratic through Π(0),
-        dΠ/dσ(0) = R(x, d)·p(1) and Π(1) (clipped to [0.05, 1.5]); the state of lowest Π of the three is kept. A
-        stiffening tape (the trapeze effect) makes each increment shorter than the last, so σ = 1 overshoots.
-        ``"plain"``: the state at σ = 1 where its Π is lower than at the start. The
-        kept state's in-plane residual is relaxed by one step on the flat tape's membrane stiffness
-        (:class:`_MembraneRelaxation`) where that lowers Π.
+    def _predicted_start(self, problem, x, d, predictor, start):
+        """The start of an increment from its predictor: the state the predictor strategy keeps on the path
+        σ ↦ (x, d) + p(σ) (:class:`.newton_strategies.SearchedPredictor`), its membrane stretch then relaxed by the
+        membrane strategy (:class:`MembraneRelaxation`).
+
         ``predictor``: a callable σ → (du, dw) (n, 3) each, or the pair (du, dw) scaled linearly.
         """
         free = self.disc.free_ids
         path = predictor if callable(predictor) else (lambda s: (s * predictor[0], s * predictor[1]))
-        if start is not None and extra is None:
-            merit0 = start[1] - float(np.sum(fx[:, :3] * x))
-            res0 = (start[0] - fx)[free].ravel()
+        if start is not None and problem.extra is None:
+            merit0 = start[1] - float(np.sum(problem.fx[:, :3] * x))
+            res0 = (start[0] - problem.fx)[free].ravel()
         else:
-            res0, *_, merit0, _ = residual(x, d, False)
-        best = (merit0, x, d, None, None)
-        du, dw = path(1.0)
-        out = residual(x + du, d + dw, False)
-        if out[1] != 0 or not np.isfinite(out[5]):
-            return x, d
-        if out[5] < merit0:
-            best = (out[5], x + du, d + dw, 1.0, out)
-        slope0 = float(np.sum(res0 * np.column_stack([du[free], dw[free]]).ravel()))
-        curvature = out[5] - merit0 - slope0
-        if self.predictor == "searched" and slope0 < 0.0 and curvature > 0.0:
-            sigma = min(max(-slope0 / (2.0 * curvature), 0.05), 1.5)
-            du, dw = path(sigma)
-            out = residual(x + du, d + dw, False)
-            if out[1] == 0 and out[5] < best[0]:
-                best = (out[5], x + du, d + dw, sigma, out)
-        merit, x, d, sigma, out = best
+            ev0 = problem.evaluate(x, d)
+            res0, merit0 = ev0.res, ev0.merit
+        merit, x, d, sigma, out = self.predictor.start(problem, x, d, path, res0, merit0)
         if sigma is None:
             return x, d
-        stats.history.append(("predictor", sigma))
-        if self.relax_membrane and not sliced:
-            xt = self.membrane.relax(x, out[0])
-            out = residual(xt, d, False)
-            if out[1] == 0 and out[5] < merit:
-                x = xt
-                stats.history.append(("membrane", 1.0))
+        problem.stats.history.append(("predictor", sigma))
+        if not problem.sliced:
+            x = self.membrane.relax_start(problem, x, d, out, merit)
         return x, d
-
-    @property
-    def membrane(self):
-        """The flat tape's membrane relaxation (:class:`_MembraneRelaxation`, built once)."""
-        if self._membrane is None:
-            self._membrane = _MembraneRelaxation(self.disc)
-        return self._membrane
-
-    def _relax_path(self, path, residual):
-        """Add to a Newton step's path the membrane relaxation of its full step, as a second-order term.
-
-        A Newton step of the flat or lightly twisted tape is a twist without the in-plane displacements that relieve
-        the edges' axial stretch ½ y² θ′² (the trapeze effect), so the incremental potential along it rises as θ′⁴
-        and the line search stops early: the first step of the seed tape stopped at θ = 0.026 rad against 0.094 at
-        equilibrium. That stretch is quadratic in the step length α, and so is its linear membrane response: the path
-        becomes x(α) = x + α Δx + α² (c_rot + c_m), c_m = −K_mm⁻¹ R_xy(x(1)) the relaxation of the full step's
-        in-plane residual (:class:`_MembraneRelaxation`; one residual and one membrane solve per Newton step). On
-        the membrane-relaxed path the same first step reaches θ = 0.073 rad; the seed's first increment takes 3
-        factorisations instead of 5 (BENCHMARKS.md "Tape shell").
-        """
-        xt, dt_ = path.at(1.0)
-        out = residual(xt, dt_, False)
-        if out[1] != 0 or not np.isfinite(out[5]):
-            return
-        extra = self.membrane.relax(xt, out[0]) - xt
-        path.corr = extra if path.corr is None else path.corr + extra
-
-    def _refresh(self, rate, remaining, factor):
-        """Whether a chord step that contracted the residual by ``rate`` should be followed by a new tangent.
-
-        "rate": when rate > ``chord_rate``. "cost": also keep the factorisation while the chord steps still
-        needed at this rate, ln F / ln(1/rate) (F = ‖R‖/tol, the reduction still to go), cost less than a new
-        tangent and factorisation (``_refresh_cost`` chord steps, from the band width) plus the chord steps after
-        it at the rate ``chord_rate``. A deterministic rule (no timings): a repeated solve makes the same choices.
-        """
-        if rate <= self.chord_rate:
-            return False
-        if self.chord_policy == "rate" or remaining <= 1.0:
-            return True
-        chords = np.log(remaining) / np.log(1.0 / rate)
-        renewed = _refresh_cost(factor) + np.log(remaining) / np.log(1.0 / self.chord_rate)
-        return bool(chords > renewed)
-
-    def _linear_solve(self, factor, res, d, fresh, sliced):
-        """K₀⁻¹ res; for a chord step on a corotated factorisation Qᵀ K₀⁻¹ Q res (Q: see :func:`_corotation`)."""
-        frame = getattr(factor, "frame", None)
-        if fresh or frame is None or sliced:
-            return factor.solve(res)
-        axis, angle = _corotation(_unit_directors(d[self.disc.free_ids]), frame)
-        back = _rotate_blocks(np.ascontiguousarray(res).reshape(-1, 6), axis, angle)
-        return _rotate_blocks(factor.solve(back.ravel()).reshape(-1, 6), axis, -angle).ravel()
-
-    def _energy_search(self, path, residual, slope, merit, unk, sliced):
-        """Step length along a descent direction at a stationary point of the incremental potential Π(α).
-
-        The full step is taken when Π still decreases there (dΠ/dα(1) ≤ η |dΠ/dα(0)|); otherwise the root of dΠ/dα
-        in the bracket (0, 1) is found by the Illinois variant of regula falsi to |dΠ/dα| ≤ η |dΠ/dα(0)|
-        (η = ``energy_eta``) [Crisfield1991]. A hardening response (the trapeze effect of a twisting strip)
-        makes the full linear step overshoot many times over; the stationary point along the rotation-consistent
-        path is the best that direction offers. Returns (α, (x, d), residual tuple), or None when no α with a lower
-        potential was found (the caller then backtracks on the residual).
-        """
-        eta = self.energy_eta
-        lo, g_lo = 0.0, slope
-        hi = 1.0
-        side = 0
-        for _ in range(10):
-            xt, dt_ = path.at(hi)
-            out = residual(xt, dt_, False)
-            if out[1] == 0 and np.isfinite(out[5]):
-                break
-            hi *= 0.5  # a plastic point failed or the state is invalid: shorten until it is not
-        else:
-            return None
-        g_hi = path.slope(out[0] if not sliced else np.where(unk, out[0], 0.0), hi)
-        alpha, best = hi, ((xt, dt_), out)
-        g = g_hi
-        for _ in range(self.energy_max_evals):
-            if g <= eta * abs(slope):
-                break
-            # dΠ/dα changes sign in (lo, hi): regula falsi, halving the weight of a side kept twice (Illinois)
-            alpha = lo - g_lo * (hi - lo) / (g_hi - g_lo)
-            xt, dt_ = path.at(alpha)
-            out = residual(xt, dt_, False)
-            if out[1] != 0 or not np.isfinite(out[5]):
-                hi = alpha  # an invalid state inside the bracket: the stationary point lies below it
-                continue
-            g = path.slope(out[0] if not sliced else np.where(unk, out[0], 0.0), alpha)
-            best = (xt, dt_), out
-            if abs(g) <= eta * abs(slope):
-                break
-            if g < 0:
-                lo, g_lo = alpha, g
-                if side == -1:
-                    g_hi *= 0.5
-                side = -1
-            else:
-                hi, g_hi = alpha, g
-                if side == 1:
-                    g_lo *= 0.5
-                side = 1
-        state, out = best
-        if out[1] != 0 or not out[5] < merit:
-            return None
-        return alpha, state, out
 
     def _path(self, x, d, du, unk, sliced):
         """The update path α ↦ (x, d)(α) of the direction du (:class:`_UpdatePath`)."""
         return _UpdatePath(self, x, d, du, unk, sliced)
+
+
+def _chord_step(problem, path, rnorm):
+    """(1, (x, d), evaluation, ‖R‖) of the full chord step along ``path`` where it lowers ‖R‖ below ``rnorm``,
+    else None."""
+    xt, dt_ = path.at(1.0)
+    trial = problem.evaluate(xt, dt_)
+    rn_t = problem.norm(trial.res)
+    if trial.status == 0 and np.isfinite(rn_t) and rn_t < rnorm:
+        return 1.0, (xt, dt_), trial, rn_t
+    return None
 
 
 def _spd_factor(a):
@@ -715,16 +673,6 @@ def _update_directors(w, free, dw):
     perp = dw - along[:, None] * d
     out[free] += dw - (0.5 * np.einsum("ni,ni->n", perp, perp) / d2)[:, None] * d
     return out
-
-
-def _refresh_cost(factor):
-    """A new tangent and factorisation in units of chord steps (residual + two triangular solves) [-].
-
-    Measured on the seed tape (BENCHMARKS.md "Tape shell"): 3.7 at 250 µm (half-band 209: tangent 40 ms +
-    Cholesky 30 ms against 19 ms a chord step), ≈ 10 at 100 µm (half-band 497): the band Cholesky grows as
-    n·kd², a chord step as n·kd; kd/55 fits both.
-    """
-    return max(2.0, getattr(factor, "kd", 110) / 55.0)
 
 
 def _factorise(k, workspace=None):

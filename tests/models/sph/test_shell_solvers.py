@@ -6,12 +6,14 @@ import pytest
 import scipy.sparse as sp
 import scipy.sparse.linalg as sla
 
-from rebcosim.models.common import TapeMaterial
+from rebcosim.models.common import ModelInputError, TapeMaterial
 from rebcosim.models.sph import ShellConfig
 from rebcosim.models.sph.shell.band import SplitBandCholesky
 from rebcosim.models.sph.shell.discretisation import stencil_chunks
 from rebcosim.models.sph.shell.model import _rotate, _screw_path, strip_shell
+from rebcosim.models.sph.solvers.newton_strategies import CostRule, EnergySearch, RateRule
 from rebcosim.models.sph.solvers.shell_newton import (
+    CorotatedChords,
     NewtonSolver,
     _BandLU,
     _factorise,
@@ -266,10 +268,9 @@ def test_corotated_chord_solve_is_the_solve_with_the_rigidly_rotated_tangent():
     reg = sp.diags(np.tile(eps, nf))
     factor = _factorise(k_a + reg)
     factor.frame = _unit_directors(w_a[disc.free_ids])
-    solver = NewtonSolver(disc, corotate=True)
     rhs = np.random.default_rng(3).standard_normal(6 * nf)
     ref = sla.spsolve((k_b + reg).tocsc(), rhs)
-    corotated = solver._linear_solve(factor, rhs, w_b, fresh=False, sliced=False)
+    corotated = CorotatedChords().solve(factor, rhs, w_b[disc.free_ids])
     plain = factor.solve(rhs)
     # agreement to the conditioning of the regularised tangent (~1e7) times double precision
     assert np.linalg.norm(corotated - ref) <= 1e-7 * np.linalg.norm(ref)
@@ -323,26 +324,25 @@ def test_update_path_slope_is_the_derivative_of_the_potential(strip):
         (0.6, 1e4, 497, True),  # 18.0 against 15.7
     ],
 )
-def test_cost_rule_keeps_a_slowly_contracting_factorisation_while_it_is_cheaper(rate, remaining, kd, refresh, strip):
-    disc, _, _ = strip
-    solver = NewtonSolver(disc, chord_policy="cost")
-
+def test_cost_rule_keeps_a_slowly_contracting_factorisation_while_it_is_cheaper(rate, remaining, kd, refresh):
     class Factor:
         pass
 
     factor = Factor()
     factor.kd = kd
-    assert solver._refresh(rate, remaining, factor) is refresh
-    assert NewtonSolver(disc)._refresh(rate, remaining, factor) is (rate > 0.25)  # the plain rate rule
+    assert CostRule(0.25).refresh(rate, remaining, factor) is refresh
+    assert RateRule(0.25).refresh(rate, remaining, factor) is (rate > 0.25)  # the plain rate rule
 
 
-def test_solver_options_are_checked(strip):
-    disc, _, _ = strip
+def test_solver_options_are_checked():
     for kwargs, name in (({"line_search": "exact"}, "line_search"), ({"chord_policy": "x"}, "chord_policy"),
-                         ({"energy_eta": 1.5}, "energy_eta"), ({"chord_rate": 1.0}, "chord_rate"),
                          ({"predictor": "linear"}, "predictor")):  # fmt: skip
-        with pytest.raises(ValueError, match=name):
-            NewtonSolver(disc, **kwargs)
+        with pytest.raises(ModelInputError, match=name):
+            ShellConfig(**kwargs)
+    with pytest.raises(ValueError, match="energy_eta"):
+        EnergySearch(eta=1.5)
+    with pytest.raises(ValueError, match="chord_rate"):
+        RateRule(1.0)
 
 
 def test_solver_paths_reach_the_same_equilibrium_of_a_twisting_tape():
