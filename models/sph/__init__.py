@@ -9,7 +9,8 @@
 - ``solid/``: the continuum: ``tlsph`` (the total-Lagrangian solid) with its ``tangent`` and ``hourglass`` control,
   ``gray`` (the seed's updated-Lagrangian scheme), ``schemes`` and ``snapshots``;
 - ``solvers/``: ``static``, ``relax`` and ``dynamic`` for the continuum, ``shell_newton``, ``shell_relax`` and
-  ``shell_dynamic`` for the shell, ``newton_strategies`` (line searches, chord policies, predictors);
+  ``shell_dynamic`` for the shell; ``newton`` (the Newton iteration both static solvers run) and
+  ``newton_strategies`` (its line searches, chord policies, predictors);
 - ``analytic``: the closed-form references the tests compare with.
 """
 

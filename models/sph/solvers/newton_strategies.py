@@ -3,14 +3,16 @@
 :class:`.shell_newton.NewtonSolver` composes one of each, chosen when it is built, never branched on inside the
 iteration (as the master composes its acceleration and convergence measure):
 
-- line search of a Newton step (:class:`ResidualBacktracking`, :class:`EnergySearch`);
+- line search of a Newton step (:class:`ResidualBacktracking`, :class:`EnergySearch`; the continuum's
+  :class:`ResidualDecrease`);
 - when a chord iteration gets a new tangent (:class:`RateRule`, :class:`CostRule`);
 - how an increment starts from its predictor (:class:`PlainPredictor`, :class:`SearchedPredictor`).
 
-A strategy sees the solve through a *problem*: ``problem.evaluate(x, d)`` returns an :class:`Evaluation` (no
-tangent), ``problem.norm(res)`` the residual norm over the unknown DOFs, ``problem.unk`` / ``problem.sliced`` the
-unknown DOFs and whether some are held. An update *path* gives ``path.at(α)`` → (x, d) and ``path.slope(res, α)`` →
-dΠ/dα [J], the derivative of the incremental potential along it.
+A strategy sees the solve through a *problem* (:class:`.newton.NewtonProblem`): ``problem.evaluate(state)``
+returns an :class:`Evaluation` (no tangent), ``problem.norm(res)`` the residual norm over the unknown DOFs; the
+energy search also reads ``problem.unk`` / ``problem.sliced`` (the unknown DOFs, whether some are held) and the
+predictors ``problem.free`` (the free particles) of a state (x, d). An update *path* gives ``path.at(α)`` → state
+and ``path.slope(res, α)`` → dΠ/dα [J], the derivative of the incremental potential along it.
 
 >>> RateRule(0.25).refresh(0.5, 1e4, None), CostRule(0.25).refresh(0.3, 1e4, None)
 (True, False)
@@ -56,18 +58,18 @@ class ResidualBacktracking:
         self._passes = self.free_passes
 
     def search(self, problem, path, slope, merit, rnorm):
-        """(α, (x, d), evaluation, ‖R‖) of the accepted step along ``path``, or None where none is accepted."""
+        """(α, state, evaluation, ‖R‖) of the accepted step along ``path``, or None where none is accepted."""
         alpha = 1.0
         for _ in range(10):
-            xt, dt_ = path.at(alpha)
-            trial = problem.evaluate(xt, dt_)
+            state = path.at(alpha)
+            trial = problem.evaluate(state)
             rn_t = problem.norm(trial.res)
             ok = trial.status == 0 and np.isfinite(rn_t)
             if ok and (rn_t < rnorm or (slope < 0 and trial.merit <= merit + 1e-4 * alpha * slope)):
-                return alpha, (xt, dt_), trial, rn_t
+                return alpha, state, trial, rn_t
             if ok and alpha == 1.0 and self._passes > 0 and rn_t < 1e4 * rnorm:
                 self._passes -= 1
-                return alpha, (xt, dt_), trial, rn_t
+                return alpha, state, trial, rn_t
             alpha *= 0.5
         return None
 
@@ -101,34 +103,34 @@ class EnergySearch(ResidualBacktracking):
         return alpha, state, trial, problem.norm(trial.res)
 
     def stationary(self, problem, path, slope, merit):
-        """(α, (x, d), evaluation) at the stationary point, or None when no α with a lower potential was found."""
+        """(α, state, evaluation) at the stationary point, or None when no α with a lower potential was found."""
         eta, unk, sliced = self.eta, problem.unk, problem.sliced
         lo, g_lo = 0.0, slope
         hi = 1.0
         side = 0
         for _ in range(10):
-            xt, dt_ = path.at(hi)
-            out = problem.evaluate(xt, dt_)
+            state = path.at(hi)
+            out = problem.evaluate(state)
             if out.status == 0 and np.isfinite(out.merit):
                 break
             hi *= 0.5  # a plastic point failed or the state is invalid: shorten until it is not
         else:
             return None
         g_hi = path.slope(out.res if not sliced else np.where(unk, out.res, 0.0), hi)
-        alpha, best = hi, ((xt, dt_), out)
+        alpha, best = hi, (state, out)
         g = g_hi
         for _ in range(self.max_evals):
             if g <= eta * abs(slope):
                 break
             # dΠ/dα changes sign in (lo, hi): regula falsi, halving the weight of a side kept twice (Illinois)
             alpha = lo - g_lo * (hi - lo) / (g_hi - g_lo)
-            xt, dt_ = path.at(alpha)
-            out = problem.evaluate(xt, dt_)
+            state = path.at(alpha)
+            out = problem.evaluate(state)
             if out.status != 0 or not np.isfinite(out.merit):
                 hi = alpha  # an invalid state inside the bracket: the stationary point lies below it
                 continue
             g = path.slope(out.res if not sliced else np.where(unk, out.res, 0.0), alpha)
-            best = (xt, dt_), out
+            best = state, out
             if abs(g) <= eta * abs(slope):
                 break
             if g < 0:
@@ -155,7 +157,7 @@ class RateRule:
 
     def __init__(self, rate=0.25):
         if not 0.0 < rate < 1.0:
-            raise ValueError(f"chord_rate = {rate!r}: expected a contraction factor in (0, 1)")
+            raise ValueError(f"chord rate = {rate!r}: expected a contraction factor in (0, 1)")
         self.rate = float(rate)
 
     def refresh(self, rate, remaining, factor):
@@ -202,7 +204,7 @@ class PlainPredictor:
         predictor's path σ ↦ (x, d) + path(σ) lowers Π below ``merit0`` (res0: the residual at (x, d))."""
         best = (merit0, x, d, None, None)
         du, dw = path(1.0)
-        out = problem.evaluate(x + du, d + dw)
+        out = problem.evaluate((x + du, d + dw))
         if out.status != 0 or not np.isfinite(out.merit):
             return best
         if out.merit < merit0:
@@ -229,7 +231,40 @@ class SearchedPredictor(PlainPredictor):
         if slope0 < 0.0 and curvature > 0.0:
             sigma = min(max(-slope0 / (2.0 * curvature), 0.05), 1.5)
             du, dw = path(sigma)
-            out = problem.evaluate(x + du, d + dw)
+            out = problem.evaluate((x + du, d + dw))
             if out.status == 0 and out.merit < best[0]:
                 best = (out.merit, x + du, d + dw, sigma, out)
         return best
+
+
+class ResidualDecrease:
+    """Backtracking to a decrease of ‖R‖: from α = 1, halved up to ``tries`` − 1 times, a step is accepted where
+    ‖R‖ falls or, for a Newton step (``floor`` > 0), as soon as α < ``floor`` (a short step along a fresh tangent
+    is kept even where the residual grows: the next tangent is built there). A state the problem cannot evaluate
+    (status ≠ 0) is halved like a rejected one. The continuum's search (:mod:`.static`).
+
+    floor : float — step length below which a valid step is accepted [-]; 0 for chord steps
+    tries : int — evaluations at most
+    """
+
+    def __init__(self, floor=0.0, tries=8):
+        self.floor = float(floor)
+        self.tries = int(tries)
+
+    def start_solve(self):
+        """A new equilibrium solve begins (nothing to renew)."""
+
+    def search(self, problem, path, slope, merit, rnorm):
+        """(α, state, evaluation, ‖R‖) of the accepted step along ``path``, or None where none is accepted."""
+        alpha = 1.0
+        for _ in range(self.tries):
+            state = path.at(alpha)
+            trial = problem.evaluate(state)
+            if trial.status != 0:
+                alpha *= 0.5
+                continue
+            rn_t = problem.norm(trial.res)
+            if rn_t < rnorm or alpha < self.floor:
+                return alpha, state, trial, rn_t
+            alpha *= 0.5
+        return None

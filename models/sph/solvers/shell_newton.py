@@ -48,6 +48,7 @@ from scipy.linalg import lapack
 from ...common.errors import ConvergenceError
 from ...common.threads import blas_limit
 from ..shell.band import SplitBandCholesky, bandwidth
+from .newton import newton
 from .newton_strategies import (
     CostRule,
     EnergySearch,
@@ -152,7 +153,7 @@ class MembraneRelaxation(NoMembraneRelaxation):
 
     def relax_start(self, problem, x, d, out, merit):
         xt = self.step.relax(x, out.res)
-        out = problem.evaluate(xt, d)
+        out = problem.evaluate((xt, d))
         if out.status == 0 and out.merit < merit:
             problem.stats.history.append(("membrane", 1.0))
             return xt
@@ -160,7 +161,7 @@ class MembraneRelaxation(NoMembraneRelaxation):
 
     def relax_path(self, problem, path):
         xt, dt_ = path.at(1.0)
-        out = problem.evaluate(xt, dt_)
+        out = problem.evaluate((xt, dt_))
         if out.status != 0 or not np.isfinite(out.merit):
             return
         extra = self.step.relax(xt, out.res) - xt
@@ -168,16 +169,20 @@ class MembraneRelaxation(NoMembraneRelaxation):
 
 
 class _Problem:
-    """One equilibrium solve's residual: the discretisation at the committed plastic state ep_old, the loads fx
-    (n, 6) [N], the added term ``extra`` and the unknown DOFs ``unk`` (the others held); counts into ``stats``."""
+    """One equilibrium solve of the shell as a :class:`.newton.NewtonProblem`: the discretisation at the committed
+    plastic state ep_old, the loads fx (n, 6) [N], the added term ``extra`` and the unknown DOFs ``unk`` (the others
+    held); the state is (x, d); counts into ``stats``."""
 
     def __init__(self, solver, ep_old, fx, extra, unk, stats):
         self.solver, self.disc, self.ep_old, self.fx, self.extra = solver, solver.disc, ep_old, fx, extra
         self.unk, self.sliced, self.stats = unk, not np.all(unk), stats
         self.free = solver.disc.free_ids
+        self.fnorm = solver._norm(fx[self.free].ravel())
 
-    def evaluate(self, xc, dc, want_tangent=False):
-        """The :class:`.newton_strategies.Evaluation` at displacements xc and director changes dc (n, 3)."""
+    def evaluate(self, state, want_tangent=False):
+        """The :class:`.newton_strategies.Evaluation` at the state (displacements xc, director changes dc), (n, 3)
+        each."""
+        xc, dc = state
         disc, stats, fx, free = self.disc, self.stats, self.fx, self.free
         t0 = time.perf_counter()
         if want_tangent:
@@ -206,6 +211,61 @@ class _Problem:
     def norm(self, res):
         """‖res‖ over the unknown DOFs, moment rows divided by the thickness [N] (res: (6 n_free,))."""
         return self.solver._norm_sub(res[self.unk], self.unk)
+
+    def tolerance(self, ev):
+        return self.solver.rtol * max(self.fnorm, ev.fint) + self.solver.atol
+
+    def record(self, ev, rnorm, tol, renew):
+        self.stats.residual_vector = ev.res
+        self.stats.residual = rnorm
+        self.stats.history.append((rnorm, tol))
+
+    def valid(self, ev, rnorm):
+        return ev.status == 0 and np.isfinite(rnorm)
+
+    def factorise(self, state, ev):
+        if ev.k is None:
+            ev = self.evaluate(state, True)
+        factor = self.solver._factorise(ev.k, state[1], self.sliced, self.stats)
+        return factor, ev._replace(k=None)
+
+    def direction(self, factor, ev, state, fresh, rnorm, tol):
+        unk, sliced = self.unk, self.sliced
+        t2 = time.perf_counter()
+        res_u = ev.res[unk] if sliced else ev.res
+        du = np.zeros(unk.size)
+        if fresh or sliced:
+            du[unk] = -factor.solve(res_u)
+        else:
+            du[unk] = -self.solver.chords.solve(factor, res_u, state[1][self.free])
+        self.stats.time_solve += time.perf_counter() - t2
+        return du.reshape(-1, 6), float(np.sum(res_u * du[unk]))
+
+    def path(self, state, direction, fresh):
+        path = self.solver._path(state[0], state[1], direction, self.unk, self.sliced)
+        if fresh and not self.sliced:
+            self.solver.membrane.relax_path(self, path)
+        return path
+
+    def accepted(self, alpha, fresh, rate):
+        if fresh:
+            self.stats.history.append(("alpha", alpha))
+        else:
+            self.stats.chord_iterations += 1
+            self.stats.history.append(("chord", rate))
+
+
+class _ChordTrial:
+    """The full chord step, accepted where it lowers ‖R‖ (no line search: a poor chord direction gets a new
+    tangent instead)."""
+
+    def search(self, problem, path, slope, merit, rnorm):
+        state = path.at(1.0)
+        trial = problem.evaluate(state)
+        rn_t = problem.norm(trial.res)
+        if trial.status == 0 and np.isfinite(rn_t) and rn_t < rnorm:
+            return 1.0, state, trial, rn_t
+        return None
 
 
 class NewtonSolver:
@@ -319,61 +379,17 @@ class NewtonSolver:
         if unk.shape != (6 * free.size,):
             raise ValueError(f"held must be a mask of the {6 * free.size} free DOFs, got shape {unk.shape}")
         problem = _Problem(self, ep_old, fx, extra, unk, stats)
-        sliced = problem.sliced
-        fnorm = self._norm(fx[free].ravel())
         self.line_search.start_solve()
         if predictor is not None:
             x, d = self._predicted_start(problem, x, d, predictor, start)
         factor = self._factor if (self._factor is not None and self._factor.shape[0] == int(unk.sum())) else None
-        ev = problem.evaluate(x, d, factor is None)
-        for _ in range(self.max_iter + 1):
-            stats.residual_vector = ev.res
-            res_u = ev.res[unk] if sliced else ev.res
-            rnorm = self._norm_sub(res_u, unk)
-            tol = self.rtol * max(fnorm, ev.fint) + self.atol
-            stats.residual = rnorm
-            stats.history.append((rnorm, tol))
-            if ev.status != 0 or not np.isfinite(rnorm):
-                break
-            if rnorm <= tol:
-                self._factor = factor
-                stats.internal_forces, stats.energy = ev.internal
-                return x, d, ev.pts, stats
-            if stats.iterations == self.max_iter:
-                break
-            fresh = factor is None
-            if fresh:
-                if ev.k is None:
-                    ev = problem.evaluate(x, d, True)
-                factor = self._factorise(ev.k, d, sliced, stats)
-                ev = ev._replace(k=None)
-            stats.iterations += 1
-            t2 = time.perf_counter()
-            du = np.zeros(unk.size)
-            chord = not (fresh or sliced)
-            du[unk] = -(self.chords.solve(factor, res_u, d[free]) if chord else factor.solve(res_u))
-            stats.time_solve += time.perf_counter() - t2
-            slope = float(np.sum(res_u * du[unk]))
-            path = self._path(x, d, du.reshape(-1, 6), unk, sliced)
-            if fresh:
-                if not sliced:
-                    self.membrane.relax_path(problem, path)
-                found = self.line_search.search(problem, path, slope, ev.merit, rnorm)
-            else:
-                found = _chord_step(problem, path, rnorm)
-            if found is None:
-                if fresh:
-                    break  # even a backtracked Newton step does not help: give up
-                factor = None  # the stale factorisation gave a poor direction: new tangent at x, Newton step
-                continue
-            alpha, (x, d), ev, rn_t = found
-            if fresh:
-                stats.history.append(("alpha", alpha))
-            else:
-                stats.chord_iterations += 1
-                stats.history.append(("chord", rn_t / rnorm))
-                if self.chord_policy.refresh(rn_t / rnorm, rn_t / tol, factor):
-                    factor = None  # contracting too slowly: refresh the tangent at the new iterate
+        ev = problem.evaluate((x, d), factor is None)
+        out = newton(problem, (x, d), ev, factor, self.max_iter, self.line_search, _ChordTrial(), self.chord_policy)
+        stats.iterations = out.iterations
+        if out.converged:
+            self._factor = out.factor
+            stats.internal_forces, stats.energy = out.ev.internal
+            return out.state[0], out.state[1], out.ev.pts, stats
         raise ConvergenceError(
             f"shell static solve did not converge: |R| = {stats.residual:.3e} after {stats.iterations} linear "
             f"solves ({stats.factorisations} factorisations; tolerance {self.rtol:g} relative)",
@@ -403,7 +419,7 @@ class NewtonSolver:
             merit0 = start[1] - float(np.sum(problem.fx[:, :3] * x))
             res0 = (start[0] - problem.fx)[free].ravel()
         else:
-            ev0 = problem.evaluate(x, d)
+            ev0 = problem.evaluate((x, d))
             res0, merit0 = ev0.res, ev0.merit
         merit, x, d, sigma, out = self.predictor.start(problem, x, d, path, res0, merit0)
         if sigma is None:
@@ -416,17 +432,6 @@ class NewtonSolver:
     def _path(self, x, d, du, unk, sliced):
         """The update path α ↦ (x, d)(α) of the direction du (:class:`_UpdatePath`)."""
         return _UpdatePath(self, x, d, du, unk, sliced)
-
-
-def _chord_step(problem, path, rnorm):
-    """(1, (x, d), evaluation, ‖R‖) of the full chord step along ``path`` where it lowers ‖R‖ below ``rnorm``,
-    else None."""
-    xt, dt_ = path.at(1.0)
-    trial = problem.evaluate(xt, dt_)
-    rn_t = problem.norm(trial.res)
-    if trial.status == 0 and np.isfinite(rn_t) and rn_t < rnorm:
-        return 1.0, (xt, dt_), trial, rn_t
-    return None
 
 
 def _spd_factor(a):

@@ -55,6 +55,8 @@ from numba import njit
 
 from ...common.errors import ConvergenceError, ModelInputError
 from ..core.boundary import Boundary
+from .newton import newton
+from .newton_strategies import Evaluation, RateRule, ResidualDecrease
 
 
 @njit(cache=True)
@@ -339,6 +341,66 @@ class StaticResult:
     reactions: np.ndarray  # (n_dof,) internal force on constrained DOFs, sign of the support's action [N]
 
 
+_NEWTON_SEARCH = ResidualDecrease(floor=0.2)  # a Newton step is kept once shorter than 0.2 (a new tangent there)
+_CHORD_SEARCH = ResidualDecrease()
+
+
+class _StraightPath:
+    """q(α) = q + α Δq on the free DOFs."""
+
+    def __init__(self, q, dq, free):
+        self.q, self.dq, self.free = q, dq, free
+
+    def at(self, alpha):
+        qt = self.q.copy()
+        qt[self.free] += alpha * self.dq
+        return qt
+
+
+class _ContinuumProblem:
+    """One static solve of :class:`StaticSolver` as a :class:`.newton.NewtonProblem`: the state is the DOF vector
+    q (n_dof,) [m]; R = f_int(q) + λ f_ext on the free DOFs; a state whose forces the model refuses
+    (:class:`ModelInputError`, e.g. an inverted deformation gradient) has status 1."""
+
+    def __init__(self, solver, f_ext, free, fixed):
+        self.solver, self.model, self.f_ext, self.free, self.fixed = solver, solver.model, f_ext, free, fixed
+        self.ref = np.nan  # the force norm the tolerance of the last iterate is relative to [N]
+
+    def evaluate(self, q, want_tangent=False):
+        try:
+            ft = self.model.internal_forces(q)
+        except ModelInputError:
+            return Evaluation(None, 1, None, None, 0.0, np.nan, None)
+        return Evaluation(ft[self.free] + self.f_ext[self.free], 0, None, None, 0.0, np.nan, ft)
+
+    def norm(self, res):
+        return np.linalg.norm(res)
+
+    def tolerance(self, ev):
+        s = self.solver
+        self.ref = max(np.linalg.norm(self.f_ext[self.free]), np.linalg.norm(ev.internal[self.fixed]), 1e-300)
+        return s.rtol * self.ref + s.atol
+
+    def record(self, ev, rnorm, tol, renew):
+        self.solver.history.append((rnorm, self.ref, renew))
+
+    def valid(self, ev, rnorm):
+        return True
+
+    def factorise(self, q, ev):
+        self.solver._factorise(q, self.free, self.fixed)
+        return self.solver._lu, ev
+
+    def direction(self, factor, ev, q, fresh, rnorm, tol):
+        return factor.solve(-ev.res, min(0.1, 0.5 * tol / rnorm)), 0.0
+
+    def path(self, q, dq, fresh):
+        return _StraightPath(q, dq, self.free)
+
+    def accepted(self, alpha, fresh, rate):
+        pass
+
+
 class StaticSolver:
     """Newton solver for static equilibrium of ``model`` under ``boundary`` (module docstring).
 
@@ -348,7 +410,8 @@ class StaticSolver:
     boundary : Boundary — constraints and external forces
     rtol, atol : relative tolerance [-], absolute tolerance [N]
     max_iter : Newton iterations per solve
-    slow_rate : refactorise when ‖R_new‖/‖R_old‖ exceeds this with an old factorisation
+    slow_rate : refactorise when ‖R_new‖/‖R_old‖ exceeds this with an old factorisation, in (0, 1)
+        (:class:`.newton_strategies.RateRule`)
     tangent : "auto" (analytic if the model has ``tangent(q)``), "analytic" or "fd" (module docstring)
     linear_solver : "direct" (SuperLU), "bicgstab" or "cg" (block-Jacobi preconditioned Krylov)
     krylov_max_iter : iteration limit of one Krylov solve
@@ -385,6 +448,7 @@ class StaticSolver:
         self.model = model
         self.boundary = boundary
         self.rtol, self.atol, self.max_iter, self.slow_rate = float(rtol), float(atol), int(max_iter), slow_rate
+        self.chord_policy = RateRule(slow_rate)
         self.tangent = "analytic" if (tangent == "auto" and has_tangent) else ("fd" if tangent == "auto" else tangent)
         self.jacobian = AnalyticJacobian(model) if self.tangent == "analytic" else FDJacobian(model)
         self.linear_solver, self.krylov_max_iter = linear_solver, int(krylov_max_iter)
@@ -392,7 +456,8 @@ class StaticSolver:
         self._lu = None
         self._jfc = None
         self.total_factorisations = 0
-        self.history: list[tuple[float, float, bool]] = []  # (‖R‖, reference, fresh tangent) per iteration
+        # (‖R‖, reference, whether a new tangent is built at the iterate) per iteration
+        self.history: list[tuple[float, float, bool]] = []
 
     def _factorise(self, q, free, fixed):
         """Tangent at q and its factorisation (direct) or preconditioner (Krylov); J_fc for the Dirichlet lift."""
@@ -427,55 +492,24 @@ class StaticSolver:
         return [] if self._lu is None else list(self._lu.iterations)
 
     def _newton(self, q, f_int, r, f_ext, free, fixed, saved):
-        """Newton iterations from the predicted state; returns (q, f_int, R_free, iterations, ‖R‖, reference)."""
-        model = self.model
-        fresh = False
-        it = 0
+        """Newton iterations from the predicted state (:func:`.newton.newton`, backtracking to a decrease of ‖R‖,
+        a new tangent when a chord step contracts by less than ``slow_rate``); returns (q, f_int, R_free,
+        iterations, ‖R‖, reference)."""
+        problem = _ContinuumProblem(self, f_ext, free, fixed)
         self.history = []
-        while True:
-            ref = max(np.linalg.norm(f_ext[free]), np.linalg.norm(f_int[fixed]), 1e-300)
-            res = np.linalg.norm(r)
-            self.history.append((res, ref, fresh))
-            if res <= self.rtol * ref + self.atol:
-                break
-            if it >= self.max_iter:
-                model.set_state(saved)
-                raise ConvergenceError(
-                    f"static solve did not converge in {self.max_iter} iterations: ‖R‖ = {res:.3e} N "
-                    f"> {self.rtol:g} × {ref:.3e} N"
-                )
-            if self._lu is None or self._lu.shape[0] != free.size:
-                self._factorise(q, free, fixed)
-                fresh = True
-            dq = self._lu.solve(-r, min(0.1, 0.5 * (self.rtol * ref + self.atol) / res))
-            step, accepted = 1.0, False
-            for _ in range(8):  # backtracking: keep the residual from growing
-                qt = q.copy()
-                qt[free] += step * dq
-                try:
-                    ft = model.internal_forces(qt)
-                except ModelInputError:
-                    step *= 0.5
-                    continue
-                rt = ft[free] + f_ext[free]
-                if np.linalg.norm(rt) < res or (fresh and step < 0.2):
-                    accepted = True
-                    break
-                step *= 0.5
-            it += 1
-            if not accepted:
-                if fresh:
-                    model.set_state(saved)
-                    raise ConvergenceError(f"static solve: no descent along the Newton step at ‖R‖ = {res:.3e} N")
-                self._factorise(q, free, fixed)  # stale tangent: rebuild at the current state and retry
-                fresh = True
-                continue
-            rate = np.linalg.norm(rt) / res
-            q, f_int, r = qt, ft, rt
-            if rate > self.slow_rate and not fresh:
-                self._lu = None  # converging too slowly on an old factorisation: refresh next iteration
-            fresh = False
-        return q, f_int, r, it, res, ref
+        factor = self._lu if (self._lu is not None and self._lu.shape[0] == free.size) else None
+        ev = Evaluation(r, 0, None, None, 0.0, np.nan, f_int)
+        out = newton(problem, q, ev, factor, self.max_iter, _NEWTON_SEARCH, _CHORD_SEARCH, self.chord_policy)
+        self._lu = out.factor
+        if out.converged:
+            return out.state, out.ev.internal, out.ev.res, out.iterations, out.rnorm, problem.ref
+        self.model.set_state(saved)
+        if out.reason == "no descent":
+            raise ConvergenceError(f"static solve: no descent along the Newton step at ‖R‖ = {out.rnorm:.3e} N")
+        raise ConvergenceError(
+            f"static solve did not converge in {self.max_iter} iterations: ‖R‖ = {out.rnorm:.3e} N "
+            f"> {self.rtol:g} × {problem.ref:.3e} N"
+        )
 
     def solve(self, load_factor: float = 1.0) -> StaticResult:
         """Equilibrium under λ = ``load_factor`` times the boundary's loads and prescribed values."""

@@ -30,7 +30,8 @@ class Quadratic:
     unk = np.ones(6 * N, dtype=bool)
     sliced = False
 
-    def evaluate(self, x, d, want_tangent=False):
+    def evaluate(self, state, want_tangent=False):
+        x, _ = state
         res = np.zeros((N, 6))
         res[:, :3] = K * (x - TARGET)
         merit = 0.5 * K * float(np.sum((x - TARGET) ** 2))
@@ -58,7 +59,7 @@ def _start(overshoot):
     problem = Quadratic()
     x0 = np.zeros((N, 3))
     path = Line(x0, overshoot * (TARGET - x0))
-    ev = problem.evaluate(x0, x0)
+    ev = problem.evaluate((x0, x0))
     return problem, path, path.slope(ev.res, 0.0), ev.merit, problem.norm(ev.res)
 
 
@@ -84,7 +85,7 @@ def test_residual_backtracking_halves_an_overshooting_step_after_its_free_passes
 def test_searched_predictor_starts_at_the_minimum_along_the_predictor_and_plain_at_its_end():
     problem = Quadratic()
     x0 = np.zeros((N, 3))
-    ev = problem.evaluate(x0, x0)
+    ev = problem.evaluate((x0, x0))
     guess = 1.6 * TARGET  # the minimum at σ = 1/1.6 = 0.625
     path = lambda s: (s * guess, np.zeros_like(guess))  # noqa: E731
     merit, x, _, sigma, _ = SearchedPredictor().start(problem, x0, x0, path, ev.res, ev.merit)

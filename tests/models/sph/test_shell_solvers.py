@@ -341,7 +341,7 @@ def test_solver_options_are_checked():
             ShellConfig(**kwargs)
     with pytest.raises(ValueError, match="energy_eta"):
         EnergySearch(eta=1.5)
-    with pytest.raises(ValueError, match="chord_rate"):
+    with pytest.raises(ValueError, match="chord rate"):
         RateRule(1.0)
 
 
