@@ -464,19 +464,20 @@ def shell_forces(st, x, d, ep_old, r, pts):
     Π = stored elastic energy (with hourglass terms) + σ_y Σ Δε̄_p V, whose gradient is the internal force of the
     backward-Euler return mapping; for an elastic step it is the stored energy.
 
-    st : :class:`ShellStencil` (the groups and phases of the active particles, the stencil and the material)
+    st : a :class:`ShellStencil` (the groups and phases of the active particles, the stencil and the material), best
+        as a plain tuple of its fields (``ShellDiscretisation.kernel_stencil``): numba's dispatcher types a tuple of
+        arrays in C and a NamedTuple in Python, 10 µs a call (8 % of the forces of a 72-particle shell)
     x, d : (n, 3) displacements x − X [m] and director changes d − ẑ [-]
     ep_old : (n, ng, 3) committed plastic strain
-    r : (n, 6) written; pts : :class:`PointState`, written (the trial point state)
+    r : (n, 6) written; pts : the fields of a :class:`PointState` (a tuple), written (the trial point state)
 
     Returns (Π, status). ``shell_forces_serial`` is the same body on one thread (:mod:`..core.parallel`).
     """
     r[:, :] = 0.0
     # the fields taken out once: taking them out per particle (a reference count per array and particle) made
     # the forces 8 % slower at 250 µm
-    phase_ptr, group_ptr, ids = st.phase_ptr, st.group_ptr, st.ids
-    ptr, idx, coef, xba, wab, xi, wq, mat, area = st.ptr, st.idx, st.coef, st.xba, st.wab, st.xi, st.wq, st.mat, st.area
-    sig, ep_new, dep, dgam = pts.sig, pts.ep_new, pts.dep, pts.dgam
+    phase_ptr, group_ptr, ids, ptr, idx, coef, xba, wab, xi, wq, mat, area, _, _ = st
+    sig, ep_new, dep, dgam = pts
     n_act = ids.size
     e_part = np.zeros(n_act)
     s_part = np.zeros(n_act, dtype=np.int64)
@@ -597,10 +598,8 @@ def shell_tangent(st, x, d, ep_old, kdata, r, pts):
     """
     r[:, :] = 0.0
     kdata[:, :, :] = 0.0
-    phase_ptr, group_ptr, ids = st.phase_ptr, st.group_ptr, st.ids  # taken out once (see shell_forces)
-    ptr, idx, coef, xba, wab, xi, wq, mat, area = st.ptr, st.idx, st.coef, st.xba, st.wab, st.xi, st.wq, st.mat, st.area
-    bm_ptr, bm_idx = st.bm_ptr, st.bm_idx
-    sig, ep_new, dep, dgam = pts.sig, pts.ep_new, pts.dep, pts.dgam
+    phase_ptr, group_ptr, ids, ptr, idx, coef, xba, wab, xi, wq, mat, area, bm_ptr, bm_idx = st  # see shell_forces
+    sig, ep_new, dep, dgam = pts
     n_act = ids.size
     e_part = np.zeros(n_act)
     s_part = np.zeros(n_act, dtype=np.int64)
@@ -804,6 +803,7 @@ class ShellDiscretisation:
             self.phase_ptr, self.group_ptr, self.group_ids, self.ptr, self.idx, self.coef, self.xba, self.wab,
             self.xi, self.wq, self.mat, self.area, self.bm_ptr, self.bm_idx,
         )  # fmt: skip
+        self.kernel_stencil = tuple(self.stencil)  # as the kernels take it (:func:`shell_forces`)
 
     def _build_pattern(self):
         """BSR pattern of the free particles' 6×6 blocks and the stencil → block map."""
@@ -862,7 +862,7 @@ class ShellDiscretisation:
         r = np.empty((self.n, 6)) if out is None else out
         pts = self.new_point_arrays()
         kernel = shell_forces if _parallel(self.group_ids.size) else shell_forces_serial
-        energy, status = kernel(self.stencil, u, w, ep_old, r, pts)
+        energy, status = kernel(self.kernel_stencil, u, w, ep_old, r, tuple(pts))
         return r, energy, status, pts
 
     def tangent(self, u, w, ep_old):
@@ -873,7 +873,7 @@ class ShellDiscretisation:
         pts = self.new_point_arrays()
         kdata = np.empty((self.n_blocks, 6, 6))
         kernel = shell_tangent if _parallel(self.group_ids.size) else shell_tangent_serial
-        energy, status = kernel(self.stencil, u, w, ep_old, kdata, r, pts)
+        energy, status = kernel(self.kernel_stencil, u, w, ep_old, kdata, r, tuple(pts))
         nf = self.free_ids.size
         k = sp.bsr_matrix((kdata, self.bsr_indices, self.bsr_indptr), shape=(6 * nf, 6 * nf))
         return r, energy, status, pts, k

@@ -287,9 +287,10 @@ class ShellDynamics:
         r = np.empty((disc.n, 6))
         pts = disc.new_point_arrays()
         sig, ep_new, dep, dgam = pts
+        stencil, point_arrays = disc.kernel_stencil, tuple(pts)
 
         def forces(ep_old):
-            energy, status = shell_forces(disc.stencil, u, w, ep_old, r, pts)
+            energy, status = shell_forces(stencil, u, w, ep_old, r, point_arrays)
             if extra is not None:
                 r_extra, _, e_extra = extra(u, w, False)
                 r[:] += r_extra
