@@ -27,6 +27,7 @@ References
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numpy as np
 from numba import njit, prange
@@ -54,10 +55,54 @@ def _artificial_stress(sig, rho, eps, dim, out):
                     out[i, j] += c * vecs[i, k] * vecs[j, k]
 
 
+class GrayParameters(NamedTuple):
+    """What :func:`_rates` reads of a :class:`GraySolid` besides its state: the masses, the clamps and the
+    constants of the scheme (module docstring)."""
+
+    mass: np.ndarray  # (N,) particle masses m [kg]
+    fixed: np.ndarray  # (N,) bool, particles held still
+    dim: int  # 2 or 3
+    mu: float  # shear modulus G [Pa]
+    c0sq: float  # c₀² = K/ρ₀ [m²/s²]
+    rho0: float  # reference density ρ₀ [kg/m³]
+    alpha: float  # artificial viscosity α [-]
+    beta: float  # artificial viscosity β [-]
+    c_sound: float  # c̄ in Π_ab: the P-wave speed c_P [m/s]
+    h: float  # smoothing length [m]
+    eps_as: float  # artificial stress ε [-]
+    w_dp: float  # W(Δp) [1/m^dim]
+    eps_xsph: float  # XSPH ε_x [-]
+
+
+class Pairs(NamedTuple):
+    """The neighbour pairs of the current configuration (rebuilt each step)."""
+
+    nbr_ptr: np.ndarray  # (N + 1,) CSR row pointers
+    nbr_idx: np.ndarray  # (nnz,) neighbours b of a
+    w: np.ndarray  # (nnz,) W_ab [1/m^dim]
+    gw: np.ndarray  # (nnz, 3) ∇_a W_ab [1/m^(dim+1)]
+
+
+class Rates(NamedTuple):
+    """What :func:`_rates` writes: the time derivatives of the state."""
+
+    dvdt: np.ndarray  # (N, 3) dv/dt [m/s²]
+    drhodt: np.ndarray  # (N,) dρ/dt [kg/(m³ s)]
+    dsdt: np.ndarray  # (N, 3, 3) dS/dt [Pa/s]
+    xsph: np.ndarray  # (N, 3) XSPH velocity correction [m/s]
+
+
 @njit(cache=True, parallel=True)
-def _rates(x, v, m, rho, s_dev, nbr_ptr, nbr_idx, w, gw, dim, mu, c0sq, rho0, sigma_y, alpha, beta, c_sound, h,
-           eps_as, w_dp, eps_xsph, fixed, dvdt, drhodt, dsdt, xsph):  # fmt: skip
-    """All time derivatives at the current state (gather over neighbours; race-free)."""
+def _rates(prm, x, v, rho, s_dev, pairs, out):
+    """All time derivatives at the current state (gather over neighbours; race-free).
+
+    prm, pairs, out : the fields of a :class:`GrayParameters`, a :class:`Pairs` and a :class:`Rates` (plain tuples:
+    numba types a tuple of arrays in C, a NamedTuple in Python); x, v : (N, 3) positions [m] and velocities [m/s];
+    rho : (N,) densities [kg/m³]; s_dev : (N, 3, 3) deviatoric stress S [Pa].
+    """
+    m, fixed, dim, mu, c0sq, rho0, alpha, beta, c_sound, h, eps_as, w_dp, eps_xsph = prm
+    nbr_ptr, nbr_idx, w, gw = pairs
+    dvdt, drhodt, dsdt, xsph = out
     n = x.shape[0]
     sig = np.empty((n, 3, 3))
     rart = np.zeros((n, 3, 3))
@@ -205,9 +250,10 @@ class GraySolid:
         dsdt = np.empty((self.n, 3, 3))
         xs = np.empty((self.n, 3))
         m = self.material
-        _rates(self.x, self.v, self.mass, self.rho, self.s_dev, nb.nbr_ptr, nb.nbr_idx, w, gw, self.dim,
-               m.shear_modulus, self._c0sq, m.density, m.yield_stress, self.alpha, self.beta, self.c_p, self.h,
-               self.eps_as, self._w_dp, float(self.eps_xsph), self.fixed, dvdt, drho, dsdt, xs)  # fmt: skip
+        prm = GrayParameters(self.mass, self.fixed, self.dim, m.shear_modulus, self._c0sq, m.density, self.alpha,
+                             self.beta, self.c_p, self.h, self.eps_as, self._w_dp, float(self.eps_xsph))  # fmt: skip
+        pairs, out = (nb.nbr_ptr, nb.nbr_idx, w, gw), (dvdt, drho, dsdt, xs)  # a Pairs, a Rates (plain tuples)
+        _rates(tuple(prm), self.x, self.v, self.rho, self.s_dev, pairs, out)
         return dvdt, drho, dsdt, xs
 
     def step(self, dt: float):

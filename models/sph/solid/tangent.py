@@ -26,7 +26,9 @@ where δH_a X_ba = Σ_{c ∈ S(a)} δu_c (w_ac · X_ba). The hourglass force is 
 
 J is assembled row by row (a particle's 3×3 block row is written by one loop iteration only, so the
 threaded version is race-free and its result does not depend on the number of threads) into the CSR block
-pattern of :meth:`.tlsph.TLSPHSolid.block_pattern`, and returned as a scipy BSR matrix of dim×dim blocks.
+pattern of :meth:`.tlsph.TLSPHSolid.block_pattern`, and returned as a scipy BSR matrix of dim×dim blocks. Each
+row-block kernel's parallel and serial driver are compiled from one body (:mod:`..core.parallel`); the kernels take
+the arrays fixed for a body as one :class:`TangentStencil`, passed as the plain tuple of its fields.
 
 References
 ----------
@@ -39,9 +41,12 @@ Cambridge (2008).
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
 from numba import njit, prange
 
+from ..core.parallel import parallel_and_serial
 from ..core.plasticity import return_map_3d, return_map_plane_stress, tangent_3d, tangent_plane_stress
 
 LINEAR = 0  # the stress modes of .solid (kept equal)
@@ -54,6 +59,28 @@ RETURN_FAILED = 3  # plane-stress return mapping did not converge (same code as 
 _V3 = np.array([[0, 5, 4], [5, 1, 3], [4, 3, 2]], dtype=np.int64)
 # plane-stress Voigt (11, 22, 12); −1 for out-of-plane pairs (σ_i3 = 0)
 _V2 = np.array([[0, 2, -1], [2, 1, -1], [-1, -1, -1]], dtype=np.int64)
+
+
+class TangentStencil(NamedTuple):
+    """What the tangent kernels read of a TLSPH discretisation: fixed once it is built (N particles, nnz pairs).
+
+    x3 : (N, 3) reference positions X [m]; nbr_ptr, nbr_idx : CSR neighbour lists; rev : (nnz,) the reverse pair
+    (b, a) of each pair (a, b); wpair : (nnz, 3) w_ab [1/m]; wself : (N, 3) w_aa [1/m] (:func:`stencil_weights`)
+    svol : (N,) depth·V_a [m³]; with_hg : whether the hourglass term (2) is on; khg : (nnz,) its pair stiffness
+    k [N/m]; kptr, kidx : the CSR block pattern of J (:meth:`.tlsph.TLSPHSolid.block_pattern`)
+    """
+
+    x3: np.ndarray
+    nbr_ptr: np.ndarray
+    nbr_idx: np.ndarray
+    rev: np.ndarray
+    wpair: np.ndarray
+    wself: np.ndarray
+    svol: np.ndarray
+    with_hg: bool
+    khg: np.ndarray
+    kptr: np.ndarray
+    kidx: np.ndarray
 
 
 @njit(cache=True)
@@ -116,9 +143,12 @@ def _constitutive_tangent(e, eps_p_old, plane_stress, lam, mu, young, nu, sigma_
 
 
 @njit(cache=True)
-def _material_tangent_rows(a0, a1, hgrad, eps_p_old, mode, plane_stress, lam, mu, young, nu, sigma_y, v3, v2,
-                           a_out, status):  # fmt: skip
-    """A_a = ∂P/∂F (3, 3, 3, 3) [Pa] at particles a0 ≤ a < a1 from H = F − I and the committed ε_p."""
+def _material_tangent_rows(a0, a1, mt, hgrad, eps_p_old, v3, v2, a_out, status):
+    """A_a = ∂P/∂F (3, 3, 3, 3) [Pa] at particles a0 ≤ a < a1 from H = F − I and the committed ε_p.
+
+    mt : the fields of a :class:`.tlsph.SolidMaterial` (a plain tuple); v3, v2 : :func:`material_voigt_maps`.
+    """
+    mode, plane_stress, lam, mu, young, nu, sigma_y = mt
     e = np.empty((3, 3))
     s = np.empty((3, 3))
     c = np.empty((3, 3, 3, 3))
@@ -155,8 +185,9 @@ def _add_block(kdata, e, q, scale, w):
 
 
 @njit(cache=True)
-def _stress_tangent_rows(c0, c1, nbr_ptr, nbr_idx, rev, wpair, wself, svol, atan, kptr, kidx, kdata, pos):
+def _stress_tangent_rows(c0, c1, ts, atan, kdata, pos):
     """Equation (1) for the block rows c0 ≤ c < c1 (``pos`` (N,) int64 scratch, all −1 on entry and exit)."""
+    _, nbr_ptr, nbr_idx, rev, wpair, wself, svol, _, _, kptr, kidx = ts
     q = np.empty((3, 3, 3))
     for c in range(c0, c1):
         for e in range(kptr[c], kptr[c + 1]):
@@ -191,8 +222,9 @@ def _add_rank1(kdata, e, coef, x):
 
 
 @njit(cache=True)
-def _hourglass_tangent_rows(a0, a1, x3, u3, nbr_ptr, nbr_idx, wpair, wself, khg, hgrad, kptr, kidx, kdata, pos):
-    """Equation (2) for the block rows a0 ≤ a < a1; khg (nnz,) the pair stiffness k [N/m] of each pair."""
+def _hourglass_tangent_rows(a0, a1, ts, u3, hgrad, kdata, pos):
+    """Equation (2) for the block rows a0 ≤ a < a1 (``pos`` as in :func:`_stress_tangent_rows`)."""
+    x3, nbr_ptr, nbr_idx, _, wpair, wself, _, _, khg, kptr, kidx = ts
     xr = np.empty(3)
     xc = np.empty(3)
     gam = np.empty(3)
@@ -235,34 +267,37 @@ def _hourglass_tangent_rows(a0, a1, x3, u3, nbr_ptr, nbr_idx, wpair, wself, khg,
             pos[kidx[e]] = -1
 
 
-@njit(cache=True, parallel=True)
-def _material_tangent_pass(nchunk, hgrad, eps_p_old, mode, plane_stress, lam, mu, young, nu, sigma_y, v3, v2,
-                           a_out, status):  # fmt: skip
-    """:func:`_material_tangent_rows` over all particles in ``nchunk`` parallel row blocks."""
+def _material_tangent_pass(nchunk, mt, hgrad, eps_p_old, v3, v2, a_out, status):
+    """:func:`_material_tangent_rows` over all particles in ``nchunk`` row blocks."""
     n = hgrad.shape[0]
     for c in prange(nchunk):
-        _material_tangent_rows(c * n // nchunk, (c + 1) * n // nchunk, hgrad, eps_p_old, mode, plane_stress, lam, mu,
-                               young, nu, sigma_y, v3, v2, a_out, status)  # fmt: skip
-
-
-@njit(cache=True, parallel=True)
-def _assemble_pass(nchunk, x3, u3, nbr_ptr, nbr_idx, rev, wpair, wself, svol, atan, with_hg, khg, hgrad, kptr, kidx,
-                   kdata):  # fmt: skip
-    """Equations (1) and (2) over all block rows in ``nchunk`` parallel row blocks (one scratch map each)."""
-    n = kptr.shape[0] - 1
-    for c in prange(nchunk):
-        _assemble_rows(c * n // nchunk, (c + 1) * n // nchunk, x3, u3, nbr_ptr, nbr_idx, rev, wpair, wself, svol,
-                       atan, with_hg, khg, hgrad, kptr, kidx, kdata)  # fmt: skip
+        _material_tangent_rows(c * n // nchunk, (c + 1) * n // nchunk, mt, hgrad, eps_p_old, v3, v2, a_out, status)
 
 
 @njit(cache=True)
-def _assemble_rows(r0, r1, x3, u3, nbr_ptr, nbr_idx, rev, wpair, wself, svol, atan, with_hg, khg, hgrad, kptr, kidx,
-                   kdata):  # fmt: skip
-    """Equations (1) and (2) (the latter if ``with_hg``) on the block rows r0 ≤ c < r1."""
+def _assemble_rows(r0, r1, ts, u3, atan, hgrad, kdata):
+    """Equations (1) and (2) (the latter if ``with_hg``) on the block rows r0 ≤ c < r1.
+
+    ts : the fields of a :class:`TangentStencil` (a plain tuple); u3 : (N, 3) displacements [m]; atan : (N, 3, 3,
+    3, 3) A = ∂P/∂F [Pa]; hgrad : (N, 3, 3) H [-]; kdata : (nblocks, 3, 3) the blocks of J [N/m], added to.
+    """
+    with_hg, kptr = ts[7], ts[9]
     pos = np.full(kptr.shape[0] - 1, -1, dtype=np.int64)
-    _stress_tangent_rows(r0, r1, nbr_ptr, nbr_idx, rev, wpair, wself, svol, atan, kptr, kidx, kdata, pos)
+    _stress_tangent_rows(r0, r1, ts, atan, kdata, pos)
     if with_hg:
-        _hourglass_tangent_rows(r0, r1, x3, u3, nbr_ptr, nbr_idx, wpair, wself, khg, hgrad, kptr, kidx, kdata, pos)
+        _hourglass_tangent_rows(r0, r1, ts, u3, hgrad, kdata, pos)
+
+
+def _assemble_pass(nchunk, ts, u3, atan, hgrad, kdata):
+    """:func:`_assemble_rows` over all block rows in ``nchunk`` row blocks (one scratch map each)."""
+    n = ts[9].shape[0] - 1
+    for c in prange(nchunk):
+        _assemble_rows(c * n // nchunk, (c + 1) * n // nchunk, ts, u3, atan, hgrad, kdata)
+
+
+# each a (parallel, serial) pair of drivers (:mod:`..core.parallel`); :func:`.tlsph._run_rows` picks one
+_material_tangent_pass = parallel_and_serial(_material_tangent_pass)
+_assemble_pass = parallel_and_serial(_assemble_pass)
 
 
 def material_voigt_maps():
@@ -272,8 +307,9 @@ def material_voigt_maps():
 
 # --- matrix-free products and diagonal blocks ------------------------------------------------------------------
 @njit(cache=True)
-def _jv_stress_rows(a0, a1, nbr_ptr, nbr_idx, wpair, wself, svol, atan, v3, dh, dp):
+def _jv_stress_rows(a0, a1, ts, atan, v3, dh, dp):
     """δH_a = Σ_c v_c ⊗ w_ac and dp_a = −V_a A_a:δH_a [N/m²·m³] on the particles a0 ≤ a < a1."""
+    _, nbr_ptr, nbr_idx, _, wpair, wself, svol, _, _, _, _ = ts
     for a in range(a0, a1):
         h = dh[a]
         for i in range(3):
@@ -295,8 +331,9 @@ def _jv_stress_rows(a0, a1, nbr_ptr, nbr_idx, wpair, wself, svol, atan, v3, dh, 
 
 
 @njit(cache=True)
-def _jv_force_rows(c0, c1, x3, u3, nbr_ptr, nbr_idx, rev, wpair, wself, dp, with_hg, khg, hgrad, v3, dh, out):
+def _jv_force_rows(c0, c1, ts, u3, hgrad, v3, dh, dp, out):
     """(J v)_c = Σ_{a ∈ S(c)} dp_a w_ac (equation (1)) + the hourglass product (equation (2)), rows c0..c1."""
+    x3, nbr_ptr, nbr_idx, rev, wpair, wself, _, with_hg, khg, _, _ = ts
     for c in range(c0, c1):
         o0 = 0.0
         o1 = 0.0
@@ -361,8 +398,9 @@ def _hourglass_jv_pair(x3, u3, hgrad, dh, v3, a, b, k):
 
 
 @njit(cache=True)
-def _diag_block_rows(c0, c1, x3, u3, nbr_ptr, nbr_idx, rev, wpair, wself, svol, atan, with_hg, khg, hgrad, out):
-    """The 3×3 diagonal blocks J_cc of equations (1) and (2) on the rows c0 ≤ c < c1."""
+def _diag_block_rows(c0, c1, ts, u3, atan, hgrad, out):
+    """The 3×3 diagonal blocks J_cc of equations (1) and (2) on the rows c0 ≤ c < c1 (into ``out`` (N, 3, 3))."""
+    x3, nbr_ptr, nbr_idx, rev, wpair, wself, svol, with_hg, khg, _, _ = ts
     xr = np.empty(3)
     xc = np.empty(3)
     gam = np.empty(3)
@@ -414,29 +452,32 @@ def _diag_block_rows(c0, c1, x3, u3, nbr_ptr, nbr_idx, rev, wpair, wself, svol, 
 
 
 @njit(cache=True)
-def _jv_rows(r0, r1, x3, u3, nbr_ptr, nbr_idx, rev, wpair, wself, svol, atan, with_hg, khg, hgrad, v3, dh, dp, out,
-             stage):  # fmt: skip
-    """Stage 0: :func:`_jv_stress_rows`; stage 1: :func:`_jv_force_rows` (rows r0..r1)."""
+def _jv_rows(r0, r1, ts, u3, atan, hgrad, v3, dh, dp, out, stage):
+    """Stage 0: :func:`_jv_stress_rows`; stage 1: :func:`_jv_force_rows` (rows r0..r1).
+
+    ts : the fields of a :class:`TangentStencil`; v3 : (N, 3) the vector v [m]; dh, dp : (N, 3, 3) scratch, written
+    by stage 0 and read by stage 1; out : (N, 3) J v [N], written by stage 1.
+    """
     if stage == 0:
-        _jv_stress_rows(r0, r1, nbr_ptr, nbr_idx, wpair, wself, svol, atan, v3, dh, dp)
+        _jv_stress_rows(r0, r1, ts, atan, v3, dh, dp)
     else:
-        _jv_force_rows(r0, r1, x3, u3, nbr_ptr, nbr_idx, rev, wpair, wself, dp, with_hg, khg, hgrad, v3, dh, out)
+        _jv_force_rows(r0, r1, ts, u3, hgrad, v3, dh, dp, out)
 
 
-@njit(cache=True, parallel=True)
-def _jv_pass(nchunk, x3, u3, nbr_ptr, nbr_idx, rev, wpair, wself, svol, atan, with_hg, khg, hgrad, v3, dh, dp, out,
-             stage):  # fmt: skip
-    """:func:`_jv_rows` over all rows in ``nchunk`` parallel blocks (stage 1 reads what stage 0 wrote)."""
-    n = x3.shape[0]
+def _jv_pass(nchunk, ts, u3, atan, hgrad, v3, dh, dp, out, stage):
+    """:func:`_jv_rows` over all rows in ``nchunk`` row blocks (stage 1 reads what stage 0 wrote)."""
+    n = u3.shape[0]
     for c in prange(nchunk):
-        _jv_rows(c * n // nchunk, (c + 1) * n // nchunk, x3, u3, nbr_ptr, nbr_idx, rev, wpair, wself, svol, atan,
-                 with_hg, khg, hgrad, v3, dh, dp, out, stage)  # fmt: skip
+        _jv_rows(c * n // nchunk, (c + 1) * n // nchunk, ts, u3, atan, hgrad, v3, dh, dp, out, stage)
 
 
-@njit(cache=True, parallel=True)
-def _diag_block_pass(nchunk, x3, u3, nbr_ptr, nbr_idx, rev, wpair, wself, svol, atan, with_hg, khg, hgrad, out):
-    """:func:`_diag_block_rows` over all rows in ``nchunk`` parallel blocks."""
-    n = x3.shape[0]
+def _diag_block_pass(nchunk, ts, u3, atan, hgrad, out):
+    """:func:`_diag_block_rows` over all rows in ``nchunk`` row blocks."""
+    n = u3.shape[0]
     for c in prange(nchunk):
-        _diag_block_rows(c * n // nchunk, (c + 1) * n // nchunk, x3, u3, nbr_ptr, nbr_idx, rev, wpair, wself, svol,
-                         atan, with_hg, khg, hgrad, out)  # fmt: skip
+        _diag_block_rows(c * n // nchunk, (c + 1) * n // nchunk, ts, u3, atan, hgrad, out)
+
+
+# each a (parallel, serial) pair of drivers (:mod:`..core.parallel`); :func:`.tlsph._run_rows` picks one
+_jv_pass = parallel_and_serial(_jv_pass)
+_diag_block_pass = parallel_and_serial(_diag_block_pass)

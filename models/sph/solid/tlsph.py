@@ -31,6 +31,7 @@ References
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numba
 import numpy as np
@@ -42,17 +43,15 @@ from ...common.materials import TapeMaterial
 from ..core.gradients import as3, correction_matrices, pair_kernel
 from ..core.kernels import get_kernel
 from ..core.neighbours import Neighbours, find_neighbours
+from ..core.parallel import parallel_and_serial
 from ..core.plasticity import return_map_3d, return_map_plane_stress
 from .hourglass import hourglass_pair
 from .tangent import (
+    TangentStencil,
     _assemble_pass,
-    _assemble_rows,
     _diag_block_pass,
-    _diag_block_rows,
     _jv_pass,
-    _jv_rows,
     _material_tangent_pass,
-    _material_tangent_rows,
     material_voigt_maps,
     stencil_weights,
 )
@@ -138,10 +137,58 @@ def _pk1(hg, eps_p_old, mode, plane_stress, lam, mu, young, nu, sigma_y, p_out, 
     return dep, psi, status
 
 
+class SolidStencil(NamedTuple):
+    """What the force kernels read of a TLSPH discretisation: fixed once it is built.
+
+    x3 : (N, 3) reference positions X [m]; vol : (N,) volumes V [m^dim]
+    nbr_ptr, nbr_idx : CSR neighbour lists (pair p of particle a: nbr_ptr[a] ≤ p < nbr_ptr[a + 1])
+    gradw : (nnz, 3) ∇_a W(X_a − X_b) [1/m^(dim+1)]; lmat : (N, 3, 3) Bonet–Lok matrices L_a [-]
+    whg : (nnz,) W_ab/|X_ab|² [1/m^(dim+2)], for the hourglass term
+    """
+
+    x3: np.ndarray
+    vol: np.ndarray
+    nbr_ptr: np.ndarray
+    nbr_idx: np.ndarray
+    gradw: np.ndarray
+    lmat: np.ndarray
+    whg: np.ndarray
+
+
+class SolidMaterial(NamedTuple):
+    """The constitutive parameters the stress and material-tangent kernels read (fixed for a body)."""
+
+    mode: int  # LINEAR or SVK
+    plane_stress: bool  # σ33 = 0 (2-D plane stress, 1-D) instead of the 3-D return
+    lam: float  # Lamé λ [Pa]
+    mu: float  # shear modulus G [Pa]
+    young: float  # E [Pa]
+    nu: float  # Poisson's ratio [-]
+    sigma_y: float  # yield stress [Pa] (inf: elastic)
+
+
+class TrialState(NamedTuple):
+    """What the stress pass writes per particle: the trial state of one evaluation (N particles)."""
+
+    hgrad: np.ndarray  # (N, 3, 3) displacement gradient H = F − I [-]
+    pl: np.ndarray  # (N, 3, 3) P_a L_a [Pa]
+    sig: np.ndarray  # (N, 3, 3) Cauchy stress σ [Pa]
+    eps_p_new: np.ndarray  # (N, 3, 3) trial plastic strain ε_p [-]
+    dep: np.ndarray  # (N,) equivalent plastic strain increment Δε̄_p [-]
+    psi: np.ndarray  # (N,) elastic energy density ψ [J/m³]
+    status: np.ndarray  # (N,) int64: OK, INVERTED, NONFINITE or RETURN_FAILED
+
+
 @njit(cache=True)
-def _stress_rows(a0, a1, u3, vol, nbr_ptr, nbr_idx, gradw, lmat, mode, plane_stress, lam, mu, young, nu, sigma_y,
-                 eps_p_old, hgrad, pl, sig, eps_p_new, dep, psi, status):  # fmt: skip
-    """Pass 1 on particles a0 ≤ a < a1: H_a = F_a − I, stress and P_a L_a (gather over neighbours)."""
+def _stress_rows(a0, a1, st, mt, u3, eps_p_old, trial):
+    """Pass 1 on particles a0 ≤ a < a1: H_a = F_a − I, stress and P_a L_a (gather over neighbours).
+
+    st, mt, trial : the fields of a :class:`SolidStencil`, a :class:`SolidMaterial` and a :class:`TrialState`
+    (plain tuples); u3 : (N, 3) displacements [m]; eps_p_old : (N, 3, 3) committed plastic strain [-].
+    """
+    _, vol, nbr_ptr, nbr_idx, gradw, lmat, _ = st
+    mode, plane_stress, lam, mu, young, nu, sigma_y = mt
+    hgrad, pl, sig, eps_p_new, dep, psi, status = trial
     work = np.empty((5, 3, 3))
     acc = work[3]
     pk = work[4]
@@ -177,11 +224,13 @@ def _stress_rows(a0, a1, u3, vol, nbr_ptr, nbr_idx, gradw, lmat, mode, plane_str
 
 
 @njit(cache=True)
-def _force_rows(a0, a1, x3, u3, vol, nbr_ptr, nbr_idx, gradw, whg, hgrad, pl, hg, depth, f_out, e_hg):
+def _force_rows(a0, a1, st, u3, hgrad, pl, hg, depth, f_out, e_hg):
     """Pass 2 on particles a0 ≤ a < a1: f_a = depth V_a Σ_b V_b (P_aL_a + P_bL_b) ∇W_ab + hourglass.
 
-    whg : (nnz,) W_ab/|X_ab|² [1/m^(d+2)], precomputed for the hourglass term.
+    st : the fields of a :class:`SolidStencil`; hgrad, pl : H and P L of pass 1; hg : α_hg E [Pa];
+    depth [m] (1 in 3-D); f_out : (N, 3) forces [N] and e_hg : (N,) hourglass energies [J], written.
     """
+    x3, vol, nbr_ptr, nbr_idx, gradw, _, whg = st
     for a in range(a0, a1):
         f0 = 0.0
         f1 = 0.0
@@ -218,34 +267,37 @@ def _force_rows(a0, a1, x3, u3, vol, nbr_ptr, nbr_idx, gradw, whg, hgrad, pl, hg
         e_hg[a] = eh
 
 
-@njit(cache=True, parallel=True)
-def _stress_pass(nchunk, u3, vol, nbr_ptr, nbr_idx, gradw, lmat, mode, plane_stress, lam, mu, young, nu, sigma_y,
-                 eps_p_old, hgrad, pl, sig, eps_p_new, dep, psi, status):  # fmt: skip
-    """Pass 1 over all particles in ``nchunk`` parallel row blocks (each row is written by one block only)."""
+def _stress_pass(nchunk, st, mt, u3, eps_p_old, trial):
+    """Pass 1 (:func:`_stress_rows`) over all particles in ``nchunk`` row blocks (each row written by one block)."""
     n = u3.shape[0]
     for c in prange(nchunk):
-        _stress_rows(c * n // nchunk, (c + 1) * n // nchunk, u3, vol, nbr_ptr, nbr_idx, gradw, lmat, mode,
-                     plane_stress, lam, mu, young, nu, sigma_y, eps_p_old, hgrad, pl, sig, eps_p_new, dep, psi,
-                     status)  # fmt: skip
+        _stress_rows(c * n // nchunk, (c + 1) * n // nchunk, st, mt, u3, eps_p_old, trial)
 
 
-@njit(cache=True, parallel=True)
-def _force_pass(nchunk, x3, u3, vol, nbr_ptr, nbr_idx, gradw, whg, hgrad, pl, hg, depth, f_out, e_hg):
-    """Pass 2 over all particles in ``nchunk`` parallel row blocks (gather: race-free)."""
-    n = x3.shape[0]
+def _force_pass(nchunk, st, u3, hgrad, pl, hg, depth, f_out, e_hg):
+    """Pass 2 (:func:`_force_rows`) over all particles in ``nchunk`` row blocks (gather: race-free)."""
+    n = u3.shape[0]
     for c in prange(nchunk):
-        _force_rows(c * n // nchunk, (c + 1) * n // nchunk, x3, u3, vol, nbr_ptr, nbr_idx, gradw, whg, hgrad, pl,
-                    hg, depth, f_out, e_hg)  # fmt: skip
+        _force_rows(c * n // nchunk, (c + 1) * n // nchunk, st, u3, hgrad, pl, hg, depth, f_out, e_hg)
 
+
+# each a (parallel, serial) pair of drivers (:mod:`..core.parallel`); :func:`_run_rows` picks one
+_stress_pass = parallel_and_serial(_stress_pass)
+_force_pass = parallel_and_serial(_force_pass)
 
 PARALLEL_MIN_PAIRS = 200_000  # below this a parallel launch costs more than it saves (threads wake-up ~0.1–1 ms)
 
 
-def _run_rows(serial, parallel, n_pairs, n, *args):
-    """Run a row kernel serially for small problems or one thread, else in 4 blocks per thread."""
+def _run_rows(drivers, n_pairs, *args):
+    """Run a row-block kernel: ``drivers`` = (parallel, serial) of :func:`..core.parallel.parallel_and_serial`.
+
+    One block on the serial driver for small problems or one thread, else 4 blocks per thread on the parallel one
+    (the same rows in the same order either way: bit-identical).
+    """
+    parallel, serial = drivers
     threads = numba.get_num_threads()
     if threads == 1 or n_pairs < PARALLEL_MIN_PAIRS:
-        serial(0, n, *args)
+        serial(1, *args)
     else:
         parallel(4 * threads, *args)
 
@@ -258,9 +310,9 @@ class TangentOperator:
     so later evaluations of the body do not change the operator. ``shape`` is (N·dim, N·dim).
     """
 
-    def __init__(self, body, setup: dict, u3, hgrad):
-        self._body, self._t, self._u3, self._hgrad = body, setup, u3, hgrad
-        self._atan = setup["atan"].copy()
+    def __init__(self, body, ts: tuple, atan, u3, hgrad):
+        self._body, self._ts, self._u3, self._hgrad = body, ts, u3, hgrad
+        self._atan = atan.copy()
         self.shape = (body.n_dof, body.n_dof)
         self._v3 = np.zeros((body.n, 3))
         self._dh = np.zeros((body.n, 3, 3))
@@ -268,9 +320,7 @@ class TangentOperator:
         self._out = np.zeros((body.n, 3))
 
     def _args(self):
-        b, t = self._body, self._t
-        return (b._x3, self._u3, b.nbrs.nbr_ptr, b.nbrs.nbr_idx, t["rev"], t["wpair"], t["wself"], b.depth * b.vol,
-                self._atan, b.alpha_hg > 0, t["khg"], self._hgrad)  # fmt: skip
+        return self._ts, self._u3, self._atan, self._hgrad
 
     def matvec(self, v) -> np.ndarray:
         """J v (N·dim,) [N] for v (N·dim,) [m]."""
@@ -278,7 +328,7 @@ class TangentOperator:
         self._v3[:, : b.dim] = np.asarray(v, dtype=float).reshape(b.n, b.dim)
         args = self._args() + (self._v3, self._dh, self._dp, self._out)
         for stage in (0, 1):
-            _run_rows(_jv_rows, _jv_pass, b.nbrs.n_pairs, b.n, *args, stage)
+            _run_rows(_jv_pass, b.nbrs.n_pairs, *args, stage)
         return self._out[:, : b.dim].reshape(-1).copy()
 
     def __matmul__(self, v):
@@ -288,7 +338,7 @@ class TangentOperator:
         """(N, dim, dim) diagonal blocks J_aa [N/m]."""
         b = self._body
         out = np.zeros((b.n, 3, 3))
-        _run_rows(_diag_block_rows, _diag_block_pass, b.nbrs.n_pairs, b.n, *self._args(), out)
+        _run_rows(_diag_block_pass, b.nbrs.n_pairs, *self._args(), out)
         return out[:, : b.dim, : b.dim].copy()
 
 
@@ -379,6 +429,16 @@ class TLSPHSolid:
         self._psi = np.zeros(self.n)
         self._e_hg = np.zeros(self.n)
         self._status = np.zeros(self.n, dtype=np.int64)
+        self.stencil = SolidStencil(self._x3, self.vol, self.nbrs.nbr_ptr, self.nbrs.nbr_idx, self.gradw, self.lmat,
+                                    self._w_hg)  # fmt: skip
+        self.kernel_stencil = tuple(self.stencil)  # as the kernels take it (docs/contributing.md §3)
+        self.constitutive = SolidMaterial(
+            _STRESS[self.stress_model], self.plane == "stress", self._lam, self._mu, material.youngs_modulus,
+            material.poisson_ratio, material.yield_stress,
+        )  # fmt: skip
+        self._kernel_constitutive = tuple(self.constitutive)
+        self._trial = tuple(TrialState(self.grad_u, self._pl, self.cauchy, self._eps_p_trial, self._dep_trial,
+                                       self._psi, self._status))  # fmt: skip
         self.evaluate(self.u)
 
     # --- solver interface -------------------------------------------------------------------------------
@@ -436,15 +496,9 @@ class TLSPHSolid:
         """
         u = np.asarray(u, dtype=float).reshape(self.n, self.dim)
         self._u3[:, : self.dim] = u
-        m = self.material
         self._status[:] = OK
-        _run_rows(
-            _stress_rows, _stress_pass, self.nbrs.n_pairs, self.n,
-            self._u3, self.vol, self.nbrs.nbr_ptr, self.nbrs.nbr_idx, self.gradw, self.lmat,
-            _STRESS[self.stress_model], self.plane == "stress", self._lam, self._mu, m.youngs_modulus,
-            m.poisson_ratio, m.yield_stress, self.eps_p, self.grad_u, self._pl, self.cauchy,
-            self._eps_p_trial, self._dep_trial, self._psi, self._status,
-        )  # fmt: skip
+        n_pairs, st = self.nbrs.n_pairs, self.kernel_stencil
+        _run_rows(_stress_pass, n_pairs, st, self._kernel_constitutive, self._u3, self.eps_p, self._trial)
         if np.any(self._status != OK):
             bad = int(np.flatnonzero(self._status != OK)[0])
             what = {INVERTED: "inverted (det F ≤ 0)", NONFINITE: "not finite", RETURN_FAILED: "not returnable"}
@@ -453,9 +507,8 @@ class TLSPHSolid:
                 f"{what.get(int(self._status[bad]), 'invalid')}; the load or time step is too large"
             )
         _run_rows(
-            _force_rows, _force_pass, self.nbrs.n_pairs, self.n,
-            self._x3, self._u3, self.vol, self.nbrs.nbr_ptr, self.nbrs.nbr_idx, self.gradw, self._w_hg,
-            self.grad_u, self._pl, self.alpha_hg * m.youngs_modulus, self.depth, self._f3, self._e_hg,
+            _force_pass, n_pairs, st, self._u3, self.grad_u, self._pl, self.alpha_hg * self.material.youngs_modulus,
+            self.depth, self._f3, self._e_hg,
         )  # fmt: skip
         return self._f3[:, : self.dim].copy()
 
@@ -463,8 +516,8 @@ class TLSPHSolid:
         """Flat internal forces (N·dim,) [N] at flat displacements q [m] (see :meth:`evaluate`)."""
         return self.evaluate(q).reshape(-1)
 
-    def _tangent_setup(self) -> dict:
-        """Stencil weights, reverse pairs, hourglass pair stiffnesses and the block pattern (built once)."""
+    def _tangent_setup(self) -> tuple:
+        """The fields of the :class:`.tangent.TangentStencil` (a plain tuple; built once, with A = ∂P/∂F's array)."""
         if getattr(self, "_tan", None) is None:
             nb = self.nbrs
             wpair = np.empty((nb.n_pairs, 3))
@@ -475,11 +528,12 @@ class TLSPHSolid:
             owners = nb.owners()
             khg = (self.alpha_hg * self.material.youngs_modulus * self.depth) * self.vol[owners] * self.vol[
                 nb.nbr_idx] * self._w_hg  # fmt: skip
-            self._tan = {
-                "wpair": wpair, "wself": wself, "rev": nb.reverse(), "khg": khg,
-                "kptr": pat.indptr.astype(np.int64), "kidx": pat.indices.astype(np.int64),
-                "atan": np.zeros((self.n, 3, 3, 3, 3)),
-            }  # fmt: skip
+            self.tangent_stencil = TangentStencil(
+                self._x3, nb.nbr_ptr, nb.nbr_idx, nb.reverse(), wpair, wself, self.depth * self.vol,
+                self.alpha_hg > 0, khg, pat.indptr.astype(np.int64), pat.indices.astype(np.int64),
+            )  # fmt: skip
+            self._tan = tuple(self.tangent_stencil)
+            self._atan = np.zeros((self.n, 3, 3, 3, 3))  # A = ∂P/∂F per particle [Pa], filled per evaluation
         return self._tan
 
     def tangent(self, q) -> sp.bsr_matrix:
@@ -489,15 +543,12 @@ class TLSPHSolid:
         return-map tangent; :mod:`.tangent`), on the 2-ring pattern of :meth:`block_pattern`. Leaves the
         model's trial state at q. Raises ``ModelInputError`` as :meth:`evaluate` does.
         """
-        t = self._material_tangent(q)
-        kdata = np.zeros((t["kidx"].shape[0], 3, 3))
-        _run_rows(
-            _assemble_rows, _assemble_pass, self.nbrs.n_pairs * 10, self.n,
-            self._x3, self._u3, self.nbrs.nbr_ptr, self.nbrs.nbr_idx, t["rev"], t["wpair"], t["wself"],
-            self.depth * self.vol, t["atan"], self.alpha_hg > 0, t["khg"], self.grad_u, t["kptr"], t["kidx"], kdata,
-        )  # fmt: skip
+        ts = self._material_tangent(q)
+        kptr, kidx = self.tangent_stencil.kptr, self.tangent_stencil.kidx
+        kdata = np.zeros((kidx.shape[0], 3, 3))
+        _run_rows(_assemble_pass, self.nbrs.n_pairs * 10, ts, self._u3, self._atan, self.grad_u, kdata)
         d = self.dim
-        return sp.bsr_matrix((np.ascontiguousarray(kdata[:, :d, :d]), t["kidx"], t["kptr"]), shape=(self.n_dof,) * 2)
+        return sp.bsr_matrix((np.ascontiguousarray(kdata[:, :d, :d]), kidx, kptr), shape=(self.n_dof,) * 2)
 
     def tangent_operator(self, q) -> TangentOperator:
         """Matrix-free J = ∂f_int/∂q at flat q [m]: the same operator as :meth:`tangent`, never assembled.
@@ -505,26 +556,23 @@ class TLSPHSolid:
         A product costs two passes over the pairs (about one residual evaluation) instead of the ~500 3×3
         blocks per row of the assembled 3-D tangent. Leaves the model's trial state at q.
         """
-        t = self._material_tangent(q)
-        return TangentOperator(self, t, self._u3.copy(), self.grad_u.copy())
+        ts = self._material_tangent(q)
+        return TangentOperator(self, ts, self._atan, self._u3.copy(), self.grad_u.copy())
 
-    def _material_tangent(self, q) -> dict:
-        """Evaluate at q and fill the per-particle A = ∂P/∂F of the tangent set-up; returns the set-up."""
+    def _material_tangent(self, q) -> tuple:
+        """Evaluate at q and fill the per-particle A = ∂P/∂F; returns the tangent stencil (:meth:`_tangent_setup`)."""
         self.internal_forces(q)
-        t = self._tangent_setup()
-        m = self.material
+        ts = self._tangent_setup()
         v3, v2 = material_voigt_maps()
         status = np.zeros(self.n, dtype=np.int64)
-        n_pairs = self.nbrs.n_pairs
         _run_rows(
-            _material_tangent_rows, _material_tangent_pass, n_pairs, self.n,
-            self.grad_u, self.eps_p, _STRESS[self.stress_model], self.plane == "stress", self._lam, self._mu,
-            m.youngs_modulus, m.poisson_ratio, m.yield_stress, v3, v2, t["atan"], status,
+            _material_tangent_pass, self.nbrs.n_pairs, self._kernel_constitutive, self.grad_u, self.eps_p, v3, v2,
+            self._atan, status,
         )  # fmt: skip
         if np.any(status != OK):
             bad = int(np.flatnonzero(status != OK)[0])
             raise ModelInputError(f"tangent: the return mapping failed at particle {bad} (X = {self.x_ref[bad]} m)")
-        return t
+        return ts
 
     def commit(self):
         """Accept the trial plastic state of the last evaluation (an accepted step)."""
