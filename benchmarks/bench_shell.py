@@ -7,11 +7,11 @@ evaluations, chord steps and the time split. Because the machine is shared, each
 time: its operation counts times the median cost of each operation (tangent, residual, band Cholesky,
 triangular solves) measured in the same run, and the cases run interleaved in rounds (5 at 250 µm, 3 at 100 µm),
 each reporting its fastest round, all rounds' walls and the CPU time the hypervisor stole from the machine during
-each round (`steal`, /proc/stat: the share of the noise that is not this process's own). Baselines in the same
-run, on the same histories: the band factorised whole by LAPACK dpbtrf (one core) in place of the two-way
-dissection of models/sph/shell/band.py (two halves on two threads); the same code on one numba thread (serial kernels
-and halves: bit-identical results); at 250 µm the solver without the corotated chord steps (``corotate=False,
-chord_policy="rate", line_search="residual"``); the solver without its searched predictor (``predictor="plain",
+each round (`steal`, /proc/stat: the share of the noise that is not this process's own). Baselines in the same run, on
+the same histories: the band factorised whole by LAPACK dpbtrf (one core) in place of the two-way dissection of
+models/sph/shell/band.py (two halves on two threads); the same code on one numba thread (serial kernels and halves:
+bit-identical results); at 250 µm the solver without the corotated chord steps (``corotate=False, chord_policy="rate",
+line_search="residual"``); the solver without its searched predictor (``PLAIN_PREDICTOR``, ``predictor="plain",
 relax_membrane=False``: the full continuation of the last increment, no search along it, no membrane relaxation of it or
 of the Newton steps); the step without its one-thread BLAS limit (``blas_threads=None``: OpenBLAS's own threads, whose
 spinning workers compete with numba's); 3 increments with a sparse LU (SuperLU) in place of the banded Cholesky.
@@ -38,7 +38,9 @@ BEFORE = {
     "predictor": "plain",
     "relax_membrane": False,
 }
-SESSION6 = {"predictor": "plain", "relax_membrane": False}
+# the solver without its searched predictor: the full continuation of the last increment, no search along it, no
+# membrane relaxation of it or of the Newton steps
+PLAIN_PREDICTOR = {"predictor": "plain", "relax_membrane": False}
 
 
 def _load(grid, q):
@@ -164,14 +166,14 @@ def run(quick: bool) -> dict:
         ("250um_whole-band_2thr", 250e-6, grid_ci, n_steps, 2, {}, "whole band"),
         ("250um_before_2thr", 250e-6, grid_ci, n_steps, 2, BEFORE, "dissection"),
         ("250um_reuse_2thr", 250e-6, grid_ci, n_steps, 2, {"reuse_factorisation": True}, "dissection"),
-        ("250um_session6-solver_2thr", 250e-6, grid_ci, n_steps, 2, SESSION6, "dissection"),
+        ("250um_plain-predictor_2thr", 250e-6, grid_ci, n_steps, 2, PLAIN_PREDICTOR, "dissection"),
         ("250um_blas-unlimited_2thr", 250e-6, grid_ci, n_steps, 2, {"blas_threads": None}, "dissection"),
     ]
     if not quick:
         cases += [
             ("100um_2thr", 100e-6, grid_prod, 10, 2, {}, "dissection"),
             ("100um_whole-band_2thr", 100e-6, grid_prod, 10, 2, {}, "whole band"),
-            ("100um_session6-solver_2thr", 100e-6, grid_prod, 10, 2, SESSION6, "dissection"),
+            ("100um_plain-predictor_2thr", 100e-6, grid_prod, 10, 2, PLAIN_PREDICTOR, "dissection"),
             ("100um_blas-unlimited_2thr", 100e-6, grid_prod, 10, 2, {"blas_threads": None}, "dissection"),
         ]
     dissection = shell_newton._factorise
