@@ -13,7 +13,7 @@ Physical and numerical facts checked (docs/theory/peec.md §7.4; docs/design.md 
   converged Jacobi-iterated run agrees with the Gauss–Seidel one within it;
 - the same scenario twice gives identical results; a resumed run equals an uninterrupted one.
 
-All slow: the module's fixture runs the whole cycle once (≈ 45 s warm on the 2-core machine).
+All slow: the module's fixture runs the whole cycle once (≈ 1 min warm on the 2-core machine).
 """
 
 from pathlib import Path
@@ -107,8 +107,8 @@ def test_every_step_converged_and_iterations_are_logged(quick_run):
 def test_the_cycle_ends_with_plastic_strain_and_a_residual_twist(quick_run):
     out = quick_run["outputs"]
     # at B = 0 the Lorentz forces vanish, so an elastic tape would be back at θ = 0 to the shell's tolerance
-    # (rtol 1e-6: ~1e-6 rad); the plastic strain left next to the clips keeps it twisted (measured 4.0e-3 rad
-    # = 0.23° at mid-span; asserted > 1e-3 rad)
+    # (rtol 1e-6: ~1e-6 rad); the plastic strain left next to the clips keeps it twisted (measured 4.1e-3 rad
+    # = 0.24° at mid-span; asserted > 1e-3 rad)
     assert abs(out["peec.torque"][-1]) < 1e-6 * np.abs(out["peec.torque"]).max()
     assert out["sph.plastic_fraction"][-1] > 0.0
     assert out["sph.max_plastic_strain"][-1] > 0.0
@@ -140,7 +140,7 @@ def test_work_of_the_lorentz_forces_is_strain_energy_plus_dissipation(quick_run)
 def test_halving_the_macro_step_changes_theta_by_less_than_the_stated_accuracy(quick_run, tmp_path):
     fine = _run(tmp_path / "half", ["experiment.step=3 s"])
     times = quick_run["time"]
-    # measured 0.048° (at 48 s) against the stated 0.1°
+    # measured 0.034° (at 48 s) against the stated 0.1°
     assert np.max(np.abs(_at(fine, times) - _mid_theta(quick_run))) < THETA_ACCURACY
 
 
