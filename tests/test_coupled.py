@@ -133,7 +133,7 @@ def test_work_of_the_lorentz_forces_is_strain_energy_plus_dissipation(quick_run)
     assert balance is not None
     # issue 8: W (the Lorentz forces' work on the shell, incl. the kmag spring, which exerts nothing at the
     # converged θ_ref = θ) = U + D_p within 2 %; mismatch = (W − U − D_p)/max|W| (fmus/tape_report.py).
-    # Measured 0.14 % throughout (the increment work is Simpson's rule on the rotating path, BENCHMARKS.md).
+    # Measured 0.0025 % at most (the increment work is Simpson's rule on the rotating path).
     assert np.all(np.abs(balance["mismatch"]) < 0.02), balance["mismatch"]
 
 
