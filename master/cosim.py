@@ -540,16 +540,21 @@ class CoSimulation:
                 if cfg.iteration == "fixed":
                     if evaluations >= cfg.max_iterations:
                         break
-                elif norm <= self.measure.limit and settled and not error_check:
-                    break
                 elif norm <= self.measure.limit and settled:
+                    if not error_check:
+                        break
                     # criterion = "error": the acceleration's next iterate says how far G(u) is from the fixed
                     # point; accept G(u) if that is within the tolerance too, else go on from that iterate
                     x = self.acceleration.accelerate(u[real], g[real])
-                    if self.measure.norm(x - g[real], g[real]) <= self.measure.limit:
+                    error = self.measure.norm(x - g[real], g[real])
+                    if error <= self.measure.limit:
                         break
                     if evaluations >= cfg.max_iterations:
-                        raise DivergenceError(t, H, evaluations, residuals, self._error_left(x, g))
+                        detail = (
+                            "the residual is within the tolerance but the acceleration's estimate of the error left "
+                            f"is not ({error:.3g}; converged at ≤ {self.measure.limit:.3g})"
+                        )
+                        raise DivergenceError(t, H, evaluations, residuals, detail)
                     u = g.copy()
                     u[real] = x
                     continue
@@ -576,14 +581,6 @@ class CoSimulation:
         energy = self._energy(info, state)
         self.state = CouplingState(current=info.y, previous=state.current, H_prev=H, applied=info.applied)
         return {"iterations": evaluations, "residuals": residuals, "energy": energy}
-
-    def _error_left(self, x: np.ndarray, g: np.ndarray) -> str:
-        """Why a step whose residual converged is not accepted under ``criterion = "error"``."""
-        real = self.scheme.primary_real
-        return (
-            f"the residual is within the tolerance but the acceleration's estimate of the error left is not "
-            f"({self.measure.norm(x - g[real], g[real]):.3g} × the tolerance)"
-        )
 
     def _unsettled(self, u: np.ndarray, g: np.ndarray) -> str:
         """Which discrete value of the primary data the last evaluation changed: no fixed point was reached."""

@@ -37,7 +37,7 @@ def test_make_measure_and_errors():
 
 
 # -- criterion = "error" on a loop with a slow mode (docs/theory/coupling.md §2.5) ----------------------------------
-def _slow_loop_step(test_fmus, criterion):
+def _slow_loop_step(test_fmus, criterion, max_iterations=10):
     """One Gauss–Seidel step em → mech of the 1-DOF mass (m = c = 1, x₀ = 1, at rest) under the algebraic force
     F = −kθ, held over H = 1 s: θ ↦ x(H) = x₀ cos ωH + λθ with λ = −k(1 − cos ωH)/c (docs/theory/coupling.md §2.4).
     k < 0 makes λ = 0.9: a slow mode. Aitken starting at ω = 1; an absolute tolerance of 0.95·|r₁| lets the
@@ -59,13 +59,17 @@ def _slow_loop_step(test_fmus, criterion):
         kind="gauss_seidel",
         order=("em", "mech"),
         iteration="tolerance",
-        max_iterations=10,
+        max_iterations=max_iterations,
         convergence=ConvergenceConfig(measure="absolute", abs_tol=tol, criterion=criterion),
         acceleration=AccelerationConfig(kind="aitken", initial_relaxation=1.0),
     )
     sim = CoSimulation(units, conns, scheme, StepConfig(H=H))
     sim.initialize(0.0, H)
-    sim.advance()
+    try:
+        sim.advance()
+    except Exception:
+        sim.terminate()
+        raise
     x = sim.outputs()["mech.x"]
     sim.terminate()
     return x, x0 * np.cos(H) / (1 - lam), tol
@@ -82,6 +86,15 @@ def test_the_error_criterion_bounds_the_error_left(test_fmus):
     # fixed point, to round-off
     x, x_star, tol = _slow_loop_step(test_fmus, "error")
     assert abs(x - x_star) <= 1e-9 * tol
+
+
+def test_a_step_whose_error_estimate_stays_too_large_fails_and_says_so(test_fmus):
+    # two evaluations allowed: the second passes the residual test (|r₂| = 0.9|r₁| ≤ 0.95|r₁|), its error estimate
+    # (Aitken's (ω − 1)·r₂ = 9|r₂| = 8.5 × the tolerance) does not, and no third evaluation is left
+    from rebcosim.master.errors import StepTooSmall
+
+    with pytest.raises(StepTooSmall, match="estimate of the error left is not"):
+        _slow_loop_step(test_fmus, "error", max_iterations=2)
 
 
 def test_an_unknown_criterion_is_refused():
