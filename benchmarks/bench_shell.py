@@ -31,7 +31,7 @@ from rebcosim.models.sph import ShellConfig, ShellModel
 
 Q_MAX = 60.0  # N/m per edge
 # the baseline solver: no corotated chords, no searched predictor, no membrane relaxation
-BEFORE = {
+BASELINE = {
     "corotate": False,
     "chord_policy": "rate",
     "line_search": "residual",
@@ -159,12 +159,12 @@ def run(quick: bool) -> dict:
     threads_before = numba.get_num_threads()
     grid_prod = CouplingGrid(nw=20, nl=90, length=45e-3, width=4e-3)
     # (label, dx, grid, increments, numba threads, config overrides, factorisation); "whole band": LAPACK
-    # dpbtrf of the whole band (the factorisation before the two-way dissection of models/sph/shell/band.py)
+    # dpbtrf of the whole band (no two-way dissection, models/sph/shell/band.py)
     cases = [
         ("250um_2thr", 250e-6, grid_ci, n_steps, 2, {}, "dissection"),
         ("250um_1thr", 250e-6, grid_ci, n_steps, 1, {}, "dissection"),
         ("250um_whole-band_2thr", 250e-6, grid_ci, n_steps, 2, {}, "whole band"),
-        ("250um_before_2thr", 250e-6, grid_ci, n_steps, 2, BEFORE, "dissection"),
+        ("250um_baseline_2thr", 250e-6, grid_ci, n_steps, 2, BASELINE, "dissection"),
         ("250um_reuse_2thr", 250e-6, grid_ci, n_steps, 2, {"reuse_factorisation": True}, "dissection"),
         ("250um_plain-predictor_2thr", 250e-6, grid_ci, n_steps, 2, PLAIN_PREDICTOR, "dissection"),
         ("250um_blas-unlimited_2thr", 250e-6, grid_ci, n_steps, 2, {"blas_threads": None}, "dissection"),

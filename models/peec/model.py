@@ -44,7 +44,8 @@ from .loops import LoopSystem, loop_system
 
 HOLDS = ("zoh", "interpolate")
 SOLVERS = ("auto", "cholesky", "pcg")
-AUTO_PCG_CELLS = 200  # near-field PCG above: 2× (450 cells) to 3.7× (1800) faster than dense Cholesky (BENCHMARKS.md)
+# near-field PCG above: its directions are 3.1× cheaper than dense Cholesky at 1800 cells (BENCHMARKS.md, "PEEC")
+AUTO_PCG_CELLS = 200
 
 
 def _limited(method):

@@ -189,9 +189,9 @@ class CostRule(RateRule):
 def refresh_cost(factor):
     """A new tangent and factorisation in units of chord steps (residual + two triangular solves) [-].
 
-    Measured on the seed tape (BENCHMARKS.md "Tape shell"): 3.7 at 250 µm (half-band 209: tangent 40 ms +
-    Cholesky 30 ms against 19 ms a chord step), ≈ 10 at 100 µm (half-band 497): the band Cholesky grows as
-    n·kd², a chord step as n·kd; kd/55 fits both.
+    Measured on the seed tape (BENCHMARKS.md "Tape shell"): at 250 µm (half-band 209) a tangent takes 27 ms and a
+    factorisation 32 ms against 19 ms for the solves of a step; the band Cholesky grows as n·kd², a chord step as
+    n·kd, and kd/55 (3.8 at 250 µm, 9.0 at 100 µm, half-band 497) fits both.
     """
     return max(2.0, getattr(factor, "kd", 110) / 55.0)
 

@@ -18,10 +18,10 @@ two). The Krylov solvers multiply with the model's matrix-free tangent (``model.
 has one and the tangent is analytic, else with the assembled J. A 3-D body resolved through its thickness
 couples ~360 particle blocks per row (the 2-ring of ~70 neighbours), so the fill of a direct factorisation
 grows like a dense front: on the torsion bar of tests/models/sph/test_torsion.py (10 752 DOFs) SuperLU took
-94 s, block-Jacobi BiCGSTAB 11 s (BENCHMARKS.md, "SPH mechanics"). ``preconditioner="two_level"`` adds a
-coarse correction on the rigid-body modes of particle aggregates (:class:`CoarseSpace`), built from the
-assembled tangent: on the same bar at 43 k DOFs it cut BiCGSTAB from 168 to 51 iterations and the solve
-from 108 s to 38 s (with the assembly).
+84 s, block-Jacobi BiCGSTAB 7.9 s (BENCHMARKS.md, "3-D St-Venant torsion solve"). ``preconditioner="two_level"``
+adds a coarse correction on the rigid-body modes of particle aggregates (:class:`CoarseSpace`), built from the
+assembled tangent: on the same bar at 43 k DOFs it holds BiCGSTAB at 51 iterations where block Jacobi takes 168,
+and the solve at 40 s against 96 s (same table).
 The factorisation (or the tangent behind the Krylov solve) is reused for later iterations and later load
 steps as long as the residual falls fast enough (modified Newton); a slow or failed iteration rebuilds it at
 the current state. Krylov solves stop at ‖J dq + R‖ ≤ η ‖R‖ with η = min(0.1, ½ tol/‖R‖) (an inexact Newton
