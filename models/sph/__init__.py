@@ -8,9 +8,11 @@
   θ per cell), ``snapshots`` and ``plot``;
 - ``solid/``: the continuum: ``tlsph`` (the total-Lagrangian solid) with its ``tangent`` and ``hourglass`` control,
   ``gray`` (the seed's updated-Lagrangian scheme), ``schemes`` and ``snapshots``;
-- ``solvers/``: ``static``, ``relax`` and ``dynamic`` for the continuum, ``shell_newton``, ``shell_relax`` and
-  ``shell_dynamic`` for the shell; ``newton`` (the Newton iteration both static solvers run) and
-  ``newton_strategies`` (its line searches, chord policies, predictors);
+- ``solvers/``: ``problem`` (what the explicit solvers see of either discretisation); one loop per method, each with
+  the strategies that differ between the continuum and the shell: ``newton`` with ``newton_strategies`` (line
+  searches, chord policies, predictors), ``relax`` (the kinetic-damping loop, its masses, peak rule and criterion)
+  and ``dynamic`` (the velocity-Verlet loop); the adapters ``static`` (continuum) and ``shell_newton``,
+  ``shell_relax``, ``shell_dynamic`` (shell);
 - ``analytic``: the closed-form references the tests compare with.
 """
 

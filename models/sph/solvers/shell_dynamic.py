@@ -33,8 +33,10 @@ c_P = √(E/(ρ(1 − ν²))) and the scaled inertia:
 step is then the membrane one, h/c_P (at the tape's t = 50 µm and dx = 250 µm: s ≈ 66, Δt 8× larger).
 
 Damping (optional): mass-proportional, c [1/s] on every DOF (Rayleigh damping C = c M; critical for a mode of
-angular frequency ω at c = 2ω). Integrator: kick–drift–kick velocity Verlet, the damping split so that the
-scheme is the classical damped central difference
+angular frequency ω at c = 2ω). Integrator: the kick–drift–kick velocity Verlet loop of :mod:`.dynamic`
+(:func:`.dynamic.velocity_verlet`, on this module's :class:`ShellSteps`), the damping split between the half-kicks
+(numba kernels :func:`_kick_drift` and :func:`_commit_kick`) so that the scheme is the classical damped central
+difference
 v_{n+½} = [(1 − cΔt/2) v_{n−½} + Δt M⁻¹ f_n] / (1 + cΔt/2); symplectic (energy error bounded, no drift) at c = 0.
 
 Plasticity: every step evaluates the forces at the new configuration from the committed plastic state (the
@@ -77,6 +79,8 @@ from numba import njit
 
 from ...common.errors import ConvergenceError, ModelInputError
 from ..shell.discretisation import M_E, M_NU, M_SY, M_T, shell_forces
+from .dynamic import velocity_verlet
+from .problem import Forces
 
 HOLDS = ("interpolate", "zoh")
 _OK = 0
@@ -281,64 +285,95 @@ class ShellDynamics:
 
     def _advance(self, u, w, v, ep, f_old, f_new, t_span, hold, t, extra):
         t0 = time.perf_counter()
-        disc = self.disc
         nsteps = max(1, int(math.ceil(t_span / self.dt * (1.0 - 1e-12))))
         dt = t_span / nsteps
-        r = np.empty((disc.n, 6))
-        pts = disc.new_point_arrays()
-        sig, ep_new, dep, dgam = pts
-        stencil, point_arrays = disc.kernel_stencil, tuple(pts)
-
-        def forces(ep_old):
-            energy, status = shell_forces(stencil, u, w, ep_old, r, point_arrays)
-            if extra is not None:
-                r_extra, _, e_extra = extra(u, w, False)
-                r[:] += r_extra
-                energy += e_extra
-            return energy, status
-
-        energy, status = forces(ep)
-        if status != _OK:
-            raise ConvergenceError("shell dynamics: the start state is not returnable (plastic map failed)", t, t_span)
-        sy = disc.mat[M_SY]
-        stats = DynamicStats(steps=nsteps, dt=dt)
-        stats.strain_energy_start = energy - sy * float(np.sum(dep * self._vol_w))
-        stats.kinetic_energy_start = self.kinetic_energy(v)
-        epbar_inc = np.zeros((disc.n, disc.n_points))
-        interpolate = hold == "interpolate"
-        f_a = f_old.copy() if interpolate else f_new
-        f_b = np.empty_like(f_new)
-        df = f_new - f_old
-        work = damp = plastic = 0.0
-        stored = stats.strain_energy_start
-        for step in range(nsteps):
-            if interpolate:
-                np.multiply(df, (step + 1.0) / nsteps, out=f_b)
-                f_b += f_old
-            else:
-                f_b = f_new
-            dwork, ddamp = _kick_drift(v, u, w, self.free, self.inv_mass, self.mass, f_a, f_b, r, dt, self.damping)
-            energy, status = forces(ep)
-            if status != _OK:
-                raise ConvergenceError(
-                    f"shell dynamics: plastic return mapping failed at step {step + 1} of {nsteps} (Δt = {dt:.3e} s); "
-                    "the state is far outside the elastic range of one step — lower cfl",
-                    t,
-                    t_span,
-                )
-            vol_dep = _commit_kick(v, self.free, disc.active, self.inv_mass, f_b, r, dt, self.damping, ep, ep_new,
-                                   epbar_inc, dep, self._vol_w)  # fmt: skip
-            work += dwork
-            damp += ddamp
-            plastic += sy * vol_dep
-            stored = energy - sy * vol_dep
-            if interpolate:
-                f_a, f_b = f_b, f_a
+        steps = ShellSteps(self, u, w, v, ep, f_old, f_new, nsteps, dt, hold, t, t_span, extra)
+        velocity_verlet(steps, nsteps, dt)
         if not (np.all(np.isfinite(u)) and np.all(np.isfinite(v))):
             raise ConvergenceError(f"shell dynamics diverged (Δt = {dt:.3e} s): lower cfl", t, t_span)
-        stats.external_work, stats.damping_dissipation, stats.plastic_dissipation = work, damp, plastic
-        stats.strain_energy = stored
+        stats = steps.stats
+        stats.external_work, stats.damping_dissipation = steps.work, steps.damp
+        stats.plastic_dissipation = steps.plastic
+        stats.strain_energy = steps.stored
         stats.kinetic_energy = self.kinetic_energy(v)
-        stats.sig = sig
+        stats.sig = steps.pts[0]
         stats.wall_time = time.perf_counter() - t0
-        return u, w, v, ep, epbar_inc, stats
+        return u, w, v, ep, steps.epbar_inc, stats
+
+
+class ShellSteps:
+    """:class:`.problem.VerletSteps` of a :class:`ShellDynamics` over one span, on the arrays u, w, v, ep (changed in
+    place): the loads f_a, f_b at the ends of step n (ramped from ``f_old`` to ``f_new``, or ``f_new`` held), the
+    damped half-kicks and the drift in :func:`_kick_drift`, the commit and second half-kick in :func:`_commit_kick`;
+    it accumulates the external work, the damping and plastic dissipation and the stored energy [J]."""
+
+    def __init__(self, dyn, u, w, v, ep, f_old, f_new, nsteps, dt, hold, t, t_span, extra):
+        disc = dyn.disc
+        self.dyn, self.disc, self.u, self.w, self.v, self.ep, self.extra = dyn, disc, u, w, v, ep, extra
+        self.nsteps, self.dt, self.t, self.t_span = nsteps, dt, t, t_span
+        self.r = np.empty((disc.n, 6))
+        self.pts = disc.new_point_arrays()
+        self._point_arrays = tuple(self.pts)
+        self.interpolate = hold == "interpolate"
+        self.f_old, self.f_new = f_old, f_new
+        self.f_a = f_old.copy() if self.interpolate else f_new
+        self.f_b = np.empty_like(f_new)
+        self.df = f_new - f_old
+        self.sy = disc.mat[M_SY]
+        self.epbar_inc = np.zeros((disc.n, disc.n_points))
+        self.stats = DynamicStats(steps=nsteps, dt=dt)
+        self.work = self.damp = self.plastic = 0.0
+
+    def _forces(self):
+        """Internal forces into ``r`` (with the added term), the incremental potential [J] and the status."""
+        energy, status = shell_forces(self.disc.kernel_stencil, self.u, self.w, self.ep, self.r, self._point_arrays)
+        if self.extra is not None:
+            r_extra, _, e_extra = self.extra(self.u, self.w, False)
+            self.r[:] += r_extra
+            energy += e_extra
+        return Forces(None, status, energy, None)
+
+    def start(self) -> Forces:
+        ev = self._forces()
+        if ev.status == _OK:
+            stats = self.stats
+            stats.strain_energy_start = ev.energy - self.sy * float(np.sum(self.pts.dep * self.dyn._vol_w))
+            stats.kinetic_energy_start = self.dyn.kinetic_energy(self.v)
+            self.stored = stats.strain_energy_start
+        return ev
+
+    def kick_drift(self, ev, n, t) -> None:
+        if self.interpolate:
+            np.multiply(self.df, n / self.nsteps, out=self.f_b)
+            self.f_b += self.f_old
+        else:
+            self.f_b = self.f_new
+        dyn = self.dyn
+        dwork, ddamp = _kick_drift(self.v, self.u, self.w, dyn.free, dyn.inv_mass, dyn.mass, self.f_a, self.f_b, self.r,
+                                   self.dt, dyn.damping)  # fmt: skip
+        self.work += dwork
+        self.damp += ddamp
+
+    def forces(self, n, t) -> Forces:
+        return self._forces()
+
+    def commit_kick(self, ev, n, t) -> None:
+        dyn, pts = self.dyn, self.pts
+        vol_dep = _commit_kick(self.v, dyn.free, self.disc.active, dyn.inv_mass, self.f_b, self.r, self.dt,
+                               dyn.damping, self.ep, pts.ep_new, self.epbar_inc, pts.dep, dyn._vol_w)  # fmt: skip
+        self.plastic += self.sy * vol_dep
+        self.stored = ev.energy - self.sy * vol_dep
+        if self.interpolate:
+            self.f_a, self.f_b = self.f_b, self.f_a
+
+    def failure(self, n) -> ConvergenceError:
+        if n == 0:
+            return ConvergenceError(
+                "shell dynamics: the start state is not returnable (plastic map failed)", self.t, self.t_span
+            )
+        return ConvergenceError(
+            f"shell dynamics: plastic return mapping failed at step {n} of {self.nsteps} (Δt = {self.dt:.3e} s); "
+            "the state is far outside the elastic range of one step — lower cfl",
+            self.t,
+            self.t_span,
+        )

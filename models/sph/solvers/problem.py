@@ -1,0 +1,224 @@
+"""What the explicit solvers see of a discretisation (docs/theory/sph.md §5.4, §5.5).
+
+Kinetic relaxation (:func:`.relax.kinetic_relaxation`) and velocity Verlet (:func:`.dynamic.velocity_verlet`) run
+on a :class:`MechanicalProblem`: the out-of-balance force at a trial state with its status and incremental
+potential, the tangent where the discretisation has one, the free and prescribed DOFs, the lumped (physical or
+fictitious) masses, and the commit of the plastic state. Two discretisations implement it:
+
+- the 3-D continuum (:class:`ContinuumProblem` over :class:`..solid.tlsph.TLSPHSolid` and a
+  :class:`..core.boundary.Boundary`): the state is the DOF vector q [m], the masses the particles' lumped masses;
+- the shell (:class:`ShellProblem` over :class:`..shell.discretisation.ShellDiscretisation`): the state is the pair
+  (u, w) of displacements [m] and director changes [-], 6 DOFs per particle, the norm of a residual divides its
+  director rows (moments [N·m]) by the thickness so that both parts are forces [N].
+
+The state is opaque to the solvers: they change it only through :meth:`MechanicalProblem.displace`, by an
+increment over the free DOFs. The step of explicit dynamics, with the shell's damping and numba kernels, is the
+problem's (:class:`VerletSteps`).
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple, Protocol
+
+import numpy as np
+import scipy.sparse as sp
+
+from ...common.errors import ModelInputError
+
+
+class Forces(NamedTuple):
+    """The out-of-balance force at one trial state."""
+
+    force: np.ndarray  # f_ext − ∂Π/∂q over the free DOFs, i.e. −R (n_free,) [N; N·m on director rows]
+    status: int  # 0, or the discretisation's failure (a plastic point that did not return, an invalid state)
+    energy: float  # incremental potential Π of the internal forces at the state [J] (nan where none is kept)
+    detail: object  # what the discretisation keeps of the trial: the continuum's f_int (n_dof,) [N], the shell's
+    # (point state, ‖f_int‖ in the solver's norm [N])
+
+
+class MechanicalProblem(Protocol):
+    """A discretised body under its loads, as the explicit solvers see it (module docstring)."""
+
+    free: np.ndarray  # indices of the free DOFs in the flattened state
+    prescribed: np.ndarray  # indices of the prescribed (clamped or driven) DOFs
+
+    def forces(self, state) -> Forces:
+        """The out-of-balance force at ``state`` (plastic state held at its committed value)."""
+
+    def tangent(self, state) -> tuple[Forces, object]:
+        """(forces, K): K = ∂R/∂q over the free DOFs (sparse) [N/m], or None where the discretisation has none."""
+
+    def displace(self, state, dq: np.ndarray) -> None:
+        """state ← state + dq on the free DOFs, in place (dq (n_free,) [m; -])."""
+
+    def lumped_masses(self) -> np.ndarray:
+        """The physical lumped masses of the free DOFs (n_free,) [kg; kg·m² on director rows]."""
+
+    def norm(self, force: np.ndarray) -> float:
+        """‖force‖ over the free DOFs in the solver's norm [N]."""
+
+    def reference(self, ev: Forces) -> float:
+        """The force a residual is measured against [N] (the loads, the reactions or the internal forces)."""
+
+    def commit(self, state, ev: Forces) -> None:
+        """Accept ``state`` (its forces ``ev``): the plastic state of the trial becomes the committed one."""
+
+
+class VerletSteps(Protocol):
+    """The phases of one velocity-Verlet step (:func:`.dynamic.velocity_verlet`) on a problem's own state.
+
+    The problem holds q, v, the loads of the step and the energy accounts; the phases are kept apart so that the
+    shell's damped half-kicks run in its numba kernels.
+    """
+
+    def start(self) -> Forces:
+        """The forces at the start state (``status`` ≠ 0: not returnable)."""
+
+    def kick_drift(self, ev: Forces, n: int, t: float) -> None:
+        """First half-kick v ← v + ½Δt M⁻¹ f(q^n, t_n) and drift q ← q + Δt v to step ``n`` (time t [s])."""
+
+    def forces(self, n: int, t: float) -> Forces:
+        """The forces at q^{n}, t_n."""
+
+    def commit_kick(self, ev: Forces, n: int, t: float) -> None:
+        """Commit the plastic state of step ``n`` and the second half-kick v ← v + ½Δt M⁻¹ f(q^n, t_n)."""
+
+
+# --------------------------------------------------------------------------------------------- continuum
+class ContinuumProblem:
+    """:class:`MechanicalProblem` of a continuum model (TLSPH) under a :class:`..core.boundary.Boundary` at load
+    factor λ: f = f_int(q) + λ f_ext, prescribed DOFs at λ × their value.
+
+    model : has ``n_dof``, ``internal_forces(q)`` (raises ModelInputError on an invalid state), ``tangent(q)``
+        (= ∂f_int/∂q), ``dof_mass()``, ``critical_dt(cfl)``, ``commit()``, ``strain_energy()``
+    The state is the DOF vector q (n_dof,) [m]; :meth:`start_state` is the model's q with the prescribed values.
+    """
+
+    def __init__(self, model, boundary, load_factor: float = 1.0):
+        if boundary.n * boundary.k != model.n_dof:
+            raise ModelInputError(f"boundary has {boundary.n}×{boundary.k} DOFs, model {model.n_dof}")
+        self.model = model
+        self.free, self.prescribed = boundary.free_dofs(), boundary.fixed_dofs()
+        self.load_factor = load_factor
+        self.f_ext = load_factor * boundary.force.ravel()
+        self.value = load_factor * boundary.value.ravel()
+        self.failure = None  # the ModelInputError of the last failed evaluation
+
+    def start_state(self):
+        q = self.model.q.copy()
+        q[self.prescribed] = self.value[self.prescribed]
+        return q
+
+    def forces(self, q) -> Forces:
+        """f_int(q)[free] + λ f_ext[free]; status 1 (and :attr:`failure`) where the model rejects the state."""
+        try:
+            f = self.model.internal_forces(q)
+        except ModelInputError as exc:
+            self.failure = exc
+            return Forces(None, 1, np.nan, None)
+        return Forces(f[self.free] + self.f_ext[self.free], 0, np.nan, f)
+
+    def tangent(self, q):
+        ev = self.forces(q)
+        if ev.status != 0:
+            return ev, None
+        return ev, -self.model.tangent(q).tocsr()[self.free][:, self.free]
+
+    def critical_dt(self, cfl: float) -> float:
+        """cfl · h / c_P [s]."""
+        return self.model.critical_dt(cfl)
+
+    def displace(self, q, dq) -> None:
+        q[self.free] += dq
+
+    def lumped_masses(self) -> np.ndarray:
+        return self.model.dof_mass()[self.free]
+
+    def norm(self, force) -> float:
+        return np.linalg.norm(force)
+
+    def reference(self, ev: Forces) -> float:
+        """max(‖λ f_ext‖, ‖reactions‖, 1e-300) [N]."""
+        return max(np.linalg.norm(self.f_ext[self.free]), np.linalg.norm(ev.detail[self.prescribed]), 1e-300)
+
+    def strain_energy(self) -> float:
+        return self.model.strain_energy()
+
+    def commit(self, q, ev=None) -> None:
+        self.model.q = q
+        self.model.internal_forces(q)
+        self.model.commit()
+
+
+# ------------------------------------------------------------------------------------------------- shell
+class ShellProblem:
+    """:class:`MechanicalProblem` of a :class:`..shell.discretisation.ShellDiscretisation` at a committed plastic
+    state: R(u, w) = ∂Π/∂(x, d)(u, w; ε_p,n) + r_extra − f_ext, f = −R on the free particles' 6 DOFs.
+
+    The state is the pair (u (n, 3) [m], w (n, 3) [-]); the DOFs are numbered 6 a + i (x then d of particle a).
+    ep_old : (n, ng, 3) committed plastic strain; f_ext : (n, 3) [N] or (n, 6) [N, N·m];
+    extra : optional added term ``extra(u, w, want_tangent) -> (r (n, 6), K or None, energy)`` (the torsional
+        spring of :class:`..shell.model.ShellModel`).
+    The plastic state is committed by the caller from the point state of the solution (``ev.detail[0]``).
+    """
+
+    def __init__(self, disc, ep_old, f_ext, extra=None):
+        self.disc, self.ep_old, self.extra = disc, ep_old, extra
+        self.particles = disc.free_ids
+        fx = np.zeros((disc.n, 6))
+        fx[:, : np.shape(f_ext)[1]] = f_ext
+        self.fx = fx
+        dofs = 6 * self.particles[:, None] + np.arange(6)[None, :]
+        self.free = dofs.ravel()
+        self.prescribed = np.setdiff1d(np.arange(6 * disc.n), self.free)
+        self.scale = np.tile(np.r_[np.ones(3), np.full(3, 1.0 / disc.thickness)], self.particles.size)
+        self.f_ext_norm = float(np.linalg.norm(fx[self.particles].ravel() * self.scale))
+
+    def _evaluate(self, state, want_tangent):
+        u, w = state
+        if want_tangent:
+            r, _, status, pts, k = self.disc.tangent(u, w, self.ep_old)
+        else:
+            r, _, status, pts = self.disc.forces(u, w, self.ep_old)
+            k = None
+        free = self.particles
+        fint = float(np.linalg.norm(r[free].ravel() * self.scale))
+        r = r - self.fx
+        if self.extra is not None:
+            re, ke, _ = self.extra(u, w, want_tangent)
+            r = r + re
+            if k is not None and ke is not None:
+                k = k.tocsr() + ke
+        return Forces(-r[free].ravel(), status, np.nan, (pts, fint)), k
+
+    def forces(self, state) -> Forces:
+        return self._evaluate(state, False)[0]
+
+    def tangent(self, state):
+        return self._evaluate(state, True)
+
+    def displace(self, state, dq) -> None:
+        u, w = state
+        step = dq.reshape(-1, 6)
+        u[self.particles] += step[:, :3]
+        w[self.particles] += step[:, 3:]
+
+    def lumped_masses(self) -> np.ndarray:
+        raise NotImplementedError("the shell's relaxation uses fictitious masses (GershgorinMasses)")
+
+    def norm(self, force) -> float:
+        """‖f‖ with the director rows divided by the thickness [N]."""
+        return float(np.linalg.norm(force * self.scale))
+
+    def reference(self, ev: Forces) -> float:
+        """max(‖f_ext‖, ‖f_int‖) in :meth:`norm` [N]."""
+        return max(self.f_ext_norm, ev.detail[1])
+
+    def commit(self, state, ev=None) -> None:
+        """Nothing: the shell's plastic state is committed by its model from ``ev.detail[0]``."""
+
+
+def gershgorin_masses(k) -> np.ndarray:
+    """m_i = max(½ Σ_j |K_ij|, 1e-30): fictitious masses with which Δt = 1 is stable (the Gershgorin bound)."""
+    mass = 0.5 * np.asarray(abs(sp.csr_matrix(k)).sum(axis=1)).ravel()
+    return np.maximum(mass, 1e-30)
