@@ -158,12 +158,14 @@ class ShellProblem:
     The state is the pair (u (n, 3) [m], w (n, 3) [-]); the DOFs are numbered 6 a + i (x then d of particle a).
     ep_old : (n, ng, 3) committed plastic strain; f_ext : (n, 3) [N] or (n, 6) [N, N·m];
     extra : optional added term ``extra(u, w, want_tangent) -> (r (n, 6), K or None, energy)`` (the torsional
-        spring of :class:`..shell.model.ShellModel`).
+        spring of :class:`..shell.model.ShellModel`);
+    density : ρ [kg/m³] and rotary_scale : s [-], only for :meth:`lumped_masses`.
     The plastic state is committed by the caller from the point state of the solution (``ev.detail[0]``).
     """
 
-    def __init__(self, disc, ep_old, f_ext, extra=None):
+    def __init__(self, disc, ep_old, f_ext, extra=None, density=None, rotary_scale=1.0):
         self.disc, self.ep_old, self.extra = disc, ep_old, extra
+        self.density, self.rotary_scale = density, rotary_scale
         self.particles = disc.free_ids
         fx = np.zeros((disc.n, 6))
         fx[:, : np.shape(f_ext)[1]] = f_ext
@@ -177,19 +179,20 @@ class ShellProblem:
     def _evaluate(self, state, want_tangent):
         u, w = state
         if want_tangent:
-            r, _, status, pts, k = self.disc.tangent(u, w, self.ep_old)
+            r, energy, status, pts, k = self.disc.tangent(u, w, self.ep_old)
         else:
-            r, _, status, pts = self.disc.forces(u, w, self.ep_old)
+            r, energy, status, pts = self.disc.forces(u, w, self.ep_old)
             k = None
         free = self.particles
         fint = float(np.linalg.norm(r[free].ravel() * self.scale))
         r = r - self.fx
         if self.extra is not None:
-            re, ke, _ = self.extra(u, w, want_tangent)
+            re, ke, e_extra = self.extra(u, w, want_tangent)
             r = r + re
+            energy = energy + e_extra
             if k is not None and ke is not None:
                 k = k.tocsr() + ke
-        return Forces(-r[free].ravel(), status, np.nan, (pts, fint)), k
+        return Forces(-r[free].ravel(), status, energy, (pts, fint)), k
 
     def forces(self, state) -> Forces:
         return self._evaluate(state, False)[0]
@@ -204,7 +207,11 @@ class ShellProblem:
         w[self.particles] += step[:, 3:]
 
     def lumped_masses(self) -> np.ndarray:
-        raise NotImplementedError("the shell's relaxation uses fictitious masses (GershgorinMasses)")
+        """m = ρ t A on the position rows, J = s ρ t³ A / 12 on the director rows (:func:`shell_masses`); needs the
+        ``density`` (the shell's relaxation uses fictitious masses, :class:`.relax.GershgorinMasses`)."""
+        if self.density is None:
+            raise ModelInputError("the shell's lumped masses need its density [kg/m³]")
+        return shell_masses(self.disc, self.density, self.rotary_scale)[self.particles].ravel()
 
     def norm(self, force) -> float:
         """‖f‖ with the director rows divided by the thickness [N]."""
@@ -222,3 +229,13 @@ def gershgorin_masses(k) -> np.ndarray:
     """m_i = max(½ Σ_j |K_ij|, 1e-30): fictitious masses with which Δt = 1 is stable (the Gershgorin bound)."""
     mass = 0.5 * np.asarray(abs(sp.csr_matrix(k)).sum(axis=1)).ravel()
     return np.maximum(mass, 1e-30)
+
+
+def shell_masses(disc, density: float, rotary_scale: float) -> np.ndarray:
+    """Lumped masses (n, 6) of the shell's particles: m_a = ρ t A_a [kg] on x, J_a = s ρ t³ A_a / 12 [kg·m²] on d
+    (the through-thickness integral of ½ ρ |ẋ + ζ ḋ|², docs/theory/sph.md §4.4)."""
+    t, area = disc.thickness, disc.area
+    mass = np.empty((disc.n, 6))
+    mass[:, :3] = (density * t * area)[:, None]
+    mass[:, 3:] = (rotary_scale * density * t**3 / 12.0 * area)[:, None]
+    return mass

@@ -80,7 +80,7 @@ from numba import njit
 from ...common.errors import ConvergenceError, ModelInputError
 from ..shell.discretisation import M_E, M_NU, M_SY, M_T, shell_forces
 from .dynamic import velocity_verlet
-from .problem import Forces
+from .problem import Forces, shell_masses
 
 HOLDS = ("interpolate", "zoh")
 _OK = 0
@@ -204,9 +204,7 @@ class ShellDynamics:
         self.damping = float(damping)
         self.cfl = float(cfl)
         area = disc.area
-        self.mass = np.empty((disc.n, 6))
-        self.mass[:, :3] = (self.density * t * area)[:, None]
-        self.mass[:, 3:] = (self.rotary_scale * self.density * t**3 / 12.0 * area)[:, None]
+        self.mass = shell_masses(disc, self.density, self.rotary_scale)  # (n, 6) [kg, kg·m²]
         self.inv_mass = 1.0 / self.mass
         self.free = np.ascontiguousarray(np.flatnonzero(~disc.fixed).astype(np.int64))
         self._vol_w = np.ascontiguousarray(area[:, None] * 0.5 * t * disc.wq[None, :])

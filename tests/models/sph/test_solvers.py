@@ -1,4 +1,5 @@
-"""static, relax and dynamic (slow ramp) agree on the same elastic problem; LU reuse; rollback on failure."""
+"""static, relax and dynamic (slow ramp) agree on the same elastic problem; the relaxation loop's strategies are
+interchangeable; LU reuse; rollback on failure."""
 
 import numpy as np
 import pytest
@@ -7,7 +8,15 @@ from rebcosim.models.common import ConvergenceError, ModelInputError, TapeMateri
 from rebcosim.models.sph.core.boundary import Boundary
 from rebcosim.models.sph.solid.tlsph import TLSPHSolid
 from rebcosim.models.sph.solvers.dynamic import run_dynamic
-from rebcosim.models.sph.solvers.relax import relax
+from rebcosim.models.sph.solvers.problem import ContinuumProblem
+from rebcosim.models.sph.solvers.relax import (
+    GershgorinMasses,
+    Residual,
+    StepBack,
+    StepBackAfterDrift,
+    kinetic_damping,
+    relax,
+)
 from rebcosim.models.sph.solvers.static import StaticSolver
 
 E, NU = 1e9, 0.3
@@ -34,6 +43,23 @@ def test_static_and_relax_agree(lattice):
     assert res.converged and res.peaks > 0
     # DR stops at ‖R‖ ≤ 1e-7 ‖F‖; the displacement error is that times the condition of K, ≲ 1e-4 here
     assert np.allclose(b.u, a.u, rtol=0, atol=1e-4 * np.abs(a.u).max())
+
+
+def test_relax_strategies_are_interchangeable(lattice):
+    """The one kinetic-damping loop with the shell's strategies (Gershgorin masses with Δt = 1, the step back in
+    place of the drift or the continuum's full drift and step back, the residual criterion) on the continuum problem
+    reaches the Newton equilibrium: ‖R‖ ≤ 1e-7 ‖F‖, so the displacements agree to that times cond(K) (measured
+    3e-7 of the largest)."""
+    a, bc, tip = _stubby_cantilever(lattice)
+    StaticSolver(a, bc, rtol=1e-10).solve()
+    for restart in (StepBack(), StepBackAfterDrift()):
+        b, _, _ = _stubby_cantilever(lattice)
+        problem = ContinuumProblem(b, bc)
+        q = problem.start_state()
+        out = kinetic_damping(problem, q, GershgorinMasses(), restart, Residual(1e-7), 100_000)
+        assert out.converged and out.peaks > 0 and out.residual <= 1e-7 * out.reference
+        u = q.reshape(b.n, 2)
+        assert np.allclose(u, a.u, rtol=0, atol=1e-5 * np.abs(a.u).max())
 
 
 @pytest.mark.slow
