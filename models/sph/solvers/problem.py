@@ -1,9 +1,10 @@
 """What the explicit solvers see of a discretisation (docs/theory/sph.md §5.4, §5.5).
 
-Kinetic relaxation (:func:`.relax.kinetic_relaxation`) and velocity Verlet (:func:`.dynamic.velocity_verlet`) run
-on a :class:`MechanicalProblem`: the out-of-balance force at a trial state with its status and incremental
-potential, the tangent where the discretisation has one, the free and prescribed DOFs, the lumped (physical or
-fictitious) masses, and the commit of the plastic state. Two discretisations implement it:
+Kinetic relaxation (:func:`.relax.kinetic_damping`) runs on a :class:`MechanicalProblem`: the out-of-balance
+force at a trial state with its status and incremental potential, the tangent where the discretisation has one,
+the free and prescribed DOFs, the lumped masses (the fictitious ones are a strategy of the loop built from the
+tangent), the norm and reference force of a residual, and the commit of the plastic state. Two discretisations
+implement it:
 
 - the 3-D continuum (:class:`ContinuumProblem` over :class:`..solid.tlsph.TLSPHSolid` and a
   :class:`..core.boundary.Boundary`): the state is the DOF vector q [m], the masses the particles' lumped masses;
@@ -12,8 +13,10 @@ fictitious) masses, and the commit of the plastic state. Two discretisations imp
   director rows (moments [N·m]) by the thickness so that both parts are forces [N].
 
 The state is opaque to the solvers: they change it only through :meth:`MechanicalProblem.displace`, by an
-increment over the free DOFs. The step of explicit dynamics, with the shell's damping and numba kernels, is the
-problem's (:class:`VerletSteps`).
+increment over the free DOFs. Velocity Verlet (:func:`.dynamic.velocity_verlet`) runs on the phases of a step,
+:class:`VerletSteps`, which each discretisation provides on its own state: the continuum's
+(:class:`.dynamic.ContinuumSteps`) with the load factor λ(t) and driven supports, the shell's
+(:class:`.shell_dynamic.ShellSteps`) with its damping, scaled rotary inertia and numba kernels.
 """
 
 from __future__ import annotations
@@ -67,21 +70,27 @@ class MechanicalProblem(Protocol):
 class VerletSteps(Protocol):
     """The phases of one velocity-Verlet step (:func:`.dynamic.velocity_verlet`) on a problem's own state.
 
-    The problem holds q, v, the loads of the step and the energy accounts; the phases are kept apart so that the
-    shell's damped half-kicks run in its numba kernels.
+    The problem holds q, v, the masses M, the loads of the step and the energy accounts; the phases are kept apart
+    so that the shell's damped half-kicks run in its numba kernels. The loop reads only ``status`` of the
+    :class:`Forces` it is given (the continuum's ``force`` is f on every DOF, the shell's forces stay in its kernel
+    arrays).
     """
 
     def start(self) -> Forces:
-        """The forces at the start state (``status`` ≠ 0: not returnable)."""
+        """The forces f⁰ at the start state (``status`` ≠ 0: not returnable)."""
 
     def kick_drift(self, ev: Forces, n: int, t: float) -> None:
-        """First half-kick v ← v + ½Δt M⁻¹ f(q^n, t_n) and drift q ← q + Δt v to step ``n`` (time t [s])."""
+        """First half-kick v ← v + ½Δt M⁻¹ f^{n−1} and drift q^n = q^{n−1} + Δt v to step ``n`` at t_n = t [s]
+        (prescribed DOFs to their values at t_n)."""
 
     def forces(self, n: int, t: float) -> Forces:
-        """The forces at q^{n}, t_n."""
+        """The forces f^n = f(q^n, t_n), the plastic state held at its committed value."""
 
     def commit_kick(self, ev: Forces, n: int, t: float) -> None:
-        """Commit the plastic state of step ``n`` and the second half-kick v ← v + ½Δt M⁻¹ f(q^n, t_n)."""
+        """Commit the plastic state of step ``n`` and the second half-kick v ← v + ½Δt M⁻¹ f^n."""
+
+    def failure(self, n: int) -> Exception:
+        """The ConvergenceError to raise where the evaluation of step ``n`` (0: the start) failed."""
 
 
 # --------------------------------------------------------------------------------------------- continuum
