@@ -33,6 +33,8 @@ class Acceleration:
     """Interface; the base class is plain fixed-point iteration."""
 
     relaxation: float | None = None
+    #: whether its updates depend on what earlier evaluations taught it (a restart only changes those)
+    learns: bool = False
 
     def initialize(self, size: int) -> None:
         """Size of the accelerated vector (number of coupling scalars)."""
@@ -89,6 +91,8 @@ class Aitken(Acceleration):
     """Aitken's Δ² dynamic relaxation (Küttler & Wall 2008); ω restarts at ``initial_relaxation`` per step,
     bounded by the last step's |ω| (preCICE's choice)."""
 
+    learns = True
+
     def __init__(self, initial_relaxation: float):
         self.initial = initial_relaxation
         self.last_step_omega = initial_relaxation
@@ -130,6 +134,8 @@ class Aitken(Acceleration):
 
 class IQNILS(Acceleration):
     """Interface quasi-Newton, inverse least-squares (Degroote et al. 2009), with reuse and a QR2 filter."""
+
+    learns = True
 
     def __init__(self, initial_relaxation: float, reuse: int = 0, filter_tol: float = 1e-10, max_columns: int = 100):
         self.initial = initial_relaxation

@@ -18,10 +18,10 @@ One macro-step [t, t + H]:
    The acceleration's columns reused from earlier steps are dropped when H differs from the last step's: the
    coupled map, and so its secants, depend on H (measured on quick.toml's start steps: 4.0 evaluations per step
    with no failed attempt, against 4.5 and one failed attempt when kept).
-   An iteration that stagnates next to convergence (its best residual within ``STAGNATION_NEAR`` × the
-   tolerance, and ``STAGNATION`` evaluations since without a lower one) is restarted from its best evaluation
-   without what the acceleration has learnt (:meth:`~rebcosim.master.acceleration.Acceleration.restart`): a
-   secant model built farther out misleads where the coupled map is non-linear at the tolerance's scale;
+   An iteration that stagnates (``STAGNATION`` evaluations without a lower residual than its best, next to
+   convergence or on a plateau: :meth:`CoSimulation._stagnates`) is restarted from its best evaluation without
+   what the acceleration has learnt (:meth:`~rebcosim.master.acceleration.Acceleration.restart`): a secant model
+   built farther out misleads where the coupled map is non-linear on the scale of the iteration's last updates;
 4. a retryable failure (fmi2Discard, fmi2Error in doStep, no convergence) restores the states; an iterated step
    is first tried again at the same H with the acceleration's history of earlier steps dropped
    (:meth:`~rebcosim.master.acceleration.Acceleration.forget`, when it had any), then H is cut; below ``H_min``
@@ -83,7 +83,8 @@ CHECKPOINT_VERSION = 1
 #: run's memory must not grow with its length; the recorder's results.h5 holds every step)
 RECORDS_KEPT = 10_000
 STAGNATION = 2  # evaluations without a lower residual than the step's best that count as stagnation ...
-STAGNATION_NEAR = 10.0  # ... when that best is within this factor of the tolerance (the iteration's restart rule)
+STAGNATION_NEAR = 10.0  # ... when that best is within this factor of the tolerance, or ...
+STAGNATION_PLATEAU = 2.0  # ... under an acceleration that learns, when they are within this factor of the best
 
 
 @dataclass
@@ -564,10 +565,9 @@ class CoSimulation:
                     best, worse = (norm, u, g.copy()), 0
                 else:
                     worse += 1
-                near = best[0] <= STAGNATION_NEAR * self.measure.limit
-                # the Real data stagnating next to convergence (not discrete values still changing: a restart of the
-                # secant model would not change them)
-                if cfg.iteration == "tolerance" and worse >= STAGNATION and near and settled:
+                # the Real data stagnating (not discrete values still changing: a restart of the secant model would
+                # not change them)
+                if cfg.iteration == "tolerance" and settled and self._stagnates(residuals, best[0], worse):
                     x, source, worse = self.acceleration.restart(best[1][real], best[2][real]), best[2], 0
                 else:
                     x, source = self.acceleration.accelerate(u[real], g[real]), g
@@ -581,6 +581,20 @@ class CoSimulation:
         energy = self._energy(info, state)
         self.state = CouplingState(current=info.y, previous=state.current, H_prev=H, applied=info.applied)
         return {"iterations": evaluations, "residuals": residuals, "energy": energy}
+
+    def _stagnates(self, residuals: list[float], best: float, worse: int) -> bool:
+        """The restart rule: ``worse`` ≥ STAGNATION evaluations without a residual below the step's ``best``, either
+        next to convergence (best ≤ STAGNATION_NEAR × the limit) or on a plateau (each of them ≤ STAGNATION_PLATEAU ×
+        best) under an acceleration that learns. A plateau is where a secant model built farther out has stopped
+        helping (the 77 K reversal at H = 6 s: 33.9, 36.1, 36 × the tolerance, docs/coupling-stability.md §3.1); an
+        excursion farther out is a secant model still gathering columns (IQN-ILS on a linear map whose residual
+        rises 17× before it converges in m + 1 updates) and is let run; a plain pass from the best evaluation would
+        only repeat it."""
+        if worse < STAGNATION:
+            return False
+        if best <= STAGNATION_NEAR * self.measure.limit:
+            return True
+        return self.acceleration.learns and max(residuals[-STAGNATION:]) <= STAGNATION_PLATEAU * best
 
     def _unsettled(self, u: np.ndarray, g: np.ndarray) -> str:
         """Which discrete value of the primary data the last evaluation changed: no fixed point was reached."""

@@ -37,19 +37,20 @@ def test_make_measure_and_errors():
 
 
 # -- criterion = "error" on a loop with a slow mode (docs/theory/coupling.md §2.5) ----------------------------------
-def _slow_loop_step(test_fmus, criterion, max_iterations=10):
+def _slow_loop_step(test_fmus, criterion, max_iterations=10, lam=0.9, tol_fraction=0.95, acceleration=None):
     """One Gauss–Seidel step em → mech of the 1-DOF mass (m = c = 1, x₀ = 1, at rest) under the algebraic force
     F = −kθ, held over H = 1 s: θ ↦ x(H) = x₀ cos ωH + λθ with λ = −k(1 − cos ωH)/c (docs/theory/coupling.md §2.4).
     k < 0 makes λ = 0.9: a slow mode. Aitken starting at ω = 1; an absolute tolerance of 0.95·|r₁| lets the
-    second evaluation (|r₂| = λ|r₁|) pass the residual test. Returns (accepted x, fixed point x*, tolerance)."""
+    second evaluation (|r₂| = λ|r₁|) pass the residual test. ``lam``, ``tol_fraction`` (the tolerance over |r₁|)
+    and ``acceleration`` (one that replaces the scheme's) vary it. Returns (accepted x, fixed point x*, tolerance)."""
     from rebcosim.master.config import AccelerationConfig, Connection, SchemeConfig, StepConfig
     from rebcosim.master.cosim import CoSimulation
     from rebcosim.master.units import Unit
 
-    lam, H, x0 = 0.9, 1.0, 1.0
+    H, x0 = 1.0, 1.0
     k = -lam / (1 - np.cos(H))
     r1 = x0 * (np.cos(H) + lam - 1)  # x(H) − x₀ of the first pass (θ = x₀)
-    tol = 0.95 * abs(r1)
+    tol = tol_fraction * abs(r1)
     units = {
         "em": Unit("em", test_fmus["algebraic"], {"k": k}),
         "mech": Unit("mech", test_fmus["mass"], {"m": 1.0, "c": 1.0, "d": 0.0, "x0": x0, "v0": 0.0}),
@@ -64,6 +65,9 @@ def _slow_loop_step(test_fmus, criterion, max_iterations=10):
         acceleration=AccelerationConfig(kind="aitken", initial_relaxation=1.0),
     )
     sim = CoSimulation(units, conns, scheme, StepConfig(H=H))
+    if acceleration is not None:
+        sim.acceleration = acceleration
+        acceleration.initialize(sim.scheme.primary_size)
     sim.initialize(0.0, H)
     try:
         sim.advance()
@@ -100,3 +104,53 @@ def test_a_step_whose_error_estimate_stays_too_large_fails_and_says_so(test_fmus
 def test_an_unknown_criterion_is_refused():
     with pytest.raises(ConfigError, match="convergence.criterion = 'maybe'"):
         ConvergenceConfig(criterion="maybe")
+
+
+class _NoProgress:
+    """An acceleration whose updates repeat the last input (a secant model that has stopped helping) and whose
+    restart is one plain pass from the best evaluation: only the master's restart rule moves the iteration."""
+
+    relaxation = None
+    learns = True
+
+    def __init__(self):
+        self.restarts = 0
+
+    def initialize(self, size):
+        self.size = size
+
+    def start_step(self):
+        pass
+
+    def accelerate(self, u, g):
+        return u.copy()
+
+    def restart(self, u, g):
+        self.restarts += 1
+        return g.copy()
+
+    def end_step(self):
+        pass
+
+    def forget(self):
+        return False
+
+    def state(self):
+        return {}
+
+    def restore(self, state):
+        pass
+
+    def log_columns(self):
+        return {}
+
+
+def test_an_iteration_stagnating_far_from_the_tolerance_is_restarted(test_fmus):
+    # λ = 0.1 and a tolerance of |r₁|/20: the best residual stays 20 × the tolerance while the updates repeat it;
+    # two evaluations without a lower one (master/cosim.py STAGNATION) restart from the best, a plain pass
+    # (|r| → λ|r|) each: |r₁| → 0.1|r₁| (still 2 × the tolerance) → 0.01|r₁|, converged at the 7th evaluation
+    acc = _NoProgress()
+    x, x_star, tol = _slow_loop_step(test_fmus, "residual", lam=0.1, tol_fraction=0.05, acceleration=acc)
+    assert acc.restarts == 2
+    # the accepted G(u) after a residual |r| ≤ 0.01|r₁| is λ/(1 − λ)·|r| from the fixed point
+    assert abs(x - x_star) <= 0.1 / 0.9 * 0.01 / 0.05 * tol * (1 + 1e-9)
