@@ -31,7 +31,8 @@ import numpy as np
 
 
 class Evaluation(NamedTuple):
-    """The residual and what comes with it at one state (x, d)."""
+    """The residual and what comes with it at one state: what a Newton adapter reads off the
+    :class:`.problem.Forces` of its :class:`.problem.MechanicalProblem`."""
 
     res: np.ndarray  # (6 n_free,) residual over the free DOFs [N, N·m]
     status: int  # 0, or the discretisation's failure status (a plastic point that did not return)
@@ -39,7 +40,9 @@ class Evaluation(NamedTuple):
     k: object  # tangent over the unknown DOFs (sparse), or None
     fint: float  # ‖f_int‖ in the solver's norm [N]
     merit: float  # incremental potential Π − f_ext · x, the added term's energy included [J]
-    internal: tuple  # (internal forces (n, 6) [N, N·m], Π of the internal forces [J])
+    internal: object  # the shell's (internal forces (n, 6) [N, N·m], Π of the internal forces [J]); the
+    # continuum's f_int (n_dof,) [N]
+    forces: object = None  # the problem's :class:`.problem.Forces` at the state
 
 
 class ResidualBacktracking:

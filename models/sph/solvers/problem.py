@@ -1,7 +1,9 @@
-"""What the explicit solvers see of a discretisation (docs/theory/sph.md §5.4, §5.5).
+"""What the solvers see of a discretisation (docs/theory/sph.md §5.3–§5.5).
 
-Kinetic relaxation (:func:`.relax.kinetic_damping`) runs on a :class:`MechanicalProblem`: the out-of-balance
-force at a trial state with its status and incremental potential, the tangent where the discretisation has one,
+Newton (:func:`.newton.newton`, through its adapters in :mod:`.static` and :mod:`.shell_newton`) and kinetic
+relaxation (:func:`.relax.kinetic_damping`) run on a :class:`MechanicalProblem`: the out-of-balance force at a
+trial state with its status, its incremental potential and the trial plastic state to commit, the tangent with
+its status where the discretisation has one, the total potential with the loads' work (Newton's line searches),
 the free and prescribed DOFs, the lumped masses (the fictitious ones are a strategy of the loop built from the
 tangent), the norm and reference force of a residual, and the commit of the plastic state. Two discretisations
 implement it:
@@ -12,11 +14,25 @@ implement it:
   (u, w) of displacements [m] and director changes [-], 6 DOFs per particle, the norm of a residual divides its
   director rows (moments [N·m]) by the thickness so that both parts are forces [N].
 
-The state is opaque to the solvers: they change it only through :meth:`MechanicalProblem.displace`, by an
-increment over the free DOFs. Velocity Verlet (:func:`.dynamic.velocity_verlet`) runs on the phases of a step,
-:class:`VerletSteps`, which each discretisation provides on its own state: the continuum's
-(:class:`.dynamic.ContinuumSteps`) with the load factor λ(t) and driven supports, the shell's
-(:class:`.shell_dynamic.ShellSteps`) with its damping, scaled rotary inertia and numba kernels.
+The state is opaque to the explicit solvers: they change it only through :meth:`MechanicalProblem.displace`, by
+an increment over the free DOFs; Newton's adapters build their update paths on it (the continuum's straight
+q + α Δq, the shell's rotation-consistent one). What a Newton adapter takes beyond the protocol is the
+continuum's :meth:`ContinuumProblem.stiffness` on every DOF (the coupling of the free to the prescribed DOFs that
+lifts the prescribed values, and the Krylov solvers' block diagonal) and its matrix-free
+:meth:`ContinuumProblem.stiffness_operator`.
+
+The Gray–Monaghan ULSPH (:class:`..solid.gray.GraySolid`) implements none of it: its unknowns are the positions,
+velocities, densities and deviatoric stresses, advanced by their rates (dv/dt, dρ/dt, dS/dt) in one
+symplectic-Euler step; the stress is a state variable integrated in time, not a function of the positions, so
+there is no residual R(q), no potential and no tangent to evaluate at a trial state, and no trial plastic state
+to commit (the return map is applied to S after each step). Its explicit step is its own
+(:meth:`..solid.gray.GraySolid.step`): it shares with the continuum the lumped masses m = ρ dx^dim, the acoustic
+step Δt = C h/(c_P + max|v|) and the clamps held still, not a loop of :mod:`.dynamic`.
+
+Velocity Verlet (:func:`.dynamic.velocity_verlet`) runs on the phases of a step, :class:`VerletSteps`, which
+each discretisation provides on its own state: the continuum's (:class:`.dynamic.ContinuumSteps`) with the load
+factor λ(t) and driven supports, the shell's (:class:`.shell_dynamic.ShellSteps`) with its damping, scaled rotary
+inertia and numba kernels.
 """
 
 from __future__ import annotations
@@ -35,8 +51,18 @@ class Forces(NamedTuple):
     force: np.ndarray  # f_ext − ∂Π/∂q over the free DOFs, i.e. −R (n_free,) [N; N·m on director rows]
     status: int  # 0, or the discretisation's failure (a plastic point that did not return, an invalid state)
     energy: float  # incremental potential Π of the internal forces at the state [J] (nan where none is kept)
-    detail: object  # what the discretisation keeps of the trial: the continuum's f_int (n_dof,) [N], the shell's
-    # (point state, ‖f_int‖ in the solver's norm [N])
+    detail: object  # what the discretisation keeps of the trial: the continuum's f_int (n_dof,) [N] (its trial
+    # plastic state stays in the model until :meth:`MechanicalProblem.commit`), the shell's :class:`ShellTrial`
+
+
+class ShellTrial(NamedTuple):
+    """What :class:`ShellProblem` keeps of a trial state (``Forces.detail``)."""
+
+    points: tuple  # the trial point state (σ, ε_p, Δε̄_p, status) of the return map, to commit
+    fint: float  # ‖f_int‖ over the free DOFs in the problem's norm [N]
+    internal: np.ndarray  # internal forces ∂Π/∂(x, d) (n, 6) [N, N·m]
+    energy: float  # Π of the internal forces [J]
+    extra_energy: float  # energy of the added term [J] (0 without one)
 
 
 class MechanicalProblem(Protocol):
@@ -49,7 +75,12 @@ class MechanicalProblem(Protocol):
         """The out-of-balance force at ``state`` (plastic state held at its committed value)."""
 
     def tangent(self, state) -> tuple[Forces, object]:
-        """(forces, K): K = ∂R/∂q over the free DOFs (sparse) [N/m], or None where the discretisation has none."""
+        """(forces, K): K = ∂R/∂q over the free DOFs (sparse) [N/m], or None where the discretisation has none or
+        ``forces.status`` ≠ 0."""
+
+    def potential(self, state, ev: Forces) -> float:
+        """Π − f_ext · x at ``state`` (its forces ``ev``), the added terms' energy included [J]: the merit of
+        Newton's line searches (nan where the discretisation keeps no potential)."""
 
     def displace(self, state, dq: np.ndarray) -> None:
         """state ← state + dq on the free DOFs, in place (dq (n_free,) [m; -])."""
@@ -99,14 +130,19 @@ class ContinuumProblem:
     factor λ: f = f_int(q) + λ f_ext, prescribed DOFs at λ × their value.
 
     model : has ``n_dof``, ``internal_forces(q)`` (raises ModelInputError on an invalid state), ``tangent(q)``
-        (= ∂f_int/∂q), ``dof_mass()``, ``critical_dt(cfl)``, ``commit()``, ``strain_energy()``
+        (= ∂f_int/∂q), ``dof_mass()``, ``critical_dt(cfl)``, ``commit()``, ``strain_energy()``; optionally
+        ``tangent_operator(q)`` (matrix-free ∂f_int/∂q)
+    jacobian : optional callable q ↦ ∂f_int/∂q (n_dof × n_dof, sparse) [N/m] in place of ``model.tangent`` (the
+        static solver's coloured finite differences, :class:`.static.FDJacobian`)
     The state is the DOF vector q (n_dof,) [m]; :meth:`start_state` is the model's q with the prescribed values.
     """
 
-    def __init__(self, model, boundary, load_factor: float = 1.0):
+    def __init__(self, model, boundary, load_factor: float = 1.0, jacobian=None):
         if boundary.n * boundary.k != model.n_dof:
             raise ModelInputError(f"boundary has {boundary.n}×{boundary.k} DOFs, model {model.n_dof}")
         self.model = model
+        self.analytic = jacobian is None
+        self.jacobian = model.tangent if jacobian is None else jacobian
         self.free, self.prescribed = boundary.free_dofs(), boundary.fixed_dofs()
         self.load_factor = load_factor
         self.f_ext = load_factor * boundary.force.ravel()
@@ -131,7 +167,23 @@ class ContinuumProblem:
         ev = self.forces(q)
         if ev.status != 0:
             return ev, None
-        return ev, -self.model.tangent(q).tocsr()[self.free][:, self.free]
+        return ev, -self.jacobian(q).tocsr()[self.free][:, self.free]
+
+    def stiffness(self, q):
+        """J = ∂f_int/∂q on every DOF (n_dof × n_dof, sparse) [N/m] (= −K on the free DOFs; the free rows' prescribed
+        columns lift the prescribed values); leaves the model's trial state at q."""
+        return self.jacobian(q)
+
+    def stiffness_operator(self, q):
+        """The model's matrix-free J = ∂f_int/∂q at q (``matvec`` on n_dof vectors [N/m], ``block_diagonal()``), or
+        None where the tangent is not the model's own or the model has none."""
+        if self.analytic and callable(getattr(self.model, "tangent_operator", None)):
+            return self.model.tangent_operator(q)
+        return None
+
+    def potential(self, q, ev) -> float:
+        """nan: the continuum keeps no potential (its line search is on ‖R‖)."""
+        return np.nan
 
     def critical_dt(self, cfl: float) -> float:
         """cfl · h / c_P [s]."""
@@ -168,12 +220,14 @@ class ShellProblem:
     ep_old : (n, ng, 3) committed plastic strain; f_ext : (n, 3) [N] or (n, 6) [N, N·m];
     extra : optional added term ``extra(u, w, want_tangent) -> (r (n, 6), K or None, energy)`` (the torsional
         spring of :class:`..shell.model.ShellModel`);
-    density : ρ [kg/m³] and rotary_scale : s [-], only for :meth:`lumped_masses`.
-    The plastic state is committed by the caller from the point state of the solution (``ev.detail[0]``).
+    density : ρ [kg/m³] and rotary_scale : s [-], only for :meth:`lumped_masses`;
+    euclid : the Euclidean norm v ↦ ‖v‖ of :meth:`norm` and of ``fint`` (default ``np.linalg.norm``; the Newton
+        solver's is numpy's pairwise sum, :func:`.shell_newton._norm2`).
+    The plastic state is committed by the caller from the point state of the solution (``ev.detail.points``).
     """
 
-    def __init__(self, disc, ep_old, f_ext, extra=None, density=None, rotary_scale=1.0):
-        self.disc, self.ep_old, self.extra = disc, ep_old, extra
+    def __init__(self, disc, ep_old, f_ext, extra=None, density=None, rotary_scale=1.0, euclid=np.linalg.norm):
+        self.disc, self.ep_old, self.extra, self.euclid = disc, ep_old, extra, euclid
         self.density, self.rotary_scale = density, rotary_scale
         self.particles = disc.free_ids
         fx = np.zeros((disc.n, 6))
@@ -183,25 +237,27 @@ class ShellProblem:
         self.free = dofs.ravel()
         self.prescribed = np.setdiff1d(np.arange(6 * disc.n), self.free)
         self.scale = np.tile(np.r_[np.ones(3), np.full(3, 1.0 / disc.thickness)], self.particles.size)
-        self.f_ext_norm = float(np.linalg.norm(fx[self.particles].ravel() * self.scale))
+        self.f_ext_norm = float(euclid(fx[self.particles].ravel() * self.scale))
 
     def _evaluate(self, state, want_tangent):
         u, w = state
         if want_tangent:
-            r, energy, status, pts, k = self.disc.tangent(u, w, self.ep_old)
+            r_int, energy_int, status, pts, k = self.disc.tangent(u, w, self.ep_old)
         else:
-            r, energy, status, pts = self.disc.forces(u, w, self.ep_old)
+            r_int, energy_int, status, pts = self.disc.forces(u, w, self.ep_old)
             k = None
         free = self.particles
-        fint = float(np.linalg.norm(r[free].ravel() * self.scale))
-        r = r - self.fx
+        fint = float(self.euclid(r_int[free].ravel() * self.scale))
+        r = r_int - self.fx
+        energy, e_extra = energy_int, 0.0
         if self.extra is not None:
             re, ke, e_extra = self.extra(u, w, want_tangent)
             r = r + re
             energy = energy + e_extra
             if k is not None and ke is not None:
                 k = k.tocsr() + ke
-        return Forces(-r[free].ravel(), status, energy, (pts, fint)), k
+        trial = ShellTrial(pts, fint, r_int, energy_int, e_extra)
+        return Forces(-r[free].ravel(), status, energy, trial), k
 
     def forces(self, state) -> Forces:
         return self._evaluate(state, False)[0]
@@ -222,16 +278,23 @@ class ShellProblem:
             raise ModelInputError("the shell's lumped masses need its density [kg/m³]")
         return shell_masses(self.disc, self.density, self.rotary_scale)[self.particles].ravel()
 
+    def potential(self, state, ev: Forces) -> float:
+        """Π(u, w; ε_p,n) − f_ext · u (+ the added term's energy) [J]."""
+        merit = ev.detail.energy - float(np.sum(self.fx[:, :3] * state[0]))
+        if self.extra is not None:
+            merit += ev.detail.extra_energy
+        return merit
+
     def norm(self, force) -> float:
         """‖f‖ with the director rows divided by the thickness [N]."""
-        return float(np.linalg.norm(force * self.scale))
+        return float(self.euclid(force * self.scale))
 
     def reference(self, ev: Forces) -> float:
         """max(‖f_ext‖, ‖f_int‖) in :meth:`norm` [N]."""
-        return max(self.f_ext_norm, ev.detail[1])
+        return max(self.f_ext_norm, ev.detail.fint)
 
     def commit(self, state, ev=None) -> None:
-        """Nothing: the shell's plastic state is committed by its model from ``ev.detail[0]``."""
+        """Nothing: the shell's plastic state is committed by its model from ``ev.detail.points``."""
 
 
 def gershgorin_masses(k) -> np.ndarray:

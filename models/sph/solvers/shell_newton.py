@@ -21,8 +21,9 @@ It finds (x, d) of the free particles with R(x, d) = f_int(x, d; ε_p,n) + f_spr
 
 The parts with alternatives are strategy objects that :class:`NewtonSolver` composes: the line search, the chord
 policy and the predictor of :mod:`.newton_strategies`, and the shell's own :class:`PlainChords` /
-:class:`CorotatedChords` and :class:`MembraneRelaxation` / :class:`NoMembraneRelaxation`. The solve sees its
-residual through :class:`_Problem`, whose evaluations are :class:`.newton_strategies.Evaluation` tuples.
+:class:`CorotatedChords` and :class:`MembraneRelaxation` / :class:`NoMembraneRelaxation`. The solve sees the
+discretisation through the :class:`.problem.ShellProblem` (the protocol of kinetic relaxation too), adapted to
+:func:`.newton.newton` by :class:`_Problem`, whose evaluations are :class:`.newton_strategies.Evaluation` tuples.
 
 Convergence: ‖R‖ ≤ rtol · max(‖f_ext‖, ‖f_int‖) + atol in the norm that divides the director rows (moments
 [N·m]) by the thickness, so both parts are forces [N].
@@ -58,6 +59,7 @@ from .newton_strategies import (
     ResidualBacktracking,
     SearchedPredictor,
 )
+from .problem import ShellProblem
 
 LINE_SEARCHES = {"residual": ResidualBacktracking, "energy": EnergySearch}
 CHORD_POLICIES = {"rate": RateRule, "cost": CostRule}
@@ -169,51 +171,40 @@ class MembraneRelaxation(NoMembraneRelaxation):
 
 
 class _Problem:
-    """One equilibrium solve of the shell as a :class:`.newton.NewtonProblem`: the discretisation at the committed
-    plastic state ep_old, the loads fx (n, 6) [N], the added term ``extra`` and the unknown DOFs ``unk`` (the others
-    held); the state is (x, d); counts into ``stats``."""
+    """One equilibrium solve of the shell as a :class:`.newton.NewtonProblem` over the :class:`.problem.ShellProblem`
+    ``problem`` (the discretisation at the committed plastic state, the loads, the added term ``extra``), with the
+    unknown DOFs ``unk`` (the others held); the state is (x, d); counts into ``stats``."""
 
-    def __init__(self, solver, ep_old, fx, extra, unk, stats):
-        self.solver, self.disc, self.ep_old, self.fx, self.extra = solver, solver.disc, ep_old, fx, extra
+    def __init__(self, solver, problem, unk, stats):
+        self.solver, self.problem, self.disc = solver, problem, problem.disc
+        self.fx, self.extra, self.free = problem.fx, problem.extra, problem.particles
         self.unk, self.sliced, self.stats = unk, not np.all(unk), stats
-        self.free = solver.disc.free_ids
-        self.fnorm = solver._norm(fx[self.free].ravel())
 
     def evaluate(self, state, want_tangent=False):
         """The :class:`.newton_strategies.Evaluation` at the state (displacements xc, director changes dc), (n, 3)
-        each."""
-        xc, dc = state
-        disc, stats, fx, free = self.disc, self.stats, self.fx, self.free
+        each: R = −``Forces.force`` over the free DOFs, the tangent sliced to the unknown DOFs."""
+        stats, problem = self.stats, self.problem
         t0 = time.perf_counter()
         if want_tangent:
-            r, energy, status, pts, k = disc.tangent(xc, dc, self.ep_old)
+            ev, k = problem.tangent(state)
             stats.time_assemble += time.perf_counter() - t0
             stats.tangents += 1
         else:
-            r, energy, status, pts = disc.forces(xc, dc, self.ep_old)
-            k = None
+            ev, k = problem.forces(state), None
             stats.time_residual += time.perf_counter() - t0
             stats.residuals += 1
-        fint = self.solver._norm(r[free].ravel())
-        internal = (r, energy)
-        r = r - fx
-        merit = energy - float(np.sum(fx[:, :3] * xc))
-        if self.extra is not None:
-            re, ke, ee = self.extra(xc, dc, want_tangent)
-            r = r + re
-            merit += ee
-            if want_tangent and ke is not None:
-                k = k.tocsr() + ke
         if k is not None and self.sliced:
             k = k.tocsr()[self.unk][:, self.unk]
-        return Evaluation(r[free].ravel(), status, pts, k, fint, merit, internal)
+        trial = ev.detail
+        merit = problem.potential(state, ev)
+        return Evaluation(-ev.force, ev.status, trial.points, k, trial.fint, merit, (trial.internal, trial.energy), ev)
 
     def norm(self, res):
         """‖res‖ over the unknown DOFs, moment rows divided by the thickness [N] (res: (6 n_free,))."""
         return self.solver._norm_sub(res[self.unk], self.unk)
 
     def tolerance(self, ev):
-        return self.solver.rtol * max(self.fnorm, ev.fint) + self.solver.atol
+        return self.solver.rtol * self.problem.reference(ev.forces) + self.solver.atol
 
     def record(self, ev, rnorm, tol, renew):
         self.stats.residual_vector = ev.res
@@ -373,12 +364,10 @@ class NewtonSolver:
         x = x.copy()
         d = d.copy()
         stats = SolveStats()
-        fx = np.zeros((disc.n, 6))
-        fx[:, :3] = f_ext
         unk = np.ones(6 * free.size, dtype=bool) if held is None else ~np.asarray(held, dtype=bool)
         if unk.shape != (6 * free.size,):
             raise ValueError(f"held must be a mask of the {6 * free.size} free DOFs, got shape {unk.shape}")
-        problem = _Problem(self, ep_old, fx, extra, unk, stats)
+        problem = _Problem(self, ShellProblem(disc, ep_old, f_ext, extra, euclid=_norm2), unk, stats)
         self.line_search.start_solve()
         if predictor is not None:
             x, d = self._predicted_start(problem, x, d, predictor, start)
@@ -464,7 +453,7 @@ class _MembraneRelaxation:
     def __init__(self, disc):
         _, ep, _, _ = disc.new_point_arrays()
         zero = np.zeros((disc.n, 3))
-        k = disc.tangent(zero, zero, ep)[4].tocsr()
+        k = ShellProblem(disc, ep, zero).tangent((zero, zero))[1].tocsr()
         mask = np.zeros(k.shape[0], dtype=bool)
         mask[0::6] = True
         mask[1::6] = True

@@ -43,4 +43,4 @@ def kinetic_relaxation(disc, x, d, ep_old, f_ext, extra=None, rtol=1e-6, max_ste
             f"shell relaxation did not converge: |R| = {stats.residual:.3e} after {max_steps} steps", t=t, dt=dt
         )
     stats.iterations = out.steps
-    return state[0], state[1], out.ev.detail[0], stats
+    return state[0], state[1], out.ev.detail.points, stats

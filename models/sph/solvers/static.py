@@ -57,6 +57,7 @@ from ...common.errors import ConvergenceError, ModelInputError
 from ..core.boundary import Boundary
 from .newton import newton
 from .newton_strategies import Evaluation, RateRule, ResidualDecrease
+from .problem import ContinuumProblem
 
 
 @njit(cache=True)
@@ -357,28 +358,28 @@ class _StraightPath:
         return qt
 
 
-class _ContinuumProblem:
-    """One static solve of :class:`StaticSolver` as a :class:`.newton.NewtonProblem`: the state is the DOF vector
-    q (n_dof,) [m]; R = f_int(q) + λ f_ext on the free DOFs; a state whose forces the model refuses
-    (:class:`ModelInputError`, e.g. an inverted deformation gradient) has status 1."""
+class _ContinuumNewton:
+    """One static solve of :class:`StaticSolver` as a :class:`.newton.NewtonProblem` over the
+    :class:`.problem.ContinuumProblem` ``problem``: the state is the DOF vector q (n_dof,) [m]; R = f_int(q) + λ f_ext
+    on the free DOFs (``Forces.force``); a state whose forces the model refuses (:class:`ModelInputError`, e.g. an
+    inverted deformation gradient) has status 1."""
 
-    def __init__(self, solver, f_ext, free, fixed):
-        self.solver, self.model, self.f_ext, self.free, self.fixed = solver, solver.model, f_ext, free, fixed
+    def __init__(self, solver, problem):
+        self.solver, self.problem, self.free = solver, problem, problem.free
         self.ref = np.nan  # the force norm the tolerance of the last iterate is relative to [N]
 
     def evaluate(self, q, want_tangent=False):
-        try:
-            ft = self.model.internal_forces(q)
-        except ModelInputError:
-            return Evaluation(None, 1, None, None, 0.0, np.nan, None)
-        return Evaluation(ft[self.free] + self.f_ext[self.free], 0, None, None, 0.0, np.nan, ft)
+        ev = self.problem.forces(q)
+        if ev.status != 0:
+            return Evaluation(None, ev.status, None, None, 0.0, np.nan, None, ev)
+        return Evaluation(ev.force, 0, None, None, 0.0, self.problem.potential(q, ev), ev.detail, ev)
 
     def norm(self, res):
-        return np.linalg.norm(res)
+        return self.problem.norm(res)
 
     def tolerance(self, ev):
         s = self.solver
-        self.ref = max(np.linalg.norm(self.f_ext[self.free]), np.linalg.norm(ev.internal[self.fixed]), 1e-300)
+        self.ref = self.problem.reference(ev.forces)
         return s.rtol * self.ref + s.atol
 
     def record(self, ev, rnorm, tol, renew):
@@ -388,7 +389,7 @@ class _ContinuumProblem:
         return True
 
     def factorise(self, q, ev):
-        self.solver._factorise(q, self.free, self.fixed)
+        self.solver._factorise(self.problem, q)
         return self.solver._lu, ev
 
     def direction(self, factor, ev, q, fresh, rnorm, tol):
@@ -399,6 +400,13 @@ class _ContinuumProblem:
 
     def accepted(self, alpha, fresh, rate):
         pass
+
+
+def _valid(problem, ev):
+    """``ev``, or the :class:`ModelInputError` with which ``problem`` refused its state raised."""
+    if ev.status != 0:
+        raise problem.failure
+    return ev
 
 
 class StaticSolver:
@@ -459,16 +467,17 @@ class StaticSolver:
         # (‖R‖, reference, whether a new tangent is built at the iterate) per iteration
         self.history: list[tuple[float, float, bool]] = []
 
-    def _factorise(self, q, free, fixed):
-        """Tangent at q and its factorisation (direct) or preconditioner (Krylov); J_fc for the Dirichlet lift."""
-        model = self.model
+    def _factorise(self, problem, q):
+        """Tangent J = ∂f_int/∂q of the :class:`.problem.ContinuumProblem` at q and its factorisation (direct) or
+        preconditioner (Krylov); J_fc for the Dirichlet lift."""
+        model, free, fixed = self.model, problem.free, problem.prescribed
         if self.linear_solver == "direct":
-            jac = self.jacobian(q).tocsr()
+            jac = problem.stiffness(q).tocsr()
             rows = jac[free]
             self._jfc = rows[:, fixed].tocsr()
             self._lu = _DirectSolve(rows[:, free])
         elif self.preconditioner == "two_level":  # needs the assembled J_ff for the coarse matrix Pᵀ A P
-            jac = self.jacobian(q).tocsr()
+            jac = problem.stiffness(q).tocsr()
             rows = jac[free]
             self._jfc = rows[:, fixed].tocsr()
             a = (-rows[:, free]).tocsr()
@@ -476,11 +485,11 @@ class StaticSolver:
             blocks = block_diagonal(jac, model.dofs_per_node)
             self._lu = _KrylovSolve(a, blocks, free, self.linear_solver, self.krylov_max_iter, coarse)
         else:
-            if self.tangent == "analytic" and callable(getattr(model, "tangent_operator", None)):
-                op = model.tangent_operator(q)  # matrix-free: a product costs about one residual evaluation
+            op = problem.stiffness_operator(q)  # matrix-free: a product costs about one residual evaluation
+            if op is not None:
                 apply, blocks = op.matvec, op.block_diagonal()
             else:
-                jac = self.jacobian(q).tocsr()
+                jac = problem.stiffness(q).tocsr()
                 apply, blocks = jac.__matmul__, block_diagonal(jac, model.dofs_per_node)
             self._jfc = _Restricted(apply, model.n_dof, free, fixed)
             self._lu = _KrylovSolve(apply, blocks, free, self.linear_solver, self.krylov_max_iter)
@@ -491,62 +500,60 @@ class StaticSolver:
         """Iterations of each Krylov solve with the current factorisation (empty for the direct solver)."""
         return [] if self._lu is None else list(self._lu.iterations)
 
-    def _newton(self, q, f_int, r, f_ext, free, fixed, saved):
-        """Newton iterations from the predicted state (:func:`.newton.newton`, backtracking to a decrease of ‖R‖,
-        a new tangent when a chord step contracts by less than ``slow_rate``); returns (q, f_int, R_free,
-        iterations, ‖R‖, reference)."""
-        problem = _ContinuumProblem(self, f_ext, free, fixed)
+    def _newton(self, problem, q, start, saved):
+        """Newton iterations from the predicted state q with forces ``start`` (:func:`.newton.newton`, backtracking
+        to a decrease of ‖R‖, a new tangent when a chord step contracts by less than ``slow_rate``); returns (q, its
+        :class:`.problem.Forces`, iterations, ‖R‖, reference)."""
+        adapter = _ContinuumNewton(self, problem)
         self.history = []
-        factor = self._lu if (self._lu is not None and self._lu.shape[0] == free.size) else None
-        ev = Evaluation(r, 0, None, None, 0.0, np.nan, f_int)
-        out = newton(problem, q, ev, factor, self.max_iter, _NEWTON_SEARCH, _CHORD_SEARCH, self.chord_policy)
+        factor = self._lu if (self._lu is not None and self._lu.shape[0] == problem.free.size) else None
+        ev = Evaluation(start.force, 0, None, None, 0.0, problem.potential(q, start), start.detail, start)
+        out = newton(adapter, q, ev, factor, self.max_iter, _NEWTON_SEARCH, _CHORD_SEARCH, self.chord_policy)
         self._lu = out.factor
         if out.converged:
-            return out.state, out.ev.internal, out.ev.res, out.iterations, out.rnorm, problem.ref
+            return out.state, out.ev.forces, out.iterations, out.rnorm, adapter.ref
         self.model.set_state(saved)
         if out.reason == "no descent":
             raise ConvergenceError(f"static solve: no descent along the Newton step at ‖R‖ = {out.rnorm:.3e} N")
         raise ConvergenceError(
             f"static solve did not converge in {self.max_iter} iterations: ‖R‖ = {out.rnorm:.3e} N "
-            f"> {self.rtol:g} × {problem.ref:.3e} N"
+            f"> {self.rtol:g} × {adapter.ref:.3e} N"
         )
 
     def solve(self, load_factor: float = 1.0) -> StaticResult:
         """Equilibrium under λ = ``load_factor`` times the boundary's loads and prescribed values."""
-        model, bc = self.model, self.boundary
+        model = self.model
+        jacobian = None if self.tangent == "analytic" else self.jacobian  # None: the model's own tangent
+        problem = ContinuumProblem(model, self.boundary, load_factor, jacobian)
         saved = model.get_state()
-        free, fixed = bc.free_dofs(), bc.fixed_dofs()
-        f_ext = load_factor * bc.force.ravel()
+        free, fixed = problem.free, problem.prescribed
         q = model.q.copy()
         fact0 = self.total_factorisations
         # Predictor: the linearised response to the new loads and prescribed values, with the tangent of the
         # last converged state (so a prescribed increment does not start from a locally crushed trial state)
         try:
-            f_int = model.internal_forces(q)
+            ev = _valid(problem, problem.forces(q))
             if self._lu is None or self._lu.shape[0] != free.size:
-                self._factorise(q, free, fixed)
-            dq_fixed = load_factor * bc.value.ravel()[fixed] - q[fixed]
-            q[free] += self._lu.solve(-(f_int[free] + f_ext[free] + self._jfc @ dq_fixed), 0.05 * self.rtol)
+                self._factorise(problem, q)
+            dq_fixed = problem.value[fixed] - q[fixed]
+            q[free] += self._lu.solve(-(ev.force + self._jfc @ dq_fixed), 0.05 * self.rtol)
             q[fixed] += dq_fixed
-            f_int = model.internal_forces(q)
+            ev = _valid(problem, problem.forces(q))
         except ModelInputError as exc:
             model.set_state(saved)
             raise ConvergenceError(f"static solve: predictor state invalid: {exc}") from exc
         except ConvergenceError:
             model.set_state(saved)
             raise
-        r = f_int[free] + f_ext[free]
         try:
-            q, f_int, r, it, res, ref = self._newton(q, f_int, r, f_ext, free, fixed, saved)
+            q, ev, it, res, ref = self._newton(problem, q, ev, saved)
         except ConvergenceError:
             model.set_state(saved)  # a singular tangent or a failed Krylov solve inside the iteration
             raise
         except ModelInputError as exc:  # the tangent at an iterate met an invalid state (e.g. det F ≤ 0)
             model.set_state(saved)
             raise ConvergenceError(f"static solve: tangent state invalid: {exc}") from exc
-        model.q = q
-        model.internal_forces(q)
-        model.commit()
+        problem.commit(q, ev)
         reactions = np.zeros(model.n_dof)
-        reactions[fixed] = -(f_int[fixed] + f_ext[fixed])
+        reactions[fixed] = -(ev.detail[fixed] + problem.f_ext[fixed])
         return StaticResult(True, it, float(res), float(ref), self.total_factorisations - fact0, reactions)
