@@ -197,6 +197,9 @@ def _return_map(s_dev, sigma_y):
 class GraySolid:
     """Updated-Lagrangian Gray–Monaghan SPH solid (module docstring), plane strain in 2-D.
 
+    Explicit only, by its own :meth:`step`: its density and stress are integrated rates, not functions of the
+    positions, so it is no :class:`..solvers.problem.MechanicalProblem` (that module's docstring says why).
+
     Parameters
     ----------
     x : (N, dim) float — initial positions [m]; spacing : float — dx [m]

@@ -2,7 +2,8 @@
 
 - ``solid``: TLSPH (:mod:`.tlsph`) — reference-configuration neighbours, Bonet–Lok corrected gradients,
   Ganzenmüller hourglass control, small-strain or St-Venant–Kirchhoff stress, J2 return mapping.
-- ``gray``: the seed's updated-Lagrangian Gray–Monaghan SPH (:mod:`.gray`), explicit only.
+- ``gray``: the seed's updated-Lagrangian Gray–Monaghan SPH (:mod:`.gray`), explicit only: its own
+  symplectic-Euler step, on none of the solvers (:mod:`..solvers.problem` says why).
 
 (The reduced-dimension ``shell`` of the tape lives in :mod:`..shell`.) A scheme is a validated, frozen
 set of options; ``build`` makes the model and ``solver`` the equilibrium solver (``static`` or ``relax``;

@@ -21,13 +21,17 @@ continuum's :meth:`ContinuumProblem.stiffness` on every DOF (the coupling of the
 lifts the prescribed values, and the Krylov solvers' block diagonal) and its matrix-free
 :meth:`ContinuumProblem.stiffness_operator`.
 
-The Gray–Monaghan ULSPH (:class:`..solid.gray.GraySolid`) implements none of it: its unknowns are the positions,
-velocities, densities and deviatoric stresses, advanced by their rates (dv/dt, dρ/dt, dS/dt) in one
-symplectic-Euler step; the stress is a state variable integrated in time, not a function of the positions, so
-there is no residual R(q), no potential and no tangent to evaluate at a trial state, and no trial plastic state
-to commit (the return map is applied to S after each step). Its explicit step is its own
-(:meth:`..solid.gray.GraySolid.step`): it shares with the continuum the lumped masses m = ρ dx^dim, the acoustic
-step Δt = C h/(c_P + max|v|) and the clamps held still, not a loop of :mod:`.dynamic`.
+The Gray–Monaghan ULSPH (:class:`..solid.gray.GraySolid`) implements no part of it, nor :class:`VerletSteps`,
+because none of their quantities exists for it: its unknowns are the positions, velocities, densities and
+deviatoric stresses (x, v, ρ, S), advanced by their rates in one symplectic-Euler step. ρ and S are state
+variables integrated in time, not functions of the positions, so there is no residual R(q) at a trial state with
+the plastic state held (what Newton and kinetic relaxation iterate on), no potential and no tangent; the rates
+depend on the velocities (artificial viscosity, XSPH, ∇v in the Jaumann rate), so its force is not the f(q^n) of
+:meth:`VerletSteps.forces`; the radial return acts on S after each step, with no trial state to commit; and its
+clamps are a mask of particles held still, not a partition of DOFs. What it shares with the continuum is the core
+(kernels, neighbour search), the material, particle masses m = ρ₀ dx^dim [kg] and an acoustic step limit
+(:meth:`..solid.gray.GraySolid.critical_dt`); its explicit step is :meth:`..solid.gray.GraySolid.step`
+(docs/theory/sph.md §3).
 
 Velocity Verlet (:func:`.dynamic.velocity_verlet`) runs on the phases of a step, :class:`VerletSteps`, which
 each discretisation provides on its own state: the continuum's (:class:`.dynamic.ContinuumSteps`) with the load
