@@ -6,6 +6,8 @@ policy keeps it (:mod:`.newton_strategies`); a chord step that does not lower â€
 built at x. What the iteration does with the state, the tangent and the linear solve is the problem's
 (:class:`NewtonProblem`): the shell's (:mod:`.shell_newton`, (x, d) with rotation-consistent update paths and a
 banded Cholesky) and the continuum's (:mod:`.static`, the DOF vector q with straight paths, SuperLU or Krylov).
+Both are adapters over the discretisation's :class:`.problem.MechanicalProblem` (its residual with status,
+potential and trial state, its tangent, norm, reference force and commit).
 The steps are chosen by two searches, one for Newton steps (after a new factorisation) and one for chord steps.
 """
 

@@ -30,7 +30,9 @@ its right-hand side (the forces of the lifted prescribed values) can exceed the 
 is relative to (measured on the torsion bar: a factor > 2, which at η = rtol/2 cost a second solve).
 
 The plastic state is evaluated as a trial from the committed one at every residual and committed only
-when the step converges; on failure the model is restored and ``ConvergenceError`` raised.
+when the step converges; on failure the model is restored and ``ConvergenceError`` raised. The solver evaluates,
+factorises and commits the model through its :class:`.problem.ContinuumProblem` (the protocol kinetic relaxation
+runs on), adapted to :func:`.newton.newton` by :class:`_ContinuumNewton`.
 
 Stopping: ‖R_free‖₂ ≤ rtol · max(‖λ f_ext‖₂, ‖reactions‖₂) + atol (default 1e-8, tight enough for tests of
 second-order convergence; docs/theory/sph.md §5.3).
