@@ -32,7 +32,9 @@ QUICK = SCENARIO_DIR / "quick.toml"
 NW, NL = 10, 45  # scenarios/quick.toml grid
 CLIP_CELLS = 10  # 10 mm clips (TapeGeometry default) over 1 mm cells: columns 0–9 and 35–44 are clipped
 THETA_ACCURACY = np.deg2rad(0.1)  # the accuracy scenarios/quick.toml states for mid-span θ(t) [rad]
-pytestmark = [pytest.mark.slow, pytest.mark.ci]
+# every test is slow; CI runs those marked `ci` (the Jacobi cross-check and the determinism check are the two
+# longest and stay in the full slow suite: CI keeps under 30 minutes)
+pytestmark = pytest.mark.slow
 
 
 def _mid_theta(results: dict) -> np.ndarray:
@@ -60,6 +62,7 @@ def quick_run(tmp_path_factory) -> dict:
     return _run(tmp_path_factory.mktemp("quick"))
 
 
+@pytest.mark.ci
 def test_ramp_up_turns_the_tape_toward_the_field(quick_run):
     time, out = quick_run["time"], quick_run["outputs"]
     field = out["peec.B"]
@@ -76,6 +79,7 @@ def test_ramp_up_turns_the_tape_toward_the_field(quick_run):
     assert theta[rising][-1] > 0.9 * alpha
 
 
+@pytest.mark.ci
 def test_torque_reverses_on_the_downramp_later_than_for_a_tape_held_still(quick_run):
     out, time = quick_run["outputs"], quick_run["time"]
     field, torque = out["peec.B"], out["peec.torque"]
@@ -93,6 +97,7 @@ def test_torque_reverses_on_the_downramp_later_than_for_a_tape_held_still(quick_
     assert 0.32 <= drop < field[peak]
 
 
+@pytest.mark.ci
 def test_every_step_converged_and_iterations_are_logged(quick_run):
     steps = quick_run["steps"]
     scheme = quick_run["scenario"]["scheme"]
@@ -104,6 +109,7 @@ def test_every_step_converged_and_iterations_are_logged(quick_run):
     assert [int(row[3]) for row in rows] == steps["iterations"].astype(int).tolist()
 
 
+@pytest.mark.ci
 def test_the_cycle_ends_with_plastic_strain_and_a_residual_twist(quick_run):
     out = quick_run["outputs"]
     # at B = 0 the Lorentz forces vanish, so an elastic tape would be back at θ = 0 to the shell's tolerance
@@ -115,6 +121,7 @@ def test_the_cycle_ends_with_plastic_strain_and_a_residual_twist(quick_run):
     assert _mid_theta(quick_run)[-1] > 1e-3
 
 
+@pytest.mark.ci
 def test_plastic_strain_appears_first_next_to_the_clips(quick_run):
     # docs/design.md §1 and the seed: the twist is largest in bending where the clips stop it, so the tape yields there
     # first. Measured: first plastic cells at 36 s in columns 10 and 34, the free columns touching the clips.
@@ -128,6 +135,7 @@ def test_plastic_strain_appears_first_next_to_the_clips(quick_run):
     assert not np.any(strain[:, : CLIP_CELLS - 1] > 0) and not np.any(strain[:, NL - CLIP_CELLS + 1 :] > 0)
 
 
+@pytest.mark.ci
 def test_work_of_the_lorentz_forces_is_strain_energy_plus_dissipation(quick_run):
     balance = tape_report.energy_balance(quick_run)
     assert balance is not None
@@ -137,6 +145,7 @@ def test_work_of_the_lorentz_forces_is_strain_energy_plus_dissipation(quick_run)
     assert np.all(np.abs(balance["mismatch"]) < 0.02), balance["mismatch"]
 
 
+@pytest.mark.ci
 def test_halving_the_macro_step_changes_theta_by_less_than_the_stated_accuracy(quick_run, tmp_path):
     fine = _run(tmp_path / "half", ["experiment.step=3 s"])
     times = quick_run["time"]
@@ -185,9 +194,14 @@ def test_same_scenario_twice_is_identical(tmp_path):
     np.testing.assert_array_equal(runs[0]["steps"]["iterations"], runs[1]["steps"]["iterations"])
 
 
-def test_a_resumed_run_equals_the_uninterrupted_one(tmp_path, monkeypatch):
+@pytest.mark.ci
+def test_a_resumed_run_equals_the_uninterrupted_one(quick_run, tmp_path, monkeypatch):
     short = ["experiment.stop=36 s", "output.checkpoint_every=2"]
-    reference = _run(tmp_path / "whole", short)  # same code, same process: compared bit for bit
+    # the uninterrupted run: the first 36 s of the whole cycle (same code, same process: compared bit for bit; a
+    # step ends at 36 s in both, so the stop time changes no step before it)
+    upto = quick_run["time"] <= 36.0 + 1e-9
+    reference = {"outputs": {k: v[upto] for k, v in quick_run["outputs"].items()}}
+    reference["steps"] = {"iterations": quick_run["steps"]["iterations"][: int(upto.sum()) - 1]}
     original = ProgressBar.on_step
 
     def interrupt(self, sim, record):  # Ctrl-C after step 3: the newest checkpoint is the one of step 2

@@ -22,12 +22,13 @@ QUICK = SCENARIO_DIR / "quick.toml"
 CASES = SCENARIO_DIR / "cases" / "envelope.toml"
 THETA_ACCURACY = np.deg2rad(0.1)  # the accuracy scenarios/quick.toml states for mid-span θ(t) [rad]
 NW, NL = 10, 45
-MAX_RETRIED = 4  # attempts of a step tried again in a whole cycle: "a few" (measured ≤ 3 but in kc_77K)
-# kc_77K after its reversal: the 6 s steps 60 → 66, 66 → 72, 72 → 78 s each fail twice (their iteration stalls near
-# 20–36 × the tolerance) and are cut to 3 s, which converge in 4–7 evaluations (docs/coupling-stability.md §3.1):
-# measured 3 cut steps and 7 attempts retried; every other case none cut
-CUT_STEPS = {"kc_77K": 3}
-RETRIED = {"kc_77K": 7}
+MAX_RETRIED = 4  # attempts of a step tried again in a whole cycle: "a few" (measured ≤ 3)
+# kc_77K after its reversal (docs/coupling-stability.md §3.2): the 6 s step 66 → 72 s fails twice (its iteration
+# converges too slowly for 15 evaluations: 2.3–4.3 × the tolerance at the end) and is cut to two of 3 s; the step
+# 60 → 66 s fails once and converges without the reused columns after a restart on its plateau (33.9, 36.1, 36 × the
+# tolerance); measured 1 cut step and 3 attempts retried; every other case but angle_45_5T (one) none cut
+CUT_STEPS = {"kc_77K": 1}
+RETRIED = {"kc_77K": 3}
 
 
 def _uncut_steps(step, stop):
