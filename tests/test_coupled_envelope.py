@@ -105,8 +105,8 @@ def test_every_case_of_the_envelope_completes_its_cycle(envelope):
 @pytest.mark.slow
 @pytest.mark.xfail(
     strict=True,
-    reason="open (docs/coupling-stability.md §3.1, §3.2): kc_77K 0.17° from its reference at 84 s, where θ crosses 0 "
-    "in a 6 s step after the reversal",
+    reason="open (docs/coupling-stability.md §3.2): kc_77K 0.14° from its reference at 84 s, where the tape yields "
+    "back after the reversal and both the 6 s step's error and the iteration's remainder add up",
 )
 def test_mid_span_theta_of_the_reference_cases_is_within_the_stated_accuracy(envelope):
     study, result = envelope
