@@ -46,6 +46,7 @@ from .transfer import CellAngles
 
 SOLVERS = ("static", "relax", "dynamic")
 HOLDS = ("zoh", "interpolate")
+PASSAGES = ("overdamped", "none")
 
 
 def lattice_shape(geometry: TapeGeometry, dx: float) -> tuple[int, int]:
@@ -102,6 +103,13 @@ class ShellConfig:
     rtol : float — relative residual tolerance of the equilibrium [-]
     max_iter : int — Newton iterations per load increment
     max_load_cuts : int — halvings of a load increment Newton may try before it gives up
+    passage : str — what a `static` increment does when it still fails after ``max_load_cuts`` halvings:
+        "overdamped" (pass the limit point of the equilibrium path by backward-Euler steps of the overdamped motion
+        c M ṗ = f_ext − f_int, then a static solve at the load, :meth:`ShellModel._overdamped_passage`) or "none"
+        (raise ConvergenceError). Only a failed increment takes it, so a history without one is unchanged.
+    passage_start : float — first viscous stiffness of the passage, μ₀ = passage_start · ω_m² [-] (ω_m = 2 c_P/h,
+        the highest membrane frequency, so μ₀ M is that fraction of the stiffest diagonal of the tangent)
+    passage_max_steps : int — overdamped steps (tried or taken) of one passage before it gives up
     relax_rtol : float — residual tolerance of `relax` [-]
     relax_max_steps : int — pseudo-time steps of `relax` per increment
     rotary_scale : float or "auto" — `dynamic`: rotary-inertia scale s ≥ 1 of the directors
@@ -143,6 +151,9 @@ class ShellConfig:
     rtol: float = 1e-8
     max_iter: int = 40
     max_load_cuts: int = 4
+    passage: str = "overdamped"
+    passage_start: float = 1e-4
+    passage_max_steps: int = 60
     relax_rtol: float = 1e-6
     relax_max_steps: int = 200_000
     reuse_factorisation: bool = False
@@ -162,6 +173,10 @@ class ShellConfig:
             problems.append(f"dx = {self.dx!r} m: expected a spacing in [1e-6, 5e-3] m")
         if int(self.n_thickness_points) != self.n_thickness_points or not 5 <= self.n_thickness_points <= 41:
             problems.append(f"n_thickness_points = {self.n_thickness_points!r}: expected an integer in [5, 41]")
+        if self.passage not in PASSAGES:
+            problems.append(f"passage = {self.passage!r}: expected one of {PASSAGES}")
+        if not (np.isfinite(self.passage_start) and 0.0 < self.passage_start <= 1.0):
+            problems.append(f"passage_start = {self.passage_start!r}: expected a fraction in (0, 1]")
         if self.solver not in SOLVERS:
             problems.append(f"solver = {self.solver!r}: expected one of {SOLVERS}")
         if not 0.9 <= self.h_factor <= 2.0:
@@ -173,7 +188,7 @@ class ShellConfig:
             problems.append(f"rtol = {self.rtol!r}: expected a value in (0, 1e-2)")
         if not 0.0 < self.relax_rtol < 1e-1:
             problems.append(f"relax_rtol = {self.relax_rtol!r}: expected a value in (0, 0.1)")
-        for name in ("max_iter", "max_load_cuts", "relax_max_steps"):
+        for name in ("max_iter", "max_load_cuts", "relax_max_steps", "passage_max_steps"):
             if int(getattr(self, name)) != getattr(self, name) or getattr(self, name) < 0:
                 problems.append(f"{name} = {getattr(self, name)!r}: expected a non-negative integer")
         if not (
@@ -251,6 +266,38 @@ def _rotate(axis, angle, v):
     return v * c + np.cross(axis, v) * sn + axis * np.einsum("ni,ni->n", axis, v)[:, None] * (1.0 - c)
 
 
+def _viscous_term(mass, anchor, mu, free):
+    """The backward-Euler viscous term of an overdamped step as a solver ``extra``: (x, d, want_tangent) →
+    (r = μ M (p − p_k) (n, 6) [N, N·m], μ M over the free DOFs (diagonal) or None, ½ μ |p − p_k|²_M [J]).
+
+    mass (n, 6) [kg, kg·m²]; anchor p_k = (u, w) (n, 6) [m, -] at the step's start; mu [1/s²]; free: the free
+    particles (the DOFs of the tangent, 6 each in order)."""
+    weight = mu * mass
+    k = sp.diags(weight[free].ravel()).tocsr()
+
+    def term(x, d, want_tangent):
+        r = weight * (np.column_stack([x, d]) - anchor)
+        energy = 0.5 * float(np.sum(r * (np.column_stack([x, d]) - anchor)))
+        return r, (k if want_tangent else None), energy
+
+    return term
+
+
+def _sum_terms(a, b):
+    """The sum of two solver ``extra`` terms (residuals, tangents and energies added)."""
+
+    def term(x, d, want_tangent):
+        ra, ka, ea = a(x, d, want_tangent)
+        rb, kb, eb = b(x, d, want_tangent)
+        k = None
+        if want_tangent:
+            parts = [m for m in (ka, kb) if m is not None]
+            k = (parts[0] + parts[1]).tocsr() if len(parts) == 2 else (parts[0] if parts else None)
+        return ra + rb, k, ea + eb
+
+    return term
+
+
 def _screw_path(last, d_old, d, s):
     """σ ↦ (du, dw) (n, 3) each: the increment ``last`` (n, 3) [m] that turned the directors from ``d_old`` to ``d``
     (n, 3), continued as a screw motion scaled by τ = σ s (:meth:`ShellModel._predictor`)."""
@@ -324,6 +371,7 @@ class ShellModel:
         self._scalars = np.zeros(5)  # t, external work, plastic dissipation, strain energy, kinetic energy [J]
         self._v = np.zeros((n, 6))  # velocities of the `dynamic` solver (ẋ [m/s], ḋ [1/s])
         self._prev = np.zeros((3, n, 3))  # last increment: Δu, Δw, Δf (the secant predictor of the next one)
+        self._passage_mass = None  # (masses, ω_m) of the overdamped passage, built on first use
         self._snapshots = []
 
     # ----------------------------------------------------------------------------------------------- state
@@ -505,12 +553,88 @@ class ShellModel:
     def _advance(self, f_old, f_new, extra, kmag, theta_ref, t, dt, cuts, report):
         try:
             self._solve_increment(f_new, extra, kmag, theta_ref, t, dt, report)
-        except ConvergenceError:
+        except ConvergenceError as failure:
             if cuts <= 0:
-                raise
+                if self.config.passage == "none" or self.config.solver != "static":
+                    raise
+                self._overdamped_passage(f_new, extra, kmag, theta_ref, t, dt, report, failure)
+                return
             f_mid = 0.5 * (f_old + f_new)
             self._advance(f_old, f_mid, extra, kmag, theta_ref, t, 0.5 * dt, cuts - 1, report)
             self._advance(f_mid, f_new, extra, kmag, theta_ref, t + 0.5 * dt, 0.5 * dt, cuts - 1, report)
+
+    def _passage_masses(self):
+        """(M (n, 6) [kg, kg·m²], ω_m [rad/s]): the lumped masses of the `dynamic` solver (rotary inertia scaled by
+        ``rotary_scale``) and its highest membrane frequency 2 c_P/h (:mod:`..solvers.shell_dynamic`)."""
+        if self._passage_mass is None:
+            from ..solvers.shell_dynamic import ShellDynamics
+
+            dyn = ShellDynamics(self.disc, self.material.density, self.config.rotary_scale)
+            self._passage_mass = (dyn.mass, dyn.omega_membrane)
+        return self._passage_mass
+
+    def _overdamped_passage(self, f_new, extra, kmag, theta_ref, t, dt, report, failure):
+        """Pass a limit point of the static path under the load f_new (n, 3) [N]: the increment that failed every
+        load cut (``failure``) is replaced by the overdamped motion to the equilibrium beyond it.
+
+        Past a limit point (a fold: the tangent's lowest eigenvalue falls to zero as the load approaches it, and
+        beyond it there is no equilibrium nearby) the tape moves dynamically to a remote stable equilibrium. The
+        passage integrates the high-damping limit of the `dynamic` solver's equations, c M ṗ = f_ext − f_int(p)
+        (inertia dropped against mass-proportional damping c [1/s], M the lumped masses of
+        :meth:`_passage_masses`), by backward Euler: step k solves
+
+            R(p_{k+1}) + μ_k M (p_{k+1} − p_k) = 0,    μ_k = c/h_k [1/s²],
+
+        with the static solver, the viscous term as an ``extra`` conservative term of the step (the energy
+        ½ μ_k |p − p_k|²_M). Its tangent K + μ_k M is positive definite where μ_k M exceeds the tangent's negative
+        curvature, so each step is a minimisation Newton can do, while the sequence of steps descends the incremental
+        potential to the remote minimum [KelleyKeyes1998]. Each step commits its plastic increment (the path is
+        followed, as the `dynamic` solver commits every step). μ₀ = ``passage_start`` · ω_m²; a step that converges
+        divides μ by 4 (the time step grows), one that fails multiplies it by 8 and is retried; once μ ≤ 10⁻⁵ μ₀ a
+        plain static solve at f_new ends the passage, so the state returned is an equilibrium within the solver's
+        tolerance. The viscous work Σ μ_k |p_{k+1} − p_k|²_M [J] is the energy the snap releases: it is added to the
+        external work (the loads' work is the stored energy + plastic + viscous dissipation) and reported as
+        ``report["passage_dissipation"]``. Raises ConvergenceError (naming ``failure``) after ``passage_max_steps``.
+
+        [KelleyKeyes1998] C. T. Kelley, D. E. Keyes, "Convergence analysis of pseudo-transient continuation",
+        SIAM J. Numer. Anal. 35 (1998) 508–523.
+        """
+        c = self.config
+        mass, omega = self._passage_masses()
+        free = self.disc.free_ids
+        mu = c.passage_start * omega**2
+        mu_end, mu_max = 1e-5 * mu, omega**2
+        report.setdefault("passage_steps", 0)
+        report.setdefault("passage_dissipation", 0.0)
+        for _ in range(c.passage_max_steps):
+            if mu <= mu_end:
+                try:
+                    self._solve_increment(f_new, extra, kmag, theta_ref, t, dt, report)
+                    return
+                except ConvergenceError:
+                    mu = 4.0 * mu_end  # not yet in the basin of an equilibrium: go on moving
+            anchor = np.column_stack([self._u, self._w])
+            term = _viscous_term(mass, anchor, mu, free)
+            try:
+                self._solve_increment(f_new, term if extra is None else _sum_terms(extra, term), kmag, theta_ref,
+                                      t, dt, report)  # fmt: skip
+            except ConvergenceError:
+                mu *= 8.0
+                if mu > mu_max:
+                    break
+                continue
+            dp = np.column_stack([self._u, self._w]) - anchor
+            dissipated = mu * float(np.sum(mass * dp * dp))
+            self._scalars[1] += dissipated
+            report["passage_dissipation"] += dissipated
+            report["passage_steps"] += 1
+            mu *= 0.25
+        raise ConvergenceError(
+            f"{failure}; the overdamped passage did not reach an equilibrium in {c.passage_max_steps} steps "
+            f"(viscous stiffness μ = {mu:.3e} 1/s² at the end, from {c.passage_start * omega**2:.3e})",
+            t=t,
+            dt=dt,
+        )
 
     def _solve_increment(self, f_new, extra, kmag, theta_ref, t, dt, report):
         c = self.config
