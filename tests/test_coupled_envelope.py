@@ -88,12 +88,9 @@ def envelope(tmp_path_factory):
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(
-    strict=True,
-    reason="open (docs/coupling-stability.md §3.2): angle_80_5T stops at 595.5 s, the shell's static solve not "
-    "converging at H_min near 0 T",
-)
 def test_every_case_of_the_envelope_completes_its_cycle(envelope):
+    # angle_80_5T passes a limit point of the shell's static path at 595.5 s by the overdamped passage
+    # (docs/theory/sph.md §5.3); before it the run stopped there
     study, result = envelope
     runs = [r for r in result.rows if r["group"] != "reference"]
     assert len(runs) == len(study.cases)
