@@ -493,13 +493,15 @@ class ShellModel:
         kmag (N,) [N·m/rad]: linearised magnetic torsional stiffness per cell; the load becomes forces plus
         −kmag_k (θ_k − θ_ref,k) about x. A negative kmag_k (a magnetic torque that grows as the cell turns, which
         PEEC reports in some cells) is a destabilising spring: accepted; where it makes the total tangent
-        indefinite the factorisation falls back to a pivoting sparse LU, and an equilibrium it makes unstable
-        ends in ConvergenceError (the master then cuts the step). kmag_section (nl, nw, nw) [N·m/rad]: optional
-        symmetric blocks that couple the cells of each cross-section in the same spring, ½ δθᵀ P δθ (PEEC's magnetic
-        stiffness within a cross-section, ``models.peec.forces.section_split``). theta_ref (N,) [rad]: the θ at which
-        ``forces`` were evaluated (default: θ at the start of the step). ``hold`` only matters for a dynamic
-        solver; the static load is the value at t + dt either way. Returns a report (iterations,
-        factorisations, times [s]).
+        indefinite the factorisation falls back to a pivoting sparse LU, and where the equilibrium it was on ends
+        (a limit point) the increment takes the overdamped passage (``ShellConfig.passage``) or, with
+        ``passage = "none"``, ends in ConvergenceError (the master then cuts the step). kmag_section (nl, nw, nw)
+        [N·m/rad]: optional symmetric blocks that couple the cells of each cross-section in the same spring,
+        ½ δθᵀ P δθ (PEEC's magnetic stiffness within a cross-section, ``models.peec.forces.section_split``).
+        theta_ref (N,) [rad]: the θ at which ``forces`` were evaluated (default: θ at the start of the step).
+        ``hold`` only matters for a dynamic solver; the static load is the value at t + dt either way. Returns a
+        report (iterations, factorisations, times [s]; after an overdamped passage also ``passage_steps`` and
+        ``passage_dissipation`` [J], :meth:`_overdamped_passage`).
         Raises ConvergenceError leaving the state unchanged; ModelInputError on bad inputs.
         """
         forces, kmag, theta_ref = self._check_inputs(dt, forces, kmag, theta_ref, hold)
