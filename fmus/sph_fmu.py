@@ -72,6 +72,15 @@ PARAMETERS = COMMON_PARAMETERS + (
         "halvings of a load increment before the step is discarded",
         domain="nonnegative",
     ),
+    Parameter(
+        "passage",
+        "string",
+        _C.passage,
+        "-",
+        "a static increment that fails every load cut: overdamped = pass the limit point by overdamped steps, then a "
+        "static solve (docs/theory/sph.md §5.3); none = discard the step",
+        choices=("overdamped", "none"),
+    ),
     Parameter("relax_rtol", "real", _C.relax_rtol, "-", "residual tolerance of the relax solver", domain="positive"),
     Parameter(
         "relax_max_steps",

@@ -95,8 +95,8 @@ def test_fmu_reproduces_the_model_and_rolls_back_bit_identically(sph_fmu_10x45):
 
 @pytest.mark.slow
 def test_non_converging_step_is_discarded_with_the_state_unchanged(sph_fmu_10x45):
-    # one Newton iteration, no load cuts: a large load cannot reach equilibrium
-    unit = _sph(sph_fmu_10x45, params={"max_iter": 1, "max_load_cuts": 0})
+    # one Newton iteration, no load cuts, no overdamped passage: a large load cannot reach equilibrium
+    unit = _sph(sph_fmu_10x45, params={"max_iter": 1, "max_load_cuts": 0, "passage": "none"})
     try:
         before = state_from_bytes(unit.serialize())
         _set_forces(unit, edge_forces(5e-2))
@@ -115,7 +115,7 @@ def test_a_discarded_step_reaches_the_master_in_the_shells_own_words(sph_fmu_10x
     from rebcosim.master.errors import StepRejected
     from rebcosim.master.units import Unit
 
-    unit = Unit("sph", sph_fmu_10x45, {"max_iter": 1, "max_load_cuts": 0})
+    unit = Unit("sph", sph_fmu_10x45, {"max_iter": 1, "max_load_cuts": 0, "passage": "none"})
     unit.instantiate(0.0, 10.0)
     try:
         forces = edge_forces(5e-2)

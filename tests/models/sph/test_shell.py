@@ -265,7 +265,7 @@ def test_increment_work_is_fourth_order_where_the_trapezoid_is_second():
 def test_step_rejects_bad_inputs_and_keeps_state_on_failure():
     grid = CouplingGrid(nw=4, nl=9, length=9e-3, width=2e-3)
     geometry = TapeGeometry(length=9e-3, width=2e-3, thickness=50e-6, clip_length=2e-3)
-    m = ShellModel(grid, geometry=geometry, config=ShellConfig(dx=0.25e-3, max_iter=1, max_load_cuts=0))
+    m = ShellModel(grid, geometry=geometry, config=ShellConfig(dx=0.25e-3, max_iter=1, max_load_cuts=0, passage="none"))
     with pytest.raises(ModelInputError, match="forces"):
         m.step(0.0, 1.0, np.zeros((3, 3)))
     bad = np.zeros((grid.n_cells, 3))

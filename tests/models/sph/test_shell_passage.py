@@ -120,3 +120,15 @@ def test_a_reversed_torque_passes_the_limit_point_to_the_mirror_equilibrium(twis
 def test_passage_settings_are_checked_by_name(setting, value):
     with pytest.raises(ValueError, match=setting):
         ShellConfig(**{setting: value})
+
+
+def test_a_passage_that_does_not_arrive_raises_and_leaves_the_state_unchanged(twisted):
+    # one linear solve per step and three steps cannot pass the fold: the error names the static failure and the
+    # passage, and the step is rolled back bit for bit
+    model = strip(max_iter=1, passage_max_steps=3)
+    model.set_state(twisted)
+    before = model.get_state()
+    with pytest.raises(ConvergenceError, match=r"did not converge.*overdamped passage did not reach an equilibrium"):
+        step(model, -0.1, 2.0)
+    for key, value in before.items():
+        assert np.array_equal(model.get_state()[key], value), key
