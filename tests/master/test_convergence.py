@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 
+from rebcosim.master.acceleration import Acceleration
 from rebcosim.master.config import ConvergenceConfig
 from rebcosim.master.convergence import AbsoluteMeasure, RelativeMeasure, WRMSMeasure, make_measure
 from rebcosim.master.errors import ConfigError
@@ -106,21 +107,14 @@ def test_an_unknown_criterion_is_refused():
         ConvergenceConfig(criterion="maybe")
 
 
-class _NoProgress:
-    """An acceleration whose updates repeat the last input (a secant model that has stopped helping) and whose
-    restart is one plain pass from the best evaluation: only the master's restart rule moves the iteration."""
+class _NoProgress(Acceleration):
+    """An acceleration that learns, whose updates repeat the last input (a secant model that has stopped helping) and
+    whose restart is one plain pass from the best evaluation: only the master's restart rule moves the iteration."""
 
-    relaxation = None
     learns = True
 
     def __init__(self):
         self.restarts = 0
-
-    def initialize(self, size):
-        self.size = size
-
-    def start_step(self):
-        pass
 
     def accelerate(self, u, g):
         return u.copy()
@@ -128,21 +122,6 @@ class _NoProgress:
     def restart(self, u, g):
         self.restarts += 1
         return g.copy()
-
-    def end_step(self):
-        pass
-
-    def forget(self):
-        return False
-
-    def state(self):
-        return {}
-
-    def restore(self, state):
-        pass
-
-    def log_columns(self):
-        return {}
 
 
 def test_an_iteration_stagnating_far_from_the_tolerance_is_restarted(test_fmus):
